@@ -1,0 +1,13 @@
+# Unitree Go1 from example-robot-data (go1_description/urdf/go1.urdf).
+name: go1
+urdf: go1                 # an example-robot-data name, or a path to a .urdf (relative to this file)
+base_frame: base          # the URDF root; trunk is fixed to it at the origin
+feet:                     # name = what the log calls the foot (topic /feet/<name>/force); frame = URDF frame
+  - {name: FL, frame: FL_foot, force: {threshold_on: 50.0, threshold_off: 25.0}}
+  - {name: FR, frame: FR_foot, force: {threshold_on: 50.0, threshold_off: 25.0}}
+  - {name: RL, frame: RL_foot, force: {threshold_on: 50.0, threshold_off: 25.0}}
+  - {name: RR, frame: RR_foot, force: {threshold_on: 50.0, threshold_off: 25.0}}
+joint_map: {}             # log joint name -> URDF joint name; the Go1 log uses the URDF names
+imu:
+  frame: imu_link         # base_T_imu from the URDF: (-0.01592, -0.06659, -0.00617) m, identity rotation
+standing_height_m: 0.30

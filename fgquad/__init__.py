@@ -1,0 +1,7 @@
+"""fgquad: state estimation for legged robots (EKF and factor-graph smoothing)."""
+
+import logging
+
+__version__ = "0.1.0"
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())

@@ -1,0 +1,314 @@
+"""Configuration: one pydantic model per subsystem under one root.
+
+Defaults live in code and describe the Go1 of ``example-robot-data`` and the default
+simulation scenario. A YAML file only overrides them; unknown keys are an error
+(``extra="forbid"`` on every model). ``robot_file`` in a YAML loads a robot YAML
+(relative to the including file) before the file's own ``robot:`` overrides.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from fgquad.errors import ConfigError
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+# ----------------------------------------------------------------------------- robot
+
+
+class ForceSensorConfig(_Model):
+    """Foot sensor thresholds in the sensor's raw units, with hysteresis (on > off)."""
+
+    threshold_on: float = 50.0
+    threshold_off: float = 25.0
+
+    @model_validator(mode="after")
+    def _hysteresis(self) -> ForceSensorConfig:
+        if self.threshold_off > self.threshold_on:
+            raise ValueError("threshold_off must not exceed threshold_on")
+        return self
+
+
+class FootConfig(_Model):
+    """One foot: its name in the log (topic ``/feet/<name>/force``) and its URDF frame."""
+
+    name: str
+    frame: str
+    force: ForceSensorConfig = Field(default_factory=ForceSensorConfig)
+
+
+class ImuMountConfig(_Model):
+    """IMU pose in the base frame: from a URDF frame, or given explicitly (overrides the frame)."""
+
+    frame: str | None = "imu_link"
+    base_p_imu: list[float] | None = None
+    base_rpy_imu: list[float] | None = None
+
+
+def _go1_feet() -> list[FootConfig]:
+    return [FootConfig(name=leg, frame=f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")]
+
+
+class RobotConfig(_Model):
+    """The robot as data: URDF, base frame, feet, joint-name map and sensor mounts.
+
+    ``urdf`` is a path or an example-robot-data name (go1, a1, anymal_c, solo12, ...).
+    ``joint_map`` maps log joint names to URDF joint names where they differ; names
+    not in the map are used as they are.
+    """
+
+    name: str = "go1"
+    urdf: str = "go1"
+    base_frame: str = "base"
+    feet: list[FootConfig] = Field(default_factory=_go1_feet)
+    joint_map: dict[str, str] = Field(default_factory=dict)
+    imu: ImuMountConfig = Field(default_factory=ImuMountConfig)
+    standing_height_m: float = 0.30
+
+
+# ----------------------------------------------------------------------------- sensors and topics
+
+
+class TopicsConfig(_Model):
+    """Log topic names; ``foot_force`` is a pattern with ``{foot}``."""
+
+    imu: str = "/imu"
+    joint_states: str = "/joint_states"
+    foot_force: str = "/feet/{foot}/force"
+    gait_plan: str = "/gait/plan"
+    ground_truth_pose: str = "/ground_truth/pose"
+    ground_truth_twist: str = "/ground_truth/twist"
+    ground_truth_contact: str = "/ground_truth/contact"
+    points: str = "/points"
+    image: str = "/camera/image/compressed"
+    camera_info: str = "/camera/camera_info"
+
+
+class ImuNoiseConfig(_Model):
+    """Continuous-time IMU noise densities and bias random walks, as the estimators assume."""
+
+    gyro_noise: float = 1.0e-3  # [rad/s/sqrt(Hz)]
+    accel_noise: float = 1.0e-2  # [m/s^2/sqrt(Hz)]
+    gyro_bias_rw: float = 1.0e-5  # [rad/s^2/sqrt(Hz)]
+    accel_bias_rw: float = 1.0e-4  # [m/s^3/sqrt(Hz)]
+    gravity_mps2: float = 9.81
+
+
+class InitConfig(_Model):
+    """Initialisation at rest: the static window used for gravity alignment and gyro bias."""
+
+    static_window_s: float = 1.0
+    estimate_gyro_bias: bool = True
+
+
+# ----------------------------------------------------------------------------- estimators
+
+
+class DeadReckoningConfig(_Model):
+    """IMU-only integration; outputs every ``output_every`` IMU samples."""
+
+    output_every: int = 1
+
+
+class GtsamInekfConfig(_Model):
+    """Peer adapter around gtsam.LeggedInvariantEKF."""
+
+    contact_rate_hz: float = 10.0
+    contact_sigma_m: list[float] = Field(default_factory=lambda: [0.03, 0.03, 0.02])
+    foothold_init_sigma_m: float = 0.5
+    initial_sigma_rot_rad: float = 0.01
+    initial_sigma_pos_m: float = 0.01
+    initial_sigma_vel_mps: float = 0.05
+
+
+class EstimatorsConfig(_Model):
+    dead_reckoning: DeadReckoningConfig = Field(default_factory=DeadReckoningConfig)
+    gtsam_inekf: GtsamInekfConfig = Field(default_factory=GtsamInekfConfig)
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+class EvalConfig(_Model):
+    """Scoring: association tolerance, RPE segment length, start/end windows."""
+
+    max_time_diff_s: float = 0.01
+    rpe_delta_m: float = 1.0
+    plots: bool = True
+
+
+# ----------------------------------------------------------------------------- simulation
+
+
+class PathConfig(_Model):
+    kind: Literal["straight", "square", "figure_eight", "turn_in_place"] = "square"
+    size_m: float = 3.0
+    speed_mps: float = 0.5
+    yaw_rate_radps: float = 0.5
+    laps: float = 1.0
+    corner_radius_m: float = 0.3
+
+
+class GaitConfig(_Model):
+    swing_s: float = 0.3
+    stance_s: float = 0.3
+    step_height_m: float = 0.08
+
+
+class SimRatesConfig(_Model):
+    imu_hz: float = 400.0
+    joints_hz: float = 100.0
+    feet_hz: float = 100.0
+    gait_plan_hz: float = 100.0
+    ground_truth_hz: float = 100.0
+
+
+class SimImuConfig(_Model):
+    """Simulated IMU: white noise std per sample derived from densities, bias random walk."""
+
+    gyro_noise: float = 1.0e-3  # [rad/s/sqrt(Hz)]
+    accel_noise: float = 1.0e-2  # [m/s^2/sqrt(Hz)]
+    gyro_bias_rw: float = 1.0e-5
+    accel_bias_rw: float = 1.0e-4
+    gyro_bias0: list[float] = Field(default_factory=lambda: [0.002, -0.001, 0.0015])
+    accel_bias0: list[float] = Field(default_factory=lambda: [0.02, -0.015, 0.01])
+
+
+class SimEncoderConfig(_Model):
+    noise_rad: float = 1.0e-3
+    resolution_rad: float = 2.0 * 3.141592653589793 / 2**14
+
+
+class SimFootSensorConfig(_Model):
+    """Pressure-like readings: offset + gain * normal load + noise, with timing jitter [s]."""
+
+    offsets: list[float] = Field(default_factory=lambda: [5.0, -3.0, 8.0, 0.0])
+    gains: list[float] = Field(default_factory=lambda: [1.0, 0.35, 0.8, 1.2])
+    full_scale: float = 600.0
+    noise: float = 8.0
+    touchdown_jitter_s: float = 0.02  # std of early(-)/late(+) touchdown vs the plan
+    liftoff_jitter_s: float = 0.02
+
+
+class SlipConfig(_Model):
+    """A stance foot sliding in the world by ``distance_m`` along ``direction`` at ``start_s``."""
+
+    start_s: float
+    foot: str
+    distance_m: float = 0.05
+    duration_s: float = 0.1
+    direction_xy: list[float] = Field(default_factory=lambda: [1.0, 0.0])
+
+
+class SimConfig(_Model):
+    duration_s: float = 60.0
+    standing_s: float = 2.0
+    path: PathConfig = Field(default_factory=PathConfig)
+    gait: GaitConfig = Field(default_factory=GaitConfig)
+    rates: SimRatesConfig = Field(default_factory=SimRatesConfig)
+    imu: SimImuConfig = Field(default_factory=SimImuConfig)
+    encoders: SimEncoderConfig = Field(default_factory=SimEncoderConfig)
+    foot_sensors: SimFootSensorConfig = Field(default_factory=SimFootSensorConfig)
+    slips: list[SlipConfig] = Field(default_factory=list)
+    seed: int = 0
+
+
+# ----------------------------------------------------------------------------- root
+
+
+class FgquadConfig(_Model):
+    """The root configuration."""
+
+    robot: RobotConfig = Field(default_factory=RobotConfig)
+    topics: TopicsConfig = Field(default_factory=TopicsConfig)
+    imu_noise: ImuNoiseConfig = Field(default_factory=ImuNoiseConfig)
+    init: InitConfig = Field(default_factory=InitConfig)
+    estimators: EstimatorsConfig = Field(default_factory=EstimatorsConfig)
+    eval: EvalConfig = Field(default_factory=EvalConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+
+
+def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    return data
+
+
+def _expand(path: Path) -> dict[str, Any]:
+    """Read a YAML and resolve its ``robot_file`` include (relative to the file)."""
+    data = _read_yaml(path)
+    robot_file = data.pop("robot_file", None)
+    if robot_file is not None:
+        robot_path = (path.parent / str(robot_file)).resolve()
+        robot = _read_yaml(robot_path)
+        urdf = robot.get("urdf")
+        if isinstance(urdf, str) and ("/" in urdf or urdf.endswith(".urdf")):
+            robot["urdf"] = str((robot_path.parent / urdf).resolve())
+        data["robot"] = _deep_merge(robot, data.get("robot") or {})
+    return data
+
+
+def _format_validation_error(exc: ValidationError, source: str) -> str:
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"]) or "<root>"
+    if err["type"] == "extra_forbidden":
+        return f"{source}: unknown config key '{where}'"
+    return f"{source}: {where}: {err['msg']}"
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> FgquadConfig:
+    """Build the root config from code defaults, an optional YAML file and overrides.
+
+    Args:
+        path: YAML file; None for the defaults.
+        overrides: nested dict applied last.
+
+    Raises:
+        ConfigError: unreadable file, unknown key or invalid value.
+    """
+    data: dict[str, Any] = {}
+    source = "defaults"
+    if path is not None:
+        data = _expand(Path(path))
+        source = str(path)
+    if overrides:
+        data = _deep_merge(data, overrides)
+    try:
+        return FgquadConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation_error(exc, source)) from None
+
+
+def write_resolved(config: FgquadConfig, out_dir: str | Path) -> Path:
+    """Write the resolved config as ``config.yaml`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / "config.yaml"
+    target.write_text(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+    return target

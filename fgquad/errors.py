@@ -1,0 +1,25 @@
+"""Error types. The CLI turns every FgquadError into one line on stderr."""
+
+
+class FgquadError(Exception):
+    """Base of every error a user can cause (bad file, bad config, bad name)."""
+
+
+class ConfigError(FgquadError):
+    """An invalid or unknown configuration key or value."""
+
+
+class LogError(FgquadError):
+    """A log file that is missing, truncated, corrupt or lacks a required topic."""
+
+
+class RobotError(FgquadError):
+    """An unknown robot, URDF, foot frame or joint name."""
+
+
+class EstimatorError(FgquadError):
+    """An unknown estimator name or an estimator that cannot start on the given data."""
+
+
+class EvalError(FgquadError):
+    """Trajectories that cannot be scored (no overlap with ground truth, too short)."""

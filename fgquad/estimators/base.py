@@ -1,0 +1,91 @@
+"""The estimator interface and the registry.
+
+An estimator consumes one measurement at a time, in stamp order, and may emit a state
+estimate in response. It never sees ground truth and knows nothing of files or the CLI.
+Factories ``(config, robot) -> Estimator`` unpack the config into constructor arguments.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from fgquad.errors import EstimatorError
+from fgquad.measurements import Measurement
+
+if TYPE_CHECKING:
+    from fgquad.config import FgquadConfig
+    from fgquad.robot import RobotModel
+
+
+@dataclass(slots=True)
+class StateEstimate:
+    """One output of an estimator.
+
+    Attributes:
+        stamp_s: time of the state [s].
+        world_p_base: base position [m].
+        world_q_base_xyzw: base orientation.
+        world_v_base: base velocity in the world frame [m/s].
+        pose_covariance: 6x6 covariance of (δp [m], δθ [rad], θ right-perturbation in base), or None.
+        velocity_covariance: 3x3 covariance of world_v_base, or None.
+    """
+
+    stamp_s: float
+    world_p_base: np.ndarray
+    world_q_base_xyzw: np.ndarray
+    world_v_base: np.ndarray
+    pose_covariance: np.ndarray | None = None
+    velocity_covariance: np.ndarray | None = None
+
+
+class Estimator(Protocol):
+    """What every estimator, ours or a peer's, implements."""
+
+    name: str
+
+    def process(self, measurement: Measurement) -> StateEstimate | None:
+        """Consume one measurement; return a new state estimate or None."""
+        ...
+
+    def summary(self) -> dict[str, Any]:
+        """Counters for the run summary (fallbacks, rejected updates, ...)."""
+        ...
+
+
+EstimatorFactory = Callable[["FgquadConfig", "RobotModel"], Estimator]
+
+ESTIMATORS: dict[str, EstimatorFactory] = {}
+
+
+def register(name: str) -> Callable[[EstimatorFactory], EstimatorFactory]:
+    """Decorator: add a factory to :data:`ESTIMATORS` under ``name``."""
+
+    def wrap(factory: EstimatorFactory) -> EstimatorFactory:
+        ESTIMATORS[name] = factory
+        return factory
+
+    return wrap
+
+
+def load_all() -> dict[str, EstimatorFactory]:
+    """Import the estimator modules so that they register; return the registry."""
+    from fgquad.estimators import dead_reckoning  # noqa: F401
+    from fgquad.estimators.peers import gtsam_inekf  # noqa: F401
+
+    return ESTIMATORS
+
+
+def make_estimator(name: str, config: FgquadConfig, robot: RobotModel) -> Estimator:
+    """Build the registered estimator ``name``.
+
+    Raises:
+        EstimatorError: unknown name.
+    """
+    registry = load_all()
+    if name not in registry:
+        raise EstimatorError(f"unknown estimator '{name}' (registered: {', '.join(sorted(registry))})")
+    return registry[name](config, robot)

@@ -1,0 +1,358 @@
+"""MCAP log reader: one time-ordered stream of typed measurements.
+
+Stamps come from the message header; where a header stamp is missing or zero, from
+the log time. Messages are re-ordered by stamp within a bounded window of log time
+(the reader streams; memory stays flat on long logs). Per topic, a stamp that does not
+increase is reported and the message dropped; IMU samples with NaN/Inf are dropped
+and counted.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fgquad.config import TopicsConfig
+from fgquad.errors import LogError
+from fgquad.io import schemas
+from fgquad.measurements import (
+    CameraInfo,
+    FootForce,
+    GaitPlan,
+    GroundTruthContact,
+    GroundTruthPose,
+    GroundTruthTwist,
+    Image,
+    ImuSample,
+    JointState,
+    Measurement,
+    PointCloud,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TopicInfo:
+    topic: str
+    ros_type: str
+    count: int
+    first_s: float
+    last_s: float
+
+    @property
+    def rate_hz(self) -> float:
+        span = self.last_s - self.first_s
+        return (self.count - 1) / span if span > 0 and self.count > 1 else 0.0
+
+
+@dataclass
+class LogSummary:
+    path: str
+    topics: dict[str, TopicInfo]
+    start_s: float
+    end_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self.topics.values())
+
+
+@dataclass
+class ReadStats:
+    """What the reader dropped or repaired, for the run summary."""
+
+    messages: int = 0
+    dropped_nonfinite_imu: int = 0
+    dropped_non_monotonic: Counter[str] = field(default_factory=Counter)
+    dropped_duplicate: Counter[str] = field(default_factory=Counter)
+    stamp_from_log_time: int = 0
+    reordered: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "messages": self.messages,
+            "dropped_nonfinite_imu": self.dropped_nonfinite_imu,
+            "dropped_non_monotonic": dict(self.dropped_non_monotonic),
+            "dropped_duplicate": dict(self.dropped_duplicate),
+            "stamp_from_log_time": self.stamp_from_log_time,
+            "reordered": self.reordered,
+        }
+
+
+def _open_reader(path: Path) -> tuple[Any, Any]:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    if not path.is_file():
+        raise LogError(f"log not found: {path}")
+    f = open(path, "rb")
+    try:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    except Exception as exc:  # noqa: BLE001 - mcap raises many types on bad input
+        f.close()
+        raise LogError(f"{path}: not a readable MCAP file ({exc.__class__.__name__}: {exc})") from None
+    return f, reader
+
+
+def read_summary(path: str | Path, exact_times: bool = False) -> LogSummary:
+    """Topics, types, counts, rates and duration of an MCAP log (from its summary section).
+
+    Args:
+        path: the MCAP file.
+        exact_times: scan every message for each topic's first and last log time
+            (and so verify the data); otherwise bound them by the chunk index.
+
+    Raises:
+        LogError: missing, truncated or corrupt file.
+    """
+    path = Path(path)
+    f, reader = _open_reader(path)
+    try:
+        try:
+            summary = reader.get_summary()
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{path}: corrupt MCAP summary ({exc.__class__.__name__})") from None
+        if summary is None or summary.statistics is None:
+            raise LogError(f"{path}: MCAP file has no summary section (truncated or still being written?)")
+        stats = summary.statistics
+        topics: dict[str, TopicInfo] = {}
+        first: dict[int, int] = {}
+        last: dict[int, int] = {}
+        if exact_times:
+            try:
+                for _, channel, message in reader.iter_messages():
+                    first.setdefault(channel.id, message.log_time)
+                    last[channel.id] = message.log_time
+            except Exception as exc:  # noqa: BLE001
+                raise LogError(f"{path}: corrupt or truncated MCAP data ({exc.__class__.__name__})") from None
+        else:
+            for chunk in summary.chunk_indexes:
+                for cid in chunk.message_index_offsets:
+                    first[cid] = min(first.get(cid, chunk.message_start_time), chunk.message_start_time)
+                    last[cid] = max(last.get(cid, chunk.message_end_time), chunk.message_end_time)
+        for cid, channel in summary.channels.items():
+            schema = summary.schemas.get(channel.schema_id)
+            topics[channel.topic] = TopicInfo(
+                topic=channel.topic,
+                ros_type=schema.name if schema else "?",
+                count=int(stats.channel_message_counts.get(cid, 0)),
+                first_s=first.get(cid, 0) * 1e-9,
+                last_s=last.get(cid, 0) * 1e-9,
+            )
+        return LogSummary(str(path), topics, stats.message_start_time * 1e-9, stats.message_end_time * 1e-9)
+    finally:
+        f.close()
+
+
+# ----------------------------------------------------------------------------- decoders
+
+
+def _stamp_s(header: Any) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _vec3(v: Any) -> np.ndarray:
+    return np.array((v.x, v.y, v.z))
+
+
+def _dec_imu(msg: Any, topic: str) -> ImuSample:
+    return ImuSample(0.0, _vec3(msg.angular_velocity), _vec3(msg.linear_acceleration))
+
+
+def _dec_joint_state(msg: Any, topic: str) -> JointState:
+    n = len(msg.name)
+    vel = np.asarray(msg.velocity, float) if len(msg.velocity) == n and n else None
+    eff = np.asarray(msg.effort, float) if len(msg.effort) == n and n else None
+    return JointState(0.0, tuple(msg.name), np.asarray(msg.position, float), vel, eff)
+
+
+def _dec_gait_plan(msg: Any, topic: str) -> GaitPlan:
+    return GaitPlan(0.0, tuple(msg.feet), np.asarray(msg.stance, bool), np.asarray(msg.phase, float))
+
+
+def _dec_pose(msg: Any, topic: str) -> GroundTruthPose:
+    p, q = msg.pose.position, msg.pose.orientation
+    return GroundTruthPose(0.0, np.array((p.x, p.y, p.z)), np.array((q.x, q.y, q.z, q.w)))
+
+
+def _dec_twist(msg: Any, topic: str) -> GroundTruthTwist:
+    return GroundTruthTwist(0.0, _vec3(msg.twist.linear), _vec3(msg.twist.angular), msg.header.frame_id)
+
+
+_PC2_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+def _dec_points(msg: Any, topic: str) -> PointCloud:
+    endian = ">" if msg.is_bigendian else "<"
+    names = [f.name for f in msg.fields]
+    formats = [endian + _PC2_DTYPES[f.datatype] for f in msg.fields]
+    offsets = [f.offset for f in msg.fields]
+    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
+    arr = np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
+    xyz = np.stack([arr["x"], arr["y"], arr["z"]], axis=1).astype(np.float32)
+    extra = {n: np.array(arr[n]) for n in names if n not in ("x", "y", "z")}
+    keep = np.all(np.isfinite(xyz), axis=1)
+    return PointCloud(0.0, xyz[keep], msg.header.frame_id, {k: v[keep] for k, v in extra.items()})
+
+
+def _dec_image(msg: Any, topic: str) -> Image:
+    return Image(0.0, bytes(msg.data), msg.format, msg.header.frame_id)
+
+
+def _dec_camera_info(msg: Any, topic: str) -> CameraInfo:
+    return CameraInfo(0.0, msg.width, msg.height, np.asarray(msg.k, float).reshape(3, 3), np.asarray(msg.d, float), msg.distortion_model)
+
+
+_DECODERS: dict[str, Callable[[Any, str], Measurement]] = {
+    schemas.IMU: _dec_imu,
+    schemas.JOINT_STATE: _dec_joint_state,
+    schemas.GAIT_PLAN: _dec_gait_plan,
+    schemas.POSE_STAMPED: _dec_pose,
+    schemas.TWIST_STAMPED: _dec_twist,
+    schemas.POINT_CLOUD2: _dec_points,
+    schemas.COMPRESSED_IMAGE: _dec_image,
+    schemas.CAMERA_INFO: _dec_camera_info,
+}
+
+
+class LogReader:
+    """Stream an MCAP log in the DESIGN schema as typed measurements, ordered by stamp.
+
+    Args:
+        path: the MCAP file.
+        topics: topic names (from the config).
+        feet: foot names; their force topics come from ``topics.foot_force``.
+        required: logical streams that must be present: any of ``imu``, ``joint_states``,
+            ``foot_force``, ``ground_truth_pose``.
+        ground_truth: also emit ground-truth measurements.
+        reorder_window_s: how far (in log time) a header stamp may run behind the
+            log time and still be put in order.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        topics: TopicsConfig | None = None,
+        feet: tuple[str, ...] | list[str] = (),
+        required: tuple[str, ...] = ("imu",),
+        ground_truth: bool = True,
+        reorder_window_s: float = 0.2,
+    ) -> None:
+        self.path = Path(path)
+        self.topics = topics or TopicsConfig()
+        self.feet = tuple(feet)
+        self.summary = read_summary(self.path)
+        self.stats = ReadStats()
+        self._window_ns = int(reorder_window_s * 1e9)
+        self._foot_of_topic = {self.topics.foot_force.format(foot=f): f for f in self.feet}
+        self._wanted = self._wanted_topics(ground_truth)
+        self._check_required(required)
+
+    def _wanted_topics(self, ground_truth: bool) -> set[str]:
+        t = self.topics
+        wanted = {t.imu, t.joint_states, t.gait_plan, t.points, t.image, t.camera_info, *self._foot_of_topic}
+        if ground_truth:
+            wanted |= {t.ground_truth_pose, t.ground_truth_twist, t.ground_truth_contact}
+        return {w for w in wanted if w in self.summary.topics}
+
+    def _check_required(self, required: tuple[str, ...]) -> None:
+        present = self.summary.topics
+        for name in required:
+            if name == "foot_force":
+                missing = [tp for tp in self._foot_of_topic if tp not in present]
+                if missing:
+                    raise LogError(f"{self.path.name}: missing required topic {missing[0]}")
+                continue
+            topic = getattr(self.topics, name)
+            if topic not in present or present[topic].count == 0:
+                raise LogError(f"{self.path.name}: missing required topic {topic}")
+
+    def has(self, stream: str) -> bool:
+        """True if the log holds the logical stream (e.g. ``gait_plan``, ``points``)."""
+        topic = getattr(self.topics, stream)
+        return topic in self.summary.topics and self.summary.topics[topic].count > 0
+
+    def __iter__(self) -> Iterator[Measurement]:
+        heap: list[tuple[int, int, Measurement]] = []
+        last_emitted: dict[str, int] = {}
+        seq = 0
+        for log_ns, stamp_ns, topic, m in self._decoded():
+            heapq.heappush(heap, (stamp_ns, seq, m))
+            seq += 1
+            while heap and heap[0][0] <= log_ns - self._window_ns:
+                out = self._accept(heapq.heappop(heap), last_emitted)
+                if out is not None:
+                    yield out
+        while heap:
+            out = self._accept(heapq.heappop(heap), last_emitted)
+            if out is not None:
+                yield out
+
+    def _accept(self, item: tuple[int, int, Measurement], last_emitted: dict[str, int]) -> Measurement | None:
+        stamp_ns, _, m = item
+        key = _stream_key(m)
+        prev = last_emitted.get(key)
+        if prev is not None and stamp_ns <= prev:
+            counter = self.stats.dropped_duplicate if stamp_ns == prev else self.stats.dropped_non_monotonic
+            counter[key] += 1
+            return None
+        last_emitted[key] = stamp_ns
+        return m
+
+    def _decoded(self) -> Iterator[tuple[int, int, str, Measurement]]:
+        f, reader = _open_reader(self.path)
+        try:
+            it = reader.iter_decoded_messages(topics=sorted(self._wanted), log_time_order=True)
+            while True:
+                try:
+                    schema, channel, message, msg = next(it)
+                except StopIteration:
+                    return
+                except Exception as exc:  # noqa: BLE001
+                    raise LogError(f"{self.path.name}: corrupt or truncated MCAP data ({exc.__class__.__name__})") from None
+                m = self._convert(schema.name, channel.topic, msg)
+                if m is None:
+                    continue
+                header = getattr(msg, "header", None)
+                stamp_ns = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header is not None else 0
+                if stamp_ns <= 0:
+                    stamp_ns = message.log_time
+                    self.stats.stamp_from_log_time += 1
+                m.stamp_s = stamp_ns * 1e-9
+                self.stats.messages += 1
+                yield message.log_time, stamp_ns, channel.topic, m
+        finally:
+            f.close()
+
+    def _convert(self, ros_type: str, topic: str, msg: Any) -> Measurement | None:
+        if topic in self._foot_of_topic:
+            return FootForce(0.0, self._foot_of_topic[topic], float(msg.wrench.force.z))
+        if topic == self.topics.ground_truth_contact:
+            return GroundTruthContact(0.0, tuple(msg.feet), np.asarray(msg.stance, bool))
+        decoder = _DECODERS.get(ros_type)
+        if decoder is None:
+            log.debug("no decoder for %s on %s", ros_type, topic)
+            return None
+        m = decoder(msg, topic)
+        if isinstance(m, ImuSample) and not (np.all(np.isfinite(m.imu_omega)) and np.all(np.isfinite(m.imu_f))):
+            self.stats.dropped_nonfinite_imu += 1
+            return None
+        return m
+
+
+def _stream_key(m: Measurement) -> str:
+    if isinstance(m, FootForce):
+        return f"FootForce/{m.foot}"
+    return type(m).__name__

@@ -1,0 +1,169 @@
+"""MCAP writer (ROS 2 profile, CDR) for simulator logs and estimator outputs.
+
+Files open in rosbags, the mcap readers and Foxglove: every schema is a standard ROS 2
+type except ``fgquad_msgs/msg/GaitPlan``, whose definition is embedded like the rest.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from fgquad.io import schemas
+from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
+
+_NO_COV = [0.0] * 9
+
+
+def _stamp(stamp_s: float) -> dict[str, int]:
+    ns = int(round(stamp_s * 1e9))
+    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+
+
+def _header(stamp_s: float, frame_id: str) -> dict[str, Any]:
+    return {"stamp": _stamp(stamp_s), "frame_id": frame_id}
+
+
+def _vec(v: np.ndarray) -> dict[str, float]:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _quat(q_xyzw: np.ndarray) -> dict[str, float]:
+    return {"x": float(q_xyzw[0]), "y": float(q_xyzw[1]), "z": float(q_xyzw[2]), "w": float(q_xyzw[3])}
+
+
+class LogWriter:
+    """Write typed measurements and odometry to an MCAP file; use as a context manager.
+
+    Args:
+        path: output file.
+        compression: ``zstd`` (default), ``lz4`` or ``none``.
+    """
+
+    def __init__(self, path: str | Path, compression: str = "zstd") -> None:
+        from mcap.writer import CompressionType
+        from mcap_ros2.writer import Writer
+
+        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, compression=kind)
+        self._schemas: dict[str, Any] = {}
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._writer.finish()
+            self._file.close()
+
+    def _schema(self, ros_type: str) -> Any:
+        schema = self._schemas.get(ros_type)
+        if schema is None:
+            schema = self._writer.register_msgdef(ros_type, schemas.msgdef(ros_type))
+            self._schemas[ros_type] = schema
+        return schema
+
+    def write_raw(self, topic: str, ros_type: str, message: dict[str, Any], stamp_s: float) -> None:
+        """Write a ROS message given as a dict; log time = ``stamp_s``."""
+        ns = int(round(stamp_s * 1e9))
+        self._writer.write_message(topic, self._schema(ros_type), message, log_time=ns, publish_time=ns)
+
+    # ------------------------------------------------------------------ typed measurements
+
+    def write_imu(self, topic: str, m: ImuSample, frame_id: str = "imu") -> None:
+        msg = {
+            "header": _header(m.stamp_s, frame_id),
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            "orientation_covariance": [-1.0] + [0.0] * 8,
+            "angular_velocity": _vec(m.imu_omega),
+            "angular_velocity_covariance": _NO_COV,
+            "linear_acceleration": _vec(m.imu_f),
+            "linear_acceleration_covariance": _NO_COV,
+        }
+        self.write_raw(topic, schemas.IMU, msg, m.stamp_s)
+
+    def write_joint_state(self, topic: str, m: JointState) -> None:
+        msg = {
+            "header": _header(m.stamp_s, ""),
+            "name": list(m.names),
+            "position": [float(x) for x in m.positions],
+            "velocity": [] if m.velocities is None else [float(x) for x in m.velocities],
+            "effort": [] if m.efforts is None else [float(x) for x in m.efforts],
+        }
+        self.write_raw(topic, schemas.JOINT_STATE, msg, m.stamp_s)
+
+    def write_foot_force(self, topic: str, m: FootForce) -> None:
+        msg = {
+            "header": _header(m.stamp_s, m.foot),
+            "wrench": {"force": {"x": 0.0, "y": 0.0, "z": float(m.value)}, "torque": {"x": 0.0, "y": 0.0, "z": 0.0}},
+        }
+        self.write_raw(topic, schemas.WRENCH_STAMPED, msg, m.stamp_s)
+
+    def write_gait_plan(self, topic: str, m: GaitPlan) -> None:
+        msg = {
+            "header": _header(m.stamp_s, ""),
+            "feet": list(m.feet),
+            "stance": [bool(s) for s in m.stance],
+            "phase": [float(p) for p in m.phase],
+        }
+        self.write_raw(topic, schemas.GAIT_PLAN, msg, m.stamp_s)
+
+    def write_ground_truth_contact(self, topic: str, m: GroundTruthContact) -> None:
+        """True contact, stored as a GaitPlan message (phase left empty)."""
+        msg = {"header": _header(m.stamp_s, ""), "feet": list(m.feet), "stance": [bool(s) for s in m.in_contact], "phase": []}
+        self.write_raw(topic, schemas.GAIT_PLAN, msg, m.stamp_s)
+
+    def write_ground_truth_pose(self, topic: str, m: GroundTruthPose, frame_id: str = "world") -> None:
+        msg = {
+            "header": _header(m.stamp_s, frame_id),
+            "pose": {"position": _vec(m.world_p_body), "orientation": _quat(m.world_q_body_xyzw)},
+        }
+        self.write_raw(topic, schemas.POSE_STAMPED, msg, m.stamp_s)
+
+    def write_ground_truth_twist(self, topic: str, m: GroundTruthTwist) -> None:
+        msg = {
+            "header": _header(m.stamp_s, m.frame_id),
+            "twist": {"linear": _vec(m.linear), "angular": _vec(m.angular)},
+        }
+        self.write_raw(topic, schemas.TWIST_STAMPED, msg, m.stamp_s)
+
+    def write_odometry(
+        self,
+        topic: str,
+        stamp_s: float,
+        world_p_base: np.ndarray,
+        world_q_base_xyzw: np.ndarray,
+        world_v_base: np.ndarray | None = None,
+        pose_covariance: np.ndarray | None = None,
+        twist_covariance: np.ndarray | None = None,
+        frame_id: str = "odom",
+        child_frame_id: str = "base",
+    ) -> None:
+        """nav_msgs/Odometry. Pose covariance 6x6 in (x, y, z, rot x, rot y, rot z) order.
+
+        ROS puts the twist in ``child_frame_id``; we write the base velocity rotated into
+        the base frame so that the message follows the convention.
+        """
+        from scipy.spatial.transform import Rotation
+
+        v_base = np.zeros(3)
+        if world_v_base is not None:
+            v_base = Rotation.from_quat(world_q_base_xyzw).inv().apply(world_v_base)
+        pcov = np.zeros(36) if pose_covariance is None else np.asarray(pose_covariance, float).reshape(36)
+        tcov = np.zeros(36) if twist_covariance is None else np.asarray(twist_covariance, float).reshape(36)
+        msg = {
+            "header": _header(stamp_s, frame_id),
+            "child_frame_id": child_frame_id,
+            "pose": {"pose": {"position": _vec(world_p_base), "orientation": _quat(world_q_base_xyzw)}, "covariance": pcov.tolist()},
+            "twist": {"twist": {"linear": _vec(v_base), "angular": _vec(np.zeros(3))}, "covariance": tcov.tolist()},
+        }
+        self.write_raw(topic, schemas.ODOMETRY, msg, stamp_s)

@@ -1,0 +1,315 @@
+"""Leg kinematics of any URDF robot via pinocchio, in the base frame.
+
+The model is built fixed-base with the URDF root (the base link) as pinocchio's
+universe, so every placement and Jacobian pinocchio returns in ``WORLD`` /
+``LOCAL_WORLD_ALIGNED`` is already in the base frame. Joints and feet are mapped by
+name: pinocchio orders joints depth-first through the tree, not as the URDF or a log
+lists them.
+"""
+
+from __future__ import annotations
+
+import logging
+import site
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fgquad.config import RobotConfig
+from fgquad.errors import RobotError
+
+log = logging.getLogger(__name__)
+
+# example-robot-data names -> URDF path inside the package's robots/ folder
+EXAMPLE_ROBOTS: dict[str, str] = {
+    "go1": "go1_description/urdf/go1.urdf",
+    "go2": "go2_description/urdf/go2.urdf",
+    "a1": "a1_description/urdf/a1.urdf",
+    "anymal_c": "anymal_c_simple_description/urdf/anymal.urdf",
+    "anymal_b": "anymal_b_simple_description/urdf/anymal.urdf",
+    "solo12": "solo_description/robots/solo12.urdf",
+    "hyq": "hyq_description/robots/hyq_no_sensors.urdf",
+}
+
+
+def _example_robot_data_dir() -> Path | None:
+    roots = [Path(p) for p in site.getsitepackages()] + [Path(sys.prefix) / "lib"]
+    user = site.getusersitepackages()
+    if user:
+        roots.append(Path(user))
+    for root in roots:
+        cand = root / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+        if cand.is_dir():
+            return cand
+    try:  # older example-robot-data wheels ship a Python module
+        import example_robot_data  # type: ignore[import-not-found]
+
+        cand = Path(example_robot_data.getModelPath("go1_description/urdf/go1.urdf")) / "robots"
+        if cand.is_dir():
+            return cand
+    except Exception:  # noqa: BLE001 - any failure just means "not found here"
+        pass
+    return None
+
+
+def resolve_urdf(urdf: str) -> tuple[Path, list[str]]:
+    """Resolve an example-robot-data name or a path to (URDF path, package dirs).
+
+    Raises:
+        RobotError: unknown name or missing file.
+    """
+    if urdf in EXAMPLE_ROBOTS:
+        robots = _example_robot_data_dir()
+        if robots is None:
+            raise RobotError("example-robot-data is not installed; cannot resolve robot '" + urdf + "'")
+        path = robots / EXAMPLE_ROBOTS[urdf]
+        # package://example-robot-data/robots/... resolves against share/
+        return path, [str(robots.parent.parent)]
+    path = Path(urdf)
+    if path.suffix != ".urdf" and not path.exists():
+        known = ", ".join(sorted(EXAMPLE_ROBOTS))
+        raise RobotError(f"unknown robot '{urdf}' (example-robot-data names: {known}; or give a .urdf path)")
+    if not path.is_file():
+        raise RobotError(f"URDF not found: {urdf}")
+    return path, [str(path.parent), str(path.parent.parent)]
+
+
+def _rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class FootInfo:
+    name: str
+    frame: str
+    frame_id: int
+    joint_names: tuple[str, ...]  # URDF names of the joints between base and foot, root first
+    v_indices: np.ndarray  # their columns in the Jacobian
+    radius_m: float  # collision-sphere radius of the foot link (0 if none)
+
+
+class RobotModel:
+    """Foot kinematics in the base frame for any legged URDF.
+
+    Args:
+        urdf_path: path to the URDF.
+        package_dirs: folders against which ``package://`` mesh URIs resolve.
+        base_frame: name of the base link (the URDF root or a link fixed to it).
+        feet: (name, frame) per foot; ``name`` is what the log and config call it.
+        joint_map: log joint name -> URDF joint name where they differ.
+        base_p_imu, base_R_imu: IMU mount; if None, taken from ``imu_frame``.
+        imu_frame: URDF frame of the IMU (used when no explicit mount is given).
+    """
+
+    def __init__(
+        self,
+        urdf_path: str | Path,
+        package_dirs: list[str],
+        base_frame: str,
+        feet: list[tuple[str, str]],
+        joint_map: dict[str, str] | None = None,
+        base_p_imu: np.ndarray | None = None,
+        base_R_imu: np.ndarray | None = None,
+        imu_frame: str | None = None,
+    ) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        try:
+            self.model = pin.buildModelFromUrdf(str(urdf_path))
+        except Exception as exc:  # noqa: BLE001 - pinocchio raises bare ValueError/RuntimeError
+            raise RobotError(f"cannot load URDF {urdf_path}: {exc}") from None
+        self.data = self.model.createData()
+        self.urdf_path = Path(urdf_path)
+        self.package_dirs = package_dirs
+        self.joint_map = dict(joint_map or {})
+        for joint in self.model.joints[1:]:
+            if joint.nq != 1 or joint.nv != 1:
+                raise RobotError(f"{urdf_path}: only 1-DoF joints are supported")
+        self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])  # URDF names, pinocchio order
+        self._q_index = {n: self.model.joints[self.model.getJointId(n)].idx_q for n in self.joint_names}
+        self.base_frame = base_frame
+        self._base_id = self._frame_id(base_frame)
+        pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
+        base_pose = self.data.oMf[self._base_id]
+        if not np.allclose(base_pose.homogeneous, np.eye(4), atol=1e-9):
+            raise RobotError(f"base frame '{base_frame}' must be the URDF root or fixed at it")
+        self.feet: list[FootInfo] = [self._foot_info(name, frame) for name, frame in feet]
+        self.foot_names: tuple[str, ...] = tuple(f.name for f in self.feet)
+        if base_p_imu is not None or base_R_imu is not None:
+            self.base_p_imu = np.asarray(base_p_imu if base_p_imu is not None else np.zeros(3), float)
+            self.base_R_imu = np.asarray(base_R_imu if base_R_imu is not None else np.eye(3), float)
+        elif imu_frame is not None:
+            pose = self.data.oMf[self._frame_id(imu_frame)]
+            self.base_p_imu, self.base_R_imu = pose.translation.copy(), pose.rotation.copy()
+        else:
+            self.base_p_imu, self.base_R_imu = np.zeros(3), np.eye(3)
+        self._name_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self.q_neutral = pin.neutral(self.model)
+
+    # ------------------------------------------------------------------ construction helpers
+
+    def _frame_id(self, frame: str) -> int:
+        if not self.model.existFrame(frame):
+            raise RobotError(f"frame '{frame}' not in URDF {self.urdf_path.name}")
+        return self.model.getFrameId(frame)
+
+    def _foot_info(self, name: str, frame: str) -> FootInfo:
+        fid = self._frame_id(frame)
+        chain = []
+        jid = self.model.frames[fid].parentJoint
+        while jid > 0:
+            chain.append(jid)
+            jid = self.model.parents[jid]
+        chain.reverse()
+        names = tuple(self.model.names[j] for j in chain)
+        v_idx = np.array([self.model.joints[j].idx_v for j in chain], dtype=int)
+        return FootInfo(name, frame, fid, names, v_idx, _foot_sphere_radius(self.urdf_path, frame))
+
+    # ------------------------------------------------------------------ joint mapping
+
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    def q_from_named(self, names: tuple[str, ...] | list[str], positions: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration from joint positions given by (log) name.
+
+        Raises:
+            RobotError: a required joint is missing or a name is unknown.
+        """
+        names = tuple(names)
+        cached = self._name_cache.get(names)
+        if cached is None:
+            src, dst = [], []
+            for i, n in enumerate(names):
+                urdf_name = self.joint_map.get(n, n)
+                if urdf_name not in self._q_index:
+                    raise RobotError(f"joint '{n}' is not a joint of {self.urdf_path.name}")
+                src.append(i)
+                dst.append(self._q_index[urdf_name])
+            missing = set(self.joint_names) - {self.joint_map.get(n, n) for n in names}
+            if missing:
+                raise RobotError(f"joint state lacks joints: {', '.join(sorted(missing))}")
+            cached = (np.array(src, dtype=int), np.array(dst, dtype=int))
+            self._name_cache[names] = cached
+        q = np.empty(self.model.nq)
+        q[cached[1]] = np.asarray(positions, dtype=float)[cached[0]]
+        return q
+
+    def named_from_q(self, q: np.ndarray) -> dict[str, float]:
+        """URDF joint name -> position, the inverse of :meth:`q_from_named` without the map."""
+        return {n: float(q[i]) for n, i in self._q_index.items()}
+
+    # ------------------------------------------------------------------ kinematics
+
+    def base_p_feet(self, q: np.ndarray) -> np.ndarray:
+        """Foot positions in the base frame [m], shape (n_feet, 3), in ``foot_names`` order."""
+        pin = self._pin
+        pin.forwardKinematics(self.model, self.data, q)
+        out = np.empty((len(self.feet), 3))
+        for i, foot in enumerate(self.feet):
+            out[i] = pin.updateFramePlacement(self.model, self.data, foot.frame_id).translation
+        return out
+
+    def foot_jacobians(self, q: np.ndarray) -> np.ndarray:
+        """d(base_p_foot)/dq, shape (n_feet, 3, nv), columns in pinocchio velocity order."""
+        pin = self._pin
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        out = np.empty((len(self.feet), 3, self.model.nv))
+        for i, foot in enumerate(self.feet):
+            J = pin.getFrameJacobian(self.model, self.data, foot.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            out[i] = J[:3]
+        return out
+
+    def foot_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both :meth:`base_p_feet` and :meth:`foot_jacobians` from one kinematics pass."""
+        pin = self._pin
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        pos = np.empty((len(self.feet), 3))
+        jac = np.empty((len(self.feet), 3, self.model.nv))
+        for i, foot in enumerate(self.feet):
+            pos[i] = self.data.oMf[foot.frame_id].translation
+            jac[i] = pin.getFrameJacobian(self.model, self.data, foot.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        return pos, jac
+
+    def inverse_kinematics(
+        self, base_p_feet_target: np.ndarray, q0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 50
+    ) -> np.ndarray:
+        """Joint positions that put every foot at its target (base frame), damped Gauss-Newton.
+
+        Raises:
+            RobotError: the targets are out of reach (residual above 1 mm).
+        """
+        q = np.array(self.q_neutral if q0 is None else q0, dtype=float)
+        lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
+        for _ in range(max_iter):
+            pos, jac = self.foot_kinematics(q)
+            err = base_p_feet_target - pos
+            if np.max(np.abs(err)) < tol:
+                break
+            for i, foot in enumerate(self.feet):
+                J = jac[i][:, foot.v_indices]
+                dq = J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(3), err[i])
+                q[foot.v_indices] += dq
+            q = np.clip(q, lo, hi) if np.all(np.isfinite(lo)) else q
+        residual = float(np.max(np.abs(base_p_feet_target - self.base_p_feet(q))))
+        if residual > 1e-3:
+            raise RobotError(f"inverse kinematics did not converge (residual {residual * 1e3:.1f} mm)")
+        return q
+
+    def describe(self) -> dict[str, object]:
+        return {
+            "urdf": str(self.urdf_path),
+            "joints": list(self.joint_names),
+            "feet": {f.name: {"frame": f.frame, "joints": list(f.joint_names), "radius_m": f.radius_m} for f in self.feet},
+            "base_p_imu": self.base_p_imu.tolist(),
+        }
+
+
+def _foot_sphere_radius(urdf_path: Path, link: str) -> float:
+    """Largest collision-sphere radius of ``link`` in the URDF (0 if it has none)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(urdf_path).getroot()
+    except ET.ParseError:
+        return 0.0
+    radii = [
+        float(s.get("radius", 0.0))
+        for node in root.iter("link")
+        if node.get("name") == link
+        for col in node.iter("collision")
+        for s in col.iter("sphere")
+    ]
+    return max(radii, default=0.0)
+
+
+def load_robot(config: RobotConfig) -> RobotModel:
+    """Build a :class:`RobotModel` from the robot section of the config."""
+    path, package_dirs = resolve_urdf(config.urdf)
+    mount = config.imu
+    base_p_imu = np.asarray(mount.base_p_imu, float) if mount.base_p_imu is not None else None
+    base_R_imu = _rpy_to_matrix(np.asarray(mount.base_rpy_imu, float)) if mount.base_rpy_imu is not None else None
+    return RobotModel(
+        path,
+        package_dirs,
+        base_frame=config.base_frame,
+        feet=[(f.name, f.frame) for f in config.feet],
+        joint_map=config.joint_map,
+        base_p_imu=base_p_imu,
+        base_R_imu=base_R_imu,
+        imu_frame=mount.frame,
+    )

@@ -1,0 +1,201 @@
+"""The user-level jobs: run estimators over a log, score them, write every output.
+
+``compare()`` reads like its table of contents; the stages are private functions below.
+The CLI only parses arguments and calls these.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fgquad.config import FgquadConfig, write_resolved
+from fgquad.errors import EstimatorError, EvalError
+from fgquad.estimators.runner import GroundTruth, RunResult, run_estimators
+from fgquad.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[float], None]
+
+
+@dataclass
+class RunOutput:
+    log_path: Path
+    results: dict[str, RunResult]
+    truth: GroundTruth
+    reader_stats: dict[str, Any]
+    log_duration_s: float
+
+
+def estimator_names(requested: str | None) -> list[str]:
+    """Parse ``--estimators a,b``; None means every registered estimator."""
+    from fgquad.estimators.base import load_all
+
+    registry = load_all()
+    if not requested:
+        return list(registry)
+    names = [n.strip() for n in requested.split(",") if n.strip()]
+    unknown = [n for n in names if n not in registry]
+    if unknown:
+        raise EstimatorError(f"unknown estimator '{unknown[0]}' (registered: {', '.join(registry)})")
+    return names
+
+
+@contextmanager
+def _null_progress(total_s: float, label: str) -> Iterator[Progress]:
+    yield lambda _t: None
+
+
+def run(
+    log_path: str | Path,
+    config: FgquadConfig,
+    names: list[str],
+    progress: Callable[[float, str], Any] | None = None,
+    require_ground_truth: bool = False,
+) -> RunOutput:
+    """Stream a log through the named estimators exactly as on the robot.
+
+    Args:
+        log_path: MCAP log in the DESIGN schema.
+        config: resolved configuration.
+        names: registered estimator names.
+        progress: context-manager factory ``(total_s, label) -> callback(stamp_s)``.
+        require_ground_truth: fail early if the log has no ground-truth pose.
+    """
+    from fgquad.estimators.base import make_estimator
+    from fgquad.io.reader import LogReader
+    from fgquad.robot import load_robot
+
+    robot = load_robot(config.robot)
+    required = ("imu", "joint_states") + (("ground_truth_pose",) if require_ground_truth else ())
+    reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
+    estimators = {name: make_estimator(name, config, robot) for name in names}
+    summary = reader.summary
+    start = summary.start_s
+    bar = progress or _null_progress
+    with bar(summary.duration_s, f"running {', '.join(names)}") as tick:
+        results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start))
+    return RunOutput(Path(log_path), results, truth, reader.stats.as_dict(), summary.duration_s)
+
+
+def write_run_outputs(out: RunOutput, out_dir: Path, config: FgquadConfig) -> dict[str, Path]:
+    """Per estimator ``<name>.tum``, one ``estimates.mcap`` (nav_msgs/Odometry per estimator), ``summary.json``."""
+    from fgquad.io.tum import write_tum
+    from fgquad.io.writer import LogWriter
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_resolved(config, out_dir)
+    files: dict[str, Path] = {}
+    with LogWriter(out_dir / "estimates.mcap") as writer:
+        for name, res in out.results.items():
+            for e in res.estimates:
+                writer.write_odometry(
+                    f"/fgquad/{name}/odometry", e.stamp_s, e.world_p_base, e.world_q_base_xyzw, e.world_v_base,
+                    pose_covariance=e.pose_covariance,
+                    twist_covariance=_twist_cov(e.velocity_covariance),
+                )
+            if res.estimates:
+                files[name] = out_dir / f"{name}.tum"
+                write_tum(files[name], res.trajectory())
+    gt = out.truth.trajectory()
+    if gt is not None:
+        files["ground_truth"] = out_dir / "ground_truth.tum"
+        write_tum(files["ground_truth"], gt)
+    summary = {
+        "log": str(out.log_path),
+        "duration_s": out.log_duration_s,
+        "reader": out.reader_stats,
+        "estimators": {
+            name: {"outputs": len(res.estimates), **res.timing(), "summary": res.summary} for name, res in out.results.items()
+        },
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    return files
+
+
+def _twist_cov(velocity_covariance: Any) -> Any:
+    import numpy as np
+
+    if velocity_covariance is None:
+        return None
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = velocity_covariance
+    return cov
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def score(
+    reference: Trajectory,
+    estimates: dict[str, Trajectory],
+    timings: dict[str, dict[str, float]],
+    config: FgquadConfig,
+    out_dir: Path,
+    log_name: str,
+    extra_sections: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """Metrics, plots and report for trajectories against a reference; writes metrics.json."""
+    from fgquad.eval.metrics import evaluate
+    from fgquad.eval.report import write_report
+
+    usable = {n: t for n, t in estimates.items() if len(t) > 0}
+    for n in estimates.keys() - usable.keys():
+        log.warning("estimator %s produced no output; not scored", n)
+    if not usable:
+        raise EvalError("no estimator produced any output to score")
+    metrics = evaluate(reference, usable, timings, config.eval, log_name)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    plots: list[Path] = []
+    if config.eval.plots:
+        plots = _plots(reference, usable, metrics, out_dir)
+    write_report(out_dir, metrics, plots, extra_sections)
+    return metrics
+
+
+def _plots(reference: Trajectory, estimates: dict[str, Trajectory], metrics: dict[str, Any], out_dir: Path) -> list[Path]:
+    from fgquad.eval import plots
+
+    paths = [plots.plot_states_over_time(reference, estimates, out_dir)]
+    paths.append(plots.plot_metric_bars(metrics, out_dir))
+    paths.append(plots.plot_xy_paths(reference, estimates, out_dir))
+    return [p for p in paths if p is not None]
+
+
+def compare(
+    log_path: str | Path,
+    config: FgquadConfig,
+    names: list[str],
+    out_dir: str | Path,
+    progress: Callable[[float, str], Any] | None = None,
+) -> dict[str, Any]:
+    """Run the estimators on one log and score them against its ground truth."""
+    out_dir = Path(out_dir)
+    output = run(log_path, config, names, progress, require_ground_truth=True)
+    write_run_outputs(output, out_dir, config)
+    reference = output.truth.trajectory()
+    if reference is None:
+        raise EvalError(f"{Path(log_path).name}: no ground truth to score against")
+    estimates = {n: r.trajectory() for n, r in output.results.items()}
+    timings = {n: r.timing() for n, r in output.results.items()}
+    return score(reference, estimates, timings, config, out_dir, str(log_path), _run_sections(output))
+
+
+def _run_sections(output: RunOutput) -> dict[str, str]:
+    lines = [f"- reader: {json.dumps(output.reader_stats, default=_json_default)}"]
+    for name, res in output.results.items():
+        lines.append(f"- {name}: {len(res.estimates)} outputs; {json.dumps(res.summary, default=_json_default)}")
+    return {"Run summary": "\n".join(lines)}

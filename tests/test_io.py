@@ -1,0 +1,180 @@
+"""MCAP writer/reader round trips, stream ordering, bad input, and the real Go1 log."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fgquad.config import TopicsConfig
+from fgquad.errors import LogError
+from fgquad.io.reader import LogReader, read_summary
+from fgquad.io.writer import LogWriter
+from fgquad.measurements import (
+    FootForce,
+    GaitPlan,
+    GroundTruthContact,
+    GroundTruthPose,
+    GroundTruthTwist,
+    ImuSample,
+    JointState,
+)
+
+FEET = ("FL", "FR", "RL", "RR")
+JOINTS = ("FL_hip_joint", "FL_thigh_joint", "FL_calf_joint")
+
+
+def _write_small_log(path: Path, rng: np.random.Generator, n: int = 40) -> list:
+    """Write n steps of every stream at 400 Hz; return what was written, in write order."""
+    written = []
+    with LogWriter(path) as w:
+        for i in range(n):
+            t = 10.0 + i * 0.0025
+            imu = ImuSample(t, rng.normal(size=3), rng.normal(size=3) + [0, 0, 9.81])
+            js = JointState(t, JOINTS, rng.normal(size=3), rng.normal(size=3), None)
+            w.write_imu("/imu", imu)
+            w.write_joint_state("/joint_states", js)
+            written += [imu, js]
+            for foot in FEET:
+                ff = FootForce(t, foot, float(rng.uniform(0, 500)))
+                w.write_foot_force(f"/feet/{foot}/force", ff)
+                written.append(ff)
+            plan = GaitPlan(t, FEET, rng.uniform(size=4) > 0.5, rng.uniform(size=4))
+            w.write_gait_plan("/gait/plan", plan)
+            gt = GroundTruthPose(t, rng.normal(size=3), np.array([0, 0, np.sin(0.1 * i), np.cos(0.1 * i)]))
+            tw = GroundTruthTwist(t, rng.normal(size=3), rng.normal(size=3), "world")
+            gc = GroundTruthContact(t, FEET, plan.stance.copy())
+            w.write_ground_truth_pose("/ground_truth/pose", gt)
+            w.write_ground_truth_twist("/ground_truth/twist", tw)
+            w.write_ground_truth_contact("/ground_truth/contact", gc)
+            written += [plan, gt, tw, gc]
+    return written
+
+
+def test_round_trip_every_measurement_type(tmp_path, rng):
+    path = tmp_path / "log.mcap"
+    written = _write_small_log(path, rng)
+    got = list(LogReader(path, TopicsConfig(), FEET, required=("imu", "joint_states", "foot_force")))
+    assert len(got) == len(written)
+    by_type_w: dict[str, list] = {}
+    by_type_r: dict[str, list] = {}
+    for m in written:
+        by_type_w.setdefault(type(m).__name__, []).append(m)
+    for m in got:
+        by_type_r.setdefault(type(m).__name__, []).append(m)
+    assert by_type_w.keys() == by_type_r.keys()
+    for name, ws in by_type_w.items():
+        rs = by_type_r[name]
+        assert len(rs) == len(ws), name
+        for a, b in zip(sorted(ws, key=lambda m: (m.stamp_s, getattr(m, "foot", ""))), sorted(rs, key=lambda m: (m.stamp_s, getattr(m, "foot", "")))):
+            assert abs(a.stamp_s - b.stamp_s) < 1e-9
+            for field in a.__slots__:
+                va, vb = getattr(a, field), getattr(b, field)
+                if isinstance(va, np.ndarray):
+                    np.testing.assert_array_equal(va, vb)
+                elif field != "stamp_s":
+                    assert va == vb, (name, field)
+    stamps = [m.stamp_s for m in got]
+    assert stamps == sorted(stamps)
+
+
+def test_rosbags_opens_everything_we_write(tmp_path, rng):
+    from rosbags.highlevel import AnyReader
+
+    path = tmp_path / "log.mcap"
+    _write_small_log(path, rng, n=5)
+    with LogWriter(tmp_path / "est.mcap") as w:
+        w.write_odometry("/fgquad/ekf/odometry", 1.0, np.ones(3), np.array([0, 0, 0, 1.0]), np.ones(3), np.eye(6), np.eye(6))
+    for p in (path, tmp_path / "est.mcap"):
+        counts: Counter[str] = Counter()
+        with AnyReader([p]) as reader:
+            for conn, _, raw in reader.messages():
+                msg = reader.deserialize(raw, conn.msgtype)
+                counts[conn.msgtype] += 1
+                if conn.msgtype == "nav_msgs/msg/Odometry":
+                    assert msg.pose.covariance[0] == 1.0 and msg.child_frame_id == "base"
+        assert sum(counts.values()) > 0
+    assert "fgquad_msgs/msg/GaitPlan" in {c.msgtype for c in AnyReader([path]).__enter__().connections}
+
+
+def test_stamps_from_header_then_log_time_and_reordering(tmp_path):
+    from fgquad.io import schemas
+
+    path = tmp_path / "log.mcap"
+    imu_msg = lambda sec, ns: {  # noqa: E731
+        "header": {"stamp": {"sec": sec, "nanosec": ns}, "frame_id": "imu"},
+        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}, "orientation_covariance": [0.0] * 9,
+        "angular_velocity": {"x": 0.0, "y": 0.0, "z": 0.0}, "angular_velocity_covariance": [0.0] * 9,
+        "linear_acceleration": {"x": 0.0, "y": 0.0, "z": 9.81}, "linear_acceleration_covariance": [0.0] * 9,
+    }
+    with LogWriter(path) as w:
+        # header stamps lag the log time by 50 ms and arrive out of order; one has no stamp
+        w.write_raw("/imu", schemas.IMU, imu_msg(1, 20_000_000), 1.07)
+        w.write_raw("/imu", schemas.IMU, imu_msg(1, 10_000_000), 1.08)
+        w.write_raw("/imu", schemas.IMU, imu_msg(0, 0), 1.09)
+        w.write_raw("/imu", schemas.IMU, imu_msg(1, 10_000_000), 1.10)  # duplicate stamp
+        w.write_raw("/imu", schemas.IMU, imu_msg(1, 500_000_000), 1.50)
+        w.write_raw("/imu", schemas.IMU, imu_msg(1, 5_000_000), 1.80)  # behind the window: non-monotonic
+    reader = LogReader(path, reorder_window_s=0.2)
+    stamps = [m.stamp_s for m in reader]
+    assert stamps == pytest.approx([1.01, 1.02, 1.09, 1.5])
+    assert reader.stats.stamp_from_log_time == 1
+    assert reader.stats.dropped_duplicate["ImuSample"] == 1
+    assert reader.stats.dropped_non_monotonic["ImuSample"] == 1
+
+
+def test_nonfinite_imu_samples_are_dropped_and_counted(tmp_path):
+    path = tmp_path / "log.mcap"
+    with LogWriter(path) as w:
+        for i, bad in enumerate([None, np.nan, None, np.inf, None]):
+            omega = np.zeros(3) if bad is None else np.array([bad, 0.0, 0.0])
+            w.write_imu("/imu", ImuSample(1.0 + 0.01 * i, omega, np.array([0, 0, 9.81])))
+    reader = LogReader(path)
+    got = list(reader)
+    assert len(got) == 3
+    assert all(np.all(np.isfinite(m.imu_omega)) for m in got)
+    assert reader.stats.dropped_nonfinite_imu == 2
+
+
+def test_missing_required_topic(tmp_path, rng):
+    path = tmp_path / "log.mcap"
+    with LogWriter(path) as w:
+        w.write_imu("/imu", ImuSample(1.0, np.zeros(3), np.zeros(3)))
+    with pytest.raises(LogError, match="missing required topic /joint_states"):
+        LogReader(path, required=("imu", "joint_states"))
+    with pytest.raises(LogError, match="missing required topic /feet/FL/force"):
+        LogReader(path, feet=FEET, required=("foot_force",))
+
+
+def test_truncated_and_corrupt_files_raise_log_error(tmp_path, rng):
+    good = tmp_path / "good.mcap"
+    _write_small_log(good, rng, n=400)
+    data = good.read_bytes()
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogError):
+        list(LogReader(truncated))
+    corrupt = tmp_path / "corrupt.mcap"
+    corrupt.write_bytes(data[:100] + bytes(rng.integers(0, 256, size=2000, dtype=np.uint8)) + data[2100:])
+    with pytest.raises(LogError):
+        list(LogReader(corrupt))
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap file at all")
+    with pytest.raises(LogError):
+        read_summary(garbage)
+    with pytest.raises(LogError, match="not found"):
+        read_summary(tmp_path / "absent.mcap")
+
+
+def test_real_go1_log_summary_and_stream(go1_log):
+    summary = read_summary(go1_log, exact_times=True)
+    assert summary.topics["/imu"].count == 10148
+    assert summary.topics["/imu"].rate_hz == pytest.approx(400, rel=0.01)
+    assert summary.topics["/ground_truth/pose"].count == 1610
+    assert summary.duration_s == pytest.approx(26.4, abs=0.1)
+    reader = LogReader(go1_log, TopicsConfig(), FEET, required=("imu", "joint_states", "foot_force", "ground_truth_pose"))
+    counts = Counter(type(m).__name__ for m in reader)
+    assert counts == {"ImuSample": 10148, "JointState": 10148, "FootForce": 4 * 10148, "GroundTruthPose": 1610}
+    assert reader.stats.dropped_nonfinite_imu == 0

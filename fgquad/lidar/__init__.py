@@ -1,0 +1,1 @@
+"""LiDAR: point-cloud I/O and registration (open3d, KISS-ICP)."""

@@ -178,3 +178,43 @@ def test_real_go1_log_summary_and_stream(go1_log):
     counts = Counter(type(m).__name__ for m in reader)
     assert counts == {"ImuSample": 10148, "JointState": 10148, "FootForce": 4 * 10148, "GroundTruthPose": 1610}
     assert reader.stats.dropped_nonfinite_imu == 0
+
+
+def test_fast_cdr_decoders_agree_with_the_generic_decoder(go1_log, tmp_path, rng):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from fgquad.io import cdr
+
+    small = tmp_path / "small.mcap"
+    _write_small_log(small, rng, n=20)  # joint states with velocities, odd-length frame ids
+    checked: Counter[str] = Counter()
+    for path in (go1_log, small):
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for schema, channel, message, msg in reader.iter_decoded_messages():
+                if checked[channel.topic] >= 300:
+                    continue
+                checked[channel.topic] += 1
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                if schema.name == "sensor_msgs/msg/Imu":
+                    ns, m = cdr.imu(message.data)
+                    np.testing.assert_array_equal(m.imu_omega, [msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z])
+                    np.testing.assert_array_equal(m.imu_f, [msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z])
+                elif schema.name == "sensor_msgs/msg/JointState":
+                    ns, m = cdr.joint_state(message.data, {})
+                    assert m.names == tuple(msg.name)
+                    np.testing.assert_array_equal(m.positions, msg.position)
+                    if len(msg.velocity):
+                        np.testing.assert_array_equal(m.velocities, msg.velocity)
+                elif schema.name == "geometry_msgs/msg/WrenchStamped":
+                    ns, z = cdr.wrench_force_z(message.data)
+                    assert z == msg.wrench.force.z
+                elif schema.name == "geometry_msgs/msg/PoseStamped":
+                    ns, m = cdr.pose(message.data)
+                    p, q = msg.pose.position, msg.pose.orientation
+                    np.testing.assert_array_equal(np.r_[m.world_p_body, m.world_q_body_xyzw], [p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+                else:
+                    continue
+                assert ns == stamp
+    assert checked["/imu"] == 300 and checked["/joint_states"] == 300 and checked["/ground_truth/pose"] == 300

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import heapq
 import logging
+import struct
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -21,7 +22,7 @@ import numpy as np
 
 from fgquad.config import TopicsConfig
 from fgquad.errors import LogError
-from fgquad.io import schemas
+from fgquad.io import cdr, schemas
 from fgquad.measurements import (
     CameraInfo,
     FootForce,
@@ -312,29 +313,60 @@ class LogReader:
         return m
 
     def _decoded(self) -> Iterator[tuple[int, int, str, Measurement]]:
+        from mcap_ros2.decoder import DecoderFactory
+
         f, reader = _open_reader(self.path)
+        generic: dict[int, Callable[[bytes], Any]] = {}
+        factory = DecoderFactory()
+        names_cache: dict[bytes, tuple[str, ...]] = {}
         try:
-            it = reader.iter_decoded_messages(topics=sorted(self._wanted), log_time_order=True)
+            it = reader.iter_messages(topics=sorted(self._wanted), log_time_order=True)
             while True:
                 try:
-                    schema, channel, message, msg = next(it)
+                    schema, channel, message = next(it)
                 except StopIteration:
                     return
-                except Exception as exc:  # noqa: BLE001
+                except Exception as exc:  # noqa: BLE001 - mcap raises many types on bad data
                     raise LogError(f"{self.path.name}: corrupt or truncated MCAP data ({exc.__class__.__name__})") from None
-                m = self._convert(schema.name, channel.topic, msg)
-                if m is None:
+                try:
+                    decoded = self._fast(schema.name, channel.topic, message.data, names_cache)
+                    if decoded is None:
+                        decoder = generic.get(schema.id)
+                        if decoder is None:
+                            decoder = generic[schema.id] = factory.decoder_for(channel.message_encoding, schema)
+                        decoded = self._generic(schema.name, channel.topic, decoder(message.data))
+                except (struct.error, IndexError, ValueError, TypeError, UnicodeDecodeError) as exc:
+                    raise LogError(f"{self.path.name}: cannot decode {schema.name} on {channel.topic} ({exc.__class__.__name__})") from None
+                if decoded is None:
                     continue
-                header = getattr(msg, "header", None)
-                stamp_ns = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header is not None else 0
+                stamp_ns, m = decoded
                 if stamp_ns <= 0:
                     stamp_ns = message.log_time
                     self.stats.stamp_from_log_time += 1
                 m.stamp_s = stamp_ns * 1e-9
                 self.stats.messages += 1
+                if isinstance(m, ImuSample) and not (np.all(np.isfinite(m.imu_omega)) and np.all(np.isfinite(m.imu_f))):
+                    self.stats.dropped_nonfinite_imu += 1
+                    continue
                 yield message.log_time, stamp_ns, channel.topic, m
         finally:
             f.close()
+
+    def _fast(self, ros_type: str, topic: str, data: bytes, names_cache: dict[bytes, tuple[str, ...]]) -> tuple[int, Measurement] | None:
+        if topic in self._foot_of_topic and ros_type == schemas.WRENCH_STAMPED:
+            out = cdr.wrench_force_z(data)
+            return None if out is None else (out[0], FootForce(0.0, self._foot_of_topic[topic], out[1]))
+        if ros_type == schemas.JOINT_STATE:
+            return cdr.joint_state(data, names_cache)
+        if ros_type in (schemas.IMU, schemas.POSE_STAMPED):
+            return cdr.FAST_TYPES[ros_type](data)  # type: ignore[return-value]
+        return None
+
+    def _generic(self, ros_type: str, topic: str, msg: Any) -> tuple[int, Measurement] | None:
+        header = getattr(msg, "header", None)
+        stamp_ns = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header is not None else 0
+        m = self._convert(ros_type, topic, msg)
+        return None if m is None else (stamp_ns, m)
 
     def _convert(self, ros_type: str, topic: str, msg: Any) -> Measurement | None:
         if topic in self._foot_of_topic:
@@ -345,11 +377,7 @@ class LogReader:
         if decoder is None:
             log.debug("no decoder for %s on %s", ros_type, topic)
             return None
-        m = decoder(msg, topic)
-        if isinstance(m, ImuSample) and not (np.all(np.isfinite(m.imu_omega)) and np.all(np.isfinite(m.imu_f))):
-            self.stats.dropped_nonfinite_imu += 1
-            return None
-        return m
+        return decoder(msg, topic)
 
 
 def _stream_key(m: Measurement) -> str:

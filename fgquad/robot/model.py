@@ -138,6 +138,9 @@ class RobotModel:
                 raise RobotError(f"{urdf_path}: only 1-DoF joints are supported")
         self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])  # URDF names, pinocchio order
         self._q_index = {n: self.model.joints[self.model.getJointId(n)].idx_q for n in self.joint_names}
+        unknown = sorted(set(self.joint_map.values()) - set(self.joint_names))
+        if unknown:
+            raise RobotError(f"joint_map names joint '{unknown[0]}', which {self.urdf_path.name} does not have")
         self.base_frame = base_frame
         self._base_id = self._frame_id(base_frame)
         pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))

@@ -1,0 +1,5 @@
+import sys
+
+from fgquad.cli import main
+
+sys.exit(main())

@@ -16,3 +16,11 @@ topics:
   ground_truth_pose: /ground_truth/pose
 init:
   static_window_s: 1.0    # the robot stands still from ~0.5 s to ~2 s
+estimators:
+  gtsam_inekf:
+    contact_rate_hz: 10.0   # plus an update on every contact change
+    # The accelerometer's white noise at rest is ~0.01 m/s^2/sqrt(Hz), but trotting
+    # (impacts, vibration, a fixed bias: |f| reads 9.73 at rest) makes the IMU worth much
+    # less between 10 Hz contact updates. With 0.01 the vertical velocity runs off between
+    # updates (end 0.35 m, ATE 0.45 m); 0.1-1.0 give end ~0.14 m, ATE ~0.22 m.
+    accel_noise: 0.1

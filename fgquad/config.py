@@ -103,10 +103,26 @@ class ImuNoiseConfig(_Model):
 
 
 class InitConfig(_Model):
-    """Initialisation at rest: the static window used for gravity alignment and gyro bias."""
+    """Initialisation at rest: the static window used for gravity alignment and gyro bias.
+
+    A window of ``static_window_s`` is static when, split into blocks of ``static_block_s``,
+    the spread of the block means is what white noise would give (per axis, the ratio of
+    between-block to within-block variance stays below ``static_max_variance_ratio``; a
+    robot standing up or swaying fails it however quiet the IMU), the raw spread is below
+    the ``*_std_max`` bounds (vibration) and the mean specific force is g within
+    ``static_gravity_tol_mps2``. If no window qualifies within ``max_wait_s`` of the first
+    IMU sample, the stillest window seen is used (gyro bias then left at zero).
+    """
 
     static_window_s: float = 1.0
     estimate_gyro_bias: bool = True
+    static_block_s: float = 0.1
+    static_max_variance_ratio: float = 3.5
+    static_gyro_std_max_radps: float = 0.1
+    static_accel_std_max_mps2: float = 1.0
+    static_gravity_tol_mps2: float = 0.5
+    max_wait_s: float = 10.0
+    height_from_kinematics: bool = True  # start z = base height above the mean foot height
 
 
 # ----------------------------------------------------------------------------- estimators
@@ -116,6 +132,8 @@ class DeadReckoningConfig(_Model):
     """IMU-only integration; outputs every ``output_every`` IMU samples."""
 
     output_every: int = 1
+    initial_sigma_rot_rad: float = 0.01  # roll/pitch after gravity alignment (yaw is 0 by definition)
+    initial_sigma_vel_mps: float = 0.01
 
 
 class GtsamInekfConfig(_Model):
@@ -127,6 +145,15 @@ class GtsamInekfConfig(_Model):
     initial_sigma_rot_rad: float = 0.01
     initial_sigma_pos_m: float = 0.01
     initial_sigma_vel_mps: float = 0.05
+    initial_sigma_yaw_rad: float = 1.0e-3  # yaw is 0 by definition at the start
+    foothold_process_sigma_m: float = 1.0e-4  # foothold random walk [m/sqrt(s)]
+    integration_sigma: float = 1.0e-3  # GTSAM preintegration integration noise
+    use_full_contact_initialization: bool = True  # GTSAM: (re)initialise from the first full contact, terrain z = 0
+    marginalize_leaving_foot: bool = True
+    robust_contact_huber_k: float | None = None  # Huber kernel on contact residuals; None = Gaussian
+    imu_midpoint: bool = True  # predict with the mean of consecutive samples (else hold the previous one)
+    accel_noise: float | None = None  # overrides imu_noise.accel_noise for this filter [m/s^2/sqrt(Hz)]
+    gyro_noise: float | None = None  # overrides imu_noise.gyro_noise for this filter [rad/s/sqrt(Hz)]
 
 
 class EstimatorsConfig(_Model):
@@ -142,6 +169,7 @@ class EvalConfig(_Model):
 
     max_time_diff_s: float = 0.01
     rpe_delta_m: float = 1.0
+    path_smoothing_s: float = 0.1  # moving average over reference positions for path length / differentiated velocity [s]
     plots: bool = True
 
 
@@ -153,7 +181,7 @@ class PathConfig(_Model):
     size_m: float = 3.0
     speed_mps: float = 0.5
     yaw_rate_radps: float = 0.5
-    laps: float = 1.0
+    laps: float = 2.0
     corner_radius_m: float = 0.3
 
 
@@ -209,7 +237,9 @@ class SlipConfig(_Model):
 
 
 class SimConfig(_Model):
-    duration_s: float = 60.0
+    """The default: a Go1 trotting two laps of a 3 m square at 0.5 m/s (~24 m, 55 s)."""
+
+    duration_s: float = 55.0
     standing_s: float = 2.0
     path: PathConfig = Field(default_factory=PathConfig)
     gait: GaitConfig = Field(default_factory=GaitConfig)

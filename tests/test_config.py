@@ -62,3 +62,8 @@ def test_resolved_config_round_trips(tmp_path):
     again = load_config(path)
     assert again == cfg
     assert yaml.safe_load(path.read_text())["robot"]["feet"][1]["force"]["threshold_on"] == 45.0
+
+
+def test_default_scenario_yaml_matches_code_defaults():
+    """configs/scenarios/default.yaml restates the built-in scenario that `fgquad demo` runs."""
+    assert load_config(CONFIGS / "scenarios" / "default.yaml") == load_config()

@@ -1,0 +1,1 @@
+"""Peers: adapters that run other libraries' estimators behind the fgquad Estimator protocol."""

@@ -1,0 +1,160 @@
+"""The comparison report: ``report.md`` with the metrics tables, the plots and a legend;
+and the same table as plain text (or a rich Table) for the CLI."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+Entry = dict[str, Any]
+
+
+def _fmt(x: Any, digits: int) -> str:
+    return "–" if x is None else f"{float(x):.{digits}f}"
+
+
+def _triple(d: dict[str, Any], keys: tuple[str, str, str], digits: int) -> str:
+    return " / ".join(_fmt(d[k], digits) for k in keys)
+
+
+# (header, formatter) per column; one list for the markdown, plain-text and rich tables.
+ACCURACY_COLUMNS: list[tuple[str, Callable[[Entry], str]]] = [
+    ("ATE RMSE [m]", lambda e: _fmt(e["ate_rmse_m"], 3)),
+    ("ATE max [m]", lambda e: _fmt(e["ate_max_m"], 3)),
+    ("RPE [%]", lambda e: _fmt(e["rpe_trans_pct"], 2)),
+    ("DDT x/y/z [%]", lambda e: _triple(e["ddt_pct"], ("x", "y", "z"), 2)),
+    ("RMSE r/p/y [deg]", lambda e: _triple(e["rmse_rpy_deg"], ("roll", "pitch", "yaw"), 2)),
+    ("RMSE v [m/s]", lambda e: _fmt(e["rmse_velocity_mps"], 3)),
+    ("end xy [m]", lambda e: _fmt(e["end_xy_m"], 3)),
+    ("end xy [%]", lambda e: _fmt(e.get("end_xy_pct"), 2)),
+    ("end yaw [deg]", lambda e: _fmt(e["end_yaw_deg"], 2)),
+]
+RUNTIME_COLUMNS: list[tuple[str, Callable[[Entry], str]]] = [
+    ("rate [Hz]", lambda e: _fmt(e["output_rate_hz"], 1)),
+    ("update p50 [ms]", lambda e: _fmt(e["update_ms_p50"], 3)),
+    ("update p99 [ms]", lambda e: _fmt(e["update_ms_p99"], 3)),
+    ("real-time factor", lambda e: _fmt(e["realtime_factor"], 1)),
+]
+
+LEGEND = """\
+- **ATE RMSE / max** — absolute trajectory error: distance between estimated and true
+  positions after the rigid SE(3) alignment that minimises it (Umeyama, no scale), over
+  poses matched within the time tolerance; the same numbers as `evo_ape tum REF EST -a`.
+- **RPE** — relative pose error per metre: translation error of the estimated motion over
+  consecutive 1 m segments of the estimate's path, RMSE divided by the segment length
+  (`evo_rpe tum REF EST --delta 1 --delta_unit m`). Local drift, independent of alignment.
+- **DDT x/y/z** — drift per distance travelled (paper eq. 5): after putting the first pose
+  on the truth (translation + yaw), the final error on each axis divided by the distance
+  travelled, in %.
+- **RMSE r/p/y, v** — paper eq. 4: RMSE of the roll, pitch and yaw errors (Euler angles,
+  wrapped to ±180°) and of the world-velocity error norm, after the ATE alignment.
+- **end xy / end yaw** — horizontal position error and heading change error at the last
+  pose after aligning the first pose by translation + yaw (roll and pitch are not aligned:
+  gravity makes them observable); `end xy [%]` is end xy / distance travelled. Needs no
+  precise timing, so it is the trustworthy number on logs with estimated mocap stamps.
+- **distance travelled** — horizontal length of the reference path smoothed over 0.1 s.
+- **rate, update p50/p99, real-time factor** — estimator output rate, wall time spent per
+  output (median, 99th percentile), and log duration / total processing time (> 1 is
+  faster than real time).
+- **–** — not applicable (e.g. no velocity output, less than 1 m travelled)."""
+
+
+def _rows(metrics: dict[str, Any], columns: list[tuple[str, Callable[[Entry], str]]]) -> list[list[str]]:
+    return [[name, *(fmt(entry) for _, fmt in columns)] for name, entry in metrics["estimators"].items()]
+
+
+def _markdown_table(headers: list[str], rows: Iterable[list[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(["---"] + ["---:"] * (len(headers) - 1)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _plain_table(headers: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[k]) for r in rows)) if rows else len(h) for k, h in enumerate(headers)]
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(cells, widths)))
+    return "\n".join([line(headers), "  ".join("-" * w for w in widths), *(line(r) for r in rows)])
+
+
+def _summary_line(metrics: dict[str, Any]) -> str:
+    return (
+        f"log: {metrics['log'] or '–'} · duration {_fmt(metrics['duration_s'], 1)} s · "
+        f"distance travelled {_fmt(metrics['path_length_m'], 2)} m"
+    )
+
+
+def _transposed(metrics: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """One row per metric, one column per estimator: fits a terminal for any number of metrics."""
+    names = list(metrics["estimators"])
+    entries = [metrics["estimators"][n] for n in names]
+    rows = [[header, *(fmt(e) for e in entries)] for header, fmt in ACCURACY_COLUMNS + RUNTIME_COLUMNS]
+    return ["metric", *names], rows
+
+
+def format_table(metrics: dict[str, Any]) -> str:
+    """The metrics as plain text for a terminal: a summary line, then one row per metric
+    and one column per estimator.
+
+    Args:
+        metrics: the output of ``eval.metrics.evaluate``.
+    """
+    headers, rows = _transposed(metrics)
+    return _summary_line(metrics) + "\n\n" + _plain_table(headers, rows)
+
+
+def metrics_table(metrics: dict[str, Any]) -> Any:
+    """The same table as ``format_table`` as a ``rich.table.Table``."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    headers, rows = _transposed(metrics)  # escape: "[m]" would be read as rich markup
+    table = Table(title=escape(_summary_line(metrics)))
+    table.add_column(escape(headers[0]), no_wrap=True)
+    for name in headers[1:]:
+        table.add_column(escape(name), justify="right", no_wrap=True)
+    for row in rows:
+        table.add_row(*(escape(c) for c in row))
+    return table
+
+
+def write_report(
+    out_dir: str | Path,
+    metrics: dict[str, Any],
+    plot_paths: Iterable[str | Path] = (),
+    extra_sections: dict[str, str] | None = None,
+) -> Path:
+    """Write ``report.md`` into ``out_dir``: metrics tables, plots (relative links), legend.
+
+    Args:
+        out_dir: the output directory.
+        metrics: the output of ``eval.metrics.evaluate``.
+        plot_paths: PNGs to embed, in order.
+        extra_sections: title -> markdown body, added after the plots (e.g. config, notes).
+
+    Returns:
+        The path of ``report.md``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    parts = [
+        f"# fgquad report: {metrics['log'] or 'comparison'}",
+        _summary_line(metrics),
+        "## Accuracy",
+        _markdown_table(["estimator", *(h for h, _ in ACCURACY_COLUMNS)], _rows(metrics, ACCURACY_COLUMNS)),
+        "## Run time",
+        _markdown_table(["estimator", *(h for h, _ in RUNTIME_COLUMNS)], _rows(metrics, RUNTIME_COLUMNS)),
+    ]
+    plots = [Path(p) for p in plot_paths]
+    if plots:
+        parts.append("## Plots")
+        for p in plots:
+            rel = Path(os.path.relpath(p.resolve(), out.resolve())).as_posix()
+            parts.append(f"![{p.stem}]({rel})")
+    for title, body in (extra_sections or {}).items():
+        parts += [f"## {title}", body.strip()]
+    parts += ["## What the numbers mean", LEGEND]
+    target = out / "report.md"
+    target.write_text("\n\n".join(parts) + "\n")
+    return target

@@ -1,0 +1,149 @@
+"""The base's 6-DoF motion: a path, its time law, a standing height and trot sway.
+
+Everything is evaluated as jets of time (value, first and second derivative), so the
+velocity, acceleration, angular velocity and angular acceleration are exact. The
+orientation is world_R_base = Rz(yaw) Ry(pitch) Rx(roll), with yaw the path heading
+(or the turned angle in place) and roll/pitch the sway.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgquad.sim.path import BasePath, TimeLaw
+from fgquad.sim.smooth import Jet
+
+
+@dataclass(frozen=True)
+class Sway:
+    """Trot sway: lateral/vertical oscillation and roll/pitch at gait frequency.
+
+    Lateral offset and roll follow the gait cycle (one side per half cycle), the height
+    and pitch follow the steps (twice per cycle). An envelope ramps the sway in over one
+    cycle from ``on_s`` and out over one cycle before ``off_s``.
+    """
+
+    cycle_s: float
+    on_s: float
+    off_s: float
+    lateral_m: float = 0.01
+    vertical_m: float = 0.005
+    roll_rad: float = 0.02
+    pitch_rad: float = 0.01
+
+    def envelope(self, t: np.ndarray) -> Jet:
+        rise = Jet.smoothstep(t, self.on_s, self.cycle_s)
+        fall = Jet.smoothstep(t, self.off_s - self.cycle_s, self.cycle_s)
+        return rise - fall
+
+    def phase(self, t: np.ndarray) -> Jet:
+        """Gait phase angle 2 pi (t - on) / cycle [rad]."""
+        w = 2.0 * np.pi / self.cycle_s
+        return (Jet.time(t) - self.on_s) * w
+
+
+@dataclass
+class BaseMotion:
+    """Base state at N times: world_T_base and its exact derivatives (world frame)."""
+
+    stamps_s: np.ndarray
+    world_p_base: np.ndarray  # (N, 3) [m]
+    world_v_base: np.ndarray  # (N, 3) [m/s]
+    world_a_base: np.ndarray  # (N, 3) [m/s^2]
+    world_R_base: np.ndarray  # (N, 3, 3)
+    world_omega_base: np.ndarray  # (N, 3) angular velocity in world axes [rad/s]
+    world_alpha_base: np.ndarray  # (N, 3) angular acceleration in world axes [rad/s^2]
+    yaw: np.ndarray  # (N,) [rad]
+
+
+def _rot_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    R = np.empty(yaw.shape + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+def _angular_rates(yaw: Jet, pitch: Jet, roll: Jet) -> tuple[np.ndarray, np.ndarray]:
+    """World angular velocity and acceleration of Rz(yaw) Ry(pitch) Rx(roll).
+
+    omega = yaw' e_z + pitch' u_y + roll' u_x with u_y = Rz e_y, u_x = Rz Ry e_x; the
+    acceleration differentiates the unit vectors: u_y' = yaw' e_z x u_y and
+    u_x' = (yaw' e_z + pitch' u_y) x u_x.
+    """
+    cy, sy, cp, sp = np.cos(yaw.v), np.sin(yaw.v), np.cos(pitch.v), np.sin(pitch.v)
+    zero = np.zeros_like(cy)
+    e_z = np.stack([zero, zero, zero + 1.0], axis=-1)
+    u_y = np.stack([-sy, cy, zero], axis=-1)
+    u_x = np.stack([cy * cp, sy * cp, -sp], axis=-1)
+    w_zy = yaw.d1[:, None] * e_z + pitch.d1[:, None] * u_y
+    omega = w_zy + roll.d1[:, None] * u_x
+    alpha = (
+        yaw.d2[:, None] * e_z
+        + pitch.d2[:, None] * u_y
+        + pitch.d1[:, None] * np.cross(yaw.d1[:, None] * e_z, u_y)
+        + roll.d2[:, None] * u_x
+        + roll.d1[:, None] * np.cross(w_zy, u_x)
+    )
+    return omega, alpha
+
+
+class BaseTrajectory:
+    """world_T_base(t) from a path, a time law, a standing height and sway.
+
+    Args:
+        path: the ground path (progress in m, or rad turning in place).
+        time_law: progress over time.
+        height_m: base height above the stance feet [m].
+        sway: trot sway, or None for none.
+    """
+
+    def __init__(self, path: BasePath, time_law: TimeLaw, height_m: float, sway: Sway | None) -> None:
+        self.path = path
+        self.time_law = time_law
+        self.height_m = float(height_m)
+        self.sway = sway
+
+    def evaluate(self, t: np.ndarray) -> BaseMotion:
+        """Pose, velocity, acceleration, angular velocity and acceleration at times ``t`` [s]."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        # 1. progress along the path and the path's position and heading as jets of t
+        s = self.time_law.progress(t)
+        ps = self.path.evaluate(np.clip(s.v, 0.0, self.path.length))
+        x = s.compose(ps.xy[:, 0], ps.xy_s[:, 0], ps.xy_ss[:, 0])
+        y = s.compose(ps.xy[:, 1], ps.xy_s[:, 1], ps.xy_ss[:, 1])
+        yaw = s.compose(ps.heading, ps.heading_s, ps.heading_ss)
+        z = Jet.constant(self.height_m, t)
+        roll = Jet.constant(0.0, t)
+        pitch = Jet.constant(0.0, t)
+        # 2. trot sway in the heading frame
+        if self.sway is not None:
+            sw = self.sway
+            env, phase = sw.envelope(t), sw.phase(t)
+            lateral = env * phase.sin() * sw.lateral_m
+            x = x - lateral * yaw.sin()
+            y = y + lateral * yaw.cos()
+            z = z - env * (phase * 2.0).cos() * sw.vertical_m
+            roll = env * phase.sin() * sw.roll_rad
+            pitch = env * (phase * 2.0).sin() * sw.pitch_rad
+        # 3. orientation and its rates
+        omega, alpha = _angular_rates(yaw, pitch, roll)
+        return BaseMotion(
+            stamps_s=t,
+            world_p_base=np.stack([x.v, y.v, z.v], axis=1),
+            world_v_base=np.stack([x.d1, y.d1, z.d1], axis=1),
+            world_a_base=np.stack([x.d2, y.d2, z.d2], axis=1),
+            world_R_base=_rot_zyx(yaw.v, pitch.v, roll.v),
+            world_omega_base=omega,
+            world_alpha_base=alpha,
+            yaw=yaw.v,
+        )

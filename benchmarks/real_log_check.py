@@ -136,7 +136,23 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:16s} {end_xy:9.3f} {100 * end_xy / path_m:6.2f} {np.degrees(end_yaw):11.2f} {ate:10.3f}"
             f" {timing['output_rate_hz']:8.1f} {timing['realtime_factor']:7.1f}  {res.summary}"
         )
+        _cross_check(name, gt, traj)
     return 0
+
+
+def _cross_check(name: str, gt, traj) -> None:
+    """The same numbers from fgquad.eval.metrics, when that module is available."""
+    try:
+        from fgquad.eval import metrics
+    except ImportError:
+        return
+    try:
+        drift = metrics.end_drift(gt, traj)
+        ate = metrics.ate(gt, traj).rmse
+    except Exception as exc:  # noqa: BLE001 - a cross-check only
+        print(f"{'':16s} (eval.metrics: {exc.__class__.__name__}: {exc})")
+        return
+    print(f"{'':16s} eval.metrics: end_xy {drift.xy_m:.3f} m, end_yaw {drift.yaw_error_deg:.2f} deg, ATE {ate:.3f} m")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ def _progress(total_s: float, label: str) -> Iterator[Any]:
 
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.1f} s"),
                TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=_console(), transient=False) as bar:
+    with Progress(*columns, console=_console(), transient=True) as bar:
         task = bar.add_task(label, total=max(total_s, 1e-9))
         state = {"n": 0}
 

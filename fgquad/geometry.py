@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-GRAVITY_DIRECTION = np.array([0.0, 0.0, 1.0])  # world z, up; gravity acts along -z
-
-
 def skew(v: np.ndarray) -> np.ndarray:
     """The cross-product matrix [v]x, so that skew(a) @ b == cross(a, b)."""
     x, y, z = v

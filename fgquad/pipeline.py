@@ -149,7 +149,7 @@ def score(
     extra_sections: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """Metrics, plots and report for trajectories against a reference; writes metrics.json."""
-    from fgquad.eval.metrics import evaluate
+    from fgquad.eval.metrics import evaluate, write_metrics
     from fgquad.eval.report import write_report
 
     usable = {n: t for n, t in estimates.items() if len(t) > 0}
@@ -158,21 +158,14 @@ def score(
     if not usable:
         raise EvalError("no estimator produced any output to score")
     metrics = evaluate(reference, usable, timings, config.eval, log_name)
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    write_metrics(out_dir, metrics)
     plots: list[Path] = []
     if config.eval.plots:
-        plots = _plots(reference, usable, metrics, out_dir)
+        from fgquad.eval.plots import plot_all
+
+        plots = plot_all(reference, usable, metrics, out_dir, config.eval.max_time_diff_s)
     write_report(out_dir, metrics, plots, extra_sections)
     return metrics
-
-
-def _plots(reference: Trajectory, estimates: dict[str, Trajectory], metrics: dict[str, Any], out_dir: Path) -> list[Path]:
-    from fgquad.eval import plots
-
-    paths = [plots.plot_states_over_time(reference, estimates, out_dir)]
-    paths.append(plots.plot_metric_bars(metrics, out_dir))
-    paths.append(plots.plot_xy_paths(reference, estimates, out_dir))
-    return [p for p in paths if p is not None]
 
 
 def compare(

@@ -270,7 +270,7 @@ def _standing_stream(robot, rng: np.random.Generator, duration_s: float = 3.0) -
     names = robot.joint_names
     positions = np.array([0.0 if "hip" in n else (0.8 if "thigh" in n else -1.5) for n in names])
     stream: list = []
-    for k, t in enumerate(stamps_until(duration_s)):
+    for t in stamps_until(duration_s):
         stream.append(ImuSample(t, rng.normal(0.0, 0.01, 3) + [0.002, -0.001, 0.003], rng.normal(0.0, 0.1, 3) + [0.0, 0.0, G]))
         stream.append(JointState(t, names, positions + rng.normal(0.0, 1e-3, len(names))))
         for foot in robot.foot_names:
@@ -299,8 +299,6 @@ def _inject_nans(stream: list) -> tuple[list, dict[str, int]]:
 
 
 def test_nan_measurements_give_finite_outputs(go1_robot, rng: np.random.Generator) -> None:
-    from fgquad.frontend.contact_threshold import ThresholdContactDetector
-
     stream, injected = _inject_nans(_standing_stream(go1_robot, rng))
     assert min(injected.values()) > 10
     n = len(go1_robot.foot_names)

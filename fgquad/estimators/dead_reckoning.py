@@ -136,7 +136,9 @@ class DeadReckoning:
         self.v = init.world_v_base.copy()
         self.gyro_bias = init.imu_gyro_bias.copy()
         self.accel_bias = init.imu_accel_bias.copy()
-        self.P = np.diag(np.r_[np.zeros(3), np.full(3, self.sigma_vel0**2), [self.sigma_rot0**2] * 2, 0.0])
+        self.P = np.diag(np.r_[np.zeros(3), np.full(3, self.sigma_vel0**2), np.zeros(3)])
+        # tilt uncertainty is about the world x and y axes (yaw is 0 by definition); δθ is in the IMU frame
+        self.P[6:9, 6:9] = self.R.T @ np.diag([self.sigma_rot0**2, self.sigma_rot0**2, 0.0]) @ self.R
         self._stamp = sample.stamp_s
         self._omega = np.asarray(sample.imu_omega, float) - self.gyro_bias
         self._f = np.asarray(sample.imu_f, float) - self.accel_bias

@@ -207,8 +207,9 @@ class GtsamInekf:
             base_p_feet = np.zeros((len(self.foot_names), 3))
         footholds = world_p_base[:, None] + world_R_base @ base_p_feet.T  # 3 x k
         s_rot, s_yaw, s_pos, s_vel = self.sigmas0
-        nav_sigmas = np.r_[s_rot, s_rot, s_yaw, [s_pos] * 3, [s_vel] * 3]
-        self._build(world_R_imu, world_p_imu, init.world_v_base, footholds, nav_sigmas**2, self.use_full_contact_initialization)
+        # tilt and yaw uncertainty are about world axes; GTSAM's δθ is in the IMU frame
+        rot_cov = world_R_imu.T @ np.diag([s_rot**2, s_rot**2, s_yaw**2]) @ world_R_imu
+        self._build(world_R_imu, world_p_imu, init.world_v_base, footholds, rot_cov, s_pos, s_vel, self.use_full_contact_initialization)
         self._init_info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "gyro_bias_radps": init.imu_gyro_bias.tolist()}
         self._active[:] = False
         self._touched[:] = self.detector.in_contact[self._detector_index]
@@ -220,11 +221,15 @@ class GtsamInekf:
         world_p_imu: np.ndarray,
         world_v_imu: np.ndarray,
         footholds: np.ndarray,
-        nav_variances: np.ndarray,
+        rot_cov: np.ndarray,
+        sigma_pos: float,
+        sigma_vel: float,
         full_contact_init: bool,
     ) -> None:
+        """A new filter; P0 over (δθ, δp, δv, δf_1..k), δθ in the IMU frame."""
         k = len(self.foot_names)
-        P0 = np.diag(np.r_[nav_variances, np.full(3 * k, self.foothold_init_sigma**2)])
+        P0 = np.diag(np.r_[np.zeros(3), [sigma_pos**2] * 3, [sigma_vel**2] * 3, np.full(3 * k, self.foothold_init_sigma**2)])
+        P0[0:3, 0:3] = rot_cov
         nav = gtsam.NavState(gtsam.Rot3(world_R_imu), np.asarray(world_p_imu, float), np.asarray(world_v_imu, float))
         params = self._params(full_contact_init)
         self.ekf = gtsam.LeggedInvariantEKF(nav, np.ascontiguousarray(footholds, float), P0, params, self.foot_names)
@@ -292,7 +297,7 @@ class GtsamInekf:
             world_p_base = p + R @ self.imu_p_base
             footholds = world_p_base[:, None] + (R @ self.imu_R_base) @ base_p_feet.T
         s_rot, _, s_pos, s_vel = self.sigmas0
-        self._build(R, p, v, footholds, np.r_[[s_rot] * 3, [s_pos] * 3, [s_vel] * 3] ** 2, full_contact_init=False)
+        self._build(R, p, v, footholds, np.eye(3) * s_rot**2, s_pos, s_vel, full_contact_init=False)
         self._active[:] = False
 
     def _base_p_feet(self) -> np.ndarray | None:

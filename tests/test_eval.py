@@ -268,7 +268,8 @@ def test_path_length_ignores_smoothing_on_a_straight_run_and_is_horizontal():
 def test_velocity_rmse_of_a_known_offset_and_of_a_differentiated_reference():
     t = np.arange(0.0, 30.0, 0.01)
     ref = lissajous(t)
-    rot, offset = Rotation.from_euler("xyz", [0.2, 0.1, -0.7]), np.array([0.03, -0.04, 0.0])
+    # estimator world frames differ from the reference's by yaw only (gravity fixes roll/pitch)
+    rot, offset = Rotation.from_euler("z", -0.7), np.array([0.03, -0.04, 0.0])
     moved = rigidly_moved(ref, rot, np.array([1.0, 2.0, 0.0]))
     est = Trajectory(t, moved.positions_xyz, moved.orientations_quat_xyzw, rot.apply(ref.velocities_xyz + offset))
     assert metrics.velocity_errors(ref, est).rmse == pytest.approx(0.05, abs=1e-9)
@@ -283,12 +284,24 @@ def test_rpy_rmse_of_a_known_roll_offset_and_yaw_wrapping():
     ref = lissajous(t)
     yaw = np.pi - 0.2 + 0.4 * t / t[-1]  # crosses +-180 deg
     planar = Trajectory(t, ref.positions_xyz, rot_z(yaw).as_quat())
-    est_q = rot_z(yaw + np.deg2rad(1.0)) * Rotation.from_euler("x", np.deg2rad(2.0))
+    ramp = t / t[-1]
+    est_q = rot_z(yaw + np.deg2rad(1.0) * ramp) * Rotation.from_euler("x", np.deg2rad(2.0))  # yaw drifts 0 -> 1 deg
     est = rigidly_moved(Trajectory(t, ref.positions_xyz, est_q.as_quat()), Rotation.from_euler("z", 2.0), np.array([1.0, 0.0, 0.0]))
     rpy = metrics.rpy_errors(planar, est)
     assert rpy["roll"].rmse == pytest.approx(2.0, abs=1e-6)
     assert rpy["pitch"].rmse == pytest.approx(0.0, abs=1e-6)
-    assert rpy["yaw"].rmse == pytest.approx(1.0, abs=1e-6)
+    assert rpy["yaw"].rmse == pytest.approx(np.sqrt(np.mean(ramp**2)), abs=1e-6)  # the constant 2 rad offset is aligned away
+
+
+def test_rpy_rmse_is_not_tilted_by_a_drifting_position_track():
+    """Exact orientation with a badly drifting position: roll/pitch errors stay zero."""
+    t = np.arange(0.0, 20.0, 0.01)
+    ref = lissajous(t)
+    drift = np.c_[0.5 * t**2, 0.02 * t**3, 0.3 * t**2]
+    est = Trajectory(t, ref.positions_xyz + drift, ref.orientations_quat_xyzw)
+    rpy = metrics.rpy_errors(ref, est)
+    assert max(r.rmse for r in rpy.values()) < 1e-9
+    assert metrics.ate(ref, est).rmse > 1.0
 
 
 @pytest.mark.skipif(not (DATA / "go1_square" / "go1_square.mcap").exists(), reason="../shared/data not available")

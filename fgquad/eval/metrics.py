@@ -9,11 +9,14 @@ Every metric scores the pose pairs found by ``association.associate`` (evo's
   estimate's own path, consecutive pairs -- ``evo_rpe tum REF EST --delta 1 --delta_unit m``.
   The translation RPE does not change under a rigid alignment, so none is applied (as
   evo_rpe without ``-a``). ``rpe_trans_pct`` in metrics.json is its RMSE / delta x 100.
-- ``velocity_errors`` (eq. 4): |world_v_est rotated by the ATE alignment − world_v_ref| [m/s].
+- ``velocity_errors`` (eq. 4): |world_v_est rotated by the first-pose yaw alignment − world_v_ref| [m/s].
   A reference without velocities is differentiated (central differences on its own
   stamps, then a centred moving average over ``smoothing_s``).
 - ``rpy_errors`` (eq. 4): per-axis ZYX Euler angles (roll, pitch, yaw) of the
-  ATE-aligned estimate minus the reference's, wrapped to ±180° [deg].
+  estimate, aligned by the first-pose yaw alignment, minus the reference's, wrapped to
+  ±180° [deg]. Orientation and velocity use the 4-DoF (translation + yaw) alignment,
+  not the ATE's SE(3) one: roll and pitch are observable from gravity, and an SE(3)
+  fit to a drifting position track would tilt them by an arbitrary amount.
 - ``end_drift``: the estimate's first associated pose is put on the reference's by
   translation + yaw only (roll/pitch are observable from gravity); the error at the last
   associated pose gives ``end_xy_m``, the DDT per axis (eq. 5: |error on the axis| /
@@ -283,9 +286,14 @@ def _rpy(a: Association, al: Alignment) -> dict[str, Result]:
     return {axis: Result(axis, "deg", diff[:, k], t, al, len(a), a.n_dropped_nonfinite) for k, axis in enumerate(RPY)}
 
 
+def _first_pose(a: Association) -> Alignment:
+    ref, est = a.reference, a.estimate
+    return first_pose_yaw_alignment(ref.positions_xyz[0], ref.orientations_quat_xyzw[0], est.positions_xyz[0], est.orientations_quat_xyzw[0])
+
+
 def _end_drift(a: Association, cum_distance: np.ndarray) -> EndDrift:
     ref, est = a.reference, a.estimate
-    al = first_pose_yaw_alignment(ref.positions_xyz[0], ref.orientations_quat_xyzw[0], est.positions_xyz[0], est.orientations_quat_xyzw[0])
+    al = _first_pose(a)
     err = al.rotation @ est.positions_xyz[-1] + al.translation - ref.positions_xyz[-1]
     yaw_est = np.rad2deg(yaw_rad(est.orientations_quat_xyzw[[0, -1]]))
     yaw_ref = np.rad2deg(yaw_rad(ref.orientations_quat_xyzw[[0, -1]]))
@@ -367,17 +375,17 @@ def velocity_errors(
         EvalError: as ``ate``, or the estimate has no velocities.
     """
     reference, a = _pairs(reference, estimate, max_diff_s, name)
-    return _velocity(a, _se3(a), reference_velocity(reference, smoothing_s), name)
+    return _velocity(a, _first_pose(a), reference_velocity(reference, smoothing_s), name)
 
 
 def rpy_errors(reference: Trajectory, estimate: Trajectory, max_diff_s: float = 0.01, name: str = "estimate") -> dict[str, Result]:
-    """Paper eq. 4 for orientation: |wrapped Euler-angle error| per axis [deg], after the ATE alignment.
+    """Paper eq. 4 for orientation: |wrapped Euler-angle error| per axis [deg], after the first-pose yaw alignment.
 
     Returns:
         ``{"roll": Result, "pitch": Result, "yaw": Result}``.
     """
     _, a = _pairs(reference, estimate, max_diff_s, name)
-    return _rpy(a, _se3(a))
+    return _rpy(a, _first_pose(a))
 
 
 def end_drift(
@@ -418,8 +426,7 @@ def align_trajectory(
     if method == "se3":
         al = _se3(a)
     elif method == "first_pose":
-        r, e = a.reference, a.estimate
-        al = first_pose_yaw_alignment(r.positions_xyz[0], r.orientations_quat_xyzw[0], e.positions_xyz[0], e.orientations_quat_xyzw[0])
+        al = _first_pose(a)
     else:
         raise ValueError(f"unknown alignment method '{method}' (se3, first_pose)")
     return al.apply(_finite(estimate))
@@ -460,8 +467,9 @@ def _score(
     al = _se3(a)
     ate_res = _ate(a, al)
     rpe_res = _optional(lambda: _rpe(a, config.rpe_delta_m, False, name), "RPE", name)
-    vel_res = _optional(lambda: _velocity(a, al, ref_velocity, name), "velocity RMSE", name)
-    rpy = _rpy(a, al)
+    al4 = _first_pose(a)
+    vel_res = _optional(lambda: _velocity(a, al4, ref_velocity, name), "velocity RMSE", name)
+    rpy = _rpy(a, al4)
     drift = _end_drift(a, cum_distance)
     timing = timing or {}
     return {

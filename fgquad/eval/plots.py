@@ -49,6 +49,13 @@ def _rpy_near_truth(reference: Trajectory, traj: Trajectory, ref_rpy_unwrapped: 
     return truth + wrap_deg(rpy - truth)
 
 
+def _limits(values: np.ndarray, margin_m: float) -> tuple[float, float]:
+    """The range of ``values`` widened by a margin and by half its own span."""
+    lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+    pad = margin_m + 0.5 * (hi - lo)
+    return lo - pad, hi + pad
+
+
 def plot_states_over_time(
     reference: Trajectory,
     estimates: dict[str, Trajectory],
@@ -56,7 +63,12 @@ def plot_states_over_time(
     max_diff_s: float = 0.01,
     filename: str = "states.png",
 ) -> Path:
-    """Position x/y/z [m] and roll/pitch/yaw [deg] of every (SE(3)-aligned) estimate and the truth over time.
+    """Position x/y/z [m] and roll/pitch/yaw [deg] of every estimate and the truth over time.
+
+    Estimates are put on the truth by their first pose (translation + yaw), as the end
+    drift and the orientation RMSE are computed, so the drift shows growing over time.
+    Position axes are limited to the truth's range plus a margin: a diverging estimate
+    leaves the plot instead of flattening the others.
 
     Args:
         reference: ground truth.
@@ -68,7 +80,7 @@ def plot_states_over_time(
     Returns:
         The PNG path.
     """
-    aligned = _aligned(reference, estimates, "se3", max_diff_s)
+    aligned = _aligned(reference, estimates, "first_pose", max_diff_s)
     t0 = reference.timestamps_s[0]
     ref_rpy = np.rad2deg(np.unwrap(np.deg2rad(euler_rpy_deg(reference.orientations_quat_xyzw)), axis=0))
     fig = Figure(figsize=(12, 9), layout="constrained")
@@ -78,6 +90,7 @@ def plot_states_over_time(
         ax.plot(reference.timestamps_s - t0, reference.positions_xyz[:, k], **TRUTH_STYLE)
         for name, traj in aligned.items():
             ax.plot(traj.timestamps_s - t0, traj.positions_xyz[:, k], linewidth=1.0, label=name)
+        ax.set_ylim(*_limits(reference.positions_xyz[:, k], margin_m=0.5))
         ax.set_ylabel(f"{axis} [m]")
     for k, angle in enumerate(RPY):
         ax = axes[k, 1]
@@ -90,7 +103,7 @@ def plot_states_over_time(
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize="small")
-    fig.suptitle("Estimates (SE(3)-aligned) against ground truth")
+    fig.suptitle("Estimates (first pose aligned: translation + yaw) against ground truth")
     return _save(fig, out_dir, filename)
 
 
@@ -160,7 +173,11 @@ def plot_xy_paths(
     ax.plot(*reference.positions_xyz[0, :2], "ko", markersize=5)
     for name, traj in aligned.items():
         ax.plot(traj.positions_xyz[:, 0], traj.positions_xyz[:, 1], linewidth=1.0, label=name)
-    ax.set_aspect("equal", adjustable="datalim")
+    (x0, x1), (y0, y1) = (_limits(reference.positions_xyz[:, k], margin_m=1.0) for k in (0, 1))
+    half = 0.5 * max(x1 - x0, y1 - y0)
+    ax.set_xlim(0.5 * (x0 + x1) - half, 0.5 * (x0 + x1) + half)
+    ax.set_ylim(0.5 * (y0 + y1) - half, 0.5 * (y0 + y1) + half)
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(True, alpha=0.3)

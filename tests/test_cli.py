@@ -102,3 +102,116 @@ def test_unknown_joint_in_the_log(tmp_path):
 def test_go1_square_config_is_valid(go1_log, tmp_path):
     proc = fgquad("info", str(go1_log), "--config", str(CONFIGS / "go1_square.yaml"), "--out", str(tmp_path / "o"))
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def short_sim(tmp_path_factory) -> Path:
+    """A 13 s simulated 3 m straight walk, written by the CLI."""
+    out = tmp_path_factory.mktemp("sim")
+    scenario = out / "short.yaml"
+    scenario.write_text(
+        "robot_file: " + str(CONFIGS / "robots" / "go1.yaml") + "\n"
+        "sim:\n  duration_s: 13.0\n  path: {kind: straight, size_m: 3.0, speed_mps: 0.5, laps: 1.0}\n"
+    )
+    proc = fgquad("simulate", str(scenario), "--out", str(out / "short.mcap"), "--seed", "3")
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "short.mcap").is_file() and (out / "config.yaml").is_file()
+    return out / "short.mcap"
+
+
+def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
+    import json
+
+    from rosbags.highlevel import AnyReader
+
+    out = tmp_path / "cmp"
+    proc = fgquad("compare", str(short_sim), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators"}
+    assert set(metrics["estimators"]) == {"dead_reckoning", "gtsam_inekf"}  # every registered estimator
+    keys = {"ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps", "end_xy_m",
+            "end_yaw_deg", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor"}
+    for entry in metrics["estimators"].values():
+        assert keys <= set(entry)
+        assert set(entry["ddt_pct"]) == {"x", "y", "z"} and set(entry["rmse_rpy_deg"]) == {"roll", "pitch", "yaw"}
+    assert metrics["path_length_m"] == pytest.approx(3.0, rel=0.1)
+    assert metrics["estimators"]["gtsam_inekf"]["ate_rmse_m"] < 0.2
+    assert metrics["estimators"]["gtsam_inekf"]["output_rate_hz"] == pytest.approx(400, rel=0.01)
+    for name in ("dead_reckoning.tum", "gtsam_inekf.tum", "ground_truth.tum", "report.md", "config.yaml",
+                 "states.png", "metrics_bars.png", "xy_path.png", "estimates.mcap"):
+        assert (out / name).stat().st_size > 0, name
+    with AnyReader([out / "estimates.mcap"]) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+    assert topics == {"/fgquad/dead_reckoning/odometry": "nav_msgs/msg/Odometry", "/fgquad/gtsam_inekf/odometry": "nav_msgs/msg/Odometry"}
+    assert "gtsam_inekf" in proc.stdout  # the table is printed
+
+
+def test_run_and_evaluate(short_sim, tmp_path):
+    import json
+
+    proc = fgquad("run", str(short_sim), "--estimators", "gtsam_inekf", "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr
+    assert "real time" in proc.stdout
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert set(summary["estimators"]) == {"gtsam_inekf"}
+    assert summary["reader"]["dropped_nonfinite_imu"] == 0
+    proc = fgquad("evaluate", str(tmp_path / "run" / "ground_truth.tum"), str(tmp_path / "run" / "gtsam_inekf.tum"),
+                  "--out", str(tmp_path / "ev"))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["estimators"]["gtsam_inekf"]["ate_rmse_m"] < 0.2
+
+
+def test_nonfinite_imu_is_counted_in_the_run_summary(short_sim, tmp_path):
+    """A log with NaN/Inf IMU samples runs; the drops show in summary.json and the outputs stay finite."""
+    import json
+
+    from fgquad.io.reader import LogReader
+    from fgquad.io.tum import read_tum
+
+    bad = tmp_path / "nan.mcap"
+    n_bad = 0
+    with LogWriter(bad) as w:
+        for m in LogReader(short_sim, feet=("FL", "FR", "RL", "RR")):
+            kind = type(m).__name__
+            if kind == "ImuSample":
+                if int(round(m.stamp_s * 400)) % 97 == 0:
+                    m.imu_omega = np.array([np.nan, 0.0, np.inf])
+                    n_bad += 1
+                w.write_imu("/imu", m)
+            elif kind == "JointState":
+                w.write_joint_state("/joint_states", m)
+            elif kind == "FootForce":
+                w.write_foot_force(f"/feet/{m.foot}/force", m)
+            elif kind == "GroundTruthPose":
+                w.write_ground_truth_pose("/ground_truth/pose", m)
+    proc = fgquad("run", str(bad), "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["reader"]["dropped_nonfinite_imu"] == n_bad > 10
+    for name in ("dead_reckoning", "gtsam_inekf"):
+        traj = read_tum(tmp_path / "run" / f"{name}.tum")
+        assert len(traj) > 1000 and np.all(np.isfinite(traj.positions_xyz))
+
+
+@pytest.mark.slow
+def test_compare_on_the_real_go1_log(go1_log, tmp_path):
+    import json
+
+    out = tmp_path / "go1"
+    proc = fgquad("compare", str(go1_log), "--config", str(CONFIGS / "go1_square.yaml"), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["path_length_m"] == pytest.approx(12.27, abs=0.05)
+    inekf = metrics["estimators"]["gtsam_inekf"]
+    assert inekf["end_xy_m"] < 0.25 and inekf["end_yaw_deg"] < 10 and inekf["ate_rmse_m"] < 0.3
+    assert metrics["estimators"]["dead_reckoning"]["end_xy_m"] > 1.0  # IMU-only drifts: the metric can tell
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end(tmp_path):
+    proc = fgquad("demo", "--out", str(tmp_path / "demo"))
+    assert proc.returncode == 0, proc.stderr
+    assert "gtsam_inekf" in proc.stdout and "demo took" in proc.stdout
+    assert (tmp_path / "demo" / "metrics.json").is_file() and (tmp_path / "demo" / "report.md").is_file()

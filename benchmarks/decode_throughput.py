@@ -13,7 +13,9 @@ import argparse
 import time
 from pathlib import Path
 
-DEFAULT_LOG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "go1_square" / "go1_square.mcap"
+from fgquad.datasets import go1_square_log
+
+DEFAULT_LOG = go1_square_log()
 
 
 def _raw_pass(path: Path) -> int:

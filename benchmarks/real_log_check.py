@@ -24,8 +24,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from fgquad.datasets import go1_square_log  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_LOG = ROOT.parent / "shared" / "data" / "go1_square" / "go1_square.mcap"
+DEFAULT_LOG = go1_square_log()
 DEFAULT_CONFIG = ROOT / "configs" / "go1_square.yaml"
 
 

@@ -7,8 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fgquad.datasets import shared_data_dir
+
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+DATA = shared_data_dir()
 GO1_LOG = DATA / "go1_square" / "go1_square.mcap"
 CONFIGS = ROOT / "configs"
 

@@ -23,7 +23,7 @@ from fgquad.measurements import FootForce, ImuSample, JointState
 
 G = 9.81
 DT = 0.0025  # 400 Hz
-GO1_LOG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "go1_square" / "go1_square.mcap"
+from conftest import GO1_LOG  # noqa: E402
 
 RotFn = Callable[[float], np.ndarray]
 PosFn = Callable[[float], np.ndarray]

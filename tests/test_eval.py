@@ -22,7 +22,7 @@ from fgquad.eval.report import format_table, metrics_table, write_report
 from fgquad.io.tum import read_tum, write_tum
 from fgquad.trajectory import Trajectory
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+from conftest import DATA  # noqa: E402
 
 
 @pytest.fixture

@@ -1,0 +1,618 @@
+"""Per-foot contact state machine: the foot sensor merged with the planned gait (paper Fig. 6).
+
+Every foot runs the same machine, fed causally one measurement at a time:
+
+1. **Sensor state.** A hysteresis on the foot's reading (loaded at ``on`` or above,
+   unloaded at ``off`` or below), per foot. The thresholds are the robot config's
+   (``threshold_mode="configured"``) or learnt online from the two clusters of the
+   foot's readings (``"auto"``, see :mod:`fgquad.frontend.contact_calibration`), with
+   the configured ones in use until the first calibration is accepted.
+2. **Mode.** With a plan, the sensor state against the plan phase gives one of the
+   eight modes of :mod:`fgquad.frontend.contact_modes` (the six disagreements of Fig. 6
+   and the two agreements). Reading: contact & early swing = late lift-off, contact &
+   swing = unexpected contact (stumble), contact & late swing = early touchdown, swing &
+   early contact = late touchdown, swing & contact = lost contact (slip or sensor fault),
+   swing & late contact = early lift-off. The early/late windows are the first/last
+   ``edge_fraction`` of each planned phase.
+3. **In contact, for the estimators.**
+
+   * agreement: the common state, confidence 1;
+   * a disagreement at an edge (early/late window): the sensor decides at once (early
+     touchdown -> contact, late touchdown -> not yet, late lift-off -> still in contact,
+     early lift-off -> not), confidence 0.7;
+   * a mid-phase disagreement: the plan decides until the disagreement has lasted
+     ``mid_phase_persistence_s`` (measured from when it began, so a late touchdown that
+     runs past the window keeps following the sensor), then the sensor; confidence 0.3;
+   * without a plan (none received, or none for ``plan_timeout_s``): the sensor state,
+     debounced: a flip must hold over readings spanning ``debounce_s`` and cannot end an
+     episode (contact or swing) younger than ``min_episode_s`` - on the real Go1 the foot
+     bounces for ~40 ms after impact, reading light load, which would otherwise count as
+     a lift-off and a second touchdown. The confidence grows with the reading's distance
+     from the hysteresis band.
+
+4. **Implausible sensor.** A foot sensor is *frozen* when its reading has not changed
+   for ``frozen_s`` while the plan or the other feet changed contact, *stuck* when it
+   made no transition while its plan (or, without a plan, the median other foot) made
+   ``2 * stuck_cycles`` of them (and for at least ``stuck_min_s``), *missing* when no
+   reading came for ``sensor_timeout_s``. Such a foot falls back to the plan if there
+   is one, else to kinematics (:meth:`ContactDetector.on_joints`: a foot whose base-frame
+   z is near the lowest other feet in contact and that does not move vertically
+   relative to them - after removing the omega x p motion the base's rotation gives
+   fixed feet, when the caller passes the gyro - is in contact), else keeps its sensor with confidence 0.1
+   (fallback kind ``none``). A frozen sensor is trusted again once its reading changes, a
+   stuck one after ``recover_transitions`` transitions of its own, a missing one with
+   its next reading. Every fallback episode is counted per foot and kind in
+   :meth:`ContactDetector.summary`.
+
+Every foot starts unloaded until its first reading. Non-finite readings are ignored and
+counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fgquad.config import FgquadConfig
+from fgquad.errors import ConfigError
+from fgquad.frontend.contact_calibration import ThresholdCalibrator
+from fgquad.frontend.contact_modes import (
+    CONFIDENCE_AGREE,
+    CONFIDENCE_EDGE,
+    CONFIDENCE_KINEMATICS,
+    CONFIDENCE_MID_PHASE,
+    CONFIDENCE_PLAN_ONLY,
+    CONFIDENCE_UNAVAILABLE,
+    EDGE_MODES,
+    ContactMode,
+    FootContact,
+    classify,
+)
+from fgquad.measurements import FootForce, GaitPlan
+
+__all__ = ["ContactDetector", "ContactMode", "FootContact", "make_contact_detector"]
+
+log = logging.getLogger(__name__)
+
+_EPS_S = 1e-6  # stamps are rounded to nanoseconds: durations compare with a tolerance
+
+
+@dataclass(slots=True)
+class _Foot:
+    """The state of one foot's machine."""
+
+    name: str
+    on: float  # thresholds in use [raw units]: the configured ones until calibrated
+    off: float
+    calibrator: ThresholdCalibrator | None
+    calibrated_at_s: float | None = None
+    # 1. sensor
+    value: float = math.nan
+    value_s: float = -math.inf  # stamp of the last finite reading
+    raw: bool = False  # hysteresis state
+    raw_since_s: float = -math.inf  # when `raw` last changed
+    debounced: bool = False
+    debounced_since_s: float = -math.inf  # when `debounced` last changed
+    loaded_since_s: float | None = None  # raw-loaded without a break since
+    # 2. plan
+    plan_stance: bool | None = None
+    plan_phase: float = 0.0
+    plan_s: float = -math.inf
+    plan_transitions: int = 0
+    disagree_since_s: float | None = None
+    # 4. plausibility
+    transitions: int = 0  # sensor (raw) transitions
+    last_transition_s: float = -math.inf
+    snap_plan: int = 0  # plan_transitions at the last own transition
+    snap_others: tuple[int, ...] = ()  # every foot's transitions at the last own transition
+    frozen_value: float = math.nan
+    frozen_since_s: float = -math.inf
+    frozen_snap: tuple[int, int] = (0, 0)  # (plan transitions, other feet's transitions) when the value last changed
+    stuck: bool = False
+    transitions_since_stuck: int = 0
+    reason: str | None = None  # why the sensor is implausible now
+    # kinematics
+    z_hist: deque[tuple[float, float]] = field(default_factory=deque)
+    x: float = math.nan  # base_p_foot [m]
+    y: float = math.nan
+    z: float = math.nan
+    vz: float = 0.0  # d/dt of z [m/s]
+    kin_s: float = -math.inf
+    kin_contact: bool = False
+    # output
+    out: FootContact | None = None
+    fallback: str | None = None
+    fallback_since_s: float = 0.0
+    eval_s: float = -math.inf  # stamp of the last evaluation
+
+
+class ContactDetector:
+    """Contact per foot from foot sensors, the gait plan and (as a fallback) kinematics.
+
+    Construct it with plain values (use :func:`make_contact_detector` for a config);
+    feed it measurements in time order; read :meth:`contacts`.
+
+    Args:
+        feet: foot names, as the measurements call them; ``on_joints`` rows follow this order.
+        thresholds_on, thresholds_off: configured per-foot thresholds [raw units], on >= off.
+        auto_thresholds: learn the thresholds online (configured ones until calibrated).
+        edge_fraction: early/late window, as a fraction of a planned phase.
+        mid_phase_persistence_s: how long a mid-phase disagreement must last to override the plan [s].
+        debounce_s: how long a sensor flip must hold without a plan [s].
+        min_episode_s: without a plan, the shortest contact or swing episode [s].
+        plan_timeout_s: a plan older than this counts as absent [s].
+        calibration: keyword arguments of :class:`ThresholdCalibrator` (auto mode).
+        standing_window_s: all feet loaded this long = standing; gives the standing level (auto mode) [s].
+        frozen_s, frozen_tolerance, stuck_cycles, stuck_min_s, recover_transitions,
+            sensor_timeout_s: implausible-sensor rules (module docstring, step 4).
+        kin_height_tol_m, kin_height_off_m, kin_velocity_tol_mps, kin_rise_off_mps, kin_velocity_window_s,
+            joints_timeout_s: kinematic contact rules.
+    """
+
+    def __init__(
+        self,
+        feet: list[str],
+        thresholds_on: list[float],
+        thresholds_off: list[float],
+        auto_thresholds: bool = False,
+        edge_fraction: float = 0.25,
+        mid_phase_persistence_s: float = 0.04,
+        debounce_s: float = 0.005,
+        min_episode_s: float = 0.08,
+        plan_timeout_s: float = 0.2,
+        calibration: dict[str, float] | None = None,
+        standing_window_s: float = 1.0,
+        frozen_s: float = 1.0,
+        frozen_tolerance: float = 0.0,
+        stuck_cycles: int = 2,
+        stuck_min_s: float = 1.0,
+        recover_transitions: int = 2,
+        sensor_timeout_s: float = 0.5,
+        kin_height_tol_m: float = 0.02,
+        kin_height_off_m: float = 0.03,
+        kin_velocity_tol_mps: float = 0.3,
+        kin_rise_off_mps: float = 0.3,
+        kin_velocity_window_s: float = 0.02,
+        joints_timeout_s: float = 0.2,
+    ) -> None:
+        if not (len(feet) == len(thresholds_on) == len(thresholds_off)) or not feet:
+            raise ValueError("one on and one off threshold per foot, at least one foot")
+        if any(off > on for on, off in zip(thresholds_on, thresholds_off)):
+            raise ValueError("threshold_off must not exceed threshold_on")
+        if not 0.0 < edge_fraction < 0.5:
+            raise ValueError("edge_fraction must lie in (0, 0.5)")
+        self.feet = tuple(feet)
+        self.auto_thresholds = bool(auto_thresholds)
+        self.edge_fraction = float(edge_fraction)
+        self.mid_phase_persistence_s = float(mid_phase_persistence_s)
+        self.debounce_s = float(debounce_s)
+        self.min_episode_s = float(min_episode_s)
+        self.plan_timeout_s = float(plan_timeout_s)
+        self.standing_window_s = float(standing_window_s)
+        self.frozen_s = float(frozen_s)
+        self.frozen_tolerance = float(frozen_tolerance)
+        self.stuck_transitions = 2 * int(stuck_cycles)
+        self.stuck_min_s = float(stuck_min_s)
+        self.recover_transitions = int(recover_transitions)
+        self.sensor_timeout_s = float(sensor_timeout_s)
+        self.kin_height_tol_m = float(kin_height_tol_m)
+        self.kin_height_off_m = float(kin_height_off_m)
+        self.kin_velocity_tol_mps = float(kin_velocity_tol_mps)
+        self.kin_rise_off_mps = float(kin_rise_off_mps)
+        self.kin_velocity_window_s = float(kin_velocity_window_s)
+        self.joints_timeout_s = float(joints_timeout_s)
+        cal = dict(calibration or {})
+        self._feet = [
+            _Foot(name, float(on), float(off), ThresholdCalibrator(**cal) if self.auto_thresholds else None)
+            for name, on, off in zip(self.feet, thresholds_on, thresholds_off)
+        ]
+        self._index = {name: i for i, name in enumerate(self.feet)}
+        self._plan_index: dict[tuple[str, ...], list[int | None]] = {}
+        self._standing_check_s = -math.inf
+        self._standing_every_s = float(cal.get("update_every_s", 0.5))
+        self._first_s: float | None = None
+        self._changed = False
+        self._omega_xy = (0.0, 0.0)
+        self._contacts: dict[str, FootContact] = {}
+        # counters
+        self._fallbacks = {name: Counter() for name in self.feet}
+        self._fallback_s = {name: Counter() for name in self.feet}
+        self._implausible = {name: Counter() for name in self.feet}
+        self._mode_samples: Counter[str] = Counter()
+        self._mode_entries: Counter[str] = Counter()
+        self._touchdowns = 0
+        self._liftoffs = 0
+        self._standing_levels = 0
+        self.rejected_nonfinite = 0
+        self.unknown_feet = 0
+        for f in self._feet:
+            f.snap_others = (0,) * len(self._feet)
+            self._publish(f, _agreeing(f.name, False, 0.0, "sensor"), None, 0.0)
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_force(self, m: FootForce) -> None:
+        """One foot-sensor reading."""
+        i = self._index.get(m.foot)
+        if i is None:
+            self.unknown_feet += 1
+            return
+        value = float(m.value)
+        if not math.isfinite(value):
+            self.rejected_nonfinite += 1
+            return
+        t = float(m.stamp_s)
+        self._start(t)
+        f = self._feet[i]
+        f.value, f.value_s = value, t
+        self._check_frozen(f, t)
+        if f.calibrator is not None and f.reason is None and f.calibrator.add(t, value):
+            f.on, f.off = f.calibrator.thresholds  # type: ignore[misc]
+            if f.calibrated_at_s is None:
+                f.calibrated_at_s = t
+                log.info("foot %s: thresholds calibrated at %.2f s: on %.1f, off %.1f", f.name, t, f.on, f.off)
+        self._update_sensor_state(i, f, t)
+        self._check_stuck(i, f, t)
+        if self.auto_thresholds and t >= self._standing_check_s:
+            self._standing_check_s = t + self._standing_every_s
+            self._check_standing(t)
+        out = self._evaluate(f, t)
+        self._mode_samples[out.mode.value] += 1
+
+    def on_plan(self, m: GaitPlan) -> None:
+        """The planned contact (stance flag and phase in [0, 1)) of every foot it names."""
+        t = float(m.stamp_s)
+        self._start(t)
+        names = tuple(m.feet)
+        index = self._plan_index.get(names)
+        if index is None:
+            index = self._plan_index[names] = [self._index.get(name) for name in names]
+        for k, i in enumerate(index):
+            if i is None:
+                continue
+            f = self._feet[i]
+            stance = bool(m.stance[k])
+            if f.plan_stance is not None and stance != f.plan_stance:
+                f.plan_transitions += 1
+            f.plan_stance, f.plan_phase, f.plan_s = stance, float(m.phase[k]), t
+            self._track_disagreement(f, t)
+            self._evaluate(f, t)
+
+    def on_joints(self, stamp_s: float, base_p_feet: np.ndarray, base_omega: np.ndarray | None = None) -> None:
+        """Foot positions for the kinematic fallback.
+
+        Args:
+            stamp_s: time [s].
+            base_p_feet: foot positions in the base frame [m], shape (F, 3), rows in ``feet`` order.
+            base_omega: base angular velocity in the base frame [rad/s], optional; removes the
+                relative motion of the stance feet that the base's rotation causes (omega x p).
+        """
+        t = float(stamp_s)
+        p = np.asarray(base_p_feet, dtype=float)
+        if p.shape != (len(self._feet), 3) or not np.all(np.isfinite(p)):
+            return
+        omega = (0.0, 0.0) if base_omega is None else (float(base_omega[0]), float(base_omega[1]))
+        self._omega_xy = omega if all(math.isfinite(w) for w in omega) else (0.0, 0.0)
+        for f, (x, y, z) in zip(self._feet, p.tolist()):
+            hist = f.z_hist
+            hist.append((t, z))
+            while len(hist) > 2 and hist[1][0] <= t - self.kin_velocity_window_s:
+                hist.popleft()
+            t0, z0 = hist[0]
+            f.vz = (z - z0) / (t - t0) if t > t0 else 0.0
+            f.x, f.y, f.z, f.kin_s = x, y, z, t
+        for f in self._feet:
+            self._update_kinematic_contact(f)
+        for f in self._feet:
+            if f.fallback == "kinematics" or f.reason is not None:
+                self._evaluate(f, t)
+
+    # ------------------------------------------------------------------ outputs
+
+    def contacts(self, stamp_s: float) -> dict[str, FootContact]:
+        """Contact of every foot at ``stamp_s`` (after the measurements fed so far).
+
+        Returns a new dict; its FootContact values are replaced, never mutated, on change.
+        """
+        t = float(stamp_s)
+        for f in self._feet:
+            if t != f.eval_s:
+                self._evaluate(f, t)
+        return dict(self._contacts)
+
+    def changed(self) -> bool:
+        """Whether any foot's ``in_contact`` flipped since the last call."""
+        out, self._changed = self._changed, False
+        return out
+
+    def thresholds(self) -> dict[str, tuple[float, float]]:
+        """The (on, off) thresholds in use per foot [raw units]."""
+        return {f.name: (f.on, f.off) for f in self._feet}
+
+    def summary(self) -> dict[str, Any]:
+        """Counters for the run summary.
+
+        Keys: ``fallbacks`` (episodes per foot and kind: ``plan``, ``kinematics``, ``none``),
+        ``fallbacks_total``, ``fallback_s`` (time per foot and kind [s]), ``implausible``
+        (episodes per foot and reason: ``frozen``, ``stuck``, ``missing``), ``thresholds``
+        (on/off in use per foot and whether calibrated), ``calibrations`` (accepted
+        calibrations per foot), ``calibrated_at_s``, ``standing_levels`` (standing phases
+        seen), ``mode_samples`` (readings per mode), ``mode_entries`` (entries per mode),
+        ``touchdowns``, ``liftoffs``, ``rejected_nonfinite_force``, ``unknown_feet``.
+        """
+        now = max((f.value_s for f in self._feet), default=0.0)
+        fallback_s = {}
+        for f in self._feet:
+            c = Counter(self._fallback_s[f.name])
+            if f.fallback is not None:
+                c[f.fallback] += max(0.0, now - f.fallback_since_s)
+            fallback_s[f.name] = {k: round(v, 3) for k, v in c.items()}
+        return {
+            "threshold_mode": "auto" if self.auto_thresholds else "configured",
+            "thresholds": {f.name: {"on": f.on, "off": f.off, "calibrated": self._calibrated(f)} for f in self._feet},
+            "calibrations": {f.name: (f.calibrator.accepted if f.calibrator else 0) for f in self._feet},
+            "calibrated_at_s": {f.name: f.calibrated_at_s for f in self._feet},
+            "standing_levels": self._standing_levels,
+            "fallbacks": {name: dict(c) for name, c in self._fallbacks.items()},
+            "fallbacks_total": sum(sum(c.values()) for c in self._fallbacks.values()),
+            "fallback_s": fallback_s,
+            "implausible": {name: dict(c) for name, c in self._implausible.items()},
+            "mode_samples": dict(self._mode_samples),
+            "mode_entries": dict(self._mode_entries),
+            "touchdowns": self._touchdowns,
+            "liftoffs": self._liftoffs,
+            "rejected_nonfinite_force": self.rejected_nonfinite,
+            "unknown_feet": self.unknown_feet,
+        }
+
+    # ------------------------------------------------------------------ 1. sensor state
+
+    def _start(self, t: float) -> None:
+        if self._first_s is None:
+            self._first_s = t
+
+    def _calibrated(self, f: _Foot) -> bool:
+        return f.calibrator is not None and f.calibrator.calibration is not None
+
+    def _update_sensor_state(self, i: int, f: _Foot, t: float) -> None:
+        """Hysteresis, debounce, transition bookkeeping and disagreement tracking for a new reading."""
+        first = f.raw_since_s == -math.inf
+        raw = f.value >= f.on if (first or not f.raw) else f.value > f.off
+        if first:
+            f.raw, f.raw_since_s, f.debounced, f.debounced_since_s = raw, t, raw, t
+        elif raw != f.raw:
+            f.raw, f.raw_since_s = raw, t
+            f.transitions += 1
+            f.last_transition_s = t
+            f.snap_plan = f.plan_transitions
+            f.snap_others = tuple(g.transitions for g in self._feet)
+            if f.stuck:
+                f.transitions_since_stuck += 1
+        if f.debounced != f.raw and t - f.raw_since_s >= self.debounce_s - _EPS_S and t - f.debounced_since_s >= self.min_episode_s - _EPS_S:
+            f.debounced, f.debounced_since_s = f.raw, t
+        if f.raw:
+            if f.loaded_since_s is None:
+                f.loaded_since_s = t
+        else:
+            f.loaded_since_s = None
+        self._track_disagreement(f, t)
+
+    def _track_disagreement(self, f: _Foot, t: float) -> None:
+        if f.plan_stance is None or f.raw == f.plan_stance:
+            f.disagree_since_s = None
+        elif f.disagree_since_s is None:
+            f.disagree_since_s = t
+
+    def _check_standing(self, t: float) -> None:
+        """All feet loaded for the standing window: their median readings are the standing levels (auto mode)."""
+        since = t - self.standing_window_s
+        for f in self._feet:
+            if f.reason is not None or f.loaded_since_s is None or f.loaded_since_s > since:
+                return
+        for f in self._feet:
+            level = f.calibrator.recent_median(since) if f.calibrator is not None else None
+            if level is not None:
+                f.calibrator.set_standing_level(level)
+        self._standing_levels += 1
+
+    # ------------------------------------------------------------------ 4. plausibility
+
+    def _others_transitions(self, f: _Foot) -> int:
+        return sum(g.transitions for g in self._feet if g is not f and g.reason is None)
+
+    def _check_frozen(self, f: _Foot, t: float) -> None:
+        if not abs(f.value - f.frozen_value) <= self.frozen_tolerance:  # also true for the first (NaN) value
+            f.frozen_value, f.frozen_since_s = f.value, t
+            f.frozen_snap = (f.plan_transitions, self._others_transitions(f))
+
+    def _is_frozen(self, f: _Foot, t: float) -> bool:
+        if t - f.frozen_since_s < self.frozen_s:
+            return False
+        plan0, others0 = f.frozen_snap
+        return f.plan_transitions - plan0 >= 2 or self._others_transitions(f) - others0 >= 2
+
+    def _check_stuck(self, i: int, f: _Foot, t: float) -> None:
+        if f.stuck:
+            if f.transitions_since_stuck >= self.recover_transitions:
+                f.stuck = False
+            return
+        since = t - max(f.last_transition_s, self._first_s if self._first_s is not None else t)
+        if since < self.stuck_min_s:
+            return
+        if f.plan_stance is not None and t - f.plan_s <= self.plan_timeout_s:
+            activity = f.plan_transitions - f.snap_plan
+        else:
+            others = [g.transitions - f.snap_others[j] for j, g in enumerate(self._feet) if j != i and g.reason is None]
+            others.sort()
+            activity = others[len(others) // 2] if others else 0  # the upper median
+        if activity >= self.stuck_transitions:
+            f.stuck, f.transitions_since_stuck = True, 0
+
+    def _implausible_reason(self, f: _Foot, t: float) -> str | None:
+        if f.value_s == -math.inf:
+            start = self._first_s if self._first_s is not None else t
+            return "missing" if t - start > self.sensor_timeout_s else None
+        if t - f.value_s > self.sensor_timeout_s:
+            return "missing"
+        if f.stuck:
+            return "stuck"
+        if self._is_frozen(f, t):
+            return "frozen"
+        return None
+
+    # ------------------------------------------------------------------ kinematics
+
+    def _kinematics_fresh(self, f: _Foot, t: float) -> bool:
+        return t - f.kin_s <= self.joints_timeout_s
+
+    def _update_kinematic_contact(self, f: _Foot) -> None:
+        """In contact when near the lowest other feet in contact and not moving vertically relative to them."""
+        others = [g for g in self._feet if g is not f and g.out is not None and g.out.in_contact and g.out.source != "kinematics"]
+        if not others:
+            others = [g for g in self._feet if g is not f]
+        if not others:
+            return
+        ref = min(others, key=lambda g: g.z)
+        dz = f.z - ref.z
+        # relative z velocity beyond what the base rotation gives two fixed points: -(omega x (p_f - p_ref))_z
+        wx, wy = self._omega_xy
+        dv = f.vz - ref.vz + (wx * (f.y - ref.y) - wy * (f.x - ref.x))
+        if f.kin_contact:
+            f.kin_contact = dz <= self.kin_height_off_m and dv <= self.kin_rise_off_mps
+        else:
+            f.kin_contact = dz <= self.kin_height_tol_m and abs(dv) <= self.kin_velocity_tol_mps
+
+    # ------------------------------------------------------------------ 2./3. decide
+
+    def _evaluate(self, f: _Foot, t: float) -> FootContact:
+        f.eval_s = t
+        reason = self._implausible_reason(f, t)
+        if reason != f.reason:
+            if reason is not None:
+                self._implausible[f.name][reason] += 1
+                log.info("foot %s: sensor %s at %.2f s", f.name, reason, t)
+            elif f.reason is not None:
+                log.info("foot %s: sensor plausible again at %.2f s", f.name, t)
+            f.reason = reason
+        plan_ok = f.plan_stance is not None and t - f.plan_s <= self.plan_timeout_s
+        fallback: str | None = None
+        if reason is None and f.value_s > -math.inf:
+            out = self._merge(f) if plan_ok else _agreeing(f.name, f.debounced, self._sensor_confidence(f), "sensor")
+        elif reason is None:  # no reading yet, and not for long
+            out = _agreeing(f.name, bool(f.plan_stance), CONFIDENCE_PLAN_ONLY, "plan") if plan_ok else _agreeing(f.name, False, 0.0, "sensor")
+        elif plan_ok:
+            fallback = "plan"
+            out = _agreeing(f.name, bool(f.plan_stance), CONFIDENCE_PLAN_ONLY, "plan")
+        elif self._kinematics_fresh(f, t):
+            fallback = "kinematics"
+            out = _agreeing(f.name, f.kin_contact, CONFIDENCE_KINEMATICS, "kinematics")
+        else:
+            fallback = "none"
+            out = _agreeing(f.name, f.raw, CONFIDENCE_UNAVAILABLE, "sensor")
+        self._publish(f, out, fallback, t)
+        return f.out  # type: ignore[return-value]
+
+    def _merge(self, f: _Foot) -> FootContact:
+        """Sensor and plan: the Fig. 6 mode and the contact the estimators should use."""
+        plan_stance = bool(f.plan_stance)
+        mode = classify(f.raw, plan_stance, f.plan_phase, self.edge_fraction)
+        if f.raw == plan_stance:
+            return FootContact(f.name, f.raw, mode, CONFIDENCE_AGREE, "sensor+plan")
+        if mode in EDGE_MODES:
+            return FootContact(f.name, f.raw, mode, CONFIDENCE_EDGE, "sensor+plan")
+        since = f.disagree_since_s
+        persisted = since is not None and f.value_s - since >= self.mid_phase_persistence_s - _EPS_S
+        return FootContact(f.name, f.raw if persisted else plan_stance, mode, CONFIDENCE_MID_PHASE, "sensor+plan")
+
+    def _sensor_confidence(self, f: _Foot) -> float:
+        """0.5 at the middle of the hysteresis band, 1 half a band width beyond its edge on the reported side."""
+        on, off = f.on, f.off
+        width = max(on - off, 1e-9 * max(abs(on), 1.0))
+        d = (f.value - 0.5 * (on + off)) / width
+        return float(min(1.0, max(0.0, 0.5 + 0.5 * (d if f.debounced else -d))))
+
+    def _publish(self, f: _Foot, out: FootContact, fallback: str | None, t: float) -> None:
+        prev = f.out
+        if fallback != f.fallback:
+            if f.fallback is not None:
+                self._fallback_s[f.name][f.fallback] += max(0.0, t - f.fallback_since_s)
+            if fallback is not None:
+                self._fallbacks[f.name][fallback] += 1
+                f.fallback_since_s = t
+                log.info("foot %s: contact from %s at %.2f s", f.name, fallback, t)
+            f.fallback = fallback
+        if prev is not None and prev == out:
+            return
+        f.out = out
+        self._contacts[f.name] = out
+        if prev is None:
+            return
+        if prev.in_contact != out.in_contact:
+            self._changed = True
+            if out.in_contact:
+                self._touchdowns += 1
+            else:
+                self._liftoffs += 1
+        if prev.mode != out.mode:
+            self._mode_entries[out.mode.value] += 1
+
+
+def _agreeing(foot: str, in_contact: bool, confidence: float, source: str) -> FootContact:
+    """A contact decided by one source: STANCE or SWING."""
+    return FootContact(foot, in_contact, ContactMode.STANCE if in_contact else ContactMode.SWING, confidence, source)
+
+
+def make_contact_detector(config: FgquadConfig, feet: list[str]) -> ContactDetector:
+    """Build the detector for ``feet`` from ``config.contact`` and the robot's per-foot thresholds.
+
+    Raises:
+        ConfigError: a foot the robot config does not list.
+    """
+    by_name = {f.name: f for f in config.robot.feet}
+    missing = [name for name in feet if name not in by_name]
+    if missing:
+        raise ConfigError(f"contact: foot '{missing[0]}' is not in robot.feet ({', '.join(by_name)})")
+    c = config.contact
+    auto, plaus, kin = c.auto, c.plausibility, c.kinematics
+    calibration = {
+        "window_s": auto.window_s,
+        "update_every_s": auto.update_every_s,
+        "on_fraction": auto.on_fraction,
+        "off_fraction": auto.off_fraction,
+        "on_sigma": auto.on_sigma,
+        "off_sigma": auto.off_sigma,
+        "min_separation_sigma": auto.min_separation_sigma,
+        "min_cluster_fraction": auto.min_cluster_fraction,
+        "loaded_quantile": auto.loaded_quantile,
+        "min_noise": auto.min_noise,
+    }
+    return ContactDetector(
+        list(feet),
+        [by_name[name].force.threshold_on for name in feet],
+        [by_name[name].force.threshold_off for name in feet],
+        auto_thresholds=c.threshold_mode == "auto",
+        edge_fraction=c.edge_fraction,
+        mid_phase_persistence_s=c.mid_phase_persistence_s,
+        debounce_s=c.debounce_s,
+        min_episode_s=c.min_episode_s,
+        plan_timeout_s=c.plan_timeout_s,
+        calibration=calibration,
+        standing_window_s=auto.standing_window_s,
+        frozen_s=plaus.frozen_s,
+        frozen_tolerance=plaus.frozen_tolerance,
+        stuck_cycles=plaus.stuck_cycles,
+        stuck_min_s=plaus.stuck_min_s,
+        recover_transitions=plaus.recover_transitions,
+        sensor_timeout_s=plaus.sensor_timeout_s,
+        kin_height_tol_m=kin.height_tol_m,
+        kin_height_off_m=kin.height_off_m,
+        kin_velocity_tol_mps=kin.velocity_tol_mps,
+        kin_rise_off_mps=kin.rise_off_mps,
+        kin_velocity_window_s=kin.velocity_window_s,
+        joints_timeout_s=kin.joints_timeout_s,
+    )

@@ -1,0 +1,477 @@
+"""Contact state machine: Fig. 6 modes, sensor-only debouncing, auto thresholds, implausible sensors.
+
+Simulated logs (18 s of the default scenario: per-foot sensor offsets/gains, 20 ms
+early/late contact jitter) are scored against /ground_truth/contact (F1) and the
+simulator's exact touchdown/lift-off times; the real Go1 log checks the auto-calibrated
+thresholds and that sensor-only detection gives a plausible trot. The replay and scoring
+helpers are the benchmark's (benchmarks/contact_accuracy.py).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fgquad.config import load_config
+from fgquad.errors import ConfigError, LogError
+from fgquad.frontend.contact import ContactDetector, ContactMode, make_contact_detector
+from fgquad.frontend.contact_calibration import ThresholdCalibrator, otsu_split
+from fgquad.frontend.contact_modes import classify
+from fgquad.io.reader import LogReader, read_summary
+from fgquad.measurements import FootForce, GaitPlan, JointState
+from fgquad.sim import simulate
+from fgquad.sim.faults import frozen_encoders, stuck_foot_sensor
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "configs" / "scenarios" / "default.yaml"
+GO1_CONFIG = ROOT / "configs" / "go1_square.yaml"
+SIM_S = 18.0
+
+
+def _load_benchmark() -> Any:
+    spec = importlib.util.spec_from_file_location("contact_accuracy", ROOT / "benchmarks" / "contact_accuracy.py")
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules["contact_accuracy"] = module
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+bench = _load_benchmark()
+
+
+def _sim_config(contact: dict[str, Any] | None = None, sim: dict[str, Any] | None = None):
+    return load_config(SCENARIO, overrides={"sim": {"duration_s": SIM_S, **(sim or {})}, "contact": contact or {}})
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("contact") / "default_18s.mcap"
+    simulate(_sim_config(), path)
+    return path
+
+
+def _detector(feet: tuple[str, ...] = ("A",), **kwargs: Any) -> ContactDetector:
+    return ContactDetector(list(feet), [50.0] * len(feet), [25.0] * len(feet), **kwargs)
+
+
+def _force(det: ContactDetector, t: float, value: float, foot: str = "A") -> None:
+    det.on_force(FootForce(t, foot, value))
+
+
+def _plan(det: ContactDetector, t: float, stance: bool, phase: float, foot: str = "A") -> None:
+    det.on_plan(GaitPlan(t, (foot,), np.array([stance]), np.array([phase])))
+
+
+# ----------------------------------------------------------------------------- modes, constructed
+
+
+@pytest.mark.parametrize(
+    ("sensor", "stance", "phase", "mode"),
+    [
+        (True, True, 0.5, ContactMode.STANCE),
+        (False, False, 0.5, ContactMode.SWING),
+        (True, False, 0.1, ContactMode.CONTACT_EARLY_SWING),
+        (True, False, 0.5, ContactMode.CONTACT_SWING),
+        (True, False, 0.9, ContactMode.CONTACT_LATE_SWING),
+        (False, True, 0.1, ContactMode.SWING_EARLY_CONTACT),
+        (False, True, 0.5, ContactMode.SWING_CONTACT),
+        (False, True, 0.9, ContactMode.SWING_LATE_CONTACT),
+        (True, False, 0.75, ContactMode.CONTACT_LATE_SWING),  # the late window starts at 1 - edge
+        (True, False, 0.2499, ContactMode.CONTACT_EARLY_SWING),
+        (True, False, 0.25, ContactMode.CONTACT_SWING),
+    ],
+)
+def test_classify_gives_the_fig6_mode(sensor: bool, stance: bool, phase: float, mode: ContactMode) -> None:
+    assert classify(sensor, stance, phase, 0.25) is mode
+
+
+def test_constructed_sequence_walks_through_all_modes_with_the_right_contact() -> None:
+    """One foot, a plan and readings built by hand: each mode, its in_contact and confidence."""
+    det = _detector(mid_phase_persistence_s=0.04)
+    dt = 0.01
+
+    def step(t: float, value: float, stance: bool, phase: float):
+        _plan(det, t, stance, phase)
+        _force(det, t, value)
+        return det.contacts(t)["A"]
+
+    # planned stance, loaded: STANCE
+    c = step(0.00, 300.0, True, 0.5)
+    assert (c.mode, c.in_contact, c.confidence, c.source) == (ContactMode.STANCE, True, 1.0, "sensor+plan")
+    det.changed()
+    # late lift-off: planned swing began, still loaded -> still in contact, lower confidence
+    c = step(0.01, 300.0, False, 0.05)
+    assert (c.mode, c.in_contact) == (ContactMode.CONTACT_EARLY_SWING, True) and 0.5 <= c.confidence < 1.0
+    assert not det.changed()
+    # unloaded in swing: SWING, out of contact
+    c = step(0.02, 0.0, False, 0.1)
+    assert (c.mode, c.in_contact, c.confidence) == (ContactMode.SWING, False, 1.0)
+    assert det.changed() and not det.changed()
+    # unexpected contact mid-swing: the plan holds until the disagreement persists 40 ms
+    t = 0.10
+    for k in range(6):
+        c = step(t + k * dt, 300.0, False, 0.5)
+        assert c.mode is ContactMode.CONTACT_SWING and c.confidence < 0.5
+        assert c.in_contact == (k * dt >= 0.04 - 1e-9), k
+    # a single-sample unloaded glitch mid-stance does not end the contact
+    step(0.20, 300.0, True, 0.5)
+    c = step(0.21, 0.0, True, 0.5)
+    assert (c.mode, c.in_contact) == (ContactMode.SWING_CONTACT, True)
+    c = step(0.22, 300.0, True, 0.5)
+    assert (c.mode, c.in_contact) == (ContactMode.STANCE, True)
+    # early lift-off: unloaded at the end of the planned stance -> out of contact at once
+    c = step(0.30, 0.0, True, 0.9)
+    assert (c.mode, c.in_contact) == (ContactMode.SWING_LATE_CONTACT, False)
+    # early touchdown: loaded at the end of the planned swing -> in contact at once
+    step(0.40, 0.0, False, 0.5)
+    c = step(0.50, 300.0, False, 0.9)
+    assert (c.mode, c.in_contact) == (ContactMode.CONTACT_LATE_SWING, True)
+    # late touchdown: unloaded at the start of the planned stance -> not yet in contact
+    step(0.60, 0.0, False, 0.5)
+    c = step(0.70, 0.0, True, 0.05)
+    assert (c.mode, c.in_contact) == (ContactMode.SWING_EARLY_CONTACT, False)
+    # ... and a touchdown so late it runs past the early window keeps following the sensor
+    c = step(0.80, 0.0, True, 0.3)
+    assert (c.mode, c.in_contact) == (ContactMode.SWING_CONTACT, False)
+    # lost contact mid-stance for longer than the persistence: out of contact
+    step(0.90, 300.0, True, 0.4)
+    for k in range(6):
+        c = step(1.00 + k * dt, 0.0, True, 0.5)
+        assert c.mode is ContactMode.SWING_CONTACT and c.in_contact == (k * dt < 0.04 - 1e-9), k
+    entries = det.summary()["mode_entries"]
+    assert {m.value for m in ContactMode} <= set(entries) | {"stance"}, entries
+
+
+def test_sensor_only_hysteresis_debounce_and_impact_bounce() -> None:
+    det = _detector(debounce_s=0.005, min_episode_s=0.08)
+    t = 0.0
+    for v in (0.0, 0.0, 40.0, 0.0):  # below on: nothing
+        _force(det, t, v)
+        t += 0.0025
+    assert not det.contacts(t)["A"].in_contact
+    _force(det, t, 60.0)  # one reading above on: not yet (debounce)
+    assert not det.contacts(t)["A"].in_contact
+    _force(det, t + 0.0025, 0.0)  # spike over
+    _force(det, t + 0.005, 0.0)
+    assert not det.contacts(t + 0.005)["A"].in_contact and not det.changed()
+    # touchdown: readings above on for >= 5 ms
+    t = 1.0
+    for k in range(3):
+        _force(det, t + 0.0025 * k, 200.0)
+    assert det.contacts(t + 0.005)["A"].in_contact and det.changed()
+    c = det.contacts(t + 0.005)["A"]
+    assert (c.mode, c.source) == (ContactMode.STANCE, "sensor") and c.confidence == 1.0
+    # impact bounce 40 ms after touchdown: readings between off and 0 for 40 ms, then load
+    for k in range(16):
+        _force(det, t + 0.01 + 0.0025 * k, 10.0)
+    assert det.contacts(t + 0.05)["A"].in_contact
+    for k in range(40):
+        _force(det, t + 0.05 + 0.0025 * k, 300.0)
+    # hysteresis: a reading between off and on keeps the contact
+    _force(det, t + 0.2, 30.0)
+    _force(det, t + 0.21, 30.0)
+    assert det.contacts(t + 0.21)["A"].in_contact
+    # real lift-off: below off for >= 5 ms -> out of contact
+    _force(det, t + 0.22, 5.0)
+    _force(det, t + 0.2225, 5.0)
+    assert det.contacts(t + 0.2225)["A"].in_contact
+    _force(det, t + 0.225, 5.0)
+    assert not det.contacts(t + 0.225)["A"].in_contact
+    assert det.summary()["touchdowns"] == 1 and det.summary()["liftoffs"] == 1
+
+
+def test_bad_readings_and_unknown_feet_are_counted_not_used() -> None:
+    det = _detector()
+    _force(det, 0.0, 300.0)
+    _force(det, 0.01, 300.0)
+    _force(det, 0.02, float("nan"))
+    _force(det, 0.03, float("inf"), foot="A")
+    _force(det, 0.03, 300.0, foot="B")
+    s = det.summary()
+    assert s["rejected_nonfinite_force"] == 2 and s["unknown_feet"] == 1
+    assert det.contacts(0.03)["A"].in_contact
+
+
+def test_missing_sensor_falls_back_to_the_plan_and_recovers() -> None:
+    det = _detector(("A", "B"), sensor_timeout_s=0.5)
+    for k in range(100):
+        t = 0.01 * k
+        det.on_plan(GaitPlan(t, ("A", "B"), np.array([True, k % 60 < 30]), np.array([0.5, 0.5])))
+        _force(det, t, 300.0, "A")
+        if k < 20:
+            _force(det, t, 300.0, "B")
+    c = det.contacts(0.99)
+    assert c["B"].source == "plan" and c["B"].in_contact == (99 % 60 < 30)
+    assert c["A"].source == "sensor+plan"
+    _force(det, 1.0, 0.0, "B")
+    assert det.contacts(1.0)["B"].source == "sensor+plan"
+    s = det.summary()
+    assert s["implausible"]["B"] == {"missing": 1} and s["fallbacks"]["B"] == {"plan": 1} and s["fallbacks"]["A"] == {}
+    assert s["fallback_s"]["B"]["plan"] == pytest.approx(0.3, abs=0.015)  # missing from 0.70 s (0.5 s after the last reading) to 1.0 s
+
+
+def test_kinematic_contact_from_foot_heights() -> None:
+    """No plan, no sensor for foot C: C is in contact when level with the stance feet and still."""
+    feet = ("A", "B", "C")
+    det = _detector(
+        feet, sensor_timeout_s=0.1, joints_timeout_s=0.2, kin_height_tol_m=0.02, kin_height_off_m=0.03,
+        kin_velocity_tol_mps=0.3, kin_rise_off_mps=0.3, kin_velocity_window_s=0.02,
+    )
+    base_p = np.array([[0.2, 0.1, -0.3], [-0.2, -0.1, -0.3], [0.2, -0.1, -0.3]])
+    dt = 0.01
+    for k in range(60):
+        t = k * dt
+        _force(det, t, 300.0, "A")
+        _force(det, t, 300.0, "B")
+        p = base_p.copy()
+        if 20 <= k < 40:  # C swings: up and down 5 cm
+            p[2, 2] += 0.05 * np.sin(np.pi * (k - 20) / 20.0)
+        det.on_joints(t, p)
+        c = det.contacts(t)["C"]
+        if k > 12:  # sensor missing for > 0.1 s: kinematics
+            assert c.source == "kinematics"
+            # out on the first rise (0.39 m/s > 0.3); back once z and its 20 ms difference are level again
+            swinging = 21 <= k <= 41
+            assert c.in_contact == (not swinging), (k, c)
+    assert det.summary()["fallbacks"]["C"] == {"kinematics": 1}
+
+
+# ----------------------------------------------------------------------------- calibration
+
+
+def test_otsu_split_needs_the_log_scale_for_a_wide_loaded_cluster(rng: np.random.Generator) -> None:
+    narrow = np.concatenate([rng.normal(0.0, 2.0, 400), rng.normal(300.0, 20.0, 600)])
+    split, n_low = otsu_split(narrow)
+    assert 10.0 < split < 200.0 and n_low == 400
+    # swing ~0 and a stance spread over 150..1000 (as on the Go1): the raw split falls inside the stance ...
+    wide = np.concatenate([rng.normal(0.0, 2.0, 400), rng.uniform(150.0, 1000.0, 600)])
+    split, n_low = otsu_split(wide)
+    assert split > 150.0 and n_low > 400
+    # ... the calibrator's log scale splits swing from stance
+    _, n_low = otsu_split(np.log1p(np.maximum(wide - np.quantile(wide, 0.01), 0.0)))
+    assert n_low == 400
+
+
+def test_calibrator_refuses_one_cluster_and_learns_two(rng: np.random.Generator) -> None:
+    cal = ThresholdCalibrator(window_s=4.0, update_every_s=0.5)
+    t = np.arange(0.0, 6.0, 0.0025)
+    for ti in t:  # standing: quantised readings around 93
+        cal.add(float(ti), float(np.round(93.0 + rng.normal(0.0, 1.0))))
+    assert cal.thresholds is None and cal.rejected > 0
+    cal.set_standing_level(93.0)
+    for ti in t + 6.0:  # trot at 2 Hz: swing ~0, stance 200..800
+        stance = (ti % 0.5) < 0.3
+        cal.add(float(ti), float(rng.uniform(200.0, 800.0) if stance else abs(rng.normal(0.0, 1.0))))
+    on, off = cal.thresholds
+    assert 10.0 < off < on < 93.0 * 0.6, (on, off)
+
+
+@pytest.mark.slow
+def test_auto_thresholds_on_the_real_go1_log_sit_between_swing_and_standing(go1_real_trace) -> None:
+    trace, forces_t, forces = go1_real_trace["auto"]
+    t = forces_t - forces_t[0]
+    standing = (t > 0.7) & (t < 1.9)
+    walking = (t > 3.0) & (t < 20.0)
+    summary = trace.summary
+    for k, foot in enumerate(trace.feet):
+        stand = float(np.median(forces[k][standing]))
+        walk = np.sort(forces[k][walking])
+        swing = walk[: int(0.3 * len(walk))]  # the lowest 30 % of the walking readings: swing (~40 % of the time)
+        th = summary["thresholds"][foot]
+        assert th["calibrated"], foot
+        assert np.percentile(swing, 99) < th["off"] < th["on"] < 0.6 * stand, (foot, np.percentile(swing, 99), stand, th)
+        assert summary["calibrated_at_s"][foot] - forces_t[0] < 8.0
+    # FR stands much lower than the others: per-foot thresholds, not one global one
+    on = {f: summary["thresholds"][f]["on"] for f in trace.feet}
+    assert on["FR"] < 0.5 * min(on[f] for f in trace.feet if f != "FR")
+    assert summary["fallbacks_total"] == 0
+
+
+@pytest.fixture(scope="module")
+def go1_real_trace(go1_log: Path) -> dict[str, Any]:
+    out = {}
+    feet = None
+    for mode in ("configured", "auto"):
+        config = load_config(GO1_CONFIG, overrides={"contact": {"threshold_mode": mode}})
+        trace = bench.replay(go1_log, config)
+        out[mode] = trace
+        feet = trace.feet
+    config = load_config(GO1_CONFIG)
+    readings: dict[str, list[tuple[float, float]]] = {f: [] for f in feet}
+    for m in LogReader(go1_log, config.topics, feet, required=(), ground_truth=False):
+        if isinstance(m, FootForce):
+            readings[m.foot].append((m.stamp_s, m.value))
+    forces_t = np.array([s for s, _ in readings[feet[0]]])
+    n = min(len(v) for v in readings.values())
+    forces = [np.array([v for _, v in readings[f][:n]]) for f in feet]
+    return {mode: (out[mode], forces_t[:n], forces) for mode in out}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["configured", "auto"])
+def test_sensor_only_detection_on_the_real_go1_log_is_a_trot(go1_real_trace, mode: str) -> None:
+    trace, forces_t, _ = go1_real_trace[mode]
+    t = trace.stamps_s - forces_t[0]
+    walking = (t > 3.0) & (t < 20.0)
+    duty = trace.detected[walking].mean(axis=0)
+    assert np.all((duty > 0.45) & (duty < 0.72)), dict(zip(trace.feet, duty))
+    # touchdowns per foot: ~2 steps/s for 17 s, no impact-bounce doubles
+    touchdowns = {f: bench.edges(t, trace.detected[:, k], True) for k, f in enumerate(trace.feet)}
+    touchdowns = {f: e[(e > 3.0) & (e < 20.0)] for f, e in touchdowns.items()}
+    assert all(28 <= len(e) <= 40 for e in touchdowns.values()), {f: len(e) for f, e in touchdowns.items()}
+    # diagonal pairs land together and the pairs alternate
+    partner = {"FL": "RR", "RR": "FL", "FR": "RL", "RL": "FR"}
+    near = [np.min(np.abs(touchdowns[partner[f]] - e)) < 0.1 for f, es in touchdowns.items() for e in es]
+    assert np.mean(near) > 0.9
+    pair = {"FL": 0, "RR": 0, "FR": 1, "RL": 1}
+    events = sorted((e, pair[f]) for f, es in touchdowns.items() for e in es)
+    groups: list[list[Any]] = []
+    for e, p in events:
+        if groups and e - groups[-1][0] < 0.08:
+            groups[-1][1].add(p)
+        else:
+            groups.append([e, {p}])
+    alternating = [a[1] != b[1] and len(a[1]) == len(b[1]) == 1 for a, b in zip(groups, groups[1:])]
+    assert np.mean(alternating) > 0.9
+    assert all(src == "sensor" for row in trace.sources for src in row)
+
+
+# ----------------------------------------------------------------------------- simulated accuracy
+
+
+@pytest.mark.parametrize(
+    ("use_plan", "mode", "f1_min", "td_median_ms", "td_p95_ms", "lo_median_ms", "lo_p95_ms"),
+    [
+        # measured (18 s, seed 0): F1 >= 0.972/0.974/0.968/0.969; touchdown |err| median 13.5/15.0/23.5/25.0 ms,
+        # p95 19.5/19.8/29.5/29.8 ms; lift-off median 2.4/2.7/8.2/7.4 ms, p95 7.2/8.1/13.3/11.4 ms
+        (True, "configured", 0.96, 18.0, 25.0, 5.0, 12.0),
+        (True, "auto", 0.96, 18.0, 25.0, 5.0, 12.0),
+        (False, "configured", 0.955, 28.0, 35.0, 12.0, 18.0),
+        (False, "auto", 0.955, 28.0, 35.0, 12.0, 18.0),
+    ],
+)
+def test_contact_f1_and_timing_on_simulation(
+    sim_log: Path, use_plan: bool, mode: str, f1_min: float, td_median_ms: float, td_p95_ms: float, lo_median_ms: float, lo_p95_ms: float
+) -> None:
+    config = _sim_config({"threshold_mode": mode})
+    trace = bench.replay(sim_log, config, use_plan=use_plan)
+    score = bench.score(trace, config)
+    assert min(score.f1.values()) >= f1_min, score.f1
+    assert sum(score.misses.values()) == 0
+    td = np.abs(score.all_touchdowns_ms())
+    lo = np.abs(score.all_liftoffs_ms())
+    assert len(td) >= 90 and len(lo) >= 90
+    assert np.median(td) <= td_median_ms and np.percentile(td, 95) <= td_p95_ms
+    assert np.median(lo) <= lo_median_ms and np.percentile(lo, 95) <= lo_p95_ms
+    sources = {src for row in trace.sources for src in row}
+    assert sources == ({"sensor+plan"} if use_plan else {"sensor"})
+    assert trace.summary["fallbacks_total"] == 0
+    if mode == "auto":  # FR's gain is 0.35: its thresholds must come out far below the others'
+        th = trace.summary["thresholds"]
+        assert all(v["calibrated"] for v in th.values())
+        assert th["FR"]["on"] < 0.5 * min(v["on"] for f, v in th.items() if f != "FR")
+
+
+def test_all_six_modes_occur_with_large_jitter_and_mean_what_they_say(tmp_path: Path) -> None:
+    config = _sim_config(sim={"duration_s": 15.0, "foot_sensors": {"touchdown_jitter_s": 0.05, "liftoff_jitter_s": 0.05}})
+    path = tmp_path / "jitter.mcap"
+    simulate(config, path)
+    trace = bench.replay(path, config)
+    entries = trace.summary["mode_entries"]
+    assert all(entries.get(m.value, 0) > 0 for m in ContactMode), entries
+    modes = np.array([[m.value for m in row] for row in trace.modes])
+    # loaded while the plan swings: the foot really is on the ground (late lift-off, early touchdown)
+    for mode in (ContactMode.CONTACT_EARLY_SWING, ContactMode.CONTACT_LATE_SWING):
+        sel = modes == mode.value
+        assert trace.truth[sel].mean() > 0.95 and trace.detected[sel].all(), mode
+    # unloaded at a planned stance edge: mostly in the air (late touchdown, early lift-off)
+    for mode in (ContactMode.SWING_EARLY_CONTACT, ContactMode.SWING_LATE_CONTACT):
+        sel = modes == mode.value
+        assert (~trace.truth[sel]).mean() > 0.7 and not trace.detected[sel].any(), mode
+    assert min(bench.score(trace, config).f1.values()) > 0.96
+
+
+# ----------------------------------------------------------------------------- faults and fallbacks
+
+
+@pytest.mark.parametrize(("foot", "value"), [("FL", 600.0), ("RR", 0.0)], ids=["stuck_on", "stuck_off"])
+@pytest.mark.parametrize("use_plan", [True, False], ids=["plan_fallback", "kinematic_fallback"])
+def test_stuck_sensor_falls_back_and_keeps_f1(sim_log: Path, tmp_path: Path, foot: str, value: float, use_plan: bool) -> None:
+    start, duration = 6.0, 6.0
+    faulty = tmp_path / "stuck.mcap"
+    assert stuck_foot_sensor(sim_log, faulty, foot, start, duration, value) == 600
+    config = _sim_config()
+    trace = bench.replay(faulty, config, use_plan=use_plan, kinematics=not use_plan)
+    k = trace.feet.index(foot)
+    kind = "plan" if use_plan else "kinematics"
+    s = trace.summary
+    assert s["fallbacks"][foot] == {kind: 1}, s["fallbacks"]
+    assert sum(s["implausible"][foot].values()) >= 1
+    assert all(s["fallbacks"][f] == {} for f in trace.feet if f != foot)
+    assert 4.0 < s["fallback_s"][foot][kind] < duration + 1.0
+    # detected within ~1 s, trusted again within ~1 s after the fault
+    src = np.array([row[k] for row in trace.sources])
+    fb = trace.stamps_s[src == kind]
+    assert start < fb[0] < start + 1.2 and start + duration < fb[-1] < start + duration + 1.0
+    f1 = bench.f1_scores(trace.detected, trace.truth)
+    assert f1[k] > 0.93, f1  # measured 0.94-0.96
+    assert np.all(np.delete(f1, k) > 0.96)
+    # without the plausibility check the stuck sensor costs far more
+    blind = _sim_config({"plausibility": {"frozen_s": 1e3, "stuck_min_s": 1e3}})
+    blind_trace = bench.replay(faulty, blind, use_plan=use_plan)
+    assert bench.f1_scores(blind_trace.detected, blind_trace.truth)[k] < f1[k] - 0.05  # measured 0.79-0.86
+
+
+def test_fault_helpers_rewrite_only_the_faulty_stream(sim_log: Path, tmp_path: Path) -> None:
+    config = _sim_config()
+    feet = tuple(f.name for f in config.robot.feet)
+    stuck = tmp_path / "stuck.mcap"
+    frozen = tmp_path / "frozen.mcap"
+    assert stuck_foot_sensor(sim_log, stuck, "FR", 5.0, 1.0, 777.0) == 100
+    assert frozen_encoders(sim_log, frozen, 5.0, 0.5) == 50
+    counts = {tp: info.count for tp, info in read_summary(sim_log).topics.items()}
+    for path in (stuck, frozen):
+        assert {tp: info.count for tp, info in read_summary(path).topics.items()} == counts
+    original = list(LogReader(sim_log, config.topics, feet, required=()))
+    for path, changed_type in ((stuck, FootForce), (frozen, JointState)):
+        rewritten = list(LogReader(path, config.topics, feet, required=()))
+        assert len(rewritten) == len(original)
+        for a, b in zip(original, rewritten):
+            assert type(a) is type(b) and a.stamp_s == b.stamp_s
+            if isinstance(a, FootForce) and changed_type is FootForce:
+                in_fault = a.foot == "FR" and 5.0 <= a.stamp_s < 6.0
+                assert b.value == (777.0 if in_fault else a.value)
+            elif isinstance(a, JointState) and changed_type is JointState:
+                if 5.0 <= a.stamp_s < 5.5:
+                    held = next(m for m in reversed(original) if isinstance(m, JointState) and m.stamp_s < 5.0)
+                    assert np.array_equal(b.positions, held.positions) and b.names == held.names
+                else:
+                    assert np.array_equal(b.positions, a.positions)
+    with pytest.raises(LogError, match="no foot sensor topic"):
+        stuck_foot_sensor(sim_log, tmp_path / "x.mcap", "XX", 1.0, 1.0, 0.0)
+    with pytest.raises(LogError, match="another file"):
+        frozen_encoders(sim_log, sim_log, 1.0, 1.0)
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_contact_config_defaults_overrides_and_errors() -> None:
+    config = load_config(GO1_CONFIG, overrides={"contact": {"threshold_mode": "auto", "auto": {"window_s": 5.0}}})
+    det = make_contact_detector(config, ["FR", "FL"])
+    assert det.auto_thresholds and det.feet == ("FR", "FL")
+    assert det.thresholds() == {"FR": (45.0, 20.0), "FL": (80.0, 40.0)}  # configured until calibrated
+    assert load_config().contact.threshold_mode == "configured"
+    with pytest.raises(ConfigError, match="unknown config key 'contact.auto.windw_s'"):
+        load_config(overrides={"contact": {"auto": {"windw_s": 1.0}}})
+    with pytest.raises(ConfigError, match="threshold_mode"):
+        load_config(overrides={"contact": {"threshold_mode": "magic"}})
+    with pytest.raises(ConfigError, match="off_fraction"):
+        load_config(overrides={"contact": {"auto": {"on_fraction": 0.1, "off_fraction": 0.2}}})
+    with pytest.raises(ConfigError, match="foot 'XX'"):
+        make_contact_detector(config, ["FR", "XX"])

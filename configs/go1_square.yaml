@@ -16,7 +16,23 @@ topics:
   ground_truth_pose: /ground_truth/pose
 init:
   static_window_s: 1.0    # the robot stands still from ~0.5 s to ~2 s
+leg_odometry:
+  rolling_feet: true          # the Go1 foot is a 2 cm sphere that rolls as the calf turns (+6 % distance)
+  encoder_sigma_rad: 1.0e-4   # at rest: ~5e-5 rad from second differences, 4e-5 rad steps
+  gyro_sigma_radps: 0.012     # gyro standard deviation at rest
+  # Two well-loaded feet (readings > 250) disagree on the base velocity with a robust
+  # spread of ~0.08 m/s per foot (heavy tails), ten times the encoder-noise covariance.
+  velocity_floor_mps: 0.08
+  # The foot sensors lag the lift-off: in the last ~6-10 samples (15-25 ms) before a
+  # reading falls below its off threshold the foot already swings at ~1 m/s. A foot
+  # counts at k - 8 only if it is still in stance at k (velocity and kin lag by 20 ms).
+  liftoff_guard_samples: 8
 estimators:
+  kin:
+    # A foot counts for leg odometry only once it is well loaded: below ~150 counts a
+    # "touching" foot still moves at 0.1-0.7 m/s (benchmarks/leg_odometry_distance.py).
+    # The contact thresholds above (80/40, FR 45/20) make the lap 13 % short.
+    stance_thresholds: {FL: [250, 150], FR: [150, 80], RL: [250, 150], RR: [250, 150]}
   gtsam_inekf:
     contact_rate_hz: 10.0   # plus an update on every contact change
     # The accelerometer's white noise at rest is ~0.01 m/s^2/sqrt(Hz), but trotting

@@ -125,6 +125,146 @@ class InitConfig(_Model):
     height_from_kinematics: bool = True  # start z = base height above the mean foot height
 
 
+# ----------------------------------------------------------------------------- contact detection
+
+
+class AutoThresholdConfig(_Model):
+    """Self-calibrating foot-sensor thresholds from the two clusters of each foot's readings.
+
+    Over the last ``window_s`` of readings (recomputed every ``update_every_s``) the
+    readings are split in two (Otsu). The unloaded level is the median of the low
+    cluster, its noise sigma from the MAD (floored at ``min_noise``); the loaded level is
+    the ``loaded_quantile`` of the high cluster, or the standing level (all feet loaded
+    for ``standing_window_s``) if that is lower. The split counts when both clusters
+    hold ``min_cluster_fraction`` of the window and the levels are ``min_separation_sigma``
+    noise sigmas apart. Then on = low + max(on_fraction * span, on_sigma * sigma) and
+    off likewise, span = loaded - low. Until then the configured thresholds apply.
+    """
+
+    window_s: float = Field(8.0, gt=0.0)
+    update_every_s: float = Field(0.5, gt=0.0)
+    on_fraction: float = Field(0.35, gt=0.0, lt=1.0)
+    off_fraction: float = Field(0.2, gt=0.0, lt=1.0)
+    on_sigma: float = Field(4.0, ge=0.0)
+    off_sigma: float = Field(2.5, ge=0.0)
+    min_separation_sigma: float = Field(8.0, gt=0.0)
+    min_cluster_fraction: float = Field(0.15, gt=0.0, lt=0.5)
+    loaded_quantile: float = Field(0.1, ge=0.0, lt=1.0)
+    min_noise: float = Field(1.0, gt=0.0)  # [raw units]; keeps quantised, nearly constant readings from looking bimodal
+    standing_window_s: float = Field(1.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> AutoThresholdConfig:
+        if self.off_fraction > self.on_fraction:
+            raise ValueError("off_fraction must not exceed on_fraction")
+        return self
+
+
+class PlausibilityConfig(_Model):
+    """When a foot sensor is implausible, and when it is trusted again.
+
+    Frozen: the reading has not changed by more than ``frozen_tolerance`` for
+    ``frozen_s`` while the plan or another foot changed contact. Stuck: no contact
+    transition of this foot's sensor while its plan (or, without a plan, the median
+    other foot) made ``2 * stuck_cycles`` transitions, and for at least ``stuck_min_s``.
+    Missing: no reading for ``sensor_timeout_s``. A stuck sensor is trusted again after
+    ``recover_transitions`` transitions of its own.
+    """
+
+    frozen_s: float = Field(1.0, gt=0.0)
+    frozen_tolerance: float = Field(0.0, ge=0.0)
+    stuck_cycles: int = Field(2, ge=1)
+    stuck_min_s: float = Field(1.0, ge=0.0)
+    recover_transitions: int = Field(2, ge=1)
+    sensor_timeout_s: float = Field(0.5, gt=0.0)
+
+
+class KinematicContactConfig(_Model):
+    """Kinematic contact (fallback): a foot near the lowest stance feet and not moving relative to them.
+
+    A foot is in contact when its base-frame z is within ``height_tol_m`` of the lowest
+    other foot in contact and its z velocity relative to theirs is below
+    ``velocity_tol_mps`` in magnitude; it leaves contact above ``height_off_m`` or when it
+    rises faster than ``rise_off_mps`` relative to them. Velocities are differences over
+    ``velocity_window_s``, with the base rotation's share removed when the caller passes
+    the angular velocity.
+    """
+
+    # Tuned on both the simulator (vs its truth, F1 ~0.94) and the real Go1 log (vs its
+    # foot sensors, F1 ~0.91): the real stance feet move ~0.15 m/s (median) relative to
+    # each other (impacts, compliance), so the velocity gate is loose and height decides.
+    height_tol_m: float = Field(0.02, gt=0.0)
+    height_off_m: float = Field(0.03, gt=0.0)
+    velocity_tol_mps: float = Field(0.3, gt=0.0)
+    rise_off_mps: float = Field(0.3, gt=0.0)
+    velocity_window_s: float = Field(0.02, gt=0.0)
+    joints_timeout_s: float = Field(0.2, gt=0.0)
+
+
+class ContactConfig(_Model):
+    """Per-foot contact state machine: foot sensor + gait plan (paper Fig. 6), with fallbacks.
+
+    ``threshold_mode``: ``configured`` uses ``robot.feet[i].force`` thresholds;
+    ``auto`` calibrates them online (``auto``) and uses the configured ones until then.
+    ``edge_fraction``: the early/late windows at the start/end of each planned phase,
+    as a fraction of the phase. Within them the sensor decides at once; a mid-phase
+    disagreement must last ``mid_phase_persistence_s`` before it overrides the plan.
+    Without a plan a sensor flip must last ``debounce_s`` and may not end a contact or
+    swing younger than ``min_episode_s`` (an impact bounce right after touchdown is not a
+    lift-off). A plan older than ``plan_timeout_s`` counts as absent.
+    """
+
+    threshold_mode: Literal["configured", "auto"] = "configured"
+    edge_fraction: float = Field(0.25, gt=0.0, lt=0.5)
+    mid_phase_persistence_s: float = Field(0.04, ge=0.0)
+    debounce_s: float = Field(0.005, ge=0.0)
+    min_episode_s: float = Field(0.08, ge=0.0)
+    plan_timeout_s: float = Field(0.2, gt=0.0)
+    auto: AutoThresholdConfig = Field(default_factory=AutoThresholdConfig)
+    plausibility: PlausibilityConfig = Field(default_factory=PlausibilityConfig)
+    kinematics: KinematicContactConfig = Field(default_factory=KinematicContactConfig)
+
+
+# ----------------------------------------------------------------------------- leg odometry
+
+
+class LegOdometryConfig(_Model):
+    """Base velocity from the stance legs (``frontend/leg_odometry.py``).
+
+    ``method``: ``jacobian`` = −(J q̇ + ω × p) per stance foot, q̇ from a causal
+    least-squares differentiator (``differentiator_*``: window N, polynomial order, lag in
+    samples; null lag = the window centre for order 1, the newest sample for order 2) when
+    the log has no joint velocities; ``window`` = the paper's eq. 3 over
+    ``window_samples`` (n = 15), ω × p as the window mean or the latest (the paper).
+    ``rolling_feet`` models the rolling foot sphere (radius from the URDF unless
+    ``foot_radius_m``); off by default because the simulator's feet are points at the foot
+    frame (its stance feet keep the foot-frame origin fixed), on for the real Go1.
+    Covariance: encoder noise through the Jacobian, gyro noise through the lever arm, plus
+    ``velocity_floor_mps`` per axis. Frozen encoders: positions unchanged for ``frozen_s``
+    while |gyro| exceeds ``frozen_gyro_radps``.
+    """
+
+    method: Literal["jacobian", "window"] = "jacobian"
+    encoder_sigma_rad: float = Field(1.0e-3, ge=0.0)
+    joint_velocity_sigma_radps: float = Field(0.05, ge=0.0)  # logged joint velocities, when present
+    gyro_sigma_radps: float = Field(0.02, ge=0.0)  # per gyro sample (density x sqrt(rate))
+    velocity_floor_mps: float = Field(0.01, ge=0.0)
+    differentiator_window: int = Field(5, ge=2)
+    differentiator_order: Literal[1, 2] = 1
+    differentiator_lag: int | None = None
+    window_samples: int = Field(15, ge=1)
+    window_omega: Literal["mean", "latest"] = "mean"
+    skip_touchdown_samples: int = Field(0, ge=0)
+    liftoff_guard_samples: int = Field(0, ge=0)  # a foot counts at k − G only if still in stance at k
+    rolling_feet: bool = False
+    foot_radius_m: float | list[float] | None = None
+    max_joint_gap_s: float = Field(0.05, gt=0.0)
+    frozen_s: float = Field(0.03, gt=0.0)
+    frozen_gyro_radps: float = Field(0.1, ge=0.0)
+    still_window_s: float = Field(0.1, gt=0.0)
+    still_tolerance_rad: float = Field(5.0e-3, ge=0.0)
+
+
 # ----------------------------------------------------------------------------- estimators
 
 
@@ -156,9 +296,61 @@ class GtsamInekfConfig(_Model):
     gyro_noise: float | None = None  # overrides imu_noise.gyro_noise for this filter [rad/s/sqrt(Hz)]
 
 
+class EkfConfig(_Model):
+    """The paper's leg-odometry ESKF (``ekf``). Noise overrides default to ``imu_noise``."""
+
+    gyro_noise: float | None = None  # [rad/s/sqrt(Hz)]
+    accel_noise: float | None = None  # [m/s^2/sqrt(Hz)]
+    initial_sigma_tilt_rad: float = 0.01
+    initial_sigma_yaw_rad: float = 1.0e-3
+    initial_sigma_pos_m: float = 0.01
+    initial_sigma_vel_mps: float = 0.05
+    initial_sigma_accel_bias_mps2: float = 0.05
+    initial_sigma_gyro_bias_radps: float = 2.0e-3
+    gate_probability: float | None = 0.999  # chi-square gate of the leg-velocity update; null: off
+    slip_speed_mps: float = 0.25  # world speed of a stance foot above which it may be slipping
+    slip_handling: bool = True
+    leg_noise_scale: float = 1.0  # factor on the leg-velocity covariance
+    standstill_update: bool = True
+    standstill_speed_mps: float = 0.02
+
+
+class KinConfig(_Model):
+    """``kin``: leg-kinematic position (paper Algorithm 1 or 2) with IMU orientation.
+
+    Orientation: gyro integration from the static start with a Mahony-style tilt
+    correction of gain ``tilt_gain`` [1/s] from the specific force (only while its norm is
+    within ``tilt_accel_tol_mps2`` of g; the base acceleration is removed first: ``leg`` =
+    the change of the world leg velocity over ``acceleration_window_s``, ``centripetal`` =
+    ω × v only, ``none``); ``gyro_bias_gain`` [1/s²] adds the
+    integral term (roll/pitch gyro bias), 0 = off. With no foot supporting a step the
+    position coasts on the last velocity for at most ``max_coast_s``.
+
+    ``contact``: ``threshold`` = per-foot force hysteresis, with the thresholds of
+    ``robot.feet[].force`` or, per foot named in ``stance_thresholds``, [on, off] of its
+    own (a foot supports odometry only once it is loaded well above the touch threshold:
+    on the real Go1 a foot reading below ~150 counts still moves at 0.1-0.7 m/s);
+    ``fsm`` = the contact state machine (``contact`` section).
+    """
+
+    algorithm: Literal[1, 2] = 1
+    contact: Literal["threshold", "fsm"] = "threshold"
+    stance_thresholds: dict[str, list[float]] | None = None
+    tilt_gain: float = Field(0.3, ge=0.0)
+    tilt_accel_tol_mps2: float = Field(1.0, gt=0.0)
+    acceleration_compensation: Literal["leg", "centripetal", "none"] = "leg"
+    acceleration_window_s: float = Field(0.1, gt=0.0)
+    gyro_bias_gain: float = Field(0.0, ge=0.0)
+    max_coast_s: float = Field(0.2, ge=0.0)
+    initial_sigma_rot_rad: float = 0.01
+    output_every: int = Field(1, ge=1)
+
+
 class EstimatorsConfig(_Model):
     dead_reckoning: DeadReckoningConfig = Field(default_factory=DeadReckoningConfig)
     gtsam_inekf: GtsamInekfConfig = Field(default_factory=GtsamInekfConfig)
+    ekf: EkfConfig = Field(default_factory=EkfConfig)
+    kin: KinConfig = Field(default_factory=KinConfig)
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -261,6 +453,8 @@ class FgquadConfig(_Model):
     topics: TopicsConfig = Field(default_factory=TopicsConfig)
     imu_noise: ImuNoiseConfig = Field(default_factory=ImuNoiseConfig)
     init: InitConfig = Field(default_factory=InitConfig)
+    contact: ContactConfig = Field(default_factory=ContactConfig)
+    leg_odometry: LegOdometryConfig = Field(default_factory=LegOdometryConfig)
     estimators: EstimatorsConfig = Field(default_factory=EstimatorsConfig)
     eval: EvalConfig = Field(default_factory=EvalConfig)
     sim: SimConfig = Field(default_factory=SimConfig)

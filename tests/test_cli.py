@@ -129,7 +129,9 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators"}
-    assert set(metrics["estimators"]) == {"dead_reckoning", "gtsam_inekf"}  # every registered estimator
+    from fgquad.estimators.base import load_all
+
+    assert set(metrics["estimators"]) == set(load_all())  # every registered estimator
     keys = {"ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps", "end_xy_m",
             "end_yaw_deg", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor"}
     for entry in metrics["estimators"].values():
@@ -143,7 +145,7 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
         assert (out / name).stat().st_size > 0, name
     with AnyReader([out / "estimates.mcap"]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
-    assert topics == {"/fgquad/dead_reckoning/odometry": "nav_msgs/msg/Odometry", "/fgquad/gtsam_inekf/odometry": "nav_msgs/msg/Odometry"}
+    assert topics == {f"/fgquad/{name}/odometry": "nav_msgs/msg/Odometry" for name in load_all()}
     assert "gtsam_inekf" in proc.stdout  # the table is printed
 
 

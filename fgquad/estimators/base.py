@@ -73,7 +73,8 @@ def register(name: str) -> Callable[[EstimatorFactory], EstimatorFactory]:
 
 def load_all() -> dict[str, EstimatorFactory]:
     """Import the estimator modules so that they register; return the registry."""
-    from fgquad.estimators import dead_reckoning  # noqa: F401
+    from fgquad.estimators import dead_reckoning, ekf  # noqa: F401
+    from fgquad.estimators import kin  # noqa: F401
     from fgquad.estimators.peers import gtsam_inekf  # noqa: F401
 
     return ESTIMATORS

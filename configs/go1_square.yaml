@@ -21,8 +21,10 @@ leg_odometry:
   encoder_sigma_rad: 1.0e-4   # at rest: ~5e-5 rad from second differences, 4e-5 rad steps
   gyro_sigma_radps: 0.012     # gyro standard deviation at rest
   # Two well-loaded feet (readings > 250) disagree on the base velocity with a robust
-  # spread of ~0.08 m/s per foot (heavy tails), ten times the encoder-noise covariance.
-  velocity_floor_mps: 0.08
+  # spread of ~0.08 m/s per foot (heavy tails), ten times the encoder-noise covariance;
+  # 0.1 m/s covers the tails. (ekf on this lap, floor 0.08/0.10/0.12/0.15: ATE
+  # 0.110/0.089/0.082/0.097 m; the end yaw, unobservable, moves between 5 and 12 deg.)
+  velocity_floor_mps: 0.1
   # The foot sensors lag the lift-off: in the last ~6-10 samples (15-25 ms) before a
   # reading falls below its off threshold the foot already swings at ~1 m/s. A foot
   # counts at k - 8 only if it is still in stance at k (velocity and kin lag by 20 ms).

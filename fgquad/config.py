@@ -313,6 +313,7 @@ class EkfConfig(_Model):
     leg_noise_scale: float = 1.0  # factor on the leg-velocity covariance
     standstill_update: bool = True
     standstill_speed_mps: float = 0.02
+    delay_compensation: bool = True  # compare delayed leg velocities with the state of their time
 
 
 class KinConfig(_Model):

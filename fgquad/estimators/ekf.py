@@ -23,7 +23,7 @@ IMU point: imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
 from __future__ import annotations
 
 import logging
-from collections import Counter
+from collections import Counter, deque
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -62,6 +62,8 @@ class LegOdometryEkf:
         leg_noise_scale: factor on the leg-velocity covariance (model error, compliance).
         standstill_update: zero-rate update of the gyro bias at standstill.
         standstill_speed_mps: fused leg speed below which the robot may be still.
+        delay_compensation: compare a delayed leg velocity (``LegVelocity.delay_s``) with
+            the filter's velocity of that time, kept for ``history_s``.
     """
 
     name = "ekf"
@@ -81,6 +83,8 @@ class LegOdometryEkf:
         leg_noise_scale: float = 1.0,
         standstill_update: bool = True,
         standstill_speed_mps: float = 0.02,
+        delay_compensation: bool = True,
+        history_s: float = 0.1,
     ) -> None:
         self.robot = robot
         self.initializer = initializer
@@ -95,6 +99,8 @@ class LegOdometryEkf:
         self.leg_noise_scale = leg_noise_scale
         self.standstill_update = standstill_update
         self.standstill_speed = standstill_speed_mps
+        self.delay_compensation = delay_compensation
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=max(2, int(history_s * 1000)))
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -154,6 +160,8 @@ class LegOdometryEkf:
             self._counters["imu_gaps"] += 1
         self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
+        if self.delay_compensation:
+            self._history.append((sample.stamp_s, self.filter.R.T @ self.filter.v))
         self._gyro_sum += sample.imu_omega
         self._gyro_n += 1
         self._counters["imu_samples"] += 1
@@ -235,7 +243,7 @@ class LegOdometryEkf:
         contacts = self.contact.contacts(js.stamp_s)
         stance = {foot: c.in_contact for foot, c in contacts.items()}
         leg = self.leg.update(js, omega_base, stance, world_R_base)
-        self.contact.on_joints(js.stamp_s, self.leg.base_p_feet)
+        self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
         if leg is None:
             self._counters["leg_updates_skipped"] += 1
             return
@@ -248,6 +256,8 @@ class LegOdometryEkf:
     def _leg_update(self, leg: LegVelocity, omega_base: np.ndarray) -> None:
         f = self.filter
         h, H = f.body_velocity_model()
+        if self.delay_compensation and leg.delay_s > 0.0:
+            h = self._past_body_velocity(leg.stamp_s - leg.delay_s, h)
         # base velocity (base frame) -> IMU velocity in the IMU frame: imu_R_base (v + ω × base_p_imu)
         lever = _cross(omega_base, self.base_p_imu)
         feet = leg.feet
@@ -271,6 +281,24 @@ class LegOdometryEkf:
         z_fused = R_fused @ np.einsum("nij,nj->i", info, z[keep])
         result = f.update(z_fused - h, H, R_fused, gated=self.gate_probability is not None)
         self._counters["leg_updates" if result.accepted else "leg_updates_rejected"] += 1
+
+    def _past_body_velocity(self, stamp_s: float, current: np.ndarray) -> np.ndarray:
+        """h(x) at an earlier time: the nominal IMU velocity in the IMU frame, from the history.
+
+        The leg velocity is that of ``stamp_s`` (the differentiator and the lift-off guard
+        delay it); it is compared with the nominal state of that time, and the correction
+        is applied to the current error state (H ≈ that of now over a few tens of ms).
+        """
+        hist = self._history
+        if not hist or stamp_s >= hist[-1][0]:
+            return current
+        stamps = [e[0] for e in hist]
+        k = int(np.searchsorted(stamps, stamp_s))
+        if k == 0:
+            return hist[0][1]
+        (t0, h0), (t1, h1) = hist[k - 1], hist[k]
+        w = (stamp_s - t0) / (t1 - t0)
+        return (1.0 - w) * h0 + w * h1
 
     def _standstill(self, leg: LegVelocity) -> None:
         """8. All feet planted and the base not moving: the mean gyro reading is its bias."""
@@ -319,4 +347,5 @@ def make_ekf(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
         leg_noise_scale=c.leg_noise_scale,
         standstill_update=c.standstill_update,
         standstill_speed_mps=c.standstill_speed_mps,
+        delay_compensation=c.delay_compensation,
     )

@@ -7,21 +7,68 @@ Z-Y-X (yaw-pitch-roll) decomposition; perturbations are on the right, R·Exp(δ�
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """The cross-product matrix [v]x, so that skew(a) @ b == cross(a, b)."""
-    x, y, z = v
+    x, y, z = v.tolist() if type(v) is np.ndarray else v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def so3_exp_rows(x: float, y: float, z: float) -> list[list[float]]:
+    """:func:`so3_exp` of the rotation vector (x, y, z) [rad] as nested lists (rows), on floats.
+
+    For code that chains 3x3 products in plain Python, where numpy's per-call overhead
+    exceeds the arithmetic.
+    """
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-8:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle**2
+    # I + a [phi]x + (b [phi]x) [phi]x, the products in the order a 3x3 matmul takes them
+    bx, by, bz = b * x, b * y, b * z
+    return [
+        [1.0 - (bz * z + by * y), by * x - a * z, bz * x + a * y],
+        [bx * y + a * z, 1.0 - (bz * z + bx * x), bz * y - a * x],
+        [bx * z - a * y, by * z + a * x, 1.0 - (by * y + bx * x)],
+    ]
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrix of the rotation vector ``phi`` [rad] (Rodrigues)."""
-    angle = float(np.linalg.norm(phi))
-    K = skew(phi)
-    if angle < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + (np.sin(angle) / angle) * K + ((1.0 - np.cos(angle)) / angle**2) * K @ K
+    x, y, z = phi.tolist() if type(phi) is np.ndarray else phi
+    return np.array(so3_exp_rows(float(x), float(y), float(z)))
+
+
+def matmul33(A: list[list[float]], B: list[list[float]]) -> list[list[float]]:
+    """A B for 3x3 matrices given as rows."""
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    return [
+        [a0 * b00 + a1 * b10 + a2 * b20, a0 * b01 + a1 * b11 + a2 * b21, a0 * b02 + a1 * b12 + a2 * b22] for a0, a1, a2 in A
+    ]
+
+
+def inv33(M: list[list[float]]) -> list[list[float]]:
+    """Inverse of a 3x3 matrix given as rows (adjugate over determinant).
+
+    Raises:
+        numpy.linalg.LinAlgError: a singular matrix, as ``np.linalg.inv`` would.
+    """
+    (a, b, c), (d, e, f), (g, h, i) = M
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    if det == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    r = 1.0 / det
+    return [
+        [A * r, (c * h - b * i) * r, (b * f - c * e) * r],
+        [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
+        [C * r, (b * g - a * h) * r, (a * e - b * d) * r],
+    ]
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -89,24 +136,27 @@ def tilt_from_specific_force(sensor_f: np.ndarray) -> np.ndarray:
     return rot_y(pitch) @ rot_x(roll)
 
 
-def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix."""
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+def quat_xyzw_from_matrix(R: np.ndarray | list[list[float]]) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (an array or nested lists, rows)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist() if type(R) is np.ndarray else R
+    tr = m00 + m11 + m22
     if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0.0 else q
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
+    x, y, z, w = q
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0.0:
+        n = -n
+    return np.array((x / n, y / n, z / n, w / n))
 
 
 def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:

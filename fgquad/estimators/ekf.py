@@ -23,6 +23,8 @@ IMU point: imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
 from __future__ import annotations
 
 import logging
+import math
+from bisect import bisect_left
 from collections import Counter, deque
 from typing import TYPE_CHECKING, Any
 
@@ -32,7 +34,7 @@ from fgquad.errors import RobotError
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.eskf_core import BG_, ErrorStateKalmanFilter, ImuNoise
 from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
-from fgquad.geometry import quat_xyzw_from_matrix, skew
+from fgquad.geometry import inv33, quat_xyzw_from_matrix, skew
 from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
 
 if TYPE_CHECKING:
@@ -104,6 +106,14 @@ class LegOdometryEkf:
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
+        # the per-sample 3x3 algebra runs on floats (numpy's call overhead is many times the arithmetic)
+        self._p_imu = self.base_p_imu.tolist()
+        self._B = self.base_R_imu.tolist()
+        self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
+        self._pose_cov_J = np.zeros((6, 6))  # d(δp_base, δθ_base)/d(δp_imu, δθ_imu); _output fills the coupling block
+        self._pose_cov_J[0:3, 0:3] = np.eye(3)
+        self._pose_cov_J[3:6, 3:6] = self.base_R_imu
+        self._lever_skew_B = skew(self.base_p_imu) @ self.base_R_imu
         self.filter: ErrorStateKalmanFilter | None = None
         self._imu: ImuSample | None = None  # the latest IMU sample (end of the last interval)
         self._dt = 1.0 / 400.0  # the latest IMU interval [s]
@@ -116,15 +126,15 @@ class LegOdometryEkf:
     # ------------------------------------------------------------------ the stream
 
     def process(self, m: Measurement) -> StateEstimate | None:
-        if isinstance(m, ImuSample):
-            return self._on_imu(m)
-        if isinstance(m, JointState):
-            self._on_joints(m)
-        elif isinstance(m, FootForce):
-            if np.isfinite(m.value):
+        if isinstance(m, FootForce):  # the most frequent: one per foot per cycle
+            if math.isfinite(m.value):
                 self.contact.on_force(m)
             else:
                 self._counters["rejected_nonfinite_force"] += 1
+        elif isinstance(m, ImuSample):
+            return self._on_imu(m)
+        elif isinstance(m, JointState):
+            self._on_joints(m)
         elif isinstance(m, GaitPlan):
             self.contact.on_plan(m)
         return None
@@ -142,7 +152,7 @@ class LegOdometryEkf:
     # ------------------------------------------------------------------ IMU: 1.-3.
 
     def _on_imu(self, sample: ImuSample) -> StateEstimate | None:
-        if not (np.all(np.isfinite(sample.imu_omega)) and np.all(np.isfinite(sample.imu_f))):
+        if not (_all_finite(sample.imu_omega) and _all_finite(sample.imu_f)):
             self._counters["rejected_nonfinite_imu"] += 1
             return None
         if self.filter is None:
@@ -206,24 +216,29 @@ class LegOdometryEkf:
 
     def _output(self, stamp_s: float) -> StateEstimate:
         f = self.filter
-        omega_base = self.base_R_imu @ (self._imu.imu_omega - f.b_g)
+        wx, wy, wz = (self._imu.imu_omega - f.b_g).tolist()
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self._B
+        omega_base = [b00 * wx + b01 * wy + b02 * wz, b10 * wx + b11 * wy + b12 * wz, b20 * wx + b21 * wy + b22 * wz]
         world_R_base = f.R @ self.imu_R_base
-        world_p_base = f.p - world_R_base @ self.base_p_imu
-        world_v_base = f.v - world_R_base @ _cross(omega_base, self.base_p_imu)
+        R = world_R_base.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        rx, ry, rz = self._p_imu
+        lx, ly, lz = _cross3(omega_base, self._p_imu)
+        (px, py, pz), (vx, vy, vz) = f.p.tolist(), f.v.tolist()
+        world_p_base = (px - (r00 * rx + r01 * ry + r02 * rz), py - (r10 * rx + r11 * ry + r12 * rz), pz - (r20 * rx + r21 * ry + r22 * rz))
+        world_v_base = (vx - (r00 * lx + r01 * ly + r02 * lz), vy - (r10 * lx + r11 * ly + r12 * lz), vz - (r20 * lx + r21 * ly + r22 * lz))
         # (δp_imu, δθ_imu) -> (δp_base, δθ_base): δθ_b = B δθ_i, δp_b = δp_i + R_wb [r]x δθ_b
-        J = np.zeros((6, 6))
-        J[0:3, 0:3] = np.eye(3)
-        J[3:6, 3:6] = self.base_R_imu
-        J[0:3, 3:6] = world_R_base @ skew(self.base_p_imu) @ self.base_R_imu
-        idx = np.r_[0:3, 6:9]
-        pose_cov = J @ f.P[np.ix_(idx, idx)] @ J.T
+        J = self._pose_cov_J.copy()
+        J[0:3, 3:6] = world_R_base @ self._lever_skew_B
+        P = f.P
+        pose_cov = J @ P.take(_POSE_ENTRIES).reshape(6, 6) @ J.T
         out = StateEstimate(
             stamp_s=stamp_s,
-            world_p_base=world_p_base,
-            world_q_base_xyzw=quat_xyzw_from_matrix(world_R_base),
-            world_v_base=world_v_base,
+            world_p_base=np.array(world_p_base),
+            world_q_base_xyzw=quat_xyzw_from_matrix(R),
+            world_v_base=np.array(world_v_base),
             pose_covariance=pose_cov,
-            velocity_covariance=f.P[3:6, 3:6].copy(),
+            velocity_covariance=P[3:6, 3:6].copy(),
         )
         self._last_output = out
         return out
@@ -231,7 +246,7 @@ class LegOdometryEkf:
     # ------------------------------------------------------------------ joints: 5.-8.
 
     def _on_joints(self, js: JointState) -> None:
-        if not np.all(np.isfinite(js.positions)):
+        if not _all_finite(js.positions):
             self._counters["rejected_nonfinite_joints"] += 1
             return
         self._q = self.robot.q_from_named(js.names, js.positions)  # RobotError on unknown joints
@@ -256,33 +271,69 @@ class LegOdometryEkf:
     def _leg_update(self, leg: LegVelocity, omega_base: np.ndarray) -> None:
         f = self.filter
         h, H = f.body_velocity_model()
+        h = h.tolist()
         if self.delay_compensation and leg.delay_s > 0.0:
             h = self._past_body_velocity(leg.stamp_s - leg.delay_s, h)
+        hx, hy, hz = h
         # base velocity (base frame) -> IMU velocity in the IMU frame: imu_R_base (v + ω × base_p_imu)
-        lever = _cross(omega_base, self.base_p_imu)
-        feet = leg.feet
-        z = (np.array([leg.per_foot_v[ft] for ft in feet]) + lever) @ self.base_R_imu  # rows: imu_R_base @ v
-        R_n = self.leg_noise_scale * np.einsum("ij,njk,kl->nil", self.imu_R_base, np.array([leg.per_foot_cov[ft] for ft in feet]), self.base_R_imu)
-        # 6. slip test per stance foot: world speed of the foot and its χ² consistency
-        r = z - h
-        HPHt = H @ f.P @ H.T
-        nis = np.einsum("ni,ni->n", r, np.linalg.solve(HPHt + R_n, r[:, :, None])[:, :, 0])
-        speed = np.linalg.norm(r, axis=1)  # |R r| = |r|
-        slipping = (speed > self.slip_speed) & (nis > f.gate(3))
-        n_slip = int(np.count_nonzero(slipping))
+        lx, ly, lz = _cross3(omega_base.tolist(), self._p_imu)
+        PHt = f.P @ H.T
+        HPHt = H @ PHt
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = HPHt.tolist()
+        scale, gate = self.leg_noise_scale, f.gate(3)
+        # 6. slip test per stance foot: world speed of the foot and its χ² consistency (on floats, per foot)
+        kept: list[tuple[float, ...]] = []
+        n_slip = 0
+        for ft in leg.feet:
+            zx, zy, zz = leg.per_foot_v[ft].tolist()
+            zx, zy, zz = zx + lx, zy + ly, zz + lz
+            (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = leg.per_foot_cov[ft].tolist()
+            if not self._B_is_identity:
+                (zx, zy, zz), (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._to_imu(
+                    (zx, zy, zz), ((c00, c01, c02), (c10, c11, c12), (c20, c21, c22))
+                )
+            if scale != 1.0:
+                c00, c01, c02, c10, c11, c12 = scale * c00, scale * c01, scale * c02, scale * c10, scale * c11, scale * c12
+                c20, c21, c22 = scale * c20, scale * c21, scale * c22
+            r0, r1, r2 = zx - hx, zy - hy, zz - hz
+            slipping = False
+            if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > self.slip_speed:  # |R r| = |r|
+                (a, b, c), (d, e, g), (k, m, n) = inv33(((p00 + c00, p01 + c01, p02 + c02), (p10 + c10, p11 + c11, p12 + c12), (p20 + c20, p21 + c21, p22 + c22)))
+                slipping = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (k * r0 + m * r1 + n * r2) > gate
+            if slipping:
+                n_slip += 1
+                if self.slip_handling:
+                    continue
+            kept.append((zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22))
         self._counters["slip_detected"] += n_slip
-        keep = ~slipping if self.slip_handling else np.ones(len(feet), bool)
-        if not keep.any():
+        if not kept:
             self._counters["leg_updates_all_slipping"] += 1
             return
         # 7. information-weighted fusion of the remaining feet, then one gated update
-        info = np.linalg.inv(R_n[keep])
-        R_fused = np.linalg.inv(info.sum(axis=0))
-        z_fused = R_fused @ np.einsum("nij,nj->i", info, z[keep])
-        result = f.update(z_fused - h, H, R_fused, gated=self.gate_probability is not None)
+        s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0  # Σ R_i⁻¹
+        b0 = b1 = b2 = 0.0  # Σ R_i⁻¹ z_i
+        for zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22 in kept:
+            (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inv33(((c00, c01, c02), (c10, c11, c12), (c20, c21, c22)))
+            s00, s01, s02, s10, s11, s12 = s00 + i00, s01 + i01, s02 + i02, s10 + i10, s11 + i11, s12 + i12
+            s20, s21, s22 = s20 + i20, s21 + i21, s22 + i22
+            b0 += i00 * zx + i01 * zy + i02 * zz
+            b1 += i10 * zx + i11 * zy + i12 * zz
+            b2 += i20 * zx + i21 * zy + i22 * zz
+        R_fused = inv33(((s00, s01, s02), (s10, s11, s12), (s20, s21, s22)))
+        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = R_fused
+        residual = np.array((f00 * b0 + f01 * b1 + f02 * b2 - hx, f10 * b0 + f11 * b1 + f12 * b2 - hy, f20 * b0 + f21 * b1 + f22 * b2 - hz))
+        result = f._update_projected(residual, H, np.array(R_fused), PHt, HPHt, self.gate_probability is not None)  # = f.update(...)
         self._counters["leg_updates" if result.accepted else "leg_updates_rejected"] += 1
 
-    def _past_body_velocity(self, stamp_s: float, current: np.ndarray) -> np.ndarray:
+    def _to_imu(self, v: tuple[float, ...], C: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
+        """imu_R_base v and imu_R_base C base_R_imu, on floats."""
+        B = self._B
+        v_imu = tuple(v[0] * B[0][j] + v[1] * B[1][j] + v[2] * B[2][j] for j in range(3))
+        CB = [[Ci[0] * B[0][j] + Ci[1] * B[1][j] + Ci[2] * B[2][j] for j in range(3)] for Ci in C]
+        BtCB = tuple(tuple(B[0][i] * CB[0][j] + B[1][i] * CB[1][j] + B[2][i] * CB[2][j] for j in range(3)) for i in range(3))
+        return (v_imu, *BtCB)
+
+    def _past_body_velocity(self, stamp_s: float, current: list[float]) -> list[float]:
         """h(x) at an earlier time: the nominal IMU velocity in the IMU frame, from the history.
 
         The leg velocity is that of ``stamp_s`` (the differentiator and the lift-off guard
@@ -292,17 +343,18 @@ class LegOdometryEkf:
         hist = self._history
         if not hist or stamp_s >= hist[-1][0]:
             return current
-        stamps = [e[0] for e in hist]
-        k = int(np.searchsorted(stamps, stamp_s))
+        k = bisect_left(hist, stamp_s, key=_stamp)
         if k == 0:
-            return hist[0][1]
+            return hist[0][1].tolist()
         (t0, h0), (t1, h1) = hist[k - 1], hist[k]
         w = (stamp_s - t0) / (t1 - t0)
-        return (1.0 - w) * h0 + w * h1
+        (x0, y0, z0), (x1, y1, z1) = h0.tolist(), h1.tolist()
+        u = 1.0 - w
+        return [u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1]
 
     def _standstill(self, leg: LegVelocity) -> None:
         """8. All feet planted and the base not moving: the mean gyro reading is its bias."""
-        if self._gyro_n == 0 or np.linalg.norm(leg.base_v) > self.standstill_speed or not self.leg.joints_still():
+        if self._gyro_n == 0 or math.sqrt(sum(x * x for x in leg.base_v.tolist())) > self.standstill_speed or not self.leg.joints_still():
             return
         f = self.filter
         z = self._gyro_sum / self._gyro_n
@@ -313,9 +365,24 @@ class LegOdometryEkf:
             self._counters["standstill_updates"] += 1
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.cross for two 3-vectors, without its generic-axis overhead."""
-    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+# the (δp, δθ) block of the 15x15 covariance, as row-major flat indices
+_POSE_ENTRIES = np.array([r * 15 + c for r in (0, 1, 2, 6, 7, 8) for c in (0, 1, 2, 6, 7, 8)])
+
+
+def _cross3(a: list[float], b: list[float]) -> list[float]:
+    """a × b for two 3-vectors given as floats."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
+    if type(a) is np.ndarray and a.ndim == 1:
+        return all(map(math.isfinite, a.tolist()))
+    return bool(np.all(np.isfinite(a)))
+
+
+def _stamp(entry: tuple[float, np.ndarray]) -> float:
+    return entry[0]
 
 
 @register("ekf")

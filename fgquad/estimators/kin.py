@@ -28,6 +28,7 @@ The IMU attitude is the IMU's; the base's is world_R_imu · imu_R_base.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter, deque
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -38,7 +39,7 @@ from fgquad.estimators.base import StateEstimate, register
 from fgquad.frontend.contact_threshold import ThresholdContactDetector
 from fgquad.frontend.leg_odometry import FootholdLegPosition, cross, IncrementalLegPosition, LegOdometry, LegVelocity, make_leg_odometry
 from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
-from fgquad.geometry import quat_xyzw_from_matrix, skew, so3_exp
+from fgquad.geometry import matmul33, quat_xyzw_from_matrix, skew, so3_exp_rows
 from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
 
 if TYPE_CHECKING:
@@ -49,6 +50,14 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 _E_Z = np.array([0.0, 0.0, 1.0])
+_EYE6 = np.eye(6)
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
+    if type(a) is np.ndarray and a.ndim == 1:
+        return all(map(math.isfinite, a.tolist()))
+    return bool(np.all(np.isfinite(a)))
 
 
 # ----------------------------------------------------------------------------- contact sources
@@ -214,7 +223,7 @@ class KinematicOdometry:
 
     def _on_imu(self, sample: ImuSample) -> StateEstimate | None:
         omega, f = np.asarray(sample.imu_omega, float), np.asarray(sample.imu_f, float)
-        if not (np.all(np.isfinite(omega)) and np.all(np.isfinite(f))):
+        if not (_all_finite(omega) and _all_finite(f)):
             self._counters["rejected_nonfinite_imu"] += 1
             return None
         if not self._initialised:
@@ -252,24 +261,35 @@ class KinematicOdometry:
         self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static}
 
     def _attitude(self, sample: ImuSample, dt: float) -> None:
-        """2. Gyro integration with the Mahony tilt correction."""
-        omega = 0.5 * (self._imu.imu_omega + sample.imu_omega) - self.gyro_bias
-        f = np.asarray(sample.imu_f, float)
+        """2. Gyro integration with the Mahony tilt correction (on floats: numpy's call overhead dominates at 3x3)."""
+        (w0x, w0y, w0z), (w1x, w1y, w1z) = np.asarray(self._imu.imu_omega, float).tolist(), np.asarray(sample.imu_omega, float).tolist()
+        bx, by, bz = self.gyro_bias.tolist()
+        wx, wy, wz = 0.5 * (w0x + w1x) - bx, 0.5 * (w0y + w1y) - by, 0.5 * (w0z + w1z) - bz
+        fx, fy, fz = np.asarray(sample.imu_f, float).tolist()
         if self.accel_comp == "centripetal" and self._leg_v is not None:
-            base_omega = self.base_R_imu @ omega
-            f = f - self.imu_R_base @ cross(base_omega, self._leg_v.base_v)
+            base_omega = self.base_R_imu @ np.array((wx, wy, wz))
+            fx, fy, fz = (np.array((fx, fy, fz)) - self.imu_R_base @ cross(base_omega, self._leg_v.base_v)).tolist()
         elif self.accel_comp == "leg":
-            f = f - self.R.T @ self._world_acceleration(sample.stamp_s)
-        correction = np.zeros(3)
-        norm = float(np.linalg.norm(f))
+            fx, fy, fz = (np.array((fx, fy, fz)) - self.R.T @ self._world_acceleration(sample.stamp_s)).tolist()
+        R = self.R.tolist()
+        cx = cy = cz = 0.0
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if self.k_p > 0.0 and abs(norm - self.gravity) <= self.tilt_tol:
-            e = cross(f / norm, self.R[2])  # measured up × predicted up (IMU frame)
-            correction = self.k_p * e
+            ux, uy, uz = fx / norm, fy / norm, fz / norm
+            r0, r1, r2 = R[2]
+            ex, ey, ez = uy * r2 - uz * r1, uz * r0 - ux * r2, ux * r1 - uy * r0  # measured up × predicted up (IMU frame)
+            k = self.k_p
+            cx, cy, cz = k * ex, k * ey, k * ez
             if self.k_i > 0.0:
-                self.gyro_bias = self.gyro_bias - self.k_i * e * dt
+                k = self.k_i
+                self.gyro_bias = np.array((bx - k * ex * dt, by - k * ey * dt, bz - k * ez * dt))
             self._counters["tilt_corrections"] += 1
-        self.R = self.R @ so3_exp((omega + correction) * dt)
-        self.P[3:6, 3:6] += np.eye(3) * (self.gyro_var * dt)
+        self.R = np.array(matmul33(R, so3_exp_rows((wx + cx) * dt, (wy + cy) * dt, (wz + cz) * dt)))
+        q = self.gyro_var * dt
+        P = self.P
+        P[3, 3] += q
+        P[4, 4] += q
+        P[5, 5] += q
 
     def _world_acceleration(self, stamp_s: float) -> np.ndarray:
         """World acceleration of the base from the leg velocity over the last window (zero without one) [m/s^2]."""
@@ -313,7 +333,7 @@ class KinematicOdometry:
     # ------------------------------------------------------------------ joints: 4.-7.
 
     def _on_joints(self, js: JointState) -> None:
-        if not np.all(np.isfinite(js.positions)):
+        if not _all_finite(js.positions):
             self._counters["rejected_nonfinite_joints"] += 1
             return
         if not self._initialised:
@@ -325,13 +345,15 @@ class KinematicOdometry:
         leg = self.leg.update(js, omega, stance, world_R_base)
         if leg is not None:
             self._leg_v = leg
-            self._world_v_hist.append((leg.stamp_s - leg.delay_s, world_R_base @ leg.base_v))
+            coast_v = world_R_base @ leg.base_v
+            self._world_v_hist.append((leg.stamp_s - leg.delay_s, coast_v))
+        else:
+            coast_v = None if self._leg_v is None else world_R_base @ self._leg_v.base_v
         sample = self.leg.last_sample
         if sample is None:  # rejected (frozen, non-finite, stamp) or warming up: the output coasts, then holds
             self._counters["leg_samples_rejected"] += 1
             return
         R_at = sample.world_R_base if sample.world_R_base is not None else world_R_base
-        coast_v = None if self._leg_v is None else world_R_base @ self._leg_v.base_v
         before = self.alg1.world_p_base if self.algorithm == 1 else self.alg2.world_p_base
         supported = [self.alg1.update(R_at, sample, coast_v), self.alg2.update(R_at, sample, coast_v)]
         if not supported[self.algorithm - 1]:
@@ -343,7 +365,7 @@ class KinematicOdometry:
 
     def _propagate_covariance(self, world_R_base: np.ndarray, world_dp: np.ndarray, dt: float) -> None:
         """7. δp_k = δp_{k−1} − R [Δp_b]× δθ + w, w ~ R Σ_v Rᵀ Δt² (nominal: steps taken as independent)."""
-        F = np.eye(6)
+        F = _EYE6.copy()
         F[0:3, 3:6] = -world_R_base @ skew(world_R_base.T @ world_dp)
         self.P = F @ self.P @ F.T
         if self._leg_v is not None:

@@ -124,6 +124,7 @@ class _Foot:
     vz: float = 0.0  # d/dt of z [m/s]
     kin_s: float = -math.inf
     kin_contact: bool = False
+    kin_dirty: bool = False  # kinematics changed since the last evaluation
     # output
     out: FootContact | None = None
     fallback: str | None = None
@@ -247,7 +248,8 @@ class ContactDetector:
             self.rejected_nonfinite += 1
             return
         t = float(m.stamp_s)
-        self._start(t)
+        if self._first_s is None:
+            self._first_s = t
         f = self._feet[i]
         f.value, f.value_s = value, t
         self._check_frozen(f, t)
@@ -257,12 +259,13 @@ class ContactDetector:
                 f.calibrated_at_s = t
                 log.info("foot %s: thresholds calibrated at %.2f s: on %.1f, off %.1f", f.name, t, f.on, f.off)
         self._update_sensor_state(i, f, t)
-        self._check_stuck(i, f, t)
+        if f.stuck or not t - max(f.last_transition_s, self._first_s) < self.stuck_min_s:  # else _check_stuck returns at once
+            self._check_stuck(i, f, t)
         if self.auto_thresholds and t >= self._standing_check_s:
             self._standing_check_s = t + self._standing_every_s
             self._check_standing(t)
         out = self._evaluate(f, t)
-        self._mode_samples[out.mode.value] += 1
+        self._mode_samples[out.mode._value_] += 1
 
     def on_plan(self, m: GaitPlan) -> None:
         """The planned contact (stance flag and phase in [0, 1)) of every foot it names."""
@@ -294,20 +297,24 @@ class ContactDetector:
         """
         t = float(stamp_s)
         p = np.asarray(base_p_feet, dtype=float)
-        if p.shape != (len(self._feet), 3) or not np.all(np.isfinite(p)):
+        if p.shape != (len(self._feet), 3):
+            return
+        rows = p.tolist()
+        if not math.isfinite(sum(map(sum, rows))) and not np.all(np.isfinite(p)):  # a finite sum: all finite
             return
         omega = (0.0, 0.0) if base_omega is None else (float(base_omega[0]), float(base_omega[1]))
-        self._omega_xy = omega if all(math.isfinite(w) for w in omega) else (0.0, 0.0)
-        for f, (x, y, z) in zip(self._feet, p.tolist()):
+        self._omega_xy = omega if math.isfinite(omega[0]) and math.isfinite(omega[1]) else (0.0, 0.0)
+        since = t - self.kin_velocity_window_s
+        for f, (x, y, z) in zip(self._feet, rows):
             hist = f.z_hist
             hist.append((t, z))
-            while len(hist) > 2 and hist[1][0] <= t - self.kin_velocity_window_s:
+            while len(hist) > 2 and hist[1][0] <= since:
                 hist.popleft()
             t0, z0 = hist[0]
             f.vz = (z - z0) / (t - t0) if t > t0 else 0.0
             f.x, f.y, f.z, f.kin_s = x, y, z, t
-        for f in self._feet:
-            self._update_kinematic_contact(f)
+            f.kin_dirty = True
+        self._update_kinematic_contacts()
         for f in self._feet:
             if f.fallback == "kinematics" or f.reason is not None:
                 self._evaluate(f, t)
@@ -321,9 +328,33 @@ class ContactDetector:
         """
         t = float(stamp_s)
         for f in self._feet:
-            if t != f.eval_s:
+            if t != f.eval_s and not self._unchanged_since_evaluation(f, t):
                 self._evaluate(f, t)
         return dict(self._contacts)
+
+    def _unchanged_since_evaluation(self, f: _Foot, t: float) -> bool:
+        """Whether evaluating ``f`` at ``t`` would give what its last evaluation gave.
+
+        True only when nothing the evaluation reads has changed since: no input for the
+        foot (every reading and plan ends in an evaluation; joints set ``kin_dirty``), and
+        none of its time limits (reading timeout, plan timeout, kinematics timeout) crossed
+        between the two stamps. The frozen check, which also reads the other feet, and
+        the start without a reading are always re-evaluated.
+        """
+        e = f.eval_s
+        if f.kin_dirty or f.value_s == -math.inf or t - f.frozen_since_s >= self.frozen_s or e - f.frozen_since_s >= self.frozen_s:
+            return False
+        timeout = self.sensor_timeout_s
+        if (t - f.value_s > timeout) != (e - f.value_s > timeout):
+            return False
+        timeout = self.plan_timeout_s
+        if f.plan_stance is not None and (t - f.plan_s <= timeout) != (e - f.plan_s <= timeout):
+            return False
+        timeout = self.joints_timeout_s
+        if (t - f.kin_s <= timeout) != (e - f.kin_s <= timeout):
+            return False
+        f.eval_s = t
+        return True
 
     def changed(self) -> bool:
         """Whether any foot's ``in_contact`` flipped since the last call."""
@@ -423,7 +454,11 @@ class ContactDetector:
     # ------------------------------------------------------------------ 4. plausibility
 
     def _others_transitions(self, f: _Foot) -> int:
-        return sum(g.transitions for g in self._feet if g is not f and g.reason is None)
+        n = 0
+        for g in self._feet:
+            if g is not f and g.reason is None:
+                n += g.transitions
+        return n
 
     def _check_frozen(self, f: _Foot, t: float) -> None:
         if not abs(f.value - f.frozen_value) <= self.frozen_tolerance:  # also true for the first (NaN) value
@@ -470,28 +505,42 @@ class ContactDetector:
     def _kinematics_fresh(self, f: _Foot, t: float) -> bool:
         return t - f.kin_s <= self.joints_timeout_s
 
-    def _update_kinematic_contact(self, f: _Foot) -> None:
-        """In contact when near the lowest other feet in contact and not moving vertically relative to them."""
-        others = [g for g in self._feet if g is not f and g.out is not None and g.out.in_contact and g.out.source != "kinematics"]
-        if not others:
-            others = [g for g in self._feet if g is not f]
-        if not others:
+    def _update_kinematic_contacts(self) -> None:
+        """In contact when near the lowest other feet in contact and not moving vertically relative to them.
+
+        The reference of a foot is the lowest (first lowest, in ``feet`` order) of the other
+        feet in contact by a source other than kinematics, or of all other feet if there
+        is none: the lowest such foot, or for that foot itself the lowest of the rest.
+        """
+        feet = self._feet
+        if len(feet) < 2:
             return
-        ref = min(others, key=lambda g: g.z)
-        dz = f.z - ref.z
-        # relative z velocity beyond what the base rotation gives two fixed points: -(omega x (p_f - p_ref))_z
+        support = [g for g in feet if g.out is not None and g.out.in_contact and g.out.source != "kinematics"]
         wx, wy = self._omega_xy
-        dv = f.vz - ref.vz + (wx * (f.y - ref.y) - wy * (f.x - ref.x))
-        if f.kin_contact:
-            f.kin_contact = dz <= self.kin_height_off_m and dv <= self.kin_rise_off_mps
-        else:
-            f.kin_contact = dz <= self.kin_height_tol_m and abs(dv) <= self.kin_velocity_tol_mps
+        for f in feet:
+            others = support if (len(support) > 1 or (support and support[0] is not f)) else feet
+            ref = None
+            for g in others:
+                if g is not f and (ref is None or g.z < ref.z):
+                    ref = g
+            dz = f.z - ref.z
+            # relative z velocity beyond what the base rotation gives two fixed points: -(omega x (p_f - p_ref))_z
+            dv = f.vz - ref.vz + (wx * (f.y - ref.y) - wy * (f.x - ref.x))
+            if f.kin_contact:
+                f.kin_contact = dz <= self.kin_height_off_m and dv <= self.kin_rise_off_mps
+            else:
+                f.kin_contact = dz <= self.kin_height_tol_m and abs(dv) <= self.kin_velocity_tol_mps
 
     # ------------------------------------------------------------------ 2./3. decide
 
     def _evaluate(self, f: _Foot, t: float) -> FootContact:
         f.eval_s = t
-        reason = self._implausible_reason(f, t)
+        f.kin_dirty = False
+        # _implausible_reason, with its common outcomes first
+        if f.value_s == -math.inf or f.stuck or not t - f.frozen_since_s < self.frozen_s:
+            reason = self._implausible_reason(f, t)
+        else:
+            reason = "missing" if t - f.value_s > self.sensor_timeout_s else None
         if reason != f.reason:
             if reason is not None:
                 self._implausible[f.name][reason] += 1
@@ -502,52 +551,73 @@ class ContactDetector:
         plan_ok = f.plan_stance is not None and t - f.plan_s <= self.plan_timeout_s
         fallback: str | None = None
         if reason is None and f.value_s > -math.inf:
-            out = self._merge(f) if plan_ok else _agreeing(f.name, f.debounced, self._sensor_confidence(f), "sensor")
+            if plan_ok:
+                in_contact, mode, confidence = self._merge(f)
+                source = "sensor+plan"
+            else:
+                in_contact, mode, confidence, source = f.debounced, None, self._sensor_confidence(f), "sensor"
         elif reason is None:  # no reading yet, and not for long
-            out = _agreeing(f.name, bool(f.plan_stance), CONFIDENCE_PLAN_ONLY, "plan") if plan_ok else _agreeing(f.name, False, 0.0, "sensor")
+            in_contact, mode, confidence, source = (bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan") if plan_ok else (False, None, 0.0, "sensor")
         elif plan_ok:
             fallback = "plan"
-            out = _agreeing(f.name, bool(f.plan_stance), CONFIDENCE_PLAN_ONLY, "plan")
+            in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"
         elif self._kinematics_fresh(f, t):
             fallback = "kinematics"
-            out = _agreeing(f.name, f.kin_contact, CONFIDENCE_KINEMATICS, "kinematics")
+            in_contact, mode, confidence, source = f.kin_contact, None, CONFIDENCE_KINEMATICS, "kinematics"
         else:
             fallback = "none"
-            out = _agreeing(f.name, f.raw, CONFIDENCE_UNAVAILABLE, "sensor")
-        self._publish(f, out, fallback, t)
-        return f.out  # type: ignore[return-value]
+            in_contact, mode, confidence, source = f.raw, None, CONFIDENCE_UNAVAILABLE, "sensor"
+        if mode is None:  # decided by one source
+            mode = ContactMode.STANCE if in_contact else ContactMode.SWING
+        prev = f.out
+        if fallback != f.fallback:
+            self._switch_fallback(f, fallback, t)
+        if prev is not None and prev.in_contact == in_contact and prev.mode is mode and prev.confidence == confidence and prev.source == source:
+            return prev
+        out = FootContact(f.name, in_contact, mode, confidence, source)
+        self._replace(f, prev, out)
+        return out
 
-    def _merge(self, f: _Foot) -> FootContact:
-        """Sensor and plan: the Fig. 6 mode and the contact the estimators should use."""
+    def _merge(self, f: _Foot) -> tuple[bool, ContactMode, float]:
+        """Sensor and plan: the contact the estimators should use, the Fig. 6 mode and the confidence."""
         plan_stance = bool(f.plan_stance)
         mode = classify(f.raw, plan_stance, f.plan_phase, self.edge_fraction)
         if f.raw == plan_stance:
-            return FootContact(f.name, f.raw, mode, CONFIDENCE_AGREE, "sensor+plan")
+            return f.raw, mode, CONFIDENCE_AGREE
         if mode in EDGE_MODES:
-            return FootContact(f.name, f.raw, mode, CONFIDENCE_EDGE, "sensor+plan")
+            return f.raw, mode, CONFIDENCE_EDGE
         since = f.disagree_since_s
         persisted = since is not None and f.value_s - since >= self.mid_phase_persistence_s - _EPS_S
-        return FootContact(f.name, f.raw if persisted else plan_stance, mode, CONFIDENCE_MID_PHASE, "sensor+plan")
+        return (f.raw if persisted else plan_stance), mode, CONFIDENCE_MID_PHASE
 
     def _sensor_confidence(self, f: _Foot) -> float:
         """0.5 at the middle of the hysteresis band, 1 half a band width beyond its edge on the reported side."""
         on, off = f.on, f.off
-        width = max(on - off, 1e-9 * max(abs(on), 1.0))
+        width, floor = on - off, 1e-9 * (abs(on) if abs(on) > 1.0 else 1.0)  # max(on - off, 1e-9 * max(|on|, 1))
+        if floor > width:
+            width = floor
         d = (f.value - 0.5 * (on + off)) / width
-        return float(min(1.0, max(0.0, 0.5 + 0.5 * (d if f.debounced else -d))))
+        c = 0.5 + 0.5 * (d if f.debounced else -d)
+        return 1.0 if c >= 1.0 else (c if c > 0.0 else 0.0)
 
     def _publish(self, f: _Foot, out: FootContact, fallback: str | None, t: float) -> None:
         prev = f.out
         if fallback != f.fallback:
-            if f.fallback is not None:
-                self._fallback_s[f.name][f.fallback] += max(0.0, t - f.fallback_since_s)
-            if fallback is not None:
-                self._fallbacks[f.name][fallback] += 1
-                f.fallback_since_s = t
-                log.info("foot %s: contact from %s at %.2f s", f.name, fallback, t)
-            f.fallback = fallback
+            self._switch_fallback(f, fallback, t)
         if prev is not None and prev == out:
             return
+        self._replace(f, prev, out)
+
+    def _switch_fallback(self, f: _Foot, fallback: str | None, t: float) -> None:
+        if f.fallback is not None:
+            self._fallback_s[f.name][f.fallback] += max(0.0, t - f.fallback_since_s)
+        if fallback is not None:
+            self._fallbacks[f.name][fallback] += 1
+            f.fallback_since_s = t
+            log.info("foot %s: contact from %s at %.2f s", f.name, fallback, t)
+        f.fallback = fallback
+
+    def _replace(self, f: _Foot, prev: FootContact | None, out: FootContact) -> None:
         f.out = out
         self._contacts[f.name] = out
         if prev is None:

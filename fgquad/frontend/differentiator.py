@@ -62,11 +62,20 @@ class LeastSquaresDifferentiator:
         Args:
             stamps_s: (N,) strictly increasing stamps, oldest first [s].
         """
+        if self.order == 1:  # on floats: for a handful of stamps numpy's call overhead dominates
+            t = stamps_s if isinstance(stamps_s, list) else np.asarray(stamps_s, float).tolist()
+            ref = t[len(t) - 1 - self.lag_samples]
+            mean = 0.0
+            for x in t:
+                mean += x - ref
+            mean /= len(t)
+            d = [x - ref - mean for x in t]
+            dd = 0.0
+            for x in d:
+                dd += x * x
+            return np.array(d) / dd
         t = np.asarray(stamps_s, float)
         tau = t - t[len(t) - 1 - self.lag_samples]
-        if self.order == 1:
-            d = tau - tau.mean()
-            return d / float(d @ d)
         A = np.vander(tau, self.order + 1, increasing=True)
         return np.linalg.pinv(A)[1]
 

@@ -59,6 +59,7 @@ All of it is counted in :meth:`LegOdometry.summary`.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -67,7 +68,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fgquad.frontend.differentiator import LeastSquaresDifferentiator
-from fgquad.geometry import skew
 from fgquad.measurements import JointState
 
 if TYPE_CHECKING:
@@ -91,12 +91,11 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _skew_stack(v: np.ndarray) -> np.ndarray:
-    """[v_i]× for each row of (m, 3) ``v``, shape (m, 3, 3)."""
-    out = np.zeros((len(v), 3, 3))
-    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return out
+def _all_finite(a: np.ndarray) -> bool:
+    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
+    if type(a) is np.ndarray and a.ndim == 1:
+        return all(map(math.isfinite, a.tolist()))
+    return bool(np.all(np.isfinite(a)))
 
 
 @dataclass(slots=True)
@@ -146,15 +145,16 @@ class KinematicSample:
 
 @dataclass(slots=True)
 class _Sample:
+    """One joint sample's kinematics; the per-foot 3-vectors as floats (the per-sample algebra runs on them)."""
+
     stamp_s: float
     q: np.ndarray  # (nq,) pinocchio order
-    omega: np.ndarray  # (3,) base angular velocity, base frame
-    contact: np.ndarray  # (F, 3) foot material point c (p − r u, or p)
-    jac: np.ndarray  # (F, 3, n_leg) its Jacobian over the leg joints
-    jac_rot: np.ndarray  # (F, 3, n_leg) angular rows of the foot-link Jacobian
-    up: np.ndarray  # (3,) world up in the base frame
-    anchors: np.ndarray  # (F, 3) world-fixed points a = c − s
-    stance: np.ndarray  # (F,) bool
+    omega: list[float]  # (3,) base angular velocity, base frame
+    contact: list[list[float]]  # (F, 3) foot material point c (p − r u, or p)
+    columns: list[list[list[float]] | None]  # (F, n_leg, 6) the foot frame's Jacobian over the leg joints, by column (stance feet)
+    up: list[float]  # (3,) world up in the base frame
+    anchors: np.ndarray | None  # (F, 3) world-fixed points a = c − s (set by _roll)
+    stance: list[bool]  # (F,)
     qd: np.ndarray | None  # logged joint velocities, pinocchio order
     world_R_base: np.ndarray | None = None
 
@@ -226,12 +226,14 @@ class LegOdometry:
             raise ValueError("every leg must have the same number of joints")  # keeps the (F, 3, n) arrays
         self._leg_cols = np.array(self._cols)  # (F, n_leg)
         self._foot_rows = np.arange(len(self._cols))[:, None]
+        self._cols_list = [c.tolist() for c in self._cols]
+        # each leg's Jacobian columns: a slice when they are consecutive (the usual case), else the indices
+        self._col_index = [slice(c[0], c[-1] + 1) if c.tolist() == list(range(c[0], c[-1] + 1)) else c for c in self._cols]
         self._frame_ids = [f.frame_id for f in robot.feet]
         self.sigma_q = float(encoder_sigma_rad)
         self.sigma_qd = float(joint_velocity_sigma_radps)
         self.sigma_w = float(gyro_sigma_radps)
         self.floor_var = float(velocity_floor_mps) ** 2
-        self._floor = self.floor_var * np.eye(3)
         self.diff = differentiator or LeastSquaresDifferentiator()
         self.window_samples = int(window_samples)
         self.window_omega = window_omega
@@ -244,7 +246,7 @@ class LegOdometry:
         self.radius = np.broadcast_to(np.asarray(radii, float), (len(self.foot_names),)).copy()
         if not self.rolling:
             self.radius[:] = 0.0
-        self._radius_col = self.radius[:, None]
+        self._radius_list = self.radius.tolist()
         self.max_gap_s = float(max_joint_gap_s)
         self.frozen_s = float(frozen_s)
         self.frozen_gyro = float(frozen_gyro_radps)
@@ -253,10 +255,10 @@ class LegOdometry:
         self._history: deque[_Sample] = deque(maxlen=max(self.diff.window, self.window_samples + 1) + self.guard)
         self._still: deque[tuple[float, np.ndarray]] = deque()
         n_feet = len(self.foot_names)
-        self._run = np.zeros(n_feet, int)  # consecutive contiguous stance samples, per foot
-        self._rolled = np.zeros((n_feet, 3))  # s: rolling travel since touchdown, base axes
+        self._run = [0] * n_feet  # consecutive contiguous stance samples, per foot
+        self._rolled = [[0.0, 0.0, 0.0] for _ in range(n_feet)]  # s: rolling travel since touchdown, base axes
         self._last_stamp: float | None = None
-        self._last_positions: np.ndarray | None = None
+        self._last_positions: list[float] | None = None
         self._unchanged_since: float | None = None
         self._unchanged_gyro = 0.0
         self._frozen = False
@@ -322,13 +324,14 @@ class LegOdometry:
         t = float(joints.stamp_s)
         positions = np.asarray(joints.positions, float)
         omega = np.asarray(base_omega, float)
-        if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(omega)) and np.isfinite(t)):
+        if not (_all_finite(positions) and _all_finite(omega) and math.isfinite(t)):
             self._counters["rejected_nonfinite"] += 1
             return None
         if self._last_stamp is not None and t <= self._last_stamp:
             self._counters["rejected_stamp"] += 1
             return None
-        if self._is_frozen(t, positions, omega):
+        omega_list = omega.tolist()
+        if self._is_frozen(t, positions, omega_list):
             self._counters["frozen_samples"] += 1
             self._last_stamp = t
             return None
@@ -338,19 +341,20 @@ class LegOdometry:
         self._last_stamp = t
         q = self.robot.q_from_named(joints.names, positions)
         qd = None
-        if joints.velocities is not None and np.all(np.isfinite(joints.velocities)):
+        if joints.velocities is not None and _all_finite(joints.velocities):
             qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
-        up = _E_Z if world_R_base is None else np.asarray(world_R_base, float)[2]  # = world_R_baseᵀ e_z
-        stance_mask = np.array([bool(stance.get(f, False)) for f in self.foot_names])
-        sample = self._kinematics(t, q, omega, up, stance_mask, qd)
-        sample.world_R_base = None if world_R_base is None else np.asarray(world_R_base, float)
+        R = None if world_R_base is None else np.asarray(world_R_base, float)
+        up = [0.0, 0.0, 1.0] if R is None else R[2].tolist()  # = world_R_baseᵀ e_z
+        stance_mask = [bool(stance.get(f, False)) for f in self.foot_names]
+        sample = self._kinematics(t, q, omega_list, up, stance_mask, qd)
+        sample.world_R_base = R
         if self._restart:
             self._history.clear()
-            self._run[:] = 0
+            self._run = [0] * len(self._run)
             self._counters["history_restarts"] += 1
             self._restart = False
         self._roll(sample)
-        self._run = np.where(stance_mask, self._run + 1, 0)
+        self._run = [r + 1 if s else 0 for r, s in zip(self._run, stance_mask)]
         self._history.append(sample)
         self._still.append((t, q))
         while self._still and t - self._still[0][0] > self.still_window_s + 1e-9:
@@ -359,14 +363,16 @@ class LegOdometry:
         G = self.guard
         if len(self._history) > G:
             at = self._history[-1 - G]
-            stance_now = self._run > G + self.skip_touchdown
+            min_run = G + self.skip_touchdown
+            stance_now = np.array([r > min_run for r in self._run])
             self.last_sample = KinematicSample(at.stamp_s, at.anchors, stance_now, len(self._history) > G + 1, at.world_R_base)
         return sample
 
-    def _is_frozen(self, t: float, positions: np.ndarray, omega: np.ndarray) -> bool:
+    def _is_frozen(self, t: float, positions: np.ndarray, omega: list[float]) -> bool:
         """Frozen encoders: positions unchanged for ``frozen_s`` while the gyro shows motion."""
-        unchanged = self._last_positions is not None and np.array_equal(positions, self._last_positions)
-        self._last_positions = positions.copy()
+        current = positions.tolist()
+        unchanged = self._last_positions is not None and current == self._last_positions
+        self._last_positions = current
         if not unchanged:
             if self._frozen:  # moving again: what came before is stale
                 self._frozen = False
@@ -376,7 +382,7 @@ class LegOdometry:
             return False
         if self._unchanged_since is None:
             self._unchanged_since = self._last_stamp if self._last_stamp is not None else t
-        self._unchanged_gyro = max(self._unchanged_gyro, float(np.max(np.abs(omega))))
+        self._unchanged_gyro = max(self._unchanged_gyro, max(map(abs, omega)))
         if not self._frozen and t - self._unchanged_since >= self.frozen_s - 1e-9 and self._unchanged_gyro >= self.frozen_gyro:
             self._frozen = True
             self._counters["frozen_episodes"] += 1
@@ -384,41 +390,71 @@ class LegOdometry:
         return self._frozen
 
     def _kinematics(
-        self, t: float, q: np.ndarray, omega: np.ndarray, up: np.ndarray, stance: np.ndarray, qd: np.ndarray | None
+        self, t: float, q: np.ndarray, omega: list[float], up: list[float], stance: list[bool], qd: np.ndarray | None
     ) -> _Sample:
         pin, model, data = self._pin, self.robot.model, self.robot.data
         pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
         frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        J = np.array([pin.getFrameJacobian(model, data, fid, frame) for fid in self._frame_ids])  # (F, 6, nv)
-        J = J[self._foot_rows, :, self._leg_cols].transpose(0, 2, 1)  # (F, 6, n_leg): the leg's own columns
-        p = np.array([data.oMf[fid].translation for fid in self._frame_ids])
-        jac_rot = J[:, 3:]
-        if self.rolling:
-            contact = p - self.radius[:, None] * up
-            jac = J[:, :3] + self.radius[:, None, None] * (skew(up) @ jac_rot)
-        else:
-            contact, jac = p, J[:, :3]
-        return _Sample(t, q, omega, contact, jac, jac_rot, up, contact, stance, qd)
+        ux, uy, uz = up
+        columns, contact = [], []
+        for fid, cols, r, on in zip(self._frame_ids, self._col_index, self._radius_list, stance):
+            # only a stance foot's Jacobian is ever read (rolling needs stance at both samples, the velocity a stance run)
+            columns.append(pin.getFrameJacobian(model, data, fid, frame)[:, cols].T.tolist() if on else None)  # (n_leg, 6)
+            px, py, pz = pin.updateFramePlacement(model, data, fid).translation.tolist()  # no updateFramePlacements of every frame
+            contact.append([px - r * ux, py - r * uy, pz - r * uz] if self.rolling else [px, py, pz])
+        return _Sample(t, q, omega, contact, columns, up, None, stance, qd)
+
+    def _contact_jacobian(self, sample: _Sample, foot: int) -> list[tuple[float, float, float]]:
+        """The columns of J_c, the Jacobian of the foot's material contact point: J_p + r [u]× J_ω (rolling), else J_p."""
+        cols = sample.columns[foot]
+        if not self.rolling:
+            return [(c[0], c[1], c[2]) for c in cols]
+        r = self._radius_list[foot]
+        ux, uy, uz = sample.up
+        out = []
+        for c0, c1, c2, c3, c4, c5 in cols:
+            out.append((c0 + r * (uy * c5 - uz * c4), c1 + r * (uz * c3 - ux * c5), c2 + r * (ux * c4 - uy * c3)))
+        return out
 
     def _roll(self, sample: _Sample) -> None:
         """Integrate each stance foot's rolling travel s; anchors a = c − s."""
         prev = self._history[-1] if self._history else None
-        if not self.rolling or prev is None:
-            self._rolled[:] = 0.0
-            return
-        rolling = sample.stance & prev.stance
-        if not rolling.any():
-            self._rolled[:] = 0.0
+        if not self.rolling or prev is None or not any(a and b for a, b in zip(sample.stance, prev.stance)):
+            self._rolled = [[0.0, 0.0, 0.0] for _ in self._rolled]
+            sample.anchors = np.array(sample.contact)
             return
         dt = sample.stamp_s - prev.stamp_s
-        dtheta = 0.5 * (prev.omega + sample.omega) * dt  # base rotation, base axes
-        dq = sample.q[self._leg_cols] - prev.q[self._leg_cols]  # (F, n_leg)
-        dphi = dtheta + np.einsum("fij,fj->fi", prev.jac_rot + sample.jac_rot, dq) * 0.5  # foot rotations
-        s = self._rolled
-        rolled = s - cross(dtheta, s) + self._radius_col * cross(dphi, 0.5 * (prev.up + sample.up))
-        self._rolled = np.where(rolling[:, None], rolled, 0.0)
-        sample.anchors = sample.contact - self._rolled
+        (w0x, w0y, w0z), (w1x, w1y, w1z) = prev.omega, sample.omega
+        tx, ty, tz = 0.5 * (w0x + w1x) * dt, 0.5 * (w0y + w1y) * dt, 0.5 * (w0z + w1z) * dt  # base rotation, base axes
+        (u0x, u0y, u0z), (u1x, u1y, u1z) = prev.up, sample.up
+        ux, uy, uz = 0.5 * (u0x + u1x), 0.5 * (u0y + u1y), 0.5 * (u0z + u1z)
+        q1, q0 = sample.q.tolist(), prev.q.tolist()
+        rolled, anchors = [], []
+        for i, (on, was_on, c, cols1, cols0, (sx, sy, sz), r) in enumerate(
+            zip(sample.stance, prev.stance, sample.contact, sample.columns, prev.columns, self._rolled, self._radius_list)
+        ):
+            if not (on and was_on):
+                rolled.append([0.0, 0.0, 0.0])
+                anchors.append(c)
+                continue
+            # foot rotation: dθ + ½ (J_ω(k−1) + J_ω(k)) Δq
+            fx = fy = fz = 0.0
+            for j, c0, c1 in zip(self._cols_list[i], cols0, cols1):
+                dq = q1[j] - q0[j]
+                fx += (c0[3] + c1[3]) * dq
+                fy += (c0[4] + c1[4]) * dq
+                fz += (c0[5] + c1[5]) * dq
+            fx, fy, fz = tx + fx * 0.5, ty + fy * 0.5, tz + fz * 0.5
+            # s − dθ × s + r (dφ × u)
+            sx, sy, sz = (
+                sx - (ty * sz - tz * sy) + r * (fy * uz - fz * uy),
+                sy - (tz * sx - tx * sz) + r * (fz * ux - fx * uz),
+                sz - (tx * sy - ty * sx) + r * (fx * uy - fy * ux),
+            )
+            rolled.append([sx, sy, sz])
+            anchors.append([c[0] - sx, c[1] - sy, c[2] - sz])
+        self._rolled = rolled
+        sample.anchors = np.array(anchors)
 
     # ------------------------------------------------------------------ 2. velocity per stance foot
 
@@ -437,18 +473,36 @@ class LegOdometry:
                 self._counters["warming_up"] += 1
                 return None
             window = [hist[j] for j in range(len(hist) - G - n, len(hist) - G)]
-            c = self.diff.weights(np.array([s.stamp_s for s in window]))
+            c = self.diff.weights([s.stamp_s for s in window])
             qd = c @ np.array([s.q for s in window])
             qd_var = self.sigma_q**2 * float(c @ c)
             at, need = window[-1 - self.diff.lag_samples], n
-        feet = np.flatnonzero(self._run >= need + G + self.skip_touchdown)
-        if len(feet) == 0:
+        min_run = need + G + self.skip_touchdown
+        feet = [i for i, r in enumerate(self._run) if r >= min_run]
+        if not feet:
             self._counters["no_stance"] += 1
             return None
-        J = at.jac[feet]  # (m, 3, n_leg)
-        levers = at.contact[feet]
-        per_v = -(np.einsum("fij,fj->fi", J, qd[self._leg_cols[feet]]) + cross(at.omega, levers))
-        per_enc = qd_var * (J @ J.transpose(0, 2, 1))
+        qd = qd.tolist()
+        wx, wy, wz = at.omega
+        per_v, per_enc, levers = [], [], []
+        for i in feet:
+            # −(J q̇ + ω × c), and the encoder covariance σ² J Jᵀ
+            vx = vy = vz = s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+            for j, (x, y, z) in zip(self._cols_list[i], self._contact_jacobian(at, i)):
+                qdj = qd[j]
+                vx += x * qdj
+                vy += y * qdj
+                vz += z * qdj
+                s00 += x * x
+                s01 += x * y
+                s02 += x * z
+                s11 += y * y
+                s12 += y * z
+                s22 += z * z
+            cx, cy, cz = lever = at.contact[i]
+            per_v.append((-(vx + (wy * cz - wz * cy)), -(vy + (wz * cx - wx * cz)), -(vz + (wx * cy - wy * cx))))
+            per_enc.append((qd_var * s00, qd_var * s01, qd_var * s02, qd_var * s11, qd_var * s12, qd_var * s22))
+            levers.append(lever)
         return self._fuse(latest.stamp_s, feet, per_v, per_enc, levers, self.sigma_w**2, latest.stamp_s - at.stamp_s, "jacobian")
 
     def _window_velocity(self) -> LegVelocity | None:
@@ -457,8 +511,9 @@ class LegOdometry:
         if len(hist) < n + 1 + G:
             self._counters["warming_up"] += 1
             return None
-        feet = np.flatnonzero(self._run >= n + 1 + G + self.skip_touchdown)
-        if len(feet) == 0:
+        min_run = n + 1 + G + self.skip_touchdown
+        feet = [i for i, r in enumerate(self._run) if r >= min_run]
+        if not feet:
             self._counters["no_stance"] += 1
             return None
         window = [hist[j] for j in range(len(hist) - G - n - 1, len(hist) - G)]
@@ -474,55 +529,115 @@ class LegOdometry:
             gyro_var = self.sigma_w**2 * float(trap @ trap)
         else:
             levers = last.anchors[feet]
-            rot = cross(last.omega, levers)
+            rot = cross(np.array(last.omega), levers)
             gyro_var = self.sigma_w**2
         per_v = -((last.anchors[feet] - first.anchors[feet]) / dt + rot)
-        J1, J0 = last.jac[feet], first.jac[feet]
-        per_enc = self.sigma_q**2 * (J1 @ J1.transpose(0, 2, 1) + J0 @ J0.transpose(0, 2, 1)) / dt**2
+        var, dt2 = self.sigma_q**2, dt**2
+        per_enc = [
+            tuple(var * (a + b) / dt2 for a, b in zip(_scaled_gram(self._contact_jacobian(last, i), 1.0), _scaled_gram(self._contact_jacobian(first, i), 1.0)))
+            for i in feet
+        ]
         delay = hist[-1].stamp_s - 0.5 * (first.stamp_s + last.stamp_s)
-        return self._fuse(hist[-1].stamp_s, feet, per_v, per_enc, levers, gyro_var, delay, "window")
+        return self._fuse(hist[-1].stamp_s, feet, per_v.tolist(), per_enc, levers.tolist(), gyro_var, delay, "window")
 
     # ------------------------------------------------------------------ 3. fusion
 
     def _fuse(
         self,
         stamp_s: float,
-        feet: np.ndarray,
-        per_v: np.ndarray,
-        per_enc: np.ndarray,
-        levers: np.ndarray,
+        feet: list[int],
+        per_v: list[tuple[float, float, float]],
+        per_enc: list[tuple[float, ...]],
+        levers: list[list[float]],
         gyro_var: float,
         delay_s: float,
         method: str,
     ) -> LegVelocity:
         """Information-weighted mean over the feet; the common gyro noise (lever c × δω) added once.
 
+        With the per-foot covariances M_i (encoder terms and the floor), information I_i = M_i⁻¹
+        and Σ = (Σ_i I_i)⁻¹: v = Σ Σ_i I_i v_i, and the gyro error δω moves v by
+        −G δω with G = Σ Σ_i I_i [c_i]×, so Cov(v) = Σ + σ_ω² G Gᵀ. Each foot's own covariance
+        is M_i + σ_ω² [c_i]× [c_i]×ᵀ. On floats, the 3x3 algebra written out.
+
         Args:
-            per_v: (m, 3) per-foot base velocities; per_enc: (m, 3, 3) their encoder covariances;
-            levers: (m, 3) the points the gyro error δω is crossed with.
+            per_v: (m, 3) per-foot base velocities; per_enc: their encoder covariances, as the six
+            upper-triangle entries (00, 01, 02, 11, 12, 22); levers: (m, 3) the points the gyro
+            error δω is crossed with.
         """
-        per_model = per_enc + self._floor
-        infos = np.linalg.inv(per_model)
-        cov = np.linalg.inv(infos.sum(axis=0))
-        weights = cov @ infos  # (m, 3, 3)
-        v = np.einsum("fij,fj->i", weights, per_v)
-        skews = _skew_stack(levers)
-        G = (weights @ skews).sum(axis=0)
-        cov = cov + gyro_var * (G @ G.T)
-        per_cov = per_model + gyro_var * (skews @ skews.transpose(0, 2, 1))
+        floor, gv = self.floor_var, gyro_var
+        s00 = s01 = s02 = s11 = s12 = s22 = 0.0  # Σ I_i
+        b0 = b1 = b2 = 0.0  # Σ I_i v_i
+        a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # Σ I_i [c_i]×
+        per_cov = []
+        for (m00, m01, m02, m11, m12, m22), (vx, vy, vz), (lx, ly, lz) in zip(per_enc, per_v, levers):
+            m00, m11, m22 = m00 + floor, m11 + floor, m22 + floor
+            # I = M⁻¹ (symmetric; adjugate over determinant)
+            c00, c01, c02 = m11 * m22 - m12 * m12, m12 * m02 - m01 * m22, m01 * m12 - m11 * m02
+            det = m00 * c00 + m01 * c01 + m02 * c02
+            if det == 0.0:
+                raise np.linalg.LinAlgError("Singular matrix")
+            r = 1.0 / det
+            i00, i01, i02 = c00 * r, c01 * r, c02 * r
+            i11, i12, i22 = (m00 * m22 - m02 * m02) * r, (m02 * m01 - m00 * m12) * r, (m00 * m11 - m01 * m01) * r
+            s00, s01, s02, s11, s12, s22 = s00 + i00, s01 + i01, s02 + i02, s11 + i11, s12 + i12, s22 + i22
+            b0 += i00 * vx + i01 * vy + i02 * vz
+            b1 += i01 * vx + i11 * vy + i12 * vz
+            b2 += i02 * vx + i12 * vy + i22 * vz
+            # I [c]×: row k is I_k × c
+            a00, a01, a02 = a00 + (i01 * lz - i02 * ly), a01 + (i02 * lx - i00 * lz), a02 + (i00 * ly - i01 * lx)
+            a10, a11, a12 = a10 + (i11 * lz - i12 * ly), a11 + (i12 * lx - i01 * lz), a12 + (i01 * ly - i11 * lx)
+            a20, a21, a22 = a20 + (i12 * lz - i22 * ly), a21 + (i22 * lx - i02 * lz), a22 + (i02 * ly - i12 * lx)
+            # M + σ_ω² [c]× [c]×ᵀ
+            xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
+            per_cov.append(
+                np.array([[m00 + gv * (lz * lz + ly * ly), xy, xz], [xy, m11 + gv * (lz * lz + lx * lx), yz], [xz, yz, m22 + gv * (ly * ly + lx * lx)]])
+            )
+        # Σ = (Σ I_i)⁻¹
+        c00, c01, c02 = s11 * s22 - s12 * s12, s12 * s02 - s01 * s22, s01 * s12 - s11 * s02
+        det = s00 * c00 + s01 * c01 + s02 * c02
+        if det == 0.0:
+            raise np.linalg.LinAlgError("Singular matrix")
+        r = 1.0 / det
+        p00, p01, p02 = c00 * r, c01 * r, c02 * r
+        p11, p12, p22 = (s00 * s22 - s02 * s02) * r, (s02 * s01 - s00 * s12) * r, (s00 * s11 - s01 * s01) * r
+        v = [p00 * b0 + p01 * b1 + p02 * b2, p01 * b0 + p11 * b1 + p12 * b2, p02 * b0 + p12 * b1 + p22 * b2]
+        # G = Σ Σ_i I_i [c_i]×, Cov(v) = Σ + σ_ω² G Gᵀ (both symmetric as computed)
+        g00, g01, g02 = p00 * a00 + p01 * a10 + p02 * a20, p00 * a01 + p01 * a11 + p02 * a21, p00 * a02 + p01 * a12 + p02 * a22
+        g10, g11, g12 = p01 * a00 + p11 * a10 + p12 * a20, p01 * a01 + p11 * a11 + p12 * a21, p01 * a02 + p11 * a12 + p12 * a22
+        g20, g21, g22 = p02 * a00 + p12 * a10 + p22 * a20, p02 * a01 + p12 * a11 + p22 * a21, p02 * a02 + p12 * a12 + p22 * a22
+        q01 = p01 + gv * (g00 * g10 + g01 * g11 + g02 * g12)
+        q02 = p02 + gv * (g00 * g20 + g01 * g21 + g02 * g22)
+        q12 = p12 + gv * (g10 * g20 + g11 * g21 + g12 * g22)
+        cov = [
+            [p00 + gv * (g00 * g00 + g01 * g01 + g02 * g02), q01, q02],
+            [q01, p11 + gv * (g10 * g10 + g11 * g11 + g12 * g12), q12],
+            [q02, q12, p22 + gv * (g20 * g20 + g21 * g21 + g22 * g22)],
+        ]
         names = tuple(self.foot_names[i] for i in feet)
-        per_v_d = dict(zip(names, per_v))
-        per_cov_d = dict(zip(names, per_cov))
         return LegVelocity(
             stamp_s=stamp_s,
-            base_v=np.asarray(v, float),
-            covariance=0.5 * (cov + cov.T),
+            base_v=np.array(v),
+            covariance=np.array(cov),
             feet=names,
-            per_foot_v=per_v_d,
-            per_foot_cov=per_cov_d,
+            per_foot_v={name: np.array(x) for name, x in zip(names, per_v)},
+            per_foot_cov=dict(zip(names, per_cov)),
             method=method,
             delay_s=float(delay_s),
         )
+
+
+def _scaled_gram(columns: list[tuple[float, float, float]], scale: float) -> tuple[float, ...]:
+    """scale · J Jᵀ for a 3xn Jacobian J given by its columns, as the upper triangle (00, 01, 02, 11, 12, 22)."""
+    s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+    for x, y, z in columns:
+        s00 += x * x
+        s01 += x * y
+        s02 += x * z
+        s11 += y * y
+        s12 += y * z
+        s22 += z * z
+    return scale * s00, scale * s01, scale * s02, scale * s11, scale * s12, scale * s22
 
 
 # ----------------------------------------------------------------------------- base position: Algorithms 1 and 2
@@ -587,15 +702,24 @@ class IncrementalLegPosition:
             world_v_base: velocity to coast on if no foot supports the step [m/s].
         """
         dt = self.coasting.step_s(sample.stamp_s)
-        rotated = sample.base_p_feet @ np.asarray(world_R_base, float).T
-        prev, self._prev = self._prev, (rotated, sample.stance)
-        both = sample.stance & prev[1] if (prev is not None and sample.contiguous) else np.zeros(len(rotated), bool)
-        if not both.any():
+        rotated = (sample.base_p_feet @ np.asarray(world_R_base, float).T).tolist()
+        stance = np.asarray(sample.stance, bool).tolist()
+        prev, self._prev = self._prev, (rotated, stance)
+        # mean over the feet in stance at both samples of the change of the world-rotated foot point (on floats)
+        n = 0
+        dx = dy = dz = 0.0
+        if prev is not None and sample.contiguous:
+            for (x1, y1, z1), (x0, y0, z0), on, was_on in zip(rotated, prev[0], stance, prev[1]):
+                if on and was_on:
+                    dx, dy, dz = dx + (x1 - x0), dy + (y1 - y0), dz + (z1 - z0)
+                    n += 1
+        if n == 0:
             if prev is not None:
                 self.world_p_base = self.world_p_base + self.coasting.coast(dt, world_v_base)
             return False
         self.coasting.supported()
-        self.world_p_base = self.world_p_base - np.mean(rotated[both] - prev[0][both], axis=0)
+        px, py, pz = self.world_p_base.tolist()
+        self.world_p_base = np.array((px - dx / n, py - dy / n, pz - dz / n))
         return True
 
 
@@ -628,17 +752,35 @@ class FootholdLegPosition:
         R = np.asarray(world_R_base, float)
         if not sample.contiguous:
             self.footholds[:] = np.nan
-        rotated = sample.base_p_feet @ R.T
-        self.footholds[~sample.stance] = np.nan
-        known = sample.stance & np.all(np.isfinite(self.footholds), axis=1)
-        supported = bool(known.any())
+        rotated = (sample.base_p_feet @ R.T).tolist()
+        stance = np.asarray(sample.stance, bool).tolist()
+        footholds = self.footholds
+        # on floats: forget the footholds of lifted feet, average the known ones
+        n = 0
+        sx = sy = sz = 0.0
+        known = []
+        for i, (on, (fx, fy, fz), (rx, ry, rz)) in enumerate(zip(stance, footholds.tolist(), rotated)):
+            finite = math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)
+            if not on:
+                if not (math.isnan(fx) and math.isnan(fy) and math.isnan(fz)):
+                    footholds[i] = np.nan
+                known.append(False)
+            elif finite:
+                sx, sy, sz = sx + (fx - rx), sy + (fy - ry), sz + (fz - rz)
+                n += 1
+                known.append(True)
+            else:
+                known.append(False)
+        supported = n > 0
         if supported:
             self.coasting.supported()
-            self.world_p_base = np.mean(self.footholds[known] - rotated[known], axis=0)
+            self.world_p_base = np.array((sx / n, sy / n, sz / n))
         elif dt > 0.0:
             self.world_p_base = self.world_p_base + self.coasting.coast(dt, world_v_base)
-        new = sample.stance & ~known
-        self.footholds[new] = self.world_p_base + rotated[new]
+        px, py, pz = self.world_p_base.tolist()
+        for i, (on, k, (rx, ry, rz)) in enumerate(zip(stance, known, rotated)):
+            if on and not k:
+                footholds[i] = (px + rx, py + ry, pz + rz)
         return supported
 
 

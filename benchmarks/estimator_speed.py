@@ -1,0 +1,110 @@
+"""Processing speed of the online estimators on the real Go1 log.
+
+    python benchmarks/estimator_speed.py [LOG.mcap] [--config FILE] [--repeat N] [--estimators a,b] [--no-cli]
+
+The log is read once into memory (``LogReader``, ground truth dropped); then, in the same
+process, every estimator is built afresh and fed the whole stream ``--repeat`` times, and
+the best pass counts. Per estimator it prints the time per IMU sample [µs] (the joint,
+foot-sensor and plan messages between two IMU samples included), the real-time factor
+(log duration / processing time, as ``fgquad run`` reports it) and the time relative to
+``gtsam_inekf`` (a C++ filter behind a thin Python adapter): on a noisy shared machine the
+ratios are what to compare between versions, not the absolute times.
+
+Last, the full command ``fgquad run LOG --config FILE --estimators ekf`` in a subprocess:
+the real-time factor it prints (estimator time only) and the one of its wall-clock time
+(reading the log, loading the robot and writing the outputs included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fgquad.datasets import go1_square_log
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = ROOT / "configs" / "go1_square.yaml"
+DEFAULT_ESTIMATORS = ("ekf", "kin", "gtsam_inekf", "dead_reckoning")
+REFERENCE = "gtsam_inekf"
+
+
+def load_stream(log_path: Path, config_path: Path) -> tuple[list, float, int]:
+    """The log's measurements for the estimators (no ground truth), its duration [s] and IMU sample count.
+
+    The duration is the whole log's (ground truth included), as ``fgquad run`` divides by it.
+    """
+    from fgquad.config import load_config
+    from fgquad.io.reader import LogReader
+    from fgquad.measurements import ImuSample
+    from fgquad.robot import load_robot
+
+    config = load_config(config_path)
+    robot = load_robot(config.robot)
+    reader = LogReader(log_path, config.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False)
+    stream = list(reader)
+    return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
+
+
+def time_estimator(name: str, stream: list, config_path: Path, repeat: int) -> float:
+    """Best processing time [s] of ``repeat`` passes of a freshly built estimator over ``stream``."""
+    from fgquad.config import load_config
+    from fgquad.estimators.base import make_estimator
+    from fgquad.robot import load_robot
+
+    config = load_config(config_path)
+    robot = load_robot(config.robot)
+    best = float("inf")
+    for _ in range(repeat):
+        estimator = make_estimator(name, config, robot)
+        process = estimator.process
+        t0 = time.perf_counter()
+        for m in stream:
+            process(m)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def time_cli(log_path: Path, config_path: Path, duration_s: float) -> tuple[float | None, float]:
+    """``fgquad run ... --estimators ekf``: its printed real-time factor and its wall-clock one."""
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "fgquad", "run", str(log_path), "--config", str(config_path), "--estimators", "ekf", "--out", out]
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        wall_s = time.perf_counter() - t0
+    match = re.search(r"ekf:.*?([0-9.]+)x real time", done.stdout)
+    return (float(match.group(1)) if match else None), duration_s / wall_s
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("log", nargs="?", default=str(go1_square_log()))
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG))
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS))
+    parser.add_argument("--no-cli", action="store_true", help="skip the fgquad run subprocess")
+    args = parser.parse_args()
+    log_path, config_path = Path(args.log), Path(args.config)
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
+
+    t0 = time.perf_counter()
+    stream, duration_s, n_imu = load_stream(log_path, config_path)
+    print(f"{log_path.name}: {len(stream)} messages, {n_imu} IMU samples, {duration_s:.1f} s (read in {time.perf_counter() - t0:.1f} s)")
+    times = {name: time_estimator(name, stream, config_path, args.repeat) for name in names}
+    ref = times.get(REFERENCE)
+    print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'real time':>9}  {'/ ' + REFERENCE:>14}   (best of {args.repeat})")
+    for name, t in times.items():
+        ratio = f"{t / ref:14.2f}" if ref else f"{'-':>14}"
+        print(f"{name:>15}  {t / n_imu * 1e6:13.1f}  {duration_s / t:8.1f}x  {ratio}")
+    if not args.no_cli:
+        printed, wall = time_cli(log_path, config_path, duration_s)
+        shown = f"{printed:.1f}x" if printed is not None else "?"
+        print(f"fgquad run --estimators ekf: {shown} real time as printed (estimator only), {wall:.1f}x wall clock (reading included)")
+
+
+if __name__ == "__main__":
+    main()

@@ -10,9 +10,10 @@ foot-sensor and plan messages between two IMU samples included), the real-time f
 ``gtsam_inekf`` (a C++ filter behind a thin Python adapter): on a noisy shared machine the
 ratios are what to compare between versions, not the absolute times.
 
-Last, the full command ``fgquad run LOG --config FILE --estimators ekf`` in a subprocess:
-the real-time factor it prints (estimator time only) and the one of its wall-clock time
-(reading the log, loading the robot and writing the outputs included).
+Last, the full command ``fgquad run LOG --config FILE --estimators ekf`` in a subprocess
+(best of ``--repeat`` runs): the real-time factor it prints (estimator time only, but with
+the log being decoded between the estimator's calls, which costs it cache) and the one of
+its wall-clock time (reading the log, loading the robot and writing the outputs included).
 """
 
 from __future__ import annotations
@@ -50,34 +51,44 @@ def load_stream(log_path: Path, config_path: Path) -> tuple[list, float, int]:
     return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
 
 
-def time_estimator(name: str, stream: list, config_path: Path, repeat: int) -> float:
-    """Best processing time [s] of ``repeat`` passes of a freshly built estimator over ``stream``."""
+def time_estimators(names: list[str], stream: list, config_path: Path, repeat: int) -> dict[str, float]:
+    """Best processing time [s] per estimator over ``repeat`` passes of the stream, each by a freshly built one.
+
+    The passes alternate between the estimators, so that a slow spell of the machine does
+    not fall on one of them only.
+    """
     from fgquad.config import load_config
     from fgquad.estimators.base import make_estimator
     from fgquad.robot import load_robot
 
     config = load_config(config_path)
     robot = load_robot(config.robot)
-    best = float("inf")
+    best = dict.fromkeys(names, float("inf"))
+    clock = time.perf_counter
     for _ in range(repeat):
-        estimator = make_estimator(name, config, robot)
-        process = estimator.process
-        t0 = time.perf_counter()
-        for m in stream:
-            process(m)
-        best = min(best, time.perf_counter() - t0)
+        for name in names:
+            process = make_estimator(name, config, robot).process
+            t0 = clock()
+            for m in stream:
+                process(m)
+            best[name] = min(best[name], clock() - t0)
     return best
 
 
-def time_cli(log_path: Path, config_path: Path, duration_s: float) -> tuple[float | None, float]:
-    """``fgquad run ... --estimators ekf``: its printed real-time factor and its wall-clock one."""
-    with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "fgquad", "run", str(log_path), "--config", str(config_path), "--estimators", "ekf", "--out", out]
-        t0 = time.perf_counter()
-        done = subprocess.run(cmd, capture_output=True, text=True, check=True)
-        wall_s = time.perf_counter() - t0
-    match = re.search(r"ekf:.*?([0-9.]+)x real time", done.stdout)
-    return (float(match.group(1)) if match else None), duration_s / wall_s
+def time_cli(log_path: Path, config_path: Path, duration_s: float, repeat: int) -> tuple[float | None, float]:
+    """``fgquad run ... --estimators ekf``, best of ``repeat`` runs: its printed real-time factor and its wall-clock one."""
+    printed: float | None = None
+    wall = 0.0
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as out:
+            cmd = [sys.executable, "-m", "fgquad", "run", str(log_path), "--config", str(config_path), "--estimators", "ekf", "--out", out]
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+            wall = max(wall, duration_s / (time.perf_counter() - t0))
+        match = re.search(r"ekf:.*?([0-9.]+)x real time", done.stdout)
+        if match:
+            printed = max(printed or 0.0, float(match.group(1)))
+    return printed, wall
 
 
 def main() -> None:
@@ -94,16 +105,17 @@ def main() -> None:
     t0 = time.perf_counter()
     stream, duration_s, n_imu = load_stream(log_path, config_path)
     print(f"{log_path.name}: {len(stream)} messages, {n_imu} IMU samples, {duration_s:.1f} s (read in {time.perf_counter() - t0:.1f} s)")
-    times = {name: time_estimator(name, stream, config_path, args.repeat) for name in names}
+    times = time_estimators(names, stream, config_path, args.repeat)
     ref = times.get(REFERENCE)
     print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'real time':>9}  {'/ ' + REFERENCE:>14}   (best of {args.repeat})")
     for name, t in times.items():
         ratio = f"{t / ref:14.2f}" if ref else f"{'-':>14}"
         print(f"{name:>15}  {t / n_imu * 1e6:13.1f}  {duration_s / t:8.1f}x  {ratio}")
     if not args.no_cli:
-        printed, wall = time_cli(log_path, config_path, duration_s)
+        printed, wall = time_cli(log_path, config_path, duration_s, args.repeat)
         shown = f"{printed:.1f}x" if printed is not None else "?"
-        print(f"fgquad run --estimators ekf: {shown} real time as printed (estimator only), {wall:.1f}x wall clock (reading included)")
+        print(f"fgquad run --estimators ekf (best of {args.repeat}): {shown} real time as printed (estimator time only), "
+              f"{wall:.1f}x by wall clock (reading the log and writing the outputs included)")
 
 
 if __name__ == "__main__":

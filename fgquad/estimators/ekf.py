@@ -219,7 +219,7 @@ class LegOdometryEkf:
         wx, wy, wz = (self._imu.imu_omega - f.b_g).tolist()
         (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self._B
         omega_base = [b00 * wx + b01 * wy + b02 * wz, b10 * wx + b11 * wy + b12 * wz, b20 * wx + b21 * wy + b22 * wz]
-        world_R_base = f.R @ self.imu_R_base
+        world_R_base = f.R if self._B_is_identity else f.R @ self.imu_R_base
         R = world_R_base.tolist()
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
         rx, ry, rz = self._p_imu
@@ -253,8 +253,10 @@ class LegOdometryEkf:
         if self.filter is None or self._imu is None:
             return
         f = self.filter
-        omega_base = self.base_R_imu @ (self._imu.imu_omega - f.b_g)
-        world_R_base = f.R @ self.imu_R_base
+        if self._B_is_identity:  # the products with the identity, exactly
+            omega_base, world_R_base = self._imu.imu_omega - f.b_g, f.R
+        else:
+            omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - f.b_g), f.R @ self.imu_R_base
         contacts = self.contact.contacts(js.stamp_s)
         stance = {foot: c.in_contact for foot, c in contacts.items()}
         leg = self.leg.update(js, omega_base, stance, world_R_base)
@@ -298,7 +300,9 @@ class LegOdometryEkf:
             r0, r1, r2 = zx - hx, zy - hy, zz - hz
             slipping = False
             if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > self.slip_speed:  # |R r| = |r|
-                (a, b, c), (d, e, g), (k, m, n) = inv33(((p00 + c00, p01 + c01, p02 + c02), (p10 + c10, p11 + c11, p12 + c12), (p20 + c20, p21 + c21, p22 + c22)))
+                (a, b, c), (d, e, g), (k, m, n) = inv33(  # (H P Hᵀ + R_i)⁻¹
+                    ((p00 + c00, p01 + c01, p02 + c02), (p10 + c10, p11 + c11, p12 + c12), (p20 + c20, p21 + c21, p22 + c22))
+                )
                 slipping = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (k * r0 + m * r1 + n * r2) > gate
             if slipping:
                 n_slip += 1

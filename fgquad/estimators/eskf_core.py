@@ -214,11 +214,13 @@ class ErrorStateKalmanFilter:
         return UpdateResult(True, nis, dim)
 
     def inject(self, dx: np.ndarray) -> None:
-        self.p = self.p + dx[P_]
-        self.v = self.v + dx[V_]
-        self.b_a = self.b_a + dx[BA_]
-        self.b_g = self.b_g + dx[BG_]
-        x, y, z = dx[TH_].tolist()
+        d0, d1, d2, d3, d4, d5, x, y, z, d9, d10, d11, d12, d13, d14 = dx.tolist()
+        (p0, p1, p2), (v0, v1, v2) = self.p.tolist(), self.v.tolist()
+        (a0, a1, a2), (g0, g1, g2) = self.b_a.tolist(), self.b_g.tolist()
+        self.p = np.array((p0 + d0, p1 + d1, p2 + d2))
+        self.v = np.array((v0 + d3, v1 + d4, v2 + d5))
+        self.b_a = np.array((a0 + d9, a1 + d10, a2 + d11))
+        self.b_g = np.array((g0 + d12, g1 + d13, g2 + d14))
         self.R = np.array(matmul33(self.R.tolist(), so3_exp_rows(x, y, z)))
         # P ← G P Gᵀ: G is the identity but for G_θθ = I − ½[δθ]×, so only the θ rows and columns change
         G_th = np.array(((1.0, 0.5 * z, -0.5 * y), (-0.5 * z, 1.0, 0.5 * x), (0.5 * y, -0.5 * x, 1.0)))

@@ -336,13 +336,16 @@ class ContactDetector:
         """Whether evaluating ``f`` at ``t`` would give what its last evaluation gave.
 
         True only when nothing the evaluation reads has changed since: no input for the
-        foot (every reading and plan ends in an evaluation; joints set ``kin_dirty``), and
-        none of its time limits (reading timeout, plan timeout, kinematics timeout) crossed
-        between the two stamps. The frozen check, which also reads the other feet, and
-        the start without a reading are always re-evaluated.
+        foot (every reading and plan ends in an evaluation; joints set ``kin_dirty``, which
+        only a foot with an implausible sensor reads), and none of its time limits (reading
+        timeout, plan timeout, kinematics timeout) crossed between the two stamps. The
+        frozen check, which also reads the other feet, and the start without a reading are
+        always re-evaluated.
         """
         e = f.eval_s
-        if f.kin_dirty or f.value_s == -math.inf or t - f.frozen_since_s >= self.frozen_s or e - f.frozen_since_s >= self.frozen_s:
+        if (f.kin_dirty and f.reason is not None) or f.value_s == -math.inf:
+            return False
+        if t - f.frozen_since_s >= self.frozen_s or e - f.frozen_since_s >= self.frozen_s:
             return False
         timeout = self.sensor_timeout_s
         if (t - f.value_s > timeout) != (e - f.value_s > timeout):
@@ -557,7 +560,10 @@ class ContactDetector:
             else:
                 in_contact, mode, confidence, source = f.debounced, None, self._sensor_confidence(f), "sensor"
         elif reason is None:  # no reading yet, and not for long
-            in_contact, mode, confidence, source = (bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan") if plan_ok else (False, None, 0.0, "sensor")
+            if plan_ok:
+                in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"
+            else:
+                in_contact, mode, confidence, source = False, None, 0.0, "sensor"
         elif plan_ok:
             fallback = "plan"
             in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"

@@ -77,7 +77,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 METHODS = ("jacobian", "window")
-_E_Z = np.array([0.0, 0.0, 1.0])
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -224,11 +223,9 @@ class LegOdometry:
         self._cols = [np.asarray(f.v_indices, int) for f in robot.feet]
         if len({len(c) for c in self._cols}) != 1:
             raise ValueError("every leg must have the same number of joints")  # keeps the (F, 3, n) arrays
-        self._leg_cols = np.array(self._cols)  # (F, n_leg)
-        self._foot_rows = np.arange(len(self._cols))[:, None]
         self._cols_list = [c.tolist() for c in self._cols]
         # each leg's Jacobian columns: a slice when they are consecutive (the usual case), else the indices
-        self._col_index = [slice(c[0], c[-1] + 1) if c.tolist() == list(range(c[0], c[-1] + 1)) else c for c in self._cols]
+        self._col_index = [slice(c[0], c[-1] + 1) if cl == list(range(cl[0], cl[-1] + 1)) else c for c, cl in zip(self._cols, self._cols_list)]
         self._frame_ids = [f.frame_id for f in robot.feet]
         self.sigma_q = float(encoder_sigma_rad)
         self.sigma_qd = float(joint_velocity_sigma_radps)
@@ -533,10 +530,10 @@ class LegOdometry:
             gyro_var = self.sigma_w**2
         per_v = -((last.anchors[feet] - first.anchors[feet]) / dt + rot)
         var, dt2 = self.sigma_q**2, dt**2
-        per_enc = [
-            tuple(var * (a + b) / dt2 for a, b in zip(_scaled_gram(self._contact_jacobian(last, i), 1.0), _scaled_gram(self._contact_jacobian(first, i), 1.0)))
-            for i in feet
-        ]
+        per_enc = []
+        for i in feet:  # σ² (J_k J_kᵀ + J_{k−n} J_{k−n}ᵀ) / Δt²
+            gram1, gram0 = _scaled_gram(self._contact_jacobian(last, i), 1.0), _scaled_gram(self._contact_jacobian(first, i), 1.0)
+            per_enc.append(tuple(var * (a + b) / dt2 for a, b in zip(gram1, gram0)))
         delay = hist[-1].stamp_s - 0.5 * (first.stamp_s + last.stamp_s)
         return self._fuse(hist[-1].stamp_s, feet, per_v.tolist(), per_enc, levers.tolist(), gyro_var, delay, "window")
 
@@ -590,9 +587,8 @@ class LegOdometry:
             a20, a21, a22 = a20 + (i12 * lz - i22 * ly), a21 + (i22 * lx - i02 * lz), a22 + (i02 * ly - i12 * lx)
             # M + σ_ω² [c]× [c]×ᵀ
             xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
-            per_cov.append(
-                np.array([[m00 + gv * (lz * lz + ly * ly), xy, xz], [xy, m11 + gv * (lz * lz + lx * lx), yz], [xz, yz, m22 + gv * (ly * ly + lx * lx)]])
-            )
+            xx, yy, zz = m00 + gv * (lz * lz + ly * ly), m11 + gv * (lz * lz + lx * lx), m22 + gv * (ly * ly + lx * lx)
+            per_cov.append(np.array(((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))))
         # Σ = (Σ I_i)⁻¹
         c00, c01, c02 = s11 * s22 - s12 * s12, s12 * s02 - s01 * s22, s01 * s12 - s11 * s02
         det = s00 * c00 + s01 * c01 + s02 * c02

@@ -569,14 +569,7 @@ class LegOdometry:
         per_cov = []
         for (m00, m01, m02, m11, m12, m22), (vx, vy, vz), (lx, ly, lz) in zip(per_enc, per_v, levers):
             m00, m11, m22 = m00 + floor, m11 + floor, m22 + floor
-            # I = M⁻¹ (symmetric; adjugate over determinant)
-            c00, c01, c02 = m11 * m22 - m12 * m12, m12 * m02 - m01 * m22, m01 * m12 - m11 * m02
-            det = m00 * c00 + m01 * c01 + m02 * c02
-            if det == 0.0:
-                raise np.linalg.LinAlgError("Singular matrix")
-            r = 1.0 / det
-            i00, i01, i02 = c00 * r, c01 * r, c02 * r
-            i11, i12, i22 = (m00 * m22 - m02 * m02) * r, (m02 * m01 - m00 * m12) * r, (m00 * m11 - m01 * m01) * r
+            i00, i01, i02, i11, i12, i22 = _sym_inv33(m00, m01, m02, m11, m12, m22)  # I = M⁻¹
             s00, s01, s02, s11, s12, s22 = s00 + i00, s01 + i01, s02 + i02, s11 + i11, s12 + i12, s22 + i22
             b0 += i00 * vx + i01 * vy + i02 * vz
             b1 += i01 * vx + i11 * vy + i12 * vz
@@ -589,14 +582,7 @@ class LegOdometry:
             xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
             xx, yy, zz = m00 + gv * (lz * lz + ly * ly), m11 + gv * (lz * lz + lx * lx), m22 + gv * (ly * ly + lx * lx)
             per_cov.append(np.array(((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))))
-        # Σ = (Σ I_i)⁻¹
-        c00, c01, c02 = s11 * s22 - s12 * s12, s12 * s02 - s01 * s22, s01 * s12 - s11 * s02
-        det = s00 * c00 + s01 * c01 + s02 * c02
-        if det == 0.0:
-            raise np.linalg.LinAlgError("Singular matrix")
-        r = 1.0 / det
-        p00, p01, p02 = c00 * r, c01 * r, c02 * r
-        p11, p12, p22 = (s00 * s22 - s02 * s02) * r, (s02 * s01 - s00 * s12) * r, (s00 * s11 - s01 * s01) * r
+        p00, p01, p02, p11, p12, p22 = _sym_inv33(s00, s01, s02, s11, s12, s22)  # Σ = (Σ I_i)⁻¹
         v = [p00 * b0 + p01 * b1 + p02 * b2, p01 * b0 + p11 * b1 + p12 * b2, p02 * b0 + p12 * b1 + p22 * b2]
         # G = Σ Σ_i I_i [c_i]×, Cov(v) = Σ + σ_ω² G Gᵀ (both symmetric as computed)
         g00, g01, g02 = p00 * a00 + p01 * a10 + p02 * a20, p00 * a01 + p01 * a11 + p02 * a21, p00 * a02 + p01 * a12 + p02 * a22
@@ -621,6 +607,16 @@ class LegOdometry:
             method=method,
             delay_s=float(delay_s),
         )
+
+
+def _sym_inv33(m00: float, m01: float, m02: float, m11: float, m12: float, m22: float) -> tuple[float, ...]:
+    """Inverse of a symmetric 3x3 given by its upper triangle (adjugate over determinant), same layout."""
+    c00, c01, c02 = m11 * m22 - m12 * m12, m12 * m02 - m01 * m22, m01 * m12 - m11 * m02
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    if det == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    r = 1.0 / det
+    return c00 * r, c01 * r, c02 * r, (m00 * m22 - m02 * m02) * r, (m02 * m01 - m00 * m12) * r, (m00 * m11 - m01 * m01) * r
 
 
 def _scaled_gram(columns: list[tuple[float, float, float]], scale: float) -> tuple[float, ...]:

@@ -122,6 +122,9 @@ class LegOdometryEkf:
         self._gyro_n = 0
         self._counters: Counter[str] = Counter()
         self._info: dict[str, Any] = {}
+        # the front end's latest results, for estimators that share it (the graph): set on every joint sample
+        self.last_leg: LegVelocity | None = None  # the leg velocity of that sample, or None
+        self.slipping_feet: frozenset[str] = frozenset()  # stance feet the slip test flagged on that sample
 
     # ------------------------------------------------------------------ the stream
 
@@ -261,6 +264,7 @@ class LegOdometryEkf:
         stance = {foot: c.in_contact for foot, c in contacts.items()}
         leg = self.leg.update(js, omega_base, stance, world_R_base)
         self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
+        self.last_leg, self.slipping_feet = leg, frozenset()
         if leg is None:
             self._counters["leg_updates_skipped"] += 1
             return
@@ -286,6 +290,7 @@ class LegOdometryEkf:
         # 6. slip test per stance foot: world speed of the foot and its χ² consistency (on floats, per foot)
         kept: list[tuple[float, ...]] = []
         n_slip = 0
+        slipping_feet: list[str] = []
         for ft in leg.feet:
             zx, zy, zz = leg.per_foot_v[ft].tolist()
             zx, zy, zz = zx + lx, zy + ly, zz + lz
@@ -306,10 +311,13 @@ class LegOdometryEkf:
                 slipping = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (k * r0 + m * r1 + n * r2) > gate
             if slipping:
                 n_slip += 1
+                slipping_feet.append(ft)
                 if self.slip_handling:
                     continue
             kept.append((zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22))
         self._counters["slip_detected"] += n_slip
+        if slipping_feet:
+            self.slipping_feet = frozenset(slipping_feet)
         if not kept:
             self._counters["leg_updates_all_slipping"] += 1
             return

@@ -133,6 +133,7 @@ class KinematicSample:
         stance: (F,) feet in stance for more than ``skip_touchdown_samples`` samples.
         contiguous: follows the previous accepted sample without a restart.
         world_R_base: the orientation given with the sample, or None.
+        q: the joint configuration of the sample (pinocchio order), or None.
     """
 
     stamp_s: float
@@ -140,6 +141,7 @@ class KinematicSample:
     stance: np.ndarray
     contiguous: bool
     world_R_base: np.ndarray | None = None
+    q: np.ndarray | None = None
 
 
 @dataclass(slots=True)
@@ -362,7 +364,7 @@ class LegOdometry:
             at = self._history[-1 - G]
             min_run = G + self.skip_touchdown
             stance_now = np.array([r > min_run for r in self._run])
-            self.last_sample = KinematicSample(at.stamp_s, at.anchors, stance_now, len(self._history) > G + 1, at.world_R_base)
+            self.last_sample = KinematicSample(at.stamp_s, at.anchors, stance_now, len(self._history) > G + 1, at.world_R_base, at.q)
         return sample
 
     def _is_frozen(self, t: float, positions: np.ndarray, omega: list[float]) -> bool:

@@ -10,6 +10,10 @@ foot-sensor and plan messages between two IMU samples included), the real-time f
 ``gtsam_inekf`` (a C++ filter behind a thin Python adapter): on a noisy shared machine the
 ratios are what to compare between versions, not the absolute times.
 
+It also prints how long each estimator took to build the first time in the process:
+the ekf compiles its numba kernels there (or, once they are in numba's on-disk cache next
+to the modules, loads them), so that none of it falls on the first ``process`` calls.
+
 Last, the full command ``fgquad run LOG --config FILE --estimators ekf`` in a subprocess
 (best of ``--repeat`` runs): the real-time factor it prints (estimator time only, but with
 the log being decoded between the estimator's calls, which costs it cache) and the one of
@@ -51,28 +55,33 @@ def load_stream(log_path: Path, config_path: Path) -> tuple[list, float, int]:
     return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
 
 
-def time_estimators(names: list[str], stream: list, config_path: Path, repeat: int) -> dict[str, float]:
-    """Best processing time [s] per estimator over ``repeat`` passes of the stream, each by a freshly built one.
+def time_estimators(names: list[str], stream: list, config_path: Path, repeat: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Best processing time [s] per estimator over ``repeat`` passes of the stream, each by a freshly built one,
+    and the time [s] its first build took (kernel compilation or cache loading included).
 
     The passes alternate between the estimators, so that a slow spell of the machine does
     not fall on one of them only.
     """
     from fgquad.config import load_config
-    from fgquad.estimators.base import make_estimator
+    from fgquad.estimators.base import load_all, make_estimator
     from fgquad.robot import load_robot
 
     config = load_config(config_path)
     robot = load_robot(config.robot)
+    load_all()  # the estimator modules' imports are not the build
     best = dict.fromkeys(names, float("inf"))
+    first_build: dict[str, float] = {}
     clock = time.perf_counter
     for _ in range(repeat):
         for name in names:
+            t0 = clock()
             process = make_estimator(name, config, robot).process
+            first_build.setdefault(name, clock() - t0)
             t0 = clock()
             for m in stream:
                 process(m)
             best[name] = min(best[name], clock() - t0)
-    return best
+    return best, first_build
 
 
 def time_cli(log_path: Path, config_path: Path, duration_s: float, repeat: int) -> tuple[float | None, float]:
@@ -105,12 +114,12 @@ def main() -> None:
     t0 = time.perf_counter()
     stream, duration_s, n_imu = load_stream(log_path, config_path)
     print(f"{log_path.name}: {len(stream)} messages, {n_imu} IMU samples, {duration_s:.1f} s (read in {time.perf_counter() - t0:.1f} s)")
-    times = time_estimators(names, stream, config_path, args.repeat)
+    times, first_build = time_estimators(names, stream, config_path, args.repeat)
     ref = times.get(REFERENCE)
-    print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'real time':>9}  {'/ ' + REFERENCE:>14}   (best of {args.repeat})")
+    print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'real time':>9}  {'/ ' + REFERENCE:>14}  {'first build':>11}   (best of {args.repeat})")
     for name, t in times.items():
         ratio = f"{t / ref:14.2f}" if ref else f"{'-':>14}"
-        print(f"{name:>15}  {t / n_imu * 1e6:13.1f}  {duration_s / t:8.1f}x  {ratio}")
+        print(f"{name:>15}  {t / n_imu * 1e6:13.1f}  {duration_s / t:8.1f}x  {ratio}  {first_build[name]:10.2f}s")
     if not args.no_cli:
         printed, wall = time_cli(log_path, config_path, duration_s, args.repeat)
         shown = f"{printed:.1f}x" if printed is not None else "?"

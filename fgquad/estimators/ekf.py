@@ -29,12 +29,13 @@ from collections import Counter, deque
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numba import njit
 
 from fgquad.errors import RobotError
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.eskf_core import BG_, ErrorStateKalmanFilter, ImuNoise
+from fgquad.estimators.eskf_core import BG_, UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _matmul, _update3_kernel
 from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
-from fgquad.geometry import inv33, quat_xyzw_from_matrix, skew
+from fgquad.geometry import skew
 from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
 
 if TYPE_CHECKING:
@@ -106,13 +107,9 @@ class LegOdometryEkf:
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
-        # the per-sample 3x3 algebra runs on floats (numpy's call overhead is many times the arithmetic)
+        # the per-sample algebra runs in compiled kernels, or on floats (numpy's call overhead is many times the arithmetic)
         self._p_imu = self.base_p_imu.tolist()
-        self._B = self.base_R_imu.tolist()
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
-        self._pose_cov_J = np.zeros((6, 6))  # d(δp_base, δθ_base)/d(δp_imu, δθ_imu); _output fills the coupling block
-        self._pose_cov_J[0:3, 0:3] = np.eye(3)
-        self._pose_cov_J[3:6, 3:6] = self.base_R_imu
         self._lever_skew_B = skew(self.base_p_imu) @ self.base_R_imu
         self.filter: ErrorStateKalmanFilter | None = None
         self._imu: ImuSample | None = None  # the latest IMU sample (end of the last interval)
@@ -125,6 +122,21 @@ class LegOdometryEkf:
         # the front end's latest results, for estimators that share it (the graph): set on every joint sample
         self.last_leg: LegVelocity | None = None  # the leg velocity of that sample, or None
         self.slipping_feet: frozenset[str] = frozenset()  # stance feet the slip test flagged on that sample
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile the kernels (or load them from numba's disk cache) now rather than on the first samples."""
+        f = ErrorStateKalmanFilter(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.eye(15), self.noise)
+        zero = np.zeros(3)
+        f.predict(zero, zero, zero, zero, self._dt)
+        f.is_finite()
+        f.update(zero, f.gyro_bias_model()[1], np.eye(3))
+        f.inject(np.zeros(15))
+        _output_kernel(f.p, f.v, f.R, f.b_g, zero, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P)
+        _leg_update_kernel(
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros((1, 3)), np.eye(3)[None], self.base_R_imu,
+            self._B_is_identity, self.leg_noise_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
+        )
 
     # ------------------------------------------------------------------ the stream
 
@@ -219,30 +231,10 @@ class LegOdometryEkf:
 
     def _output(self, stamp_s: float) -> StateEstimate:
         f = self.filter
-        wx, wy, wz = (self._imu.imu_omega - f.b_g).tolist()
-        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self._B
-        omega_base = [b00 * wx + b01 * wy + b02 * wz, b10 * wx + b11 * wy + b12 * wz, b20 * wx + b21 * wy + b22 * wz]
-        world_R_base = f.R if self._B_is_identity else f.R @ self.imu_R_base
-        R = world_R_base.tolist()
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        rx, ry, rz = self._p_imu
-        lx, ly, lz = _cross3(omega_base, self._p_imu)
-        (px, py, pz), (vx, vy, vz) = f.p.tolist(), f.v.tolist()
-        world_p_base = (px - (r00 * rx + r01 * ry + r02 * rz), py - (r10 * rx + r11 * ry + r12 * rz), pz - (r20 * rx + r21 * ry + r22 * rz))
-        world_v_base = (vx - (r00 * lx + r01 * ly + r02 * lz), vy - (r10 * lx + r11 * ly + r12 * lz), vz - (r20 * lx + r21 * ly + r22 * lz))
-        # (δp_imu, δθ_imu) -> (δp_base, δθ_base): δθ_b = B δθ_i, δp_b = δp_i + R_wb [r]x δθ_b
-        J = self._pose_cov_J.copy()
-        J[0:3, 3:6] = world_R_base @ self._lever_skew_B
-        P = f.P
-        pose_cov = J @ P.take(_POSE_ENTRIES).reshape(6, 6) @ J.T
-        out = StateEstimate(
-            stamp_s=stamp_s,
-            world_p_base=np.array(world_p_base),
-            world_q_base_xyzw=quat_xyzw_from_matrix(R),
-            world_v_base=np.array(world_v_base),
-            pose_covariance=pose_cov,
-            velocity_covariance=P[3:6, 3:6].copy(),
+        world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = _output_kernel(
+            f.p, f.v, f.R, f.b_g, self._imu.imu_omega, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P
         )
+        out = StateEstimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
         self._last_output = out
         return out
 
@@ -275,78 +267,38 @@ class LegOdometryEkf:
         self._gyro_n = 0
 
     def _leg_update(self, leg: LegVelocity, omega_base: np.ndarray) -> None:
+        """Steps 6-7 in one compiled call (:func:`_leg_update_kernel`)."""
         f = self.filter
-        h, H = f.body_velocity_model()
-        h = h.tolist()
+        past = None
         if self.delay_compensation and leg.delay_s > 0.0:
-            h = self._past_body_velocity(leg.stamp_s - leg.delay_s, h)
-        hx, hy, hz = h
+            past = self._past_body_velocity(leg.stamp_s - leg.delay_s)
+        hx, hy, hz = (0.0, 0.0, 0.0) if past is None else past
         # base velocity (base frame) -> IMU velocity in the IMU frame: imu_R_base (v + ω × base_p_imu)
         lx, ly, lz = _cross3(omega_base.tolist(), self._p_imu)
-        PHt = f.P @ H.T
-        HPHt = H @ PHt
-        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = HPHt.tolist()
-        scale, gate = self.leg_noise_scale, f.gate(3)
-        # 6. slip test per stance foot: world speed of the foot and its χ² consistency (on floats, per foot)
-        kept: list[tuple[float, ...]] = []
-        n_slip = 0
-        slipping_feet: list[str] = []
-        for ft in leg.feet:
-            zx, zy, zz = leg.per_foot_v[ft].tolist()
-            zx, zy, zz = zx + lx, zy + ly, zz + lz
-            (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = leg.per_foot_cov[ft].tolist()
-            if not self._B_is_identity:
-                (zx, zy, zz), (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._to_imu(
-                    (zx, zy, zz), ((c00, c01, c02), (c10, c11, c12), (c20, c21, c22))
-                )
-            if scale != 1.0:
-                c00, c01, c02, c10, c11, c12 = scale * c00, scale * c01, scale * c02, scale * c10, scale * c11, scale * c12
-                c20, c21, c22 = scale * c20, scale * c21, scale * c22
-            r0, r1, r2 = zx - hx, zy - hy, zz - hz
-            slipping = False
-            if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > self.slip_speed:  # |R r| = |r|
-                (a, b, c), (d, e, g), (k, m, n) = inv33(  # (H P Hᵀ + R_i)⁻¹
-                    ((p00 + c00, p01 + c01, p02 + c02), (p10 + c10, p11 + c11, p12 + c12), (p20 + c20, p21 + c21, p22 + c22))
-                )
-                slipping = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (k * r0 + m * r1 + n * r2) > gate
-            if slipping:
-                n_slip += 1
-                slipping_feet.append(ft)
-                if self.slip_handling:
-                    continue
-            kept.append((zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22))
-        self._counters["slip_detected"] += n_slip
-        if slipping_feet:
-            self.slipping_feet = frozenset(slipping_feet)
-        if not kept:
+        feet = leg.feet
+        if not feet:
             self._counters["leg_updates_all_slipping"] += 1
             return
-        # 7. information-weighted fusion of the remaining feet, then one gated update
-        s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0  # Σ R_i⁻¹
-        b0 = b1 = b2 = 0.0  # Σ R_i⁻¹ z_i
-        for zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22 in kept:
-            (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inv33(((c00, c01, c02), (c10, c11, c12), (c20, c21, c22)))
-            s00, s01, s02, s10, s11, s12 = s00 + i00, s01 + i01, s02 + i02, s10 + i10, s11 + i11, s12 + i12
-            s20, s21, s22 = s20 + i20, s21 + i21, s22 + i22
-            b0 += i00 * zx + i01 * zy + i02 * zz
-            b1 += i10 * zx + i11 * zy + i12 * zz
-            b2 += i20 * zx + i21 * zy + i22 * zz
-        R_fused = inv33(((s00, s01, s02), (s10, s11, s12), (s20, s21, s22)))
-        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = R_fused
-        residual = np.array((f00 * b0 + f01 * b1 + f02 * b2 - hx, f10 * b0 + f11 * b1 + f12 * b2 - hy, f20 * b0 + f21 * b1 + f22 * b2 - hz))
-        result = f._update_projected(residual, H, np.array(R_fused), PHt, HPHt, self.gate_probability is not None)  # = f.update(...)
-        self._counters["leg_updates" if result.accepted else "leg_updates_rejected"] += 1
+        per_v, per_cov = leg.per_foot_v, leg.per_foot_cov
+        status, slipping, p, v, R, b_a, b_g, P = _leg_update_kernel(
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, lx, ly, lz,
+            np.array([per_v[ft] for ft in feet]), np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
+            self.leg_noise_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
+        )
+        if status == UPDATE_ACCEPTED:
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P = p, v, R, b_a, b_g, P
+        slipping = slipping.tolist()
+        n_slip = sum(slipping)
+        self._counters["slip_detected"] += n_slip
+        if n_slip:
+            self.slipping_feet = frozenset(ft for ft, s in zip(feet, slipping) if s)
+        if status == _ALL_SLIPPING:
+            self._counters["leg_updates_all_slipping"] += 1
+            return
+        self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
 
-    def _to_imu(self, v: tuple[float, ...], C: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
-        """imu_R_base v and imu_R_base C base_R_imu, on floats."""
-        B = self._B
-        v_imu = tuple(v[0] * B[0][j] + v[1] * B[1][j] + v[2] * B[2][j] for j in range(3))
-        CB = [[Ci[0] * B[0][j] + Ci[1] * B[1][j] + Ci[2] * B[2][j] for j in range(3)] for Ci in C]
-        BtCB = tuple(tuple(B[0][i] * CB[0][j] + B[1][i] * CB[1][j] + B[2][i] * CB[2][j] for j in range(3)) for i in range(3))
-        return (v_imu, *BtCB)
-
-    def _past_body_velocity(self, stamp_s: float, current: list[float]) -> list[float]:
-        """h(x) at an earlier time: the nominal IMU velocity in the IMU frame, from the history.
+    def _past_body_velocity(self, stamp_s: float) -> list[float] | None:
+        """h(x) at an earlier time: the nominal IMU velocity in the IMU frame, from the history (None: the current one).
 
         The leg velocity is that of ``stamp_s`` (the differentiator and the lift-off guard
         delay it); it is compared with the nominal state of that time, and the correction
@@ -354,7 +306,7 @@ class LegOdometryEkf:
         """
         hist = self._history
         if not hist or stamp_s >= hist[-1][0]:
-            return current
+            return None
         k = bisect_left(hist, stamp_s, key=_stamp)
         if k == 0:
             return hist[0][1].tolist()
@@ -377,10 +329,6 @@ class LegOdometryEkf:
             self._counters["standstill_updates"] += 1
 
 
-# the (δp, δθ) block of the 15x15 covariance, as row-major flat indices
-_POSE_ENTRIES = np.array([r * 15 + c for r in (0, 1, 2, 6, 7, 8) for c in (0, 1, 2, 6, 7, 8)])
-
-
 def _cross3(a: list[float], b: list[float]) -> list[float]:
     """a × b for two 3-vectors given as floats."""
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
@@ -395,6 +343,193 @@ def _all_finite(a: np.ndarray) -> bool:
 
 def _stamp(entry: tuple[float, np.ndarray]) -> float:
     return entry[0]
+
+
+@njit(cache=True)
+def _output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_skew_B, P):  # noqa: ANN001, ANN202
+    """Step 3: the base pose, velocity and covariances of the IMU state.
+
+    world_R_base = R B ᵀ, world_p_base = p − world_R_base base_p_imu, world_v_base = v −
+    world_R_base (ω × base_p_imu) with ω = B (imu_ω − b_g); the (δp, δθ) covariance moves
+    to the base by J = [[I, world_R_base [r]× B], [0, B]] (δθ_b = B δθ_i, δp_b = δp_i + R_wb [r]× δθ_b).
+
+    Returns:
+        world_p_base, world_q_base_xyzw, world_v_base, the 6x6 pose covariance, the 3x3 velocity covariance.
+    """
+    wx, wy, wz = imu_omega[0] - b_g[0], imu_omega[1] - b_g[1], imu_omega[2] - b_g[2]
+    ox = B[0, 0] * wx + B[0, 1] * wy + B[0, 2] * wz
+    oy = B[1, 0] * wx + B[1, 1] * wy + B[1, 2] * wz
+    oz = B[2, 0] * wx + B[2, 1] * wy + B[2, 2] * wz
+    if B_is_identity:
+        W = R
+    else:
+        W = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                W[i, j] = R[i, 0] * B[j, 0] + R[i, 1] * B[j, 1] + R[i, 2] * B[j, 2]
+    rx, ry, rz = base_p_imu[0], base_p_imu[1], base_p_imu[2]
+    lx, ly, lz = oy * rz - oz * ry, oz * rx - ox * rz, ox * ry - oy * rx
+    world_p, world_v = np.empty(3), np.empty(3)
+    for i in range(3):
+        world_p[i] = p[i] - (W[i, 0] * rx + W[i, 1] * ry + W[i, 2] * rz)
+        world_v[i] = v[i] - (W[i, 0] * lx + W[i, 1] * ly + W[i, 2] * lz)
+    J = np.zeros((6, 6))
+    for i in range(3):
+        J[i, i] = 1.0
+        for j in range(3):
+            J[i, 3 + j] = W[i, 0] * lever_skew_B[0, j] + W[i, 1] * lever_skew_B[1, j] + W[i, 2] * lever_skew_B[2, j]
+            J[3 + i, 3 + j] = B[i, j]
+    Pp = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            Pp[i, j] = P[i + 3 * (i // 3), j + 3 * (j // 3)]  # rows and columns 0-2, 6-8
+    JP = np.zeros((6, 6))
+    for i in range(6):
+        for k in range(6):
+            a = J[i, k]
+            for j in range(6):
+                JP[i, j] += a * Pp[k, j]
+    pose_cov = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += JP[i, k] * J[j, k]
+            pose_cov[i, j] = acc
+    vel_cov = P[3:6, 3:6].copy()
+    # world_q_base_xyzw (fgquad.geometry.quat_xyzw_from_matrix)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = W[0, 0], W[0, 1], W[0, 2], W[1, 0], W[1, 1], W[1, 2], W[2, 0], W[2, 1], W[2, 2]
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0.0:
+        n = -n
+    q = np.empty(4)
+    q[0], q[1], q[2], q[3] = x / n, y / n, z / n, w / n
+    return world_p, q, world_v, pose_cov, vel_cov
+
+
+_ALL_SLIPPING = -1  # _leg_update_kernel's status when every foot was left out
+
+
+@njit(cache=True)
+def _inv33(a, b, c, d, e, f, g, h, i):  # noqa: ANN001, ANN202
+    """:func:`fgquad.geometry.inv33` compiled: the inverse of rows (a b c; d e f; g h i), row-major."""
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    if det == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    r = 1.0 / det
+    return A * r, (c * h - b * i) * r, (b * f - c * e) * r, B * r, (a * i - c * g) * r, (c * d - a * f) * r, C * r, (b * g - a * h) * r, (a * e - b * d) * r
+
+
+@njit(cache=True)
+def _leg_update_kernel(  # noqa: ANN202
+    p, v, R, b_a, b_g, P, use_past, hx, hy, hz, lx, ly, lz, zs, covs, B, B_is_identity,  # noqa: ANN001
+    scale, slip_speed, slip_handling, gate, gated,  # noqa: ANN001
+):
+    """Steps 6-7 of the module docstring for one leg velocity, on the IMU state of the filter.
+
+    Args:
+        p, v, R, b_a, b_g, P: the filter's state.
+        use_past, (hx, hy, hz): h(x) from the history (else the current R̂ᵀ v̂).
+        (lx, ly, lz): base ω × base_p_imu, added to every foot's base velocity.
+        zs, covs: (m, 3) per-foot base velocities (base frame) and (m, 3, 3) covariances.
+        B, B_is_identity: base_R_imu.
+        scale, slip_speed, slip_handling, gate, gated: as :class:`LegOdometryEkf` has them.
+
+    Returns:
+        (status: an eskf_core ``UPDATE_*`` outcome or ``_ALL_SLIPPING``, (m,) slipping flags,
+        p, v, R, b_a, b_g, P), the state unchanged unless accepted.
+    """
+    # h(x) = R̂ᵀ v̂ and H = [0, Rᵀ, [v_body]×, 0, 0] (ErrorStateKalmanFilter.body_velocity_model)
+    x = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+    y = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+    z = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+    if not use_past:
+        hx, hy, hz = x, y, z
+    H = np.zeros((3, 15))
+    for k in range(3):
+        H[0, 3 + k], H[1, 3 + k], H[2, 3 + k] = R[k, 0], R[k, 1], R[k, 2]
+    H[0, 7], H[0, 8], H[1, 6], H[1, 8], H[2, 6], H[2, 7] = -z, y, z, -x, -y, x
+    HPHt = _matmul(H, _matmul(P, H.T.copy()))
+    p00, p01, p02, p10, p11, p12, p20, p21, p22 = (HPHt[0, 0], HPHt[0, 1], HPHt[0, 2], HPHt[1, 0], HPHt[1, 1], HPHt[1, 2],
+                                                   HPHt[2, 0], HPHt[2, 1], HPHt[2, 2])  # fmt: skip
+    m = zs.shape[0]
+    slipping = np.zeros(m, np.bool_)
+    kept = np.empty((m, 12))
+    n_kept = 0
+    # 6. slip test per stance foot: world speed of the foot and its χ² consistency
+    for k in range(m):
+        zx, zy, zz = zs[k, 0] + lx, zs[k, 1] + ly, zs[k, 2] + lz
+        c00, c01, c02, c10, c11, c12, c20, c21, c22 = (covs[k, 0, 0], covs[k, 0, 1], covs[k, 0, 2], covs[k, 1, 0], covs[k, 1, 1],
+                                                       covs[k, 1, 2], covs[k, 2, 0], covs[k, 2, 1], covs[k, 2, 2])  # fmt: skip
+        if not B_is_identity:  # imu_R_base z and imu_R_base C base_R_imu
+            zx, zy, zz = (zx * B[0, 0] + zy * B[1, 0] + zz * B[2, 0], zx * B[0, 1] + zy * B[1, 1] + zz * B[2, 1],
+                          zx * B[0, 2] + zy * B[1, 2] + zz * B[2, 2])  # fmt: skip
+            C = np.empty((3, 3))
+            C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2] = c00, c01, c02, c10, c11, c12, c20, c21, c22
+            CB = np.empty((3, 3))
+            for i in range(3):
+                for j in range(3):
+                    CB[i, j] = C[i, 0] * B[0, j] + C[i, 1] * B[1, j] + C[i, 2] * B[2, j]
+            BtCB = np.empty((3, 3))
+            for i in range(3):
+                for j in range(3):
+                    BtCB[i, j] = B[0, i] * CB[0, j] + B[1, i] * CB[1, j] + B[2, i] * CB[2, j]
+            c00, c01, c02, c10, c11, c12 = BtCB[0, 0], BtCB[0, 1], BtCB[0, 2], BtCB[1, 0], BtCB[1, 1], BtCB[1, 2]
+            c20, c21, c22 = BtCB[2, 0], BtCB[2, 1], BtCB[2, 2]
+        if scale != 1.0:
+            c00, c01, c02, c10, c11, c12 = scale * c00, scale * c01, scale * c02, scale * c10, scale * c11, scale * c12
+            c20, c21, c22 = scale * c20, scale * c21, scale * c22
+        r0, r1, r2 = zx - hx, zy - hy, zz - hz
+        slip = False
+        if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > slip_speed:  # |R r| = |r|
+            a, b, c, d, e, g, kk, mm, n = _inv33(p00 + c00, p01 + c01, p02 + c02, p10 + c10, p11 + c11, p12 + c12,
+                                                 p20 + c20, p21 + c21, p22 + c22)  # (H P Hᵀ + R_i)⁻¹  # fmt: skip
+            slip = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (kk * r0 + mm * r1 + n * r2) > gate
+        if slip:
+            slipping[k] = True
+            if slip_handling:
+                continue
+        row = kept[n_kept]
+        row[0], row[1], row[2], row[3], row[4], row[5] = zx, zy, zz, c00, c01, c02
+        row[6], row[7], row[8], row[9], row[10], row[11] = c10, c11, c12, c20, c21, c22
+        n_kept += 1
+    if n_kept == 0:
+        return _ALL_SLIPPING, slipping, p, v, R, b_a, b_g, P
+    # 7. information-weighted fusion of the remaining feet, then one gated update
+    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0  # Σ R_i⁻¹
+    b0 = b1 = b2 = 0.0  # Σ R_i⁻¹ z_i
+    for k in range(n_kept):
+        zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22 = (kept[k, 0], kept[k, 1], kept[k, 2], kept[k, 3], kept[k, 4],
+                                                                   kept[k, 5], kept[k, 6], kept[k, 7], kept[k, 8], kept[k, 9],
+                                                                   kept[k, 10], kept[k, 11])  # fmt: skip
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = _inv33(c00, c01, c02, c10, c11, c12, c20, c21, c22)
+        s00, s01, s02, s10, s11, s12 = s00 + i00, s01 + i01, s02 + i02, s10 + i10, s11 + i11, s12 + i12
+        s20, s21, s22 = s20 + i20, s21 + i21, s22 + i22
+        b0 += i00 * zx + i01 * zy + i02 * zz
+        b1 += i10 * zx + i11 * zy + i12 * zz
+        b2 += i20 * zx + i21 * zy + i22 * zz
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = _inv33(s00, s01, s02, s10, s11, s12, s20, s21, s22)
+    Rn = np.empty((3, 3))
+    Rn[0, 0], Rn[0, 1], Rn[0, 2], Rn[1, 0], Rn[1, 1], Rn[1, 2], Rn[2, 0], Rn[2, 1], Rn[2, 2] = f00, f01, f02, f10, f11, f12, f20, f21, f22
+    r0 = f00 * b0 + f01 * b1 + f02 * b2 - hx
+    r1 = f10 * b0 + f11 * b1 + f12 * b2 - hy
+    r2 = f20 * b0 + f21 * b1 + f22 * b2 - hz
+    status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated)
+    return status, slipping, p1, v1, R1, ba1, bg1, P1
 
 
 @register("ekf")

@@ -36,12 +36,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.stats import chi2
 
-from fgquad.geometry import inv33, matmul33, so3_exp_rows
+from fgquad.geometry import so3_exp_rows
 
 P_, V_, TH_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 GRAVITY = np.array([0.0, 0.0, -9.81])
+UPDATE_SINGULAR, UPDATE_REJECTED, UPDATE_ACCEPTED = 0, 1, 2  # outcomes of the compiled update
 
 
 @dataclass
@@ -103,38 +105,12 @@ class ErrorStateKalmanFilter:
 
     def predict(self, omega0: np.ndarray, f0: np.ndarray, omega1: np.ndarray, f1: np.ndarray, dt: float) -> None:
         """Propagate over one IMU interval with the samples at its two ends (mean-value integration)."""
-        # on floats, written out: at 3x3, numpy's per-call overhead is many times the arithmetic
         (w0x, w0y, w0z), (w1x, w1y, w1z) = omega0.tolist(), omega1.tolist()
         (a0x, a0y, a0z), (a1x, a1y, a1z) = f0.tolist(), f1.tolist()
-        (bgx, bgy, bgz), (bax, bay, baz) = self.b_g.tolist(), self.b_a.tolist()
-        R0 = self.R.tolist()
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R0
-        # 1.-2. attitude with the mean bias-corrected rate
-        E = so3_exp_rows((0.5 * (w0x + w1x) - bgx) * dt, (0.5 * (w0y + w1y) - bgy) * dt, (0.5 * (w0z + w1z) - bgz) * dt)
-        (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = E
-        n00, n01, n02 = r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21, r00 * e02 + r01 * e12 + r02 * e22
-        n10, n11, n12 = r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21, r10 * e02 + r11 * e12 + r12 * e22
-        n20, n21, n22 = r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21, r20 * e02 + r21 * e12 + r22 * e22
-        # 3. mean world acceleration of the two ends
-        ux, uy, uz = a0x - bax, a0y - bay, a0z - baz
-        sx, sy, sz = a1x - bax, a1y - bay, a1z - baz
-        gx, gy, gz = self.g.tolist()
-        ax = 0.5 * ((r00 * ux + r01 * uy + r02 * uz) + (n00 * sx + n01 * sy + n02 * sz)) + gx
-        ay = 0.5 * ((r10 * ux + r11 * uy + r12 * uz) + (n10 * sx + n11 * sy + n12 * sz)) + gy
-        az = 0.5 * ((r20 * ux + r21 * uy + r22 * uz) + (n20 * sx + n21 * sy + n22 * sz)) + gz
-        # 4. position and velocity
-        (px, py, pz), (vx, vy, vz) = self.p.tolist(), self.v.tolist()
-        self.p = np.array((px + vx * dt + 0.5 * ax * dt * dt, py + vy * dt + 0.5 * ay * dt * dt, pz + vz * dt + 0.5 * az * dt * dt))
-        self.v = np.array((vx + ax * dt, vy + ay * dt, vz + az * dt))
-        self.R = np.array(((n00, n01, n02), (n10, n11, n12), (n20, n21, n22)))
-        # 5. covariance: F P Fᵀ + Q, Q diagonal
-        F = self._F
-        F.ravel()[_F_ENTRIES] = _transition_entries(R0, E, 0.5 * (a0x + a1x) - bax, 0.5 * (a0y + a1y) - bay, 0.5 * (a0z + a1z) - baz, dt)
-        P = F @ self.P @ F.T
-        P.ravel()[::16] += self._process_noise(dt)
-        P += P.T
-        P *= 0.5
-        self.P = P
+        self.p, self.v, self.R, self.P = _predict_kernel(
+            self.p, self.v, self.R, self.b_a, self.b_g, self.P, self.g, self._process_noise(dt),
+            w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt,
+        )
 
     def transition(
         self, omega0: np.ndarray, f0: np.ndarray, omega1: np.ndarray, f1: np.ndarray, dt: float
@@ -177,35 +153,27 @@ class ErrorStateKalmanFilter:
 
     def update(self, residual: np.ndarray, H: np.ndarray, R_noise: np.ndarray, gated: bool = True) -> UpdateResult:
         """Apply r ≈ H δx + n (steps 6-8). Returns whether the gate accepted it and its NIS."""
-        PHt = self.P @ H.T
-        return self._update_projected(residual, H, R_noise, PHt, H @ PHt, gated)
-
-    def _update_projected(
-        self, residual: np.ndarray, H: np.ndarray, R_noise: np.ndarray, PHt: np.ndarray, HPHt: np.ndarray, gated: bool
-    ) -> UpdateResult:
-        """:meth:`update` with P Hᵀ and H P Hᵀ given (for a caller that needed them first)."""
         dim = len(residual)
-        S = HPHt + R_noise
-        if dim == 3:  # S⁻¹ in closed form for the usual 3-vector measurements (LAPACK's overhead dominates at 3x3)
-            try:
-                (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = inv33(S.tolist())
-            except np.linalg.LinAlgError:
-                return UpdateResult(False, np.inf, dim)
+        if dim == 3:  # the usual 3-vector measurement: steps 6-8 in one compiled call
             r0, r1, r2 = residual.tolist()
-            nis = r0 * (s00 * r0 + s01 * r1 + s02 * r2) + r1 * (s10 * r0 + s11 * r1 + s12 * r2) + r2 * (s20 * r0 + s21 * r1 + s22 * r2)
-        else:
-            try:
-                S_inv_r = np.linalg.solve(S, residual)
-            except np.linalg.LinAlgError:
-                return UpdateResult(False, np.inf, dim)
-            nis = float(residual @ S_inv_r)
+            status, nis, p, v, R, b_a, b_g, P = _update3_kernel(
+                self.p, self.v, self.R, self.b_a, self.b_g, self.P, np.ascontiguousarray(H, float), np.ascontiguousarray(R_noise, float),
+                r0, r1, r2, self.gate(3), gated,
+            )
+            if status == UPDATE_ACCEPTED:
+                self.p, self.v, self.R, self.b_a, self.b_g, self.P = p, v, R, b_a, b_g, P
+            return UpdateResult(status == UPDATE_ACCEPTED, nis, dim)
+        PHt = self.P @ H.T
+        S = H @ PHt + R_noise
+        try:
+            S_inv_r = np.linalg.solve(S, residual)
+        except np.linalg.LinAlgError:
+            return UpdateResult(False, np.inf, dim)
+        nis = float(residual @ S_inv_r)
         if not math.isfinite(nis) or (gated and nis > self.gate(dim)):
             return UpdateResult(False, nis, dim)
         # 7. gain, correction, Joseph-form covariance
-        if dim == 3:
-            K = PHt @ np.array(((s00, s10, s20), (s01, s11, s21), (s02, s12, s22)))  # P Hᵀ S⁻ᵀ
-        else:
-            K = np.linalg.solve(S, PHt.T).T
+        K = np.linalg.solve(S, PHt.T).T
         dx = K @ residual
         IKH = _EYE15 - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R_noise @ K.T
@@ -214,22 +182,10 @@ class ErrorStateKalmanFilter:
         return UpdateResult(True, nis, dim)
 
     def inject(self, dx: np.ndarray) -> None:
-        d0, d1, d2, d3, d4, d5, x, y, z, d9, d10, d11, d12, d13, d14 = dx.tolist()
-        (p0, p1, p2), (v0, v1, v2) = self.p.tolist(), self.v.tolist()
-        (a0, a1, a2), (g0, g1, g2) = self.b_a.tolist(), self.b_g.tolist()
-        self.p = np.array((p0 + d0, p1 + d1, p2 + d2))
-        self.v = np.array((v0 + d3, v1 + d4, v2 + d5))
-        self.b_a = np.array((a0 + d9, a1 + d10, a2 + d11))
-        self.b_g = np.array((g0 + d12, g1 + d13, g2 + d14))
-        self.R = np.array(matmul33(self.R.tolist(), so3_exp_rows(x, y, z)))
-        # P ← G P Gᵀ: G is the identity but for G_θθ = I − ½[δθ]×, so only the θ rows and columns change
-        G_th = np.array(((1.0, 0.5 * z, -0.5 * y), (-0.5 * z, 1.0, 0.5 * x), (0.5 * y, -0.5 * x, 1.0)))
-        P = self.P.copy()
-        P[TH_] = G_th @ P[TH_]
-        P[:, TH_] = P[:, TH_] @ G_th.T
-        P += P.T
-        P *= 0.5
-        self.P = P
+        """Step 8: add δx to the nominal state and reset P by G P Gᵀ."""
+        self.p, self.v, self.R, self.b_a, self.b_g, self.P = _inject_kernel(
+            self.p, self.v, self.R, self.b_a, self.b_g, self.P, np.ascontiguousarray(dx, float)
+        )
 
     # ------------------------------------------------------------------ measurement models
 
@@ -250,12 +206,7 @@ class ErrorStateKalmanFilter:
         return self.b_g.copy(), H
 
     def is_finite(self) -> bool:
-        # a finite sum means every term is finite; otherwise (or on an overflow of the sum) look closer
-        if math.isfinite(sum(self.p.tolist()) + sum(self.v.tolist()) + sum(self.R.ravel().tolist())) and np.isfinite(self.P).all():
-            return True
-        return bool(
-            np.isfinite(self.p).all() and np.isfinite(self.v).all() and np.isfinite(self.R).all() and np.isfinite(self.P).all()
-        )
+        return _all_finite_kernel(self.p, self.v, self.R, self.P)
 
 
 # F is the identity but for these blocks (row-major flat indices, in the order _transition_entries gives them)
@@ -284,3 +235,232 @@ def _transition_entries(R: list[list[float]], E: list[list[float]], fx: float, f
     out += (E[0][0], E[1][0], E[2][0], E[0][1], E[1][1], E[2][1], E[0][2], E[1][2], E[2][2])  # Exp(ω̄ Δt)ᵀ
     out += (-dt, -dt, -dt)
     return out
+
+
+# ----------------------------------------------------------------------------- compiled kernels
+#
+# The per-sample steps in numba (compiled on first use, cached on disk): at 15x15, numpy's
+# per-call overhead is many times the arithmetic. The nominal-state arithmetic is written
+# in the same order as the float code it replaced; the covariance products sum over the
+# non-zero entries of F and H only, which differs from dense BLAS products by rounding.
+
+
+@njit(cache=True, inline="always")
+def _so3_exp9(x: float, y: float, z: float) -> tuple[float, ...]:
+    """:func:`fgquad.geometry.so3_exp_rows`, compiled: the 9 entries, row-major, same operations."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-8:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle**2
+    bx, by, bz = b * x, b * y, b * z
+    return (
+        1.0 - (bz * z + by * y), by * x - a * z, bz * x + a * y,
+        bx * y + a * z, 1.0 - (bz * z + bx * x), bz * y - a * x,
+        bx * z - a * y, by * z + a * x, 1.0 - (by * y + bx * x),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt):  # noqa: ANN001, ANN202
+    """Steps 1-5 of the module docstring; new (p, v, R, P)."""
+    bgx, bgy, bgz = b_g[0], b_g[1], b_g[2]
+    bax, bay, baz = b_a[0], b_a[1], b_a[2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+    # 1.-2. attitude with the mean bias-corrected rate
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _so3_exp9(
+        (0.5 * (w0x + w1x) - bgx) * dt, (0.5 * (w0y + w1y) - bgy) * dt, (0.5 * (w0z + w1z) - bgz) * dt
+    )
+    R1 = np.empty((3, 3))
+    R1[0, 0], R1[0, 1], R1[0, 2] = r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21, r00 * e02 + r01 * e12 + r02 * e22
+    R1[1, 0], R1[1, 1], R1[1, 2] = r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21, r10 * e02 + r11 * e12 + r12 * e22
+    R1[2, 0], R1[2, 1], R1[2, 2] = r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21, r20 * e02 + r21 * e12 + r22 * e22
+    # 3. mean world acceleration of the two ends
+    ux, uy, uz = a0x - bax, a0y - bay, a0z - baz
+    sx, sy, sz = a1x - bax, a1y - bay, a1z - baz
+    ax = 0.5 * ((r00 * ux + r01 * uy + r02 * uz) + (R1[0, 0] * sx + R1[0, 1] * sy + R1[0, 2] * sz)) + g[0]
+    ay = 0.5 * ((r10 * ux + r11 * uy + r12 * uz) + (R1[1, 0] * sx + R1[1, 1] * sy + R1[1, 2] * sz)) + g[1]
+    az = 0.5 * ((r20 * ux + r21 * uy + r22 * uz) + (R1[2, 0] * sx + R1[2, 1] * sy + R1[2, 2] * sz)) + g[2]
+    # 4. position and velocity
+    p1, v1 = np.empty(3), np.empty(3)
+    p1[0], p1[1], p1[2] = p[0] + v[0] * dt + 0.5 * ax * dt * dt, p[1] + v[1] * dt + 0.5 * ay * dt * dt, p[2] + v[2] * dt + 0.5 * az * dt * dt
+    v1[0], v1[1], v1[2] = v[0] + ax * dt, v[1] + ay * dt, v[2] + az * dt
+    # 5. covariance F P Fᵀ + Q over F's blocks: A = −R̄ [f̄]× Δt (δv ← δθ), B = −R̄ Δt (δv ← δb_a), E = Exp(ω̄ Δt)
+    fx, fy, fz = 0.5 * (a0x + a1x) - bax, 0.5 * (a0y + a1y) - bay, 0.5 * (a0z + a1z) - baz
+    A = np.empty((3, 3))
+    B = np.empty((3, 3))
+    for i in range(3):
+        c0, c1, c2 = R[i, 0], R[i, 1], R[i, 2]
+        A[i, 0], A[i, 1], A[i, 2] = (c2 * fy - c1 * fz) * dt, (c0 * fz - c2 * fx) * dt, (c1 * fx - c0 * fy) * dt
+        B[i, 0], B[i, 1], B[i, 2] = -c0 * dt, -c1 * dt, -c2 * dt
+    Et = np.empty((3, 3))  # the δθ block of F: Eᵀ
+    Et[0, 0], Et[0, 1], Et[0, 2] = e00, e10, e20
+    Et[1, 0], Et[1, 1], Et[1, 2] = e01, e11, e21
+    Et[2, 0], Et[2, 1], Et[2, 2] = e02, e12, e22
+    FP = P.copy()  # rows 9-14 of F are the identity
+    for c in range(15):
+        for i in range(3):
+            FP[i, c] = P[i, c] + dt * P[i + 3, c]
+            FP[i + 3, c] = (P[i + 3, c] + (A[i, 0] * P[6, c] + A[i, 1] * P[7, c] + A[i, 2] * P[8, c])
+                            + (B[i, 0] * P[9, c] + B[i, 1] * P[10, c] + B[i, 2] * P[11, c]))  # fmt: skip
+            FP[i + 6, c] = (Et[i, 0] * P[6, c] + Et[i, 1] * P[7, c] + Et[i, 2] * P[8, c]) - dt * P[i + 12, c]
+    M = FP.copy()  # (F P) Fᵀ: the same on the columns
+    for r in range(15):
+        for i in range(3):
+            M[r, i] = FP[r, i] + dt * FP[r, i + 3]
+            M[r, i + 3] = (FP[r, i + 3] + (A[i, 0] * FP[r, 6] + A[i, 1] * FP[r, 7] + A[i, 2] * FP[r, 8])
+                           + (B[i, 0] * FP[r, 9] + B[i, 1] * FP[r, 10] + B[i, 2] * FP[r, 11]))  # fmt: skip
+            M[r, i + 6] = (Et[i, 0] * FP[r, 6] + Et[i, 1] * FP[r, 7] + Et[i, 2] * FP[r, 8]) - dt * FP[r, i + 12]
+    for i in range(15):
+        M[i, i] += q[i]
+    P1 = np.empty((15, 15))
+    for i in range(15):
+        for j in range(15):
+            P1[i, j] = (M[i, j] + M[j, i]) * 0.5
+    return p1, v1, R1, P1
+
+
+@njit(cache=True)
+def _matmul(A, B):  # noqa: ANN001, ANN202
+    """A B (dense, small), summing over the inner index in order."""
+    n, m, k = A.shape[0], B.shape[1], A.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for j in range(k):
+            a = A[i, j]
+            for c in range(m):
+                out[i, c] += a * B[j, c]
+    return out
+
+
+@njit(cache=True)
+def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
+    """Steps 6-7 for a 3-vector residual (H 3x15): (status, NIS, δx, the Joseph-form P)."""
+    PHt = np.zeros((15, 3))  # P Hᵀ
+    for i in range(15):
+        for j in range(15):
+            a = P[i, j]
+            PHt[i, 0] += a * H[0, j]
+            PHt[i, 1] += a * H[1, j]
+            PHt[i, 2] += a * H[2, j]
+    HPHt = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(15):
+            a = H[i, j]
+            HPHt[i, 0] += a * PHt[j, 0]
+            HPHt[i, 1] += a * PHt[j, 1]
+            HPHt[i, 2] += a * PHt[j, 2]
+    a, b, c = HPHt[0, 0] + Rn[0, 0], HPHt[0, 1] + Rn[0, 1], HPHt[0, 2] + Rn[0, 2]
+    d, e, f = HPHt[1, 0] + Rn[1, 0], HPHt[1, 1] + Rn[1, 1], HPHt[1, 2] + Rn[1, 2]
+    g, h, i = HPHt[2, 0] + Rn[2, 0], HPHt[2, 1] + Rn[2, 1], HPHt[2, 2] + Rn[2, 2]
+    # 6. S⁻¹ (adjugate over determinant, as fgquad.geometry.inv33) and the gate
+    cA, cB, cC = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * cA + b * cB + c * cC
+    if det == 0.0:
+        return UPDATE_SINGULAR, math.inf, np.zeros(15), P
+    rd = 1.0 / det
+    s00, s01, s02 = cA * rd, (c * h - b * i) * rd, (b * f - c * e) * rd
+    s10, s11, s12 = cB * rd, (a * i - c * g) * rd, (c * d - a * f) * rd
+    s20, s21, s22 = cC * rd, (b * g - a * h) * rd, (a * e - b * d) * rd
+    nis = r0 * (s00 * r0 + s01 * r1 + s02 * r2) + r1 * (s10 * r0 + s11 * r1 + s12 * r2) + r2 * (s20 * r0 + s21 * r1 + s22 * r2)
+    if not math.isfinite(nis) or (gated and nis > gate):
+        return UPDATE_REJECTED, nis, np.zeros(15), P
+    # 7. K = P Hᵀ S⁻ᵀ (as the float code had it), δx = K r, P ← (I − K H) P (I − K H)ᵀ + K R_n Kᵀ
+    K = np.empty((15, 3))
+    dx = np.empty(15)
+    for k in range(15):
+        x, y, z = PHt[k, 0], PHt[k, 1], PHt[k, 2]
+        K[k, 0], K[k, 1], K[k, 2] = x * s00 + y * s01 + z * s02, x * s10 + y * s11 + z * s12, x * s20 + y * s21 + z * s22
+        dx[k] = K[k, 0] * r0 + K[k, 1] * r1 + K[k, 2] * r2
+    # H's non-zero columns: elsewhere (I − K H) is the identity, whose zeros only add exact zeros to the dense products
+    used = np.zeros(15, np.bool_)
+    for j in range(15):
+        used[j] = H[0, j] != 0.0 or H[1, j] != 0.0 or H[2, j] != 0.0
+    IKH = np.zeros((15, 15))
+    for k in range(15):
+        k0, k1, k2 = K[k, 0], K[k, 1], K[k, 2]
+        for j in range(15):
+            if used[j]:
+                IKH[k, j] = -(k0 * H[0, j] + k1 * H[1, j] + k2 * H[2, j])
+        IKH[k, k] += 1.0
+    T = np.zeros((15, 15))  # (I − K H) P; every entry summed over j in order, the loop over c vectorises
+    for r in range(15):
+        for j in range(15):
+            if used[j] or j == r:
+                a = IKH[r, j]
+                for c in range(15):
+                    T[r, c] += a * P[j, c]
+    IKHt = IKH.T.copy()
+    P1 = np.zeros((15, 15))  # T (I − K H)ᵀ
+    for r in range(15):
+        for j in range(15):
+            a = T[r, j]
+            if used[j]:
+                for c in range(15):
+                    P1[r, c] += a * IKHt[j, c]
+            else:
+                P1[r, j] += a * IKHt[j, j]
+    for r in range(15):  # + (K R_n) Kᵀ
+        k0, k1, k2 = K[r, 0], K[r, 1], K[r, 2]
+        x = k0 * Rn[0, 0] + k1 * Rn[1, 0] + k2 * Rn[2, 0]
+        y = k0 * Rn[0, 1] + k1 * Rn[1, 1] + k2 * Rn[2, 1]
+        z = k0 * Rn[0, 2] + k1 * Rn[1, 2] + k2 * Rn[2, 2]
+        for c in range(15):
+            P1[r, c] += x * K[c, 0] + y * K[c, 1] + z * K[c, 2]
+    return UPDATE_ACCEPTED, nis, dx, P1
+
+
+@njit(cache=True)
+def _inject_kernel(p, v, R, b_a, b_g, P, dx):  # noqa: ANN001, ANN202
+    """Step 8: new (p, v, R, b_a, b_g, P) with δx injected and P ← G P Gᵀ."""
+    p1, v1, ba1, bg1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for k in range(3):
+        p1[k], v1[k], ba1[k], bg1[k] = p[k] + dx[k], v[k] + dx[3 + k], b_a[k] + dx[9 + k], b_g[k] + dx[12 + k]
+    x, y, z = dx[6], dx[7], dx[8]
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _so3_exp9(x, y, z)
+    R1 = np.empty((3, 3))
+    for r in range(3):
+        a0, a1, a2 = R[r, 0], R[r, 1], R[r, 2]
+        R1[r, 0], R1[r, 1], R1[r, 2] = a0 * e00 + a1 * e10 + a2 * e20, a0 * e01 + a1 * e11 + a2 * e21, a0 * e02 + a1 * e12 + a2 * e22
+    # G is the identity but for G_θθ = I − ½[δθ]×, so only the θ rows and columns change
+    G = np.empty((3, 3))
+    G[0, 0], G[0, 1], G[0, 2] = 1.0, 0.5 * z, -0.5 * y
+    G[1, 0], G[1, 1], G[1, 2] = -0.5 * z, 1.0, 0.5 * x
+    G[2, 0], G[2, 1], G[2, 2] = 0.5 * y, -0.5 * x, 1.0
+    Q = P.copy()
+    for c in range(15):
+        for r in range(3):
+            Q[6 + r, c] = G[r, 0] * P[6, c] + G[r, 1] * P[7, c] + G[r, 2] * P[8, c]
+    M = Q.copy()
+    for r in range(15):
+        for c in range(3):
+            M[r, 6 + c] = Q[r, 6] * G[c, 0] + Q[r, 7] * G[c, 1] + Q[r, 8] * G[c, 2]
+    P1 = np.empty((15, 15))
+    for i in range(15):
+        for j in range(15):
+            P1[i, j] = (M[i, j] + M[j, i]) * 0.5
+    return p1, v1, R1, ba1, bg1, P1
+
+
+@njit(cache=True)
+def _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
+    """Steps 6-8 for a 3-vector residual: (status, NIS, p, v, R, b_a, b_g, P), the state unchanged unless accepted."""
+    status, nis, dx, P1 = _update3_core(P, H, Rn, r0, r1, r2, gate, gated)
+    if status != UPDATE_ACCEPTED:
+        return status, nis, p, v, R, b_a, b_g, P
+    p1, v1, R1, ba1, bg1, P2 = _inject_kernel(p, v, R, b_a, b_g, P1, dx)
+    return status, nis, p1, v1, R1, ba1, bg1, P2
+
+
+@njit(cache=True)
+def _all_finite_kernel(p, v, R, P):  # noqa: ANN001, ANN202
+    """Whether every entry of the nominal position, velocity, attitude and of P is finite."""
+    for a in (p.ravel(), v.ravel()):
+        for x in a:
+            if not math.isfinite(x):
+                return False
+    for a in (R.ravel(), P.ravel()):
+        for x in a:
+            if not math.isfinite(x):
+                return False
+    return True

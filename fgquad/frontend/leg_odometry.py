@@ -66,6 +66,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numba import njit
 
 from fgquad.frontend.differentiator import LeastSquaresDifferentiator
 from fgquad.measurements import JointState
@@ -146,14 +147,14 @@ class KinematicSample:
 
 @dataclass(slots=True)
 class _Sample:
-    """One joint sample's kinematics; the per-foot 3-vectors as floats (the per-sample algebra runs on them)."""
+    """One joint sample's kinematics, as arrays for the compiled per-sample steps."""
 
     stamp_s: float
     q: np.ndarray  # (nq,) pinocchio order
-    omega: list[float]  # (3,) base angular velocity, base frame
-    contact: list[list[float]]  # (F, 3) foot material point c (p − r u, or p)
-    columns: list[list[list[float]] | None]  # (F, n_leg, 6) the foot frame's Jacobian over the leg joints, by column (stance feet)
-    up: list[float]  # (3,) world up in the base frame
+    omega: np.ndarray  # (3,) base angular velocity, base frame
+    contact: np.ndarray  # (F, 3) foot material point c (p − r u, or p)
+    jac: np.ndarray  # (F, n_leg, 6) the foot frame's Jacobian over the leg joints, by column (read for stance feet only)
+    up: np.ndarray  # (3,) world up in the base frame
     anchors: np.ndarray | None  # (F, 3) world-fixed points a = c − s (set by _roll)
     stance: list[bool]  # (F,)
     qd: np.ndarray | None  # logged joint velocities, pinocchio order
@@ -229,6 +230,11 @@ class LegOdometry:
         # each leg's Jacobian columns: a slice when they are consecutive (the usual case), else the indices
         self._col_index = [slice(c[0], c[-1] + 1) if cl == list(range(cl[0], cl[-1] + 1)) else c for c, cl in zip(self._cols, self._cols_list)]
         self._frame_ids = [f.frame_id for f in robot.feet]
+        self._cols_array = np.array(self._cols_list, dtype=np.int64)  # (F, n_leg)
+        chains = robot.foot_chains()  # None: pinocchio computes the kinematics
+        self._chains = None if chains is None else (
+            chains.q_index, chains.joint_R, chains.joint_t, chains.axis_kind, chains.axis, chains.frame_R, chains.frame_t
+        )
         self.sigma_q = float(encoder_sigma_rad)
         self.sigma_qd = float(joint_velocity_sigma_radps)
         self.sigma_w = float(gyro_sigma_radps)
@@ -254,8 +260,9 @@ class LegOdometry:
         self._history: deque[_Sample] = deque(maxlen=max(self.diff.window, self.window_samples + 1) + self.guard)
         self._still: deque[tuple[float, np.ndarray]] = deque()
         n_feet = len(self.foot_names)
+        self._no_roll = np.zeros((n_feet, 3))
         self._run = [0] * n_feet  # consecutive contiguous stance samples, per foot
-        self._rolled = [[0.0, 0.0, 0.0] for _ in range(n_feet)]  # s: rolling travel since touchdown, base axes
+        self._rolled = self._no_roll  # (F, 3) s: rolling travel since touchdown, base axes
         self._last_stamp: float | None = None
         self._last_positions: list[float] | None = None
         self._unchanged_since: float | None = None
@@ -265,6 +272,21 @@ class LegOdometry:
         self.base_p_feet = np.full((n_feet, 3), np.nan)
         self.last_sample: KinematicSample | None = None
         self._counters: Counter[str] = Counter()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile the kernels (or load them from numba's disk cache) now rather than on the first samples."""
+        q = np.zeros(self.robot.nq)
+        stance = [True] * len(self.foot_names)
+        a = self._kinematics(0.0, q, np.zeros(3), _UP.copy(), stance, None)
+        b = self._kinematics(0.01, q, np.zeros(3), _UP.copy(), stance, None)
+        _roll_kernel(np.array(stance), np.array(stance), b.contact, b.jac, a.jac, q, q, self._cols_array, a.omega, b.omega, a.up, b.up,
+                     self._no_roll, self.radius, 0.01)  # fmt: skip
+        feet = np.zeros(1, dtype=np.int64)
+        if self.method == "jacobian":
+            _jacobian_velocity_kernel(feet, b.jac, b.contact, b.up, self.radius, self.rolling, self._cols_array, q, b.omega, 1.0, 1.0, 1.0)
+        else:
+            _fuse_kernel(np.zeros((1, 3)), np.array([(1.0, 0.0, 0.0, 1.0, 0.0, 1.0)]), np.zeros((1, 3)), 1.0, 1.0)
 
     # ------------------------------------------------------------------ interface
 
@@ -343,9 +365,9 @@ class LegOdometry:
         if joints.velocities is not None and _all_finite(joints.velocities):
             qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
         R = None if world_R_base is None else np.asarray(world_R_base, float)
-        up = [0.0, 0.0, 1.0] if R is None else R[2].tolist()  # = world_R_baseᵀ e_z
+        up = _UP if R is None else R[2].copy()  # = world_R_baseᵀ e_z
         stance_mask = [bool(stance.get(f, False)) for f in self.foot_names]
-        sample = self._kinematics(t, q, omega_list, up, stance_mask, qd)
+        sample = self._kinematics(t, q, np.array(omega_list), up, stance_mask, qd)
         sample.world_R_base = R
         if self._restart:
             self._history.clear()
@@ -389,71 +411,52 @@ class LegOdometry:
         return self._frozen
 
     def _kinematics(
-        self, t: float, q: np.ndarray, omega: list[float], up: list[float], stance: list[bool], qd: np.ndarray | None
+        self, t: float, q: np.ndarray, omega: np.ndarray, up: np.ndarray, stance: list[bool], qd: np.ndarray | None
     ) -> _Sample:
+        if self._chains is not None:
+            contact, jac = _chain_kinematics(q, up, self.radius, self.rolling, *self._chains)
+        else:
+            contact, jac = self._pinocchio_kinematics(q, up, stance)
+        return _Sample(t, q, omega, contact, jac, up, None, stance, qd)
+
+    def _pinocchio_kinematics(self, q: np.ndarray, up: np.ndarray, stance: list[bool]) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`_chain_kinematics` by pinocchio, for joints it does not model."""
         pin, model, data = self._pin, self.robot.model, self.robot.data
         pin.computeJointJacobians(model, data, q)
         frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        ux, uy, uz = up
-        columns, contact = [], []
-        for fid, cols, r, on in zip(self._frame_ids, self._col_index, self._radius_list, stance):
-            # only a stance foot's Jacobian is ever read (rolling needs stance at both samples, the velocity a stance run)
-            columns.append(pin.getFrameJacobian(model, data, fid, frame)[:, cols].T.tolist() if on else None)  # (n_leg, 6)
+        ux, uy, uz = up.tolist()
+        jac = np.zeros((len(self._frame_ids), len(self._cols_list[0]), 6))
+        contact = np.empty((len(self._frame_ids), 3))
+        for i, (fid, cols, r, on) in enumerate(zip(self._frame_ids, self._col_index, self._radius_list, stance)):
+            if on:  # only a stance foot's Jacobian is ever read (rolling needs stance at both samples, the velocity a stance run)
+                jac[i] = pin.getFrameJacobian(model, data, fid, frame)[:, cols].T
             px, py, pz = pin.updateFramePlacement(model, data, fid).translation.tolist()  # no updateFramePlacements of every frame
-            contact.append([px - r * ux, py - r * uy, pz - r * uz] if self.rolling else [px, py, pz])
-        return _Sample(t, q, omega, contact, columns, up, None, stance, qd)
+            contact[i] = (px - r * ux, py - r * uy, pz - r * uz) if self.rolling else (px, py, pz)
+        return contact, jac
 
     def _contact_jacobian(self, sample: _Sample, foot: int) -> list[tuple[float, float, float]]:
         """The columns of J_c, the Jacobian of the foot's material contact point: J_p + r [u]× J_ω (rolling), else J_p."""
-        cols = sample.columns[foot]
+        cols = sample.jac[foot].tolist()
         if not self.rolling:
             return [(c[0], c[1], c[2]) for c in cols]
         r = self._radius_list[foot]
-        ux, uy, uz = sample.up
+        ux, uy, uz = sample.up.tolist()
         out = []
         for c0, c1, c2, c3, c4, c5 in cols:
             out.append((c0 + r * (uy * c5 - uz * c4), c1 + r * (uz * c3 - ux * c5), c2 + r * (ux * c4 - uy * c3)))
         return out
 
     def _roll(self, sample: _Sample) -> None:
-        """Integrate each stance foot's rolling travel s; anchors a = c − s."""
+        """Integrate each stance foot's rolling travel s; anchors a = c − s (:func:`_roll_kernel`)."""
         prev = self._history[-1] if self._history else None
         if not self.rolling or prev is None or not any(a and b for a, b in zip(sample.stance, prev.stance)):
-            self._rolled = [[0.0, 0.0, 0.0] for _ in self._rolled]
-            sample.anchors = np.array(sample.contact)
+            self._rolled = self._no_roll
+            sample.anchors = sample.contact
             return
-        dt = sample.stamp_s - prev.stamp_s
-        (w0x, w0y, w0z), (w1x, w1y, w1z) = prev.omega, sample.omega
-        tx, ty, tz = 0.5 * (w0x + w1x) * dt, 0.5 * (w0y + w1y) * dt, 0.5 * (w0z + w1z) * dt  # base rotation, base axes
-        (u0x, u0y, u0z), (u1x, u1y, u1z) = prev.up, sample.up
-        ux, uy, uz = 0.5 * (u0x + u1x), 0.5 * (u0y + u1y), 0.5 * (u0z + u1z)
-        q1, q0 = sample.q.tolist(), prev.q.tolist()
-        rolled, anchors = [], []
-        for i, (on, was_on, c, cols1, cols0, (sx, sy, sz), r) in enumerate(
-            zip(sample.stance, prev.stance, sample.contact, sample.columns, prev.columns, self._rolled, self._radius_list)
-        ):
-            if not (on and was_on):
-                rolled.append([0.0, 0.0, 0.0])
-                anchors.append(c)
-                continue
-            # foot rotation: dθ + ½ (J_ω(k−1) + J_ω(k)) Δq
-            fx = fy = fz = 0.0
-            for j, c0, c1 in zip(self._cols_list[i], cols0, cols1):
-                dq = q1[j] - q0[j]
-                fx += (c0[3] + c1[3]) * dq
-                fy += (c0[4] + c1[4]) * dq
-                fz += (c0[5] + c1[5]) * dq
-            fx, fy, fz = tx + fx * 0.5, ty + fy * 0.5, tz + fz * 0.5
-            # s − dθ × s + r (dφ × u)
-            sx, sy, sz = (
-                sx - (ty * sz - tz * sy) + r * (fy * uz - fz * uy),
-                sy - (tz * sx - tx * sz) + r * (fz * ux - fx * uz),
-                sz - (tx * sy - ty * sx) + r * (fx * uy - fy * ux),
-            )
-            rolled.append([sx, sy, sz])
-            anchors.append([c[0] - sx, c[1] - sy, c[2] - sz])
-        self._rolled = rolled
-        sample.anchors = np.array(anchors)
+        sample.anchors, self._rolled = _roll_kernel(
+            np.array(sample.stance), np.array(prev.stance), sample.contact, sample.jac, prev.jac, sample.q, prev.q, self._cols_array,
+            prev.omega, sample.omega, prev.up, sample.up, self._rolled, self.radius, sample.stamp_s - prev.stamp_s,
+        )
 
     # ------------------------------------------------------------------ 2. velocity per stance foot
 
@@ -481,28 +484,11 @@ class LegOdometry:
         if not feet:
             self._counters["no_stance"] += 1
             return None
-        qd = qd.tolist()
-        wx, wy, wz = at.omega
-        per_v, per_enc, levers = [], [], []
-        for i in feet:
-            # −(J q̇ + ω × c), and the encoder covariance σ² J Jᵀ
-            vx = vy = vz = s00 = s01 = s02 = s11 = s12 = s22 = 0.0
-            for j, (x, y, z) in zip(self._cols_list[i], self._contact_jacobian(at, i)):
-                qdj = qd[j]
-                vx += x * qdj
-                vy += y * qdj
-                vz += z * qdj
-                s00 += x * x
-                s01 += x * y
-                s02 += x * z
-                s11 += y * y
-                s12 += y * z
-                s22 += z * z
-            cx, cy, cz = lever = at.contact[i]
-            per_v.append((-(vx + (wy * cz - wz * cy)), -(vy + (wz * cx - wx * cz)), -(vz + (wx * cy - wy * cx))))
-            per_enc.append((qd_var * s00, qd_var * s01, qd_var * s02, qd_var * s11, qd_var * s12, qd_var * s22))
-            levers.append(lever)
-        return self._fuse(latest.stamp_s, feet, per_v, per_enc, levers, self.sigma_w**2, latest.stamp_s - at.stamp_s, "jacobian")
+        v, cov, per_v, per_cov = _jacobian_velocity_kernel(
+            np.array(feet, dtype=np.int64), at.jac, at.contact, at.up, self.radius, self.rolling, self._cols_array,
+            np.asarray(qd, float), at.omega, qd_var, self.floor_var, self.sigma_w**2,
+        )
+        return self._leg_velocity(latest.stamp_s, feet, v, cov, per_v, per_cov, latest.stamp_s - at.stamp_s, "jacobian")
 
     def _window_velocity(self) -> LegVelocity | None:
         hist, G = self._history, self.guard
@@ -537,81 +523,191 @@ class LegOdometry:
             gram1, gram0 = _scaled_gram(self._contact_jacobian(last, i), 1.0), _scaled_gram(self._contact_jacobian(first, i), 1.0)
             per_enc.append(tuple(var * (a + b) / dt2 for a, b in zip(gram1, gram0)))
         delay = hist[-1].stamp_s - 0.5 * (first.stamp_s + last.stamp_s)
-        return self._fuse(hist[-1].stamp_s, feet, per_v.tolist(), per_enc, levers.tolist(), gyro_var, delay, "window")
+        per_v = np.ascontiguousarray(per_v)
+        v, cov, per_cov = _fuse_kernel(per_v, np.array(per_enc), np.ascontiguousarray(levers), gyro_var, self.floor_var)
+        return self._leg_velocity(hist[-1].stamp_s, feet, v, cov, per_v, per_cov, delay, "window")
 
     # ------------------------------------------------------------------ 3. fusion
 
-    def _fuse(
-        self,
-        stamp_s: float,
-        feet: list[int],
-        per_v: list[tuple[float, float, float]],
-        per_enc: list[tuple[float, ...]],
-        levers: list[list[float]],
-        gyro_var: float,
-        delay_s: float,
-        method: str,
+    def _leg_velocity(
+        self, stamp_s: float, feet: list[int], v: np.ndarray, cov: np.ndarray, per_v: np.ndarray, per_cov: np.ndarray,
+        delay_s: float, method: str,
     ) -> LegVelocity:
-        """Information-weighted mean over the feet; the common gyro noise (lever c × δω) added once.
-
-        With the per-foot covariances M_i (encoder terms and the floor), information I_i = M_i⁻¹
-        and Σ = (Σ_i I_i)⁻¹: v = Σ Σ_i I_i v_i, and the gyro error δω moves v by
-        −G δω with G = Σ Σ_i I_i [c_i]×, so Cov(v) = Σ + σ_ω² G Gᵀ. Each foot's own covariance
-        is M_i + σ_ω² [c_i]× [c_i]×ᵀ. On floats, the 3x3 algebra written out.
-
-        Args:
-            per_v: (m, 3) per-foot base velocities; per_enc: their encoder covariances, as the six
-            upper-triangle entries (00, 01, 02, 11, 12, 22); levers: (m, 3) the points the gyro
-            error δω is crossed with.
-        """
-        floor, gv = self.floor_var, gyro_var
-        s00 = s01 = s02 = s11 = s12 = s22 = 0.0  # Σ I_i
-        b0 = b1 = b2 = 0.0  # Σ I_i v_i
-        a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # Σ I_i [c_i]×
-        per_cov = []
-        for (m00, m01, m02, m11, m12, m22), (vx, vy, vz), (lx, ly, lz) in zip(per_enc, per_v, levers):
-            m00, m11, m22 = m00 + floor, m11 + floor, m22 + floor
-            i00, i01, i02, i11, i12, i22 = _sym_inv33(m00, m01, m02, m11, m12, m22)  # I = M⁻¹
-            s00, s01, s02, s11, s12, s22 = s00 + i00, s01 + i01, s02 + i02, s11 + i11, s12 + i12, s22 + i22
-            b0 += i00 * vx + i01 * vy + i02 * vz
-            b1 += i01 * vx + i11 * vy + i12 * vz
-            b2 += i02 * vx + i12 * vy + i22 * vz
-            # I [c]×: row k is I_k × c
-            a00, a01, a02 = a00 + (i01 * lz - i02 * ly), a01 + (i02 * lx - i00 * lz), a02 + (i00 * ly - i01 * lx)
-            a10, a11, a12 = a10 + (i11 * lz - i12 * ly), a11 + (i12 * lx - i01 * lz), a12 + (i01 * ly - i11 * lx)
-            a20, a21, a22 = a20 + (i12 * lz - i22 * ly), a21 + (i22 * lx - i02 * lz), a22 + (i02 * ly - i12 * lx)
-            # M + σ_ω² [c]× [c]×ᵀ
-            xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
-            xx, yy, zz = m00 + gv * (lz * lz + ly * ly), m11 + gv * (lz * lz + lx * lx), m22 + gv * (ly * ly + lx * lx)
-            per_cov.append(np.array(((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))))
-        p00, p01, p02, p11, p12, p22 = _sym_inv33(s00, s01, s02, s11, s12, s22)  # Σ = (Σ I_i)⁻¹
-        v = [p00 * b0 + p01 * b1 + p02 * b2, p01 * b0 + p11 * b1 + p12 * b2, p02 * b0 + p12 * b1 + p22 * b2]
-        # G = Σ Σ_i I_i [c_i]×, Cov(v) = Σ + σ_ω² G Gᵀ (both symmetric as computed)
-        g00, g01, g02 = p00 * a00 + p01 * a10 + p02 * a20, p00 * a01 + p01 * a11 + p02 * a21, p00 * a02 + p01 * a12 + p02 * a22
-        g10, g11, g12 = p01 * a00 + p11 * a10 + p12 * a20, p01 * a01 + p11 * a11 + p12 * a21, p01 * a02 + p11 * a12 + p12 * a22
-        g20, g21, g22 = p02 * a00 + p12 * a10 + p22 * a20, p02 * a01 + p12 * a11 + p22 * a21, p02 * a02 + p12 * a12 + p22 * a22
-        q01 = p01 + gv * (g00 * g10 + g01 * g11 + g02 * g12)
-        q02 = p02 + gv * (g00 * g20 + g01 * g21 + g02 * g22)
-        q12 = p12 + gv * (g10 * g20 + g11 * g21 + g12 * g22)
-        cov = [
-            [p00 + gv * (g00 * g00 + g01 * g01 + g02 * g02), q01, q02],
-            [q01, p11 + gv * (g10 * g10 + g11 * g11 + g12 * g12), q12],
-            [q02, q12, p22 + gv * (g20 * g20 + g21 * g21 + g22 * g22)],
-        ]
         names = tuple(self.foot_names[i] for i in feet)
         return LegVelocity(
             stamp_s=stamp_s,
-            base_v=np.array(v),
-            covariance=np.array(cov),
+            base_v=v,
+            covariance=cov,
             feet=names,
-            per_foot_v={name: np.array(x) for name, x in zip(names, per_v)},
+            per_foot_v=dict(zip(names, per_v)),
             per_foot_cov=dict(zip(names, per_cov)),
             method=method,
             delay_s=float(delay_s),
         )
 
 
-def _sym_inv33(m00: float, m01: float, m02: float, m11: float, m12: float, m22: float) -> tuple[float, ...]:
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+# ----------------------------------------------------------------------------- compiled kernels
+#
+# The per-joint-sample steps in numba (compiled on first use, cached on disk): the foot
+# kinematics, the rolling travel, the per-foot velocities and their fusion. The arithmetic
+# is written in the order the float code it replaced had it.
+
+
+@njit(cache=True)
+def _chain_kinematics(q, up, radius, rolling, q_index, joint_R, joint_t, axis_kind, axis, frame_R, frame_t):  # noqa: ANN001, ANN202
+    """Foot contact points (F, 3) and LOCAL_WORLD_ALIGNED foot-frame Jacobians (F, n, 6) over the leg joints.
+
+    Pinocchio's operations (``computeJointJacobians``, ``getFrameJacobian``,
+    ``updateFramePlacement``) on the chains of :class:`fgquad.robot.model.FootChains`: the
+    joint frame o_M_i = o_M_parent (placement · rotation(q)), the joint column (t_i × ω, ω)
+    with ω = R_i axis, moved to the foot frame's origin p: linear −= p × ω. The contact
+    point is p − r u for a rolling foot, else p.
+    """
+    F, n = q_index.shape
+    contact = np.empty((F, 3))
+    jac = np.empty((F, n, 6))
+    L = np.empty((3, 3))
+    R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    t = np.empty(3)
+    for f in range(F):
+        R[:] = 0.0
+        R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+        t[:] = 0.0
+        for k in range(n):
+            angle = q[q_index[f, k]]
+            c, s = math.cos(angle), math.sin(angle)
+            P = joint_R[f, k]
+            kind = axis_kind[f, k]
+            # L = placement rotation · joint rotation
+            for i in range(3):
+                p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+                if kind == 0:  # [[1, 0, 0], [0, c, −s], [0, s, c]]
+                    L[i, 0], L[i, 1], L[i, 2] = p0, p1 * c + p2 * s, p2 * c - p1 * s
+                elif kind == 1:  # [[c, 0, s], [0, 1, 0], [−s, 0, c]]
+                    L[i, 0], L[i, 1], L[i, 2] = p0 * c - p2 * s, p1, p0 * s + p2 * c
+                elif kind == 2:  # [[c, −s, 0], [s, c, 0], [0, 0, 1]]
+                    L[i, 0], L[i, 1], L[i, 2] = p0 * c + p1 * s, p1 * c - p0 * s, p2
+                else:
+                    ax, ay, az = axis[f, k, 0], axis[f, k, 1], axis[f, k, 2]
+                    u = 1.0 - c
+                    m00, m01, m02 = c + u * ax * ax, u * ax * ay - s * az, u * ax * az + s * ay
+                    m10, m11, m12 = u * ax * ay + s * az, c + u * ay * ay, u * ay * az - s * ax
+                    m20, m21, m22 = u * ax * az - s * ay, u * ay * az + s * ax, c + u * az * az
+                    L[i, 0] = p0 * m00 + p1 * m10 + p2 * m20
+                    L[i, 1] = p0 * m01 + p1 * m11 + p2 * m21
+                    L[i, 2] = p0 * m02 + p1 * m12 + p2 * m22
+            # o_M_i = o_M_parent · (placement translation, L)
+            pt = joint_t[f, k]
+            t0 = R[0, 0] * pt[0] + R[0, 1] * pt[1] + R[0, 2] * pt[2] + t[0]
+            t1 = R[1, 0] * pt[0] + R[1, 1] * pt[1] + R[1, 2] * pt[2] + t[1]
+            t2 = R[2, 0] * pt[0] + R[2, 1] * pt[1] + R[2, 2] * pt[2] + t[2]
+            t[0], t[1], t[2] = t0, t1, t2
+            for i in range(3):
+                for j in range(3):
+                    Rn[i, j] = R[i, 0] * L[0, j] + R[i, 1] * L[1, j] + R[i, 2] * L[2, j]
+            R[:] = Rn
+            ax, ay, az = axis[f, k, 0], axis[f, k, 1], axis[f, k, 2]
+            wx = R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az
+            wy = R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az
+            wz = R[2, 0] * ax + R[2, 1] * ay + R[2, 2] * az
+            col = jac[f, k]
+            col[0], col[1], col[2] = t1 * wz - t2 * wy, t2 * wx - t0 * wz, t0 * wy - t1 * wx  # t_i × ω
+            col[3], col[4], col[5] = wx, wy, wz
+        ft = frame_t[f]
+        px = R[0, 0] * ft[0] + R[0, 1] * ft[1] + R[0, 2] * ft[2] + t[0]
+        py = R[1, 0] * ft[0] + R[1, 1] * ft[1] + R[1, 2] * ft[2] + t[1]
+        pz = R[2, 0] * ft[0] + R[2, 1] * ft[1] + R[2, 2] * ft[2] + t[2]
+        for k in range(n):
+            col = jac[f, k]
+            wx, wy, wz = col[3], col[4], col[5]
+            col[0], col[1], col[2] = col[0] - (py * wz - pz * wy), col[1] - (pz * wx - px * wz), col[2] - (px * wy - py * wx)
+        if rolling:
+            r = radius[f]
+            contact[f, 0], contact[f, 1], contact[f, 2] = px - r * up[0], py - r * up[1], pz - r * up[2]
+        else:
+            contact[f, 0], contact[f, 1], contact[f, 2] = px, py, pz
+    return contact, jac
+
+
+@njit(cache=True)
+def _roll_kernel(stance1, stance0, contact, J1, J0, q1, q0, cols, w0, w1, u0, u1, rolled, radius, dt):  # noqa: ANN001, ANN202
+    """Rolling travel s of the feet in stance at both samples, and the anchors a = c − s: (anchors, s), both (F, 3).
+
+    Foot rotation dφ = dθ + ½ (J_ω(k−1) + J_ω(k)) Δq, with dθ the base rotation; s ← s − dθ × s + r (dφ × u).
+    """
+    tx, ty, tz = 0.5 * (w0[0] + w1[0]) * dt, 0.5 * (w0[1] + w1[1]) * dt, 0.5 * (w0[2] + w1[2]) * dt  # base rotation, base axes
+    ux, uy, uz = 0.5 * (u0[0] + u1[0]), 0.5 * (u0[1] + u1[1]), 0.5 * (u0[2] + u1[2])
+    F, n = cols.shape
+    anchors = contact.copy()
+    out = np.zeros((F, 3))
+    for i in range(F):
+        if not (stance1[i] and stance0[i]):
+            continue
+        fx = fy = fz = 0.0
+        for k in range(n):
+            j = cols[i, k]
+            dq = q1[j] - q0[j]
+            fx += (J0[i, k, 3] + J1[i, k, 3]) * dq
+            fy += (J0[i, k, 4] + J1[i, k, 4]) * dq
+            fz += (J0[i, k, 5] + J1[i, k, 5]) * dq
+        fx, fy, fz = tx + fx * 0.5, ty + fy * 0.5, tz + fz * 0.5
+        sx, sy, sz = rolled[i, 0], rolled[i, 1], rolled[i, 2]
+        r = radius[i]
+        sx, sy, sz = (
+            sx - (ty * sz - tz * sy) + r * (fy * uz - fz * uy),
+            sy - (tz * sx - tx * sz) + r * (fz * ux - fx * uz),
+            sz - (tx * sy - ty * sx) + r * (fx * uy - fy * ux),
+        )
+        out[i, 0], out[i, 1], out[i, 2] = sx, sy, sz
+        anchors[i, 0], anchors[i, 1], anchors[i, 2] = contact[i, 0] - sx, contact[i, 1] - sy, contact[i, 2] - sz
+    return anchors, out
+
+
+@njit(cache=True)
+def _jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd, omega, qd_var, floor, gyro_var):  # noqa: ANN001, ANN202
+    """−(J_c q̇ + ω × c) and σ² J_c J_cᵀ per stance foot, fused (:func:`_fuse_kernel`): (v, cov, per_v, per_cov)."""
+    m, n = feet.shape[0], cols.shape[1]
+    per_v = np.empty((m, 3))
+    per_enc = np.empty((m, 6))
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    ux, uy, uz = up[0], up[1], up[2]
+    for k in range(m):
+        i = feet[k]
+        r = radius[i]
+        vx = vy = vz = s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+        for kk in range(n):
+            c0, c1, c2, c3, c4, c5 = jac[i, kk, 0], jac[i, kk, 1], jac[i, kk, 2], jac[i, kk, 3], jac[i, kk, 4], jac[i, kk, 5]
+            if rolling:  # J_c = J_p + r [u]× J_ω
+                x, y, z = c0 + r * (uy * c5 - uz * c4), c1 + r * (uz * c3 - ux * c5), c2 + r * (ux * c4 - uy * c3)
+            else:
+                x, y, z = c0, c1, c2
+            qdj = qd[cols[i, kk]]
+            vx += x * qdj
+            vy += y * qdj
+            vz += z * qdj
+            s00 += x * x
+            s01 += x * y
+            s02 += x * z
+            s11 += y * y
+            s12 += y * z
+            s22 += z * z
+        cx, cy, cz = contact[i, 0], contact[i, 1], contact[i, 2]
+        per_v[k, 0], per_v[k, 1], per_v[k, 2] = -(vx + (wy * cz - wz * cy)), -(vy + (wz * cx - wx * cz)), -(vz + (wx * cy - wy * cx))
+        e = per_enc[k]
+        e[0], e[1], e[2], e[3], e[4], e[5] = qd_var * s00, qd_var * s01, qd_var * s02, qd_var * s11, qd_var * s12, qd_var * s22
+    levers = np.empty((m, 3))
+    for k in range(m):
+        levers[k] = contact[feet[k]]
+    v, cov, per_cov = _fuse_kernel(per_v, per_enc, levers, gyro_var, floor)
+    return v, cov, per_v, per_cov
+
+
+@njit(cache=True, inline="always")
+def _sym_inv33(m00, m01, m02, m11, m12, m22):  # noqa: ANN001, ANN202
     """Inverse of a symmetric 3x3 given by its upper triangle (adjugate over determinant), same layout."""
     c00, c01, c02 = m11 * m22 - m12 * m12, m12 * m02 - m01 * m22, m01 * m12 - m11 * m02
     det = m00 * c00 + m01 * c01 + m02 * c02
@@ -619,6 +715,62 @@ def _sym_inv33(m00: float, m01: float, m02: float, m11: float, m12: float, m22: 
         raise np.linalg.LinAlgError("Singular matrix")
     r = 1.0 / det
     return c00 * r, c01 * r, c02 * r, (m00 * m22 - m02 * m02) * r, (m02 * m01 - m00 * m12) * r, (m00 * m11 - m01 * m01) * r
+
+
+@njit(cache=True)
+def _fuse_kernel(per_v, per_enc, levers, gyro_var, floor):  # noqa: ANN001, ANN202
+    """Information-weighted mean over the feet; the common gyro noise (lever c × δω) added once: (v, cov, per_cov).
+
+    With the per-foot covariances M_i (encoder terms and the floor), information I_i = M_i⁻¹
+    and Σ = (Σ_i I_i)⁻¹: v = Σ Σ_i I_i v_i, and the gyro error δω moves v by
+    −G δω with G = Σ Σ_i I_i [c_i]×, so Cov(v) = Σ + σ_ω² G Gᵀ. Each foot's own covariance
+    is M_i + σ_ω² [c_i]× [c_i]×ᵀ.
+
+    Args:
+        per_v: (m, 3) per-foot base velocities; per_enc: (m, 6) their encoder covariances, as the six
+        upper-triangle entries (00, 01, 02, 11, 12, 22); levers: (m, 3) the points the gyro
+        error δω is crossed with; gyro_var: σ_ω²; floor: the per-axis floor variance.
+    """
+    gv = gyro_var
+    s00 = s01 = s02 = s11 = s12 = s22 = 0.0  # Σ I_i
+    b0 = b1 = b2 = 0.0  # Σ I_i v_i
+    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # Σ I_i [c_i]×
+    m = per_v.shape[0]
+    per_cov = np.empty((m, 3, 3))
+    for k in range(m):
+        m00, m01, m02, m11, m12, m22 = per_enc[k, 0], per_enc[k, 1], per_enc[k, 2], per_enc[k, 3], per_enc[k, 4], per_enc[k, 5]
+        vx, vy, vz = per_v[k, 0], per_v[k, 1], per_v[k, 2]
+        lx, ly, lz = levers[k, 0], levers[k, 1], levers[k, 2]
+        m00, m11, m22 = m00 + floor, m11 + floor, m22 + floor
+        i00, i01, i02, i11, i12, i22 = _sym_inv33(m00, m01, m02, m11, m12, m22)  # I = M⁻¹
+        s00, s01, s02, s11, s12, s22 = s00 + i00, s01 + i01, s02 + i02, s11 + i11, s12 + i12, s22 + i22
+        b0 += i00 * vx + i01 * vy + i02 * vz
+        b1 += i01 * vx + i11 * vy + i12 * vz
+        b2 += i02 * vx + i12 * vy + i22 * vz
+        # I [c]×: row k is I_k × c
+        a00, a01, a02 = a00 + (i01 * lz - i02 * ly), a01 + (i02 * lx - i00 * lz), a02 + (i00 * ly - i01 * lx)
+        a10, a11, a12 = a10 + (i11 * lz - i12 * ly), a11 + (i12 * lx - i01 * lz), a12 + (i01 * ly - i11 * lx)
+        a20, a21, a22 = a20 + (i12 * lz - i22 * ly), a21 + (i22 * lx - i02 * lz), a22 + (i02 * ly - i12 * lx)
+        # M + σ_ω² [c]× [c]×ᵀ
+        xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
+        xx, yy, zz = m00 + gv * (lz * lz + ly * ly), m11 + gv * (lz * lz + lx * lx), m22 + gv * (ly * ly + lx * lx)
+        c = per_cov[k]
+        c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2] = xx, xy, xz, xy, yy, yz, xz, yz, zz
+    p00, p01, p02, p11, p12, p22 = _sym_inv33(s00, s01, s02, s11, s12, s22)  # Σ = (Σ I_i)⁻¹
+    v = np.empty(3)
+    v[0], v[1], v[2] = p00 * b0 + p01 * b1 + p02 * b2, p01 * b0 + p11 * b1 + p12 * b2, p02 * b0 + p12 * b1 + p22 * b2
+    # G = Σ Σ_i I_i [c_i]×, Cov(v) = Σ + σ_ω² G Gᵀ (both symmetric as computed)
+    g00, g01, g02 = p00 * a00 + p01 * a10 + p02 * a20, p00 * a01 + p01 * a11 + p02 * a21, p00 * a02 + p01 * a12 + p02 * a22
+    g10, g11, g12 = p01 * a00 + p11 * a10 + p12 * a20, p01 * a01 + p11 * a11 + p12 * a21, p01 * a02 + p11 * a12 + p12 * a22
+    g20, g21, g22 = p02 * a00 + p12 * a10 + p22 * a20, p02 * a01 + p12 * a11 + p22 * a21, p02 * a02 + p12 * a12 + p22 * a22
+    q01 = p01 + gv * (g00 * g10 + g01 * g11 + g02 * g12)
+    q02 = p02 + gv * (g00 * g20 + g01 * g21 + g02 * g22)
+    q12 = p12 + gv * (g10 * g20 + g11 * g21 + g12 * g22)
+    cov = np.empty((3, 3))
+    cov[0, 0], cov[0, 1], cov[0, 2] = p00 + gv * (g00 * g00 + g01 * g01 + g02 * g02), q01, q02
+    cov[1, 0], cov[1, 1], cov[1, 2] = q01, p11 + gv * (g10 * g10 + g11 * g11 + g12 * g12), q12
+    cov[2, 0], cov[2, 1], cov[2, 2] = q02, q12, p22 + gv * (g20 * g20 + g21 * g21 + g22 * g22)
+    return v, cov, per_cov
 
 
 def _scaled_gram(columns: list[tuple[float, float, float]], scale: float) -> tuple[float, ...]:

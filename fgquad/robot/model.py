@@ -98,6 +98,26 @@ class FootInfo:
     radius_m: float  # collision-sphere radius of the foot link (0 if none)
 
 
+@dataclass(frozen=True)
+class FootChains:
+    """Every foot's joint chain (root first) as arrays, for kinematics outside pinocchio.
+
+    With n joints per leg and F feet, joint k of foot f moves its frame by
+    ``joint_R[f, k], joint_t[f, k]`` (the placement in its parent joint's frame) and then by
+    a rotation of ``q[q_index[f, k]]`` about ``axis[f, k]`` (``axis_kind``: 0, 1, 2 for the
+    x, y, z axis, 3 for another unit axis); the foot frame sits at ``frame_R[f], frame_t[f]``
+    in the last joint's frame.
+    """
+
+    q_index: np.ndarray  # (F, n) int
+    joint_R: np.ndarray  # (F, n, 3, 3)
+    joint_t: np.ndarray  # (F, n, 3)
+    axis_kind: np.ndarray  # (F, n) int
+    axis: np.ndarray  # (F, n, 3)
+    frame_R: np.ndarray  # (F, 3, 3)
+    frame_t: np.ndarray  # (F, 3)
+
+
 class RobotModel:
     """Foot kinematics in the base frame for any legged URDF.
 
@@ -157,7 +177,8 @@ class RobotModel:
             self.base_p_imu, self.base_R_imu = pose.translation.copy(), pose.rotation.copy()
         else:
             self.base_p_imu, self.base_R_imu = np.zeros(3), np.eye(3)
-        self._name_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._name_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self._names_in_order: set[tuple[str, ...]] = set()
         self.q_neutral = pin.neutral(self.model)
 
     # ------------------------------------------------------------------ construction helpers
@@ -192,8 +213,8 @@ class RobotModel:
             RobotError: a required joint is missing or a name is unknown.
         """
         names = tuple(names)
-        cached = self._name_cache.get(names)
-        if cached is None:
+        take = self._name_cache.get(names)
+        if take is None:
             src, dst = [], []
             for i, n in enumerate(names):
                 urdf_name = self.joint_map.get(n, n)
@@ -204,11 +225,14 @@ class RobotModel:
             missing = set(self.joint_names) - {self.joint_map.get(n, n) for n in names}
             if missing:
                 raise RobotError(f"joint state lacks joints: {', '.join(sorted(missing))}")
-            cached = (np.array(src, dtype=int), np.array(dst, dtype=int))
-            self._name_cache[names] = cached
-        q = np.empty(self.model.nq)
-        q[cached[1]] = np.asarray(positions, dtype=float)[cached[0]]
-        return q
+            take = np.empty(self.model.nq, dtype=int)  # q[dst] = positions[src] as one gather: q = positions[take]
+            take[dst] = src
+            self._name_cache[names] = take
+            if take.tolist() == list(range(len(names))):
+                self._names_in_order.add(names)
+        if names in self._names_in_order and len(positions) == len(names):  # the log lists the joints in pinocchio's order
+            return np.array(positions, dtype=float)
+        return np.asarray(positions, dtype=float)[take]
 
     def named_from_q(self, q: np.ndarray) -> dict[str, float]:
         """URDF joint name -> position, the inverse of :meth:`q_from_named` without the map."""
@@ -247,6 +271,30 @@ class RobotModel:
             pos[i] = self.data.oMf[foot.frame_id].translation
             jac[i] = pin.getFrameJacobian(self.model, self.data, foot.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
         return pos, jac
+
+    def foot_chains(self) -> FootChains | None:
+        """The feet's joint chains as arrays (:class:`FootChains`), or None if some joint is not a
+        revolute one pinocchio models as RX, RY, RZ or RevoluteUnaligned, or the legs differ in length."""
+        kinds = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2, "JointModelRevoluteUnaligned": 3}
+        unit = np.eye(3)
+        q_index, joint_R, joint_t, axis_kind, axis = [], [], [], [], []
+        for foot in self.feet:
+            chain = [self.model.getJointId(name) for name in foot.joint_names]
+            kind = [kinds.get(self.model.joints[j].shortname()) for j in chain]
+            if None in kind:
+                return None
+            q_index.append([self.model.joints[j].idx_q for j in chain])
+            joint_R.append([self.model.jointPlacements[j].rotation for j in chain])
+            joint_t.append([self.model.jointPlacements[j].translation for j in chain])
+            axis_kind.append(kind)
+            axis.append([unit[k] if k < 3 else np.asarray(self.model.joints[j].extract().axis, float) for j, k in zip(chain, kind)])
+        if len({len(c) for c in q_index}) != 1:
+            return None
+        frames = [self.model.frames[foot.frame_id].placement for foot in self.feet]
+        return FootChains(
+            np.array(q_index, dtype=np.int64), np.array(joint_R, float), np.array(joint_t, float), np.array(axis_kind, dtype=np.int64),
+            np.array(axis, float), np.array([f.rotation for f in frames], float), np.array([f.translation for f in frames], float),
+        )
 
     def inverse_kinematics(
         self, base_p_feet_target: np.ndarray, q0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 50

@@ -42,3 +42,15 @@ estimators:
     # less between 10 Hz contact updates. With 0.01 the vertical velocity runs off between
     # updates (end 0.35 m, ATE 0.45 m); 0.1-1.0 give end ~0.14 m, ATE ~0.22 m.
     accel_noise: 0.1
+  gtsam_fls:
+    # The same trotting IMU, so the same accel_noise as gtsam_inekf and for the same
+    # reason: with 0.01 the vertical runs off between contact nodes (ATE 0.45 m, end 0.34 m,
+    # DDT z 9.6 %); 0.1 gives ATE 0.219 m, end 0.139 m (0.05: ATE 0.21, end 0.16;
+    # 0.3-1.0: ATE 0.23, end 0.14). Left at the defaults: lag_s (0.2-5 s give the same
+    # causal output within 1 mm; the window only costs time: real-time factor 24 at 0.2 s,
+    # 9 at 2 s, 4 at 5 s), contact_rate_hz (5/20 Hz trade ATE against end drift) and
+    # contact_sigma_m / foothold_init_sigma_m (each lowers ATE to 0.18-0.20 m but raises
+    # the end drift to 0.20-0.22 m).
+    accel_noise: 0.1
+  graph:
+    accel_noise: 0.03  # the Go1 accelerometer holds every second sample; chosen on this lap from 0.01 / 0.03 / 0.1 (ATE 0.092 / 0.088 / 0.095 m)

@@ -57,7 +57,10 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
 
     from fgquad.eval.report import metrics_table
 
-    Console().print(metrics_table(metrics))
+    console, table = Console(), metrics_table(metrics)
+    if not console.is_terminal:  # piped or captured: no width to fit, so no truncated estimator names
+        console = Console(width=console.measure(table, options=console.options.update_width(1000)).maximum)
+    console.print(table)
 
 
 # ----------------------------------------------------------------------------- commands
@@ -104,16 +107,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fgquad import pipeline
 
     config = _load_config(args.config)
-    names = pipeline.estimator_names(args.estimators)
-    output = pipeline.run(args.log, config, names, _progress)
-    files = pipeline.write_run_outputs(output, Path(args.out), config)
+    names = pipeline.estimator_names(args.estimators, online_only=True)
+    return _run_and_report(args.log, config, names, Path(args.out))
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    config = _load_config(args.config)
+    return _run_and_report(args.log, config, ["batch"], Path(args.out))
+
+
+def _run_and_report(log: str, config: Any, names: list[str], out: Path) -> int:
+    from fgquad import pipeline
+
+    output = pipeline.run(log, config, names, _progress, stream_to=out)
+    pipeline.write_summary(output, out, config)
     for name, res in output.results.items():
         t = res.timing()
-        print(f"{name:>16}: {len(res.estimates)} outputs at {t['output_rate_hz']:.0f} Hz, "
+        print(f"{name:>16}: {res.n_outputs} outputs at {t['output_rate_hz']:.0f} Hz, "
               f"update p50 {t['update_ms_p50']:.3f} ms / p99 {t['update_ms_p99']:.3f} ms, "
               f"{t['realtime_factor']:.1f}x real time  {json.dumps(res.summary, default=str)}")
     print(f"reader: {json.dumps(output.reader_stats)}")
-    print(f"wrote {', '.join(str(p) for p in files.values())} and {Path(args.out) / 'estimates.mcap'}")
+    print(f"wrote {', '.join(str(out / f'{n}.tum') for n in output.results)}, {out / 'estimates.mcap'} and {out / 'summary.json'}")
     return 0
 
 
@@ -192,6 +206,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("log")
     common(p, "out/run", True)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("batch", help="re-optimise a whole log offline (full-batch Levenberg-Marquardt over the graph's factors)")
+    p.add_argument("log")
+    common(p, "out/batch", False)
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("compare", help="run estimators on a log and score them against its ground truth")
     p.add_argument("log")

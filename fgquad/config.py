@@ -276,8 +276,8 @@ class DeadReckoningConfig(_Model):
     initial_sigma_vel_mps: float = 0.01
 
 
-class GtsamInekfConfig(_Model):
-    """Peer adapter around gtsam.LeggedInvariantEKF."""
+class GtsamLeggedConfig(_Model):
+    """What the peers around GTSAM's legged estimators share (``gtsam.LeggedEstimatorParams``)."""
 
     contact_rate_hz: float = 10.0
     contact_sigma_m: list[float] = Field(default_factory=lambda: [0.03, 0.03, 0.02])
@@ -286,14 +286,25 @@ class GtsamInekfConfig(_Model):
     initial_sigma_pos_m: float = 0.01
     initial_sigma_vel_mps: float = 0.05
     initial_sigma_yaw_rad: float = 1.0e-3  # yaw is 0 by definition at the start
-    foothold_process_sigma_m: float = 1.0e-4  # foothold random walk [m/sqrt(s)]
     integration_sigma: float = 1.0e-3  # GTSAM preintegration integration noise
     use_full_contact_initialization: bool = True  # GTSAM: (re)initialise from the first full contact, terrain z = 0
-    marginalize_leaving_foot: bool = True
     robust_contact_huber_k: float | None = None  # Huber kernel on contact residuals; None = Gaussian
     imu_midpoint: bool = True  # predict with the mean of consecutive samples (else hold the previous one)
-    accel_noise: float | None = None  # overrides imu_noise.accel_noise for this filter [m/s^2/sqrt(Hz)]
-    gyro_noise: float | None = None  # overrides imu_noise.gyro_noise for this filter [rad/s/sqrt(Hz)]
+    accel_noise: float | None = None  # overrides imu_noise.accel_noise for this estimator [m/s^2/sqrt(Hz)]
+    gyro_noise: float | None = None  # overrides imu_noise.gyro_noise for this estimator [rad/s/sqrt(Hz)]
+
+
+class GtsamInekfConfig(GtsamLeggedConfig):
+    """Peer adapter around gtsam.LeggedInvariantEKF."""
+
+    foothold_process_sigma_m: float = 1.0e-4  # foothold random walk [m/sqrt(s)]
+    marginalize_leaving_foot: bool = True
+
+
+class GtsamFlsConfig(GtsamLeggedConfig):
+    """Peer adapter around gtsam.LeggedFixedLagSmoother (a new graph node at every contact update)."""
+
+    lag_s: float = Field(2.0, gt=0.0)  # smoother window [s]
 
 
 class EkfConfig(_Model):
@@ -347,11 +358,65 @@ class KinConfig(_Model):
     output_every: int = Field(1, ge=1)
 
 
+class GraphConfig(_Model):
+    """``graph``: the iSAM2 fixed-lag smoother over keyframes, with the ``ekf`` as front end and fallback.
+
+    Keyframes every 1/``keyframe_rate_hz`` s of IMU time (and, with
+    ``keyframe_on_contact_events``, at a touchdown or lift-off). A keyframe's factors
+    enter the smoother once its delayed leg measurements have arrived (at most
+    ``measurement_wait_s`` later). Kinematic noise: ``encoder_sigma_rad`` (None: the
+    ``leg_odometry`` value) through the foot Jacobian plus ``kinematic_floor_m`` per axis;
+    contact factors use the ``contact_kernel`` (huber, cauchy or null) at
+    ``contact_kernel_k`` standard deviations; a slipping foot starts a new foothold tied
+    to the old one by ``slip_sigma_m``. The leg-velocity factor uses the leg odometry's
+    covariance times ``leg_velocity_noise_scale``. Fallback to the ``ekf`` output when an
+    update throws, gives a non-finite state, or takes longer than ``max_update_s`` of
+    wall time; the smoother is rebuilt from the EKF and trusted again after
+    ``recover_updates`` good updates.
+    """
+
+    keyframe_rate_hz: float = Field(10.0, gt=0.0)
+    keyframe_on_contact_events: bool = False
+    lag_s: float = Field(2.0, gt=0.0)
+    factorization: Literal["QR", "CHOLESKY"] = "QR"
+    relinearize_threshold: float = Field(0.01, gt=0.0)
+    relinearize_skip: int = Field(1, ge=1)
+    measurement_wait_s: float = Field(0.1, ge=0.0)
+    encoder_sigma_rad: float | None = None
+    kinematic_floor_m: float = Field(0.003, ge=0.0)
+    contact_kernel: Literal["huber", "cauchy"] | None = "huber"
+    contact_kernel_k: float = Field(1.345, gt=0.0)
+    slip_sigma_m: float = Field(0.05, gt=0.0)
+    leg_velocity: bool = True
+    leg_velocity_noise_scale: float = Field(1.0, gt=0.0)
+    leg_odometry: bool = False  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)
+    leg_odometry_noise_scale: float = Field(1.0, gt=0.0)
+    standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
+    standstill_sigmas: list[float] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
+    integration_sigma: float = Field(1.0e-4, ge=0.0)  # preintegration discretisation noise [m/sqrt(s)]
+    accel_noise: float | None = None  # overrides imu_noise.accel_noise [m/s^2/sqrt(Hz)]
+    gyro_noise: float | None = None  # overrides imu_noise.gyro_noise [rad/s/sqrt(Hz)]
+    covariance: bool = True  # output covariance from the smoother's marginals at keyframes
+    max_update_s: float = Field(0.5, gt=0.0)
+    recover_updates: int = Field(3, ge=1)
+
+
+class BatchConfig(_Model):
+    """``batch``: the graph's factors over the whole log, Levenberg-Marquardt, initialised from the EKF."""
+
+    max_iterations: int = Field(50, ge=1)
+    relative_error_tol: float = Field(1.0e-6, gt=0.0)
+    imu_rate_output: bool = True  # also output between keyframes (IMU propagation from the smoothed keyframes)
+
+
 class EstimatorsConfig(_Model):
     dead_reckoning: DeadReckoningConfig = Field(default_factory=DeadReckoningConfig)
     gtsam_inekf: GtsamInekfConfig = Field(default_factory=GtsamInekfConfig)
+    gtsam_fls: GtsamFlsConfig = Field(default_factory=GtsamFlsConfig)
     ekf: EkfConfig = Field(default_factory=EkfConfig)
     kin: KinConfig = Field(default_factory=KinConfig)
+    graph: GraphConfig = Field(default_factory=GraphConfig)
+    batch: BatchConfig = Field(default_factory=BatchConfig)
 
 
 # ----------------------------------------------------------------------------- evaluation

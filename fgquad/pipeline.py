@@ -33,13 +33,20 @@ class RunOutput:
     log_duration_s: float
 
 
-def estimator_names(requested: str | None) -> list[str]:
-    """Parse ``--estimators a,b``; None means every registered estimator."""
+# the default order of the comparison: the paper's EKF against the graph first
+FIRST = ("ekf", "graph", "batch")
+OFFLINE = ("batch",)
+
+
+def estimator_names(requested: str | None, online_only: bool = False) -> list[str]:
+    """Parse ``--estimators a,b``; None means every registered estimator (``online_only``:
+    all but the offline ones), ekf and graph first."""
     from fgquad.estimators.base import load_all
 
     registry = load_all()
     if not requested:
-        return list(registry)
+        names = [n for n in FIRST if n in registry] + [n for n in registry if n not in FIRST]
+        return [n for n in names if not (online_only and n in OFFLINE)]
     names = [n.strip() for n in requested.split(",") if n.strip()]
     unknown = [n for n in names if n not in registry]
     if unknown:
@@ -58,6 +65,7 @@ def run(
     names: list[str],
     progress: Callable[[float, str], Any] | None = None,
     require_ground_truth: bool = False,
+    stream_to: Path | None = None,
 ) -> RunOutput:
     """Stream a log through the named estimators exactly as on the robot.
 
@@ -67,8 +75,12 @@ def run(
         names: registered estimator names.
         progress: context-manager factory ``(total_s, label) -> callback(stamp_s)``.
         require_ground_truth: fail early if the log has no ground-truth pose.
+        stream_to: write every output (``<name>.tum``, ``estimates.mcap``,
+            ``ground_truth.tum``) into this folder as it is produced and keep none in
+            memory (flat memory on long logs); else outputs are kept in the results.
     """
     from fgquad.estimators.base import make_estimator
+    from fgquad.estimators.graph import share_front_ends
     from fgquad.io.reader import LogReader
     from fgquad.robot import load_robot
 
@@ -76,12 +88,77 @@ def run(
     required = ("imu", "joint_states") + (("ground_truth_pose",) if require_ground_truth else ())
     reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
     estimators = {name: make_estimator(name, config, robot) for name in names}
+    if stream_to is not None:  # as on the robot: one ekf serves as graph front end and as ekf output
+        estimators = share_front_ends(estimators)
     summary = reader.summary
     start = summary.start_s
     bar = progress or _null_progress
-    with bar(summary.duration_s, f"running {', '.join(names)}") as tick:
-        results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start))
+    sink = None if stream_to is None else _StreamingOutputs(stream_to)
+    try:
+        with bar(summary.duration_s, f"running {', '.join(names)}") as tick:
+            results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start), sink=sink)
+    finally:
+        if sink is not None:
+            sink.close()
+    results = {**{n: results[n] for n in names if n in results}, **results}  # the requested order first
     return RunOutput(Path(log_path), results, truth, reader.stats.as_dict(), summary.duration_s)
+
+
+class _StreamingOutputs:
+    """The run outputs, written as they come: per estimator TUM, one MCAP of nav_msgs/Odometry, ground truth TUM."""
+
+    def __init__(self, out_dir: Path) -> None:
+        from fgquad.io.writer import LogWriter
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.out_dir = out_dir
+        self.mcap = LogWriter(out_dir / "estimates.mcap")
+        self.mcap.__enter__()
+        self.tum: dict[str, Any] = {}
+        self.files: dict[str, Path] = {}
+
+    def _tum(self, name: str) -> Any:
+        from fgquad.io.tum import TumStreamWriter
+
+        if name not in self.tum:
+            self.tum[name] = TumStreamWriter(self.out_dir / f"{name}.tum")
+            self.files[name] = self.tum[name].path
+        return self.tum[name]
+
+    def write(self, name: str, e: Any) -> None:
+        self._tum(name).write(e.stamp_s, e.world_p_base, e.world_q_base_xyzw)
+        self.mcap.write_odometry(
+            f"/fgquad/{name}/odometry", e.stamp_s, e.world_p_base, e.world_q_base_xyzw, e.world_v_base,
+            pose_covariance=e.pose_covariance, twist_covariance=_twist_cov(e.velocity_covariance),
+        )
+
+    def write_truth(self, m: Any) -> None:
+        from fgquad.measurements import GroundTruthPose
+
+        if isinstance(m, GroundTruthPose):
+            self._tum("ground_truth").write(m.stamp_s, m.world_p_body, m.world_q_body_xyzw)
+
+    def close(self) -> None:
+        for w in self.tum.values():
+            w.close()
+        self.mcap.__exit__(None, None, None)
+
+
+def write_summary(out: RunOutput, out_dir: Path, config: FgquadConfig) -> Path:
+    """``summary.json`` (reader statistics, per-estimator timing and counters) and the resolved config."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_resolved(config, out_dir)
+    summary = {
+        "log": str(out.log_path),
+        "duration_s": out.log_duration_s,
+        "reader": out.reader_stats,
+        "estimators": {
+            name: {"outputs": res.n_outputs, **res.timing(), "summary": res.summary} for name, res in out.results.items()
+        },
+    }
+    path = out_dir / "summary.json"
+    path.write_text(json.dumps(summary, indent=2, default=_json_default))
+    return path
 
 
 def write_run_outputs(out: RunOutput, out_dir: Path, config: FgquadConfig) -> dict[str, Path]:
@@ -107,15 +184,7 @@ def write_run_outputs(out: RunOutput, out_dir: Path, config: FgquadConfig) -> di
     if gt is not None:
         files["ground_truth"] = out_dir / "ground_truth.tum"
         write_tum(files["ground_truth"], gt)
-    summary = {
-        "log": str(out.log_path),
-        "duration_s": out.log_duration_s,
-        "reader": out.reader_stats,
-        "estimators": {
-            name: {"outputs": len(res.estimates), **res.timing(), "summary": res.summary} for name, res in out.results.items()
-        },
-    }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    write_summary(out, out_dir, config)
     return files
 
 
@@ -188,7 +257,36 @@ def compare(
 
 
 def _run_sections(output: RunOutput) -> dict[str, str]:
+    sections = {}
+    graph = _graph_section(output)
+    if graph:
+        sections["Factor graph"] = graph
     lines = [f"- reader: {json.dumps(output.reader_stats, default=_json_default)}"]
     for name, res in output.results.items():
-        lines.append(f"- {name}: {len(res.estimates)} outputs; {json.dumps(res.summary, default=_json_default)}")
-    return {"Run summary": "\n".join(lines)}
+        lines.append(f"- {name}: {res.n_outputs} outputs; {json.dumps(res.summary, default=_json_default)}")
+    sections["Run summary"] = "\n".join(lines)
+    return sections
+
+
+def _graph_section(output: RunOutput) -> str:
+    """The smoother's health and cost: fallbacks, update times, keyframes; which outputs are which."""
+    rows = []
+    for name, res in output.results.items():
+        s = res.summary
+        if "smoother_updates" in s:
+            rows.append(
+                f"| {name} | {s.get('keyframes', 0)} | {s['smoother_updates']} | {s.get('smoother_update_ms_p50', 0):.2f} | "
+                f"{s.get('smoother_update_ms_p99', 0):.2f} | {s.get('fallbacks', 0)} {s.get('fallbacks_by_reason', {}) or ''} | "
+                f"{s.get('rebuilds', 0)} | {s.get('ekf_outputs_fallback', 0)} |"
+            )
+        elif "iterations" in s:
+            rows.append(f"| {name} | {s.get('keyframes', 0)} | LM: {s['iterations']} iterations, error "
+                        f"{s.get('error_initial', 0):.4g} → {s.get('error_final', 0):.4g} | | | | | |")
+    if not rows:
+        return ""
+    head = ("`graph` is the IMU-rate real-time output (the newest smoothed keyframe propagated by the IMU); "
+            "`graph_keyframes` the keyframe-rate smoothed trajectory (each keyframe as last estimated, up to the lag after it); "
+            "`batch` the full-batch re-optimisation.\n\n"
+            "| estimator | keyframes | smoother updates | update p50 [ms] | update p99 [ms] | fallbacks | rebuilds | EKF outputs while falling back |\n"
+            "|---|---|---|---|---|---|---|---|")
+    return "\n".join([head, *rows])

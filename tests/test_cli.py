@@ -131,7 +131,8 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators"}
     from fgquad.estimators.base import load_all
 
-    assert set(metrics["estimators"]) == set(load_all())  # every registered estimator
+    # every registered estimator, plus the graph's keyframe-rate smoothed trajectory
+    assert set(metrics["estimators"]) == set(load_all()) | {"graph_keyframes"}
     keys = {"ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps", "end_xy_m",
             "end_yaw_deg", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor"}
     for entry in metrics["estimators"].values():
@@ -140,12 +141,12 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     assert metrics["path_length_m"] == pytest.approx(3.0, rel=0.1)
     assert metrics["estimators"]["gtsam_inekf"]["ate_rmse_m"] < 0.2
     assert metrics["estimators"]["gtsam_inekf"]["output_rate_hz"] == pytest.approx(400, rel=0.01)
-    for name in ("dead_reckoning.tum", "gtsam_inekf.tum", "ground_truth.tum", "report.md", "config.yaml",
+    for name in ("dead_reckoning.tum", "gtsam_inekf.tum", "graph.tum", "batch.tum", "graph_keyframes.tum", "ground_truth.tum", "report.md", "config.yaml",
                  "states.png", "metrics_bars.png", "xy_path.png", "estimates.mcap"):
         assert (out / name).stat().st_size > 0, name
     with AnyReader([out / "estimates.mcap"]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
-    assert topics == {f"/fgquad/{name}/odometry": "nav_msgs/msg/Odometry" for name in load_all()}
+    assert topics == {f"/fgquad/{name}/odometry": "nav_msgs/msg/Odometry" for name in [*load_all(), "graph_keyframes"]}
     assert "gtsam_inekf" in proc.stdout  # the table is printed
 
 
@@ -163,6 +164,30 @@ def test_run_and_evaluate(short_sim, tmp_path):
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert metrics["estimators"]["gtsam_inekf"]["ate_rmse_m"] < 0.2
+
+
+def test_run_graph_with_ekf_and_batch(short_sim, tmp_path):
+    """``run --estimators graph,ekf`` streams both (one shared ekf); ``batch`` re-optimises; both score well."""
+    import json
+
+    proc = fgquad("run", str(short_sim), "--estimators", "graph,ekf", "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert set(summary["estimators"]) == {"graph", "ekf", "graph_keyframes"}
+    assert summary["estimators"]["ekf"]["summary"]["shared_with"] == "graph"
+    assert summary["estimators"]["graph"]["summary"]["fallbacks"] == 0
+    assert summary["estimators"]["graph"]["outputs"] == summary["estimators"]["ekf"]["outputs"]
+    proc = fgquad("batch", str(short_sim), "--out", str(tmp_path / "batch"))
+    assert proc.returncode == 0, proc.stderr
+    batch = json.loads((tmp_path / "batch" / "summary.json").read_text())["estimators"]["batch"]
+    assert batch["summary"]["iterations"] >= 1 and batch["summary"]["error_final"] < batch["summary"]["error_initial"]
+    run = tmp_path / "run"
+    proc = fgquad("evaluate", str(run / "ground_truth.tum"), str(run / "graph.tum"), str(run / "ekf.tum"),
+                  str(tmp_path / "batch" / "batch.tum"), "--out", str(tmp_path / "ev"))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())["estimators"]
+    for name in ("graph", "ekf", "batch"):
+        assert metrics[name]["ate_rmse_m"] < 0.05, (name, metrics[name])
 
 
 def test_nonfinite_imu_is_counted_in_the_run_summary(short_sim, tmp_path):
@@ -216,4 +241,6 @@ def test_demo_runs_end_to_end(tmp_path):
     proc = fgquad("demo", "--out", str(tmp_path / "demo"))
     assert proc.returncode == 0, proc.stderr
     assert "gtsam_inekf" in proc.stdout and "demo took" in proc.stdout
+    header = next(line for line in proc.stdout.splitlines() if "metric" in line)
+    assert header.index("ekf") < header.index("graph") < header.index("gtsam_inekf")  # EKF against graph first
     assert (tmp_path / "demo" / "metrics.json").is_file() and (tmp_path / "demo" / "report.md").is_file()

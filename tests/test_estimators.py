@@ -212,14 +212,14 @@ def _smooth_onset(tau: float) -> float:
     return 0.5 * (1.0 - np.cos(np.pi * min(max(tau, 0.0), 1.0)))
 
 
-@pytest.mark.parametrize("imu_rpy", [[0.3, 0.0, 0.5], [np.pi, 0.0, 0.5]], ids=["tilted-mount", "upside-down-mount"])
-def test_gtsam_inekf_tracks_a_base_swaying_on_fixed_feet(imu_rpy: list[float]) -> None:
-    """Frames check: IMU 19 cm off the base and rotated; feet fixed; exact IMU and kinematics.
+def swaying_on_fixed_feet(imu_rpy: list[float]) -> tuple[object, list, RotFn, PosFn, float]:
+    """A Go1 whose IMU is 19 cm off the base and rotated by ``imu_rpy``, swaying on fixed feet.
 
-    GTSAM's state is the IMU, body points are in the base frame and body_P_imu maps them;
-    any mix-up (body points relative to the IMU, identity body_P_imu, base = IMU) shows
-    here as centimetres of error. The upside-down mount also makes GTSAM's full-contact
-    initialisation throw, which exercises the restart path.
+    Exact IMU (400 Hz), joint states from inverse kinematics and loaded foot sensors;
+    still until ``t0``, then sways for 3 s.
+
+    Returns:
+        (robot, stream, world_R_base(t), world_p_base(t), t0).
     """
     from fgquad.config import ImuMountConfig, RobotConfig
     from fgquad.robot import load_robot
@@ -249,6 +249,19 @@ def test_gtsam_inekf_tracks_a_base_swaying_on_fixed_feet(imu_rpy: list[float]) -
         named = robot.named_from_q(q)
         stream += [sample, JointState(t, tuple(named), np.array(list(named.values())))]
         stream += [FootForce(t, foot, 200.0) for foot in robot.foot_names]
+    return robot, stream, R, p, t0
+
+
+@pytest.mark.parametrize("imu_rpy", [[0.3, 0.0, 0.5], [np.pi, 0.0, 0.5]], ids=["tilted-mount", "upside-down-mount"])
+def test_gtsam_inekf_tracks_a_base_swaying_on_fixed_feet(imu_rpy: list[float]) -> None:
+    """Frames check: IMU 19 cm off the base and rotated; feet fixed; exact IMU and kinematics.
+
+    GTSAM's state is the IMU, body points are in the base frame and body_P_imu maps them;
+    any mix-up (body points relative to the IMU, identity body_P_imu, base = IMU) shows
+    here as centimetres of error. The upside-down mount also makes GTSAM's full-contact
+    initialisation throw, which exercises the restart path.
+    """
+    robot, stream, R, p, t0 = swaying_on_fixed_feet(imu_rpy)
     n = len(robot.foot_names)
     est = GtsamInekf(robot, initializer(robot.base_R_imu), ThresholdContactDetector(robot.foot_names, [50.0] * n, [25.0] * n), gravity_mps2=G)
     outs = _run(est, stream)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -56,6 +56,17 @@ class Estimator(Protocol):
         ...
 
 
+@runtime_checkable
+class FinishingEstimator(Estimator, Protocol):
+    """An estimator with outputs at the end of the stream (a batch optimisation, a smoothed trajectory)."""
+
+    def finish(self) -> dict[str, list[StateEstimate]]:
+        """Called once after the last measurement: trajectories by name. The estimator's own
+        name extends its stream outputs; another name is a trajectory of its own (e.g.
+        ``graph_keyframes``)."""
+        ...
+
+
 EstimatorFactory = Callable[["FgquadConfig", "RobotModel"], Estimator]
 
 ESTIMATORS: dict[str, EstimatorFactory] = {}
@@ -74,8 +85,9 @@ def register(name: str) -> Callable[[EstimatorFactory], EstimatorFactory]:
 def load_all() -> dict[str, EstimatorFactory]:
     """Import the estimator modules so that they register; return the registry."""
     from fgquad.estimators import dead_reckoning, ekf  # noqa: F401
-    from fgquad.estimators import kin  # noqa: F401
+    from fgquad.estimators import batch, graph, kin  # noqa: F401
     from fgquad.estimators.peers import gtsam_inekf  # noqa: F401
+    from fgquad.estimators.peers import gtsam_fls  # noqa: F401  (after gtsam_inekf: registry order is report order)
 
     return ESTIMATORS
 

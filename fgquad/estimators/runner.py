@@ -10,25 +10,71 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from fgquad.estimators.base import Estimator, StateEstimate
+from fgquad.estimators.base import Estimator, FinishingEstimator, StateEstimate
 from fgquad.measurements import GROUND_TRUTH_TYPES, GroundTruthContact, GroundTruthPose, GroundTruthTwist, Measurement
 from fgquad.trajectory import Trajectory
 
 
+class LatencyHistogram:
+    """Constant-memory record of update times: log-spaced bins from 0.1 µs to 100 s (~5 % wide).
+
+    A 30-minute run at 400 Hz would otherwise keep 720 000 floats per estimator.
+    """
+
+    EDGES_S = np.geomspace(1e-7, 1e2, 401)
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(len(self.EDGES_S) + 1, dtype=np.int64)
+        self.n = 0
+
+    def add(self, seconds: float) -> None:
+        self.counts[int(np.searchsorted(self.EDGES_S, seconds))] += 1
+        self.n += 1
+
+    def percentile_s(self, q: float) -> float:
+        """The q-th percentile [s], to within a bin (geometric bin centre)."""
+        if self.n == 0:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self.counts), q / 100.0 * self.n, side="left"))
+        if k == 0:
+            return float(self.EDGES_S[0])
+        if k >= len(self.EDGES_S):
+            return float(self.EDGES_S[-1])
+        return float(np.sqrt(self.EDGES_S[k - 1] * self.EDGES_S[k]))
+
+
 @dataclass
 class RunResult:
-    """An estimator's outputs over one log, with its timing."""
+    """An estimator's outputs over one log, with its timing.
+
+    With ``keep_estimates`` false (streaming runs) the outputs go to a sink and only their
+    count, first and last stamp are kept here, so memory stays flat over long logs.
+    """
 
     name: str
     estimates: list[StateEstimate] = field(default_factory=list)
-    update_times_s: list[float] = field(default_factory=list)
+    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
     total_time_s: float = 0.0
     log_duration_s: float = 0.0
     summary: dict[str, Any] = field(default_factory=dict)
+    n_outputs: int = 0
+    first_stamp_s: float | None = None
+    last_stamp_s: float | None = None
+    keep_estimates: bool = True
+
+    def add(self, estimate: StateEstimate, update_time_s: float | None) -> None:
+        if self.keep_estimates:
+            self.estimates.append(estimate)
+        if self.first_stamp_s is None:
+            self.first_stamp_s = estimate.stamp_s
+        self.last_stamp_s = estimate.stamp_s
+        self.n_outputs += 1
+        if update_time_s is not None:
+            self.latency.add(update_time_s)
 
     def trajectory(self) -> Trajectory:
         est = self.estimates
@@ -45,15 +91,22 @@ class RunResult:
 
     def timing(self) -> dict[str, float]:
         """Output rate [Hz], time per update p50/p99 [ms], real-time factor."""
-        n = len(self.estimates)
-        span = self.estimates[-1].stamp_s - self.estimates[0].stamp_s if n > 1 else 0.0
-        times = np.asarray(self.update_times_s) * 1e3
+        n = self.n_outputs
+        span = self.last_stamp_s - self.first_stamp_s if n > 1 else 0.0
         return {
             "output_rate_hz": (n - 1) / span if span > 0 else 0.0,
-            "update_ms_p50": float(np.percentile(times, 50)) if len(times) else 0.0,
-            "update_ms_p99": float(np.percentile(times, 99)) if len(times) else 0.0,
+            "update_ms_p50": self.latency.percentile_s(50) * 1e3,
+            "update_ms_p99": self.latency.percentile_s(99) * 1e3,
             "realtime_factor": self.log_duration_s / self.total_time_s if self.total_time_s > 0 else 0.0,
         }
+
+
+class OutputSink(Protocol):
+    """Where a streaming run writes outputs and ground truth as they are produced."""
+
+    def write(self, name: str, estimate: StateEstimate) -> None: ...
+
+    def write_truth(self, m: Measurement) -> None: ...
 
 
 @dataclass
@@ -86,6 +139,7 @@ def run_estimators(
     stream: Iterable[Measurement],
     estimators: dict[str, Estimator],
     on_measurement: Callable[[float], None] | None = None,
+    sink: OutputSink | None = None,
 ) -> tuple[dict[str, RunResult], GroundTruth]:
     """Run every estimator over one pass of the stream.
 
@@ -93,11 +147,13 @@ def run_estimators(
         stream: time-ordered measurements (e.g. a LogReader).
         estimators: name -> estimator instance.
         on_measurement: called with each measurement's stamp (progress reporting).
+        sink: stream outputs and ground truth there instead of keeping them (flat memory).
 
     Returns:
-        name -> RunResult, and the ground truth met in the stream.
+        name -> RunResult, and the ground truth met in the stream (empty with a sink).
     """
-    results = {name: RunResult(name) for name in estimators}
+    keep = sink is None
+    results = {name: RunResult(name, keep_estimates=keep) for name in estimators}
     pending = dict.fromkeys(estimators, 0.0)
     truth = GroundTruth()
     first = last = None
@@ -110,7 +166,10 @@ def run_estimators(
         if on_measurement is not None:
             on_measurement(m.stamp_s)
         if isinstance(m, GROUND_TRUTH_TYPES):
-            truth.add(m)
+            if keep:
+                truth.add(m)
+            else:
+                sink.write_truth(m)
             continue
         for name, est in items:
             t0 = clock()
@@ -120,11 +179,34 @@ def run_estimators(
             res.total_time_s += dt
             pending[name] += dt
             if out is not None:
-                res.estimates.append(out)
-                res.update_times_s.append(pending[name])
+                res.add(out, pending[name])
                 pending[name] = 0.0
+                if sink is not None:
+                    sink.write(name, out)
     duration = (last - first) if first is not None else 0.0
     for name, est in items:
-        results[name].log_duration_s = duration
+        if isinstance(est, FinishingEstimator):
+            _finish(name, est, results, sink)
+    for name, est in items:
         results[name].summary = dict(est.summary())
+    for res in results.values():
+        res.log_duration_s = duration
     return results, truth
+
+
+def _finish(name: str, est: FinishingEstimator, results: dict[str, RunResult], sink: OutputSink | None) -> None:
+    """End-of-stream outputs: the estimator's own extend its results (timed); others become results of their own."""
+    t0 = time.perf_counter()
+    extra = est.finish()
+    dt = time.perf_counter() - t0
+    results[name].total_time_s += dt
+    for traj_name, estimates in extra.items():
+        if traj_name == name:
+            res = results[name]
+        else:
+            res = results.setdefault(traj_name, RunResult(traj_name, keep_estimates=sink is None))
+            res.summary = {"derived_from": name}
+        for i, e in enumerate(estimates):
+            res.add(e, (dt if i == 0 else 0.0) if traj_name == name else None)
+            if sink is not None:
+                sink.write(traj_name, e)

@@ -40,6 +40,22 @@ def write_tum(path: str | Path, traj: Trajectory) -> Path:
     return out
 
 
+class TumStreamWriter:
+    """Append poses to a TUM file as they come (same format as :func:`write_tum`)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("w")
+        self._f.write(HEADER + "\n")
+
+    def write(self, stamp_s: float, world_p: np.ndarray, world_q_xyzw: np.ndarray) -> None:
+        self._f.write(f"{stamp_s:.9f} " + " ".join(repr(v) for v in [*np.asarray(world_p).tolist(), *np.asarray(world_q_xyzw).tolist()]) + "\n")
+
+    def close(self) -> None:
+        self._f.close()
+
+
 def read_tum(path: str | Path) -> Trajectory:
     """Read a TUM file.
 

@@ -1,0 +1,235 @@
+"""``batch``: the graph's factors over the whole log, optimised at once (Levenberg–Marquardt).
+
+What users run to re-optimise a log after the fact. The stream is consumed exactly as by
+``graph`` (the ``ekf`` as front end, the same ``KeyframeBuilder``), but nothing is
+marginalised and every keyframe is initialised from the ekf's state at its time:
+
+    stream    1. the ekf consumes every measurement
+              2. keyframes and their factors are collected (IMU, contact, slip, leg velocity;
+                 priors from the ekf at the first keyframe)
+    finish    3. Levenberg–Marquardt over the whole graph
+              4. output: the smoothed keyframes and, between them, the IMU propagation from
+                 each smoothed keyframe (so the output rate is the IMU's)
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from typing import TYPE_CHECKING, Any
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from fgquad.estimators.base import StateEstimate, register
+from fgquad.estimators.graph import _base_estimate, make_keyframe_builder, static_gyro_bias_sigma
+from fgquad.estimators.graph_builder import Keyframe, KeyframeBuilder, guess_from_ekf, prior_from_ekf
+from fgquad.measurements import ImuSample, JointState, Measurement
+
+if TYPE_CHECKING:
+    from fgquad.config import FgquadConfig
+    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.robot import RobotModel
+
+log = logging.getLogger(__name__)
+
+
+class BatchGraph:
+    """Full-batch smoothing of one log.
+
+    Args:
+        robot: kinematics and the IMU mount.
+        ekf: the front end and the initial values.
+        builder: keyframes and factors (the same as the online graph's).
+        max_iterations, relative_error_tol: Levenberg–Marquardt stopping rules.
+        imu_rate_output: also output every IMU sample between keyframes.
+        static_gyro_bias_sigma: the gyro bias prior at a static start [rad/s] (None: the ekf's).
+    """
+
+    name = "batch"
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        ekf: LegOdometryEkf,
+        builder: KeyframeBuilder,
+        max_iterations: int = 50,
+        relative_error_tol: float = 1.0e-6,
+        imu_rate_output: bool = True,
+        static_gyro_bias_sigma: float | None = None,
+    ) -> None:
+        self.robot = robot
+        self.ekf = ekf
+        self.builder = builder
+        self.max_iterations = max_iterations
+        self.relative_error_tol = relative_error_tol
+        self.imu_rate_output = imu_rate_output
+        self.static_gyro_bias_sigma = static_gyro_bias_sigma
+        self.imu_R_base = np.asarray(robot.base_R_imu, float).T
+        self.imu_p_base = -self.imu_R_base @ np.asarray(robot.base_p_imu, float)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.initial = gtsam.Values()
+        self.keyframes: list[tuple[int, float]] = []  # (index, stamp)
+        self._prev: ImuSample | None = None
+        self._imu: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, omega, f) from the first keyframe on
+        self._info: dict[str, Any] = {}
+        self._counters: Counter[str] = Counter()
+
+    # ------------------------------------------------------------------ 1.-2. the stream
+
+    def process(self, m: Measurement) -> StateEstimate | None:
+        ekf_out = self.ekf.process(m)
+        if isinstance(m, ImuSample):
+            if ekf_out is not None and self.ekf.filter is not None:
+                self._on_imu(m)
+        elif isinstance(m, JointState) and self._prev is not None:
+            self.builder.on_joints()
+            self._collect(m.stamp_s)
+        return None  # nothing until the end
+
+    def _on_imu(self, sample: ImuSample) -> None:
+        if self._prev is None:
+            static = bool(self.ekf.summary().get("init_static", False))
+            guess, prior = prior_from_ekf(self.ekf, self.static_gyro_bias_sigma if static else None)
+            self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
+        else:
+            prev = self._prev
+            dt = sample.stamp_s - prev.stamp_s
+            self.builder.integrate(sample.stamp_s, 0.5 * (prev.imu_omega + sample.imu_omega), 0.5 * (prev.imu_f + sample.imu_f), dt, sample.imu_omega)
+            if self.builder.keyframe_due(sample.stamp_s):
+                guess = guess_from_ekf(self.ekf)
+                self.builder.close_keyframe(sample.stamp_s, guess, sample.imu_omega - guess.bias.gyroscope())
+        self._prev = sample
+        if self.imu_rate_output:
+            self._imu.append((sample.stamp_s, sample.imu_omega, sample.imu_f))
+        self._collect(sample.stamp_s)
+
+    def _collect(self, now_s: float) -> None:
+        for kf in self.builder.ready(now_s):
+            self._add(kf)
+
+    def _add(self, kf: Keyframe) -> None:
+        self.graph.push_back(kf.factors)
+        self.initial.insert(kf.values)
+        self.keyframes.append((kf.index, kf.stamp_s))
+
+    # ------------------------------------------------------------------ 3.-4. the end
+
+    def finish(self) -> dict[str, list[StateEstimate]]:
+        self._collect(float("inf"))
+        if not self.keyframes:
+            return {}
+        result = self._optimise()
+        return {self.name: self._outputs(result)}
+
+    def _optimise(self) -> gtsam.Values:
+        """Levenberg–Marquardt, driven from Python.
+
+        GTSAM's ``LevenbergMarquardtOptimizer`` linearises with TBB worker threads, and
+        every Python ``CustomFactor`` (the leg factors) then waits for the GIL: on this
+        graph it spent 1.5 s per iteration against 0.03 s for the same
+        ``NonlinearFactorGraph.linearize`` called here. So the loop is ours and the
+        elimination GTSAM's: each iteration solves the (damped) linear system with
+        ``GaussianFactorGraph.optimize``; a step that raises the error is retried with
+        10x the damping, an accepted one lowers it 10x (λ = 0 is the Gauss–Newton step).
+        """
+        values = gtsam.Values(self.initial)
+        e0 = error = self.graph.error(values)
+        lam, iterations = 0.0, 0
+        for iterations in range(1, self.max_iterations + 1):
+            linear = self.graph.linearize(values)
+            accepted = False
+            for _ in range(10):
+                delta = self._damped(linear, values, lam).optimize()
+                trial = values.retract(delta)
+                trial_error = self.graph.error(trial)
+                if np.isfinite(trial_error) and trial_error <= error:
+                    accepted = True
+                    break
+                lam = max(1e-6, 10.0 * lam)
+            if not accepted:
+                break
+            decrease = error - trial_error
+            values, error = trial, trial_error
+            lam = lam / 10.0 if lam > 1e-6 else 0.0
+            if decrease <= self.relative_error_tol * max(error, 1e-12):
+                break
+        self._info = {
+            "keyframes": len(self.keyframes),
+            "factors": self.graph.size(),
+            "variables": self.initial.size(),
+            "iterations": iterations,
+            "error_initial": e0,
+            "error_final": error,
+        }
+        log.info("batch: %d keyframes, error %.4g -> %.4g in %d iterations", len(self.keyframes), e0, error, iterations)
+        return values
+
+    @staticmethod
+    def _damped(linear: gtsam.GaussianFactorGraph, values: gtsam.Values, lam: float) -> gtsam.GaussianFactorGraph:
+        """The linear system with λ I added on every variable (Levenberg's damping)."""
+        if lam <= 0.0:
+            return linear
+        damped = linear.clone()
+        root = float(np.sqrt(lam))
+        for key in values.keys():
+            d = _dim(values, key)
+            damped.push_back(gtsam.JacobianFactor(key, root * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d)))
+        return damped
+
+    def _outputs(self, result: gtsam.Values) -> list[StateEstimate]:
+        states = [
+            (t, gtsam.NavState(result.atPose3(X(k)), result.atVector(V(k))), result.atConstantBias(B(k)))
+            for k, t in self.keyframes
+        ]
+        if not self.imu_rate_output:
+            return [_base_estimate(t, nav, np.zeros(3), self.imu_R_base, self.imu_p_base, None, None) for t, nav, _ in states]
+        return self._imu_rate(states)
+
+    def _imu_rate(self, states: list[tuple[float, gtsam.NavState, gtsam.imuBias.ConstantBias]]) -> list[StateEstimate]:
+        """Every IMU sample: the preceding smoothed keyframe propagated by the IMU (mean-value samples)."""
+        out: list[StateEstimate] = []
+        params = self.builder.pim_params
+        j = 0
+        pim = nav0 = bias = None
+        prev_t = prev_omega = prev_f = None
+        for stamp, omega, f in self._imu:
+            if j < len(states) and stamp >= states[j][0] - 1e-9:  # keyframes sit on IMU samples
+                _, nav0, bias = states[j]
+                pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+                j += 1
+            elif pim is not None:
+                pim.integrateMeasurement(0.5 * (prev_f + f), 0.5 * (prev_omega + omega), stamp - prev_t)
+            prev_t, prev_omega, prev_f = stamp, omega, f
+            if pim is not None:
+                nav = pim.predict(nav0, bias)
+                out.append(_base_estimate(stamp, nav, omega - bias.gyroscope(), self.imu_R_base, self.imu_p_base, None, None))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self._counters)
+        out.update(self._info)
+        out.update(self.builder.counters)
+        return out
+
+
+def _dim(values: gtsam.Values, key: int) -> int:
+    """Tangent dimension of a variable: Pose3 6, bias 6, velocity and foothold points 3."""
+    return {ord("x"): 6, ord("b"): 6, ord("v"): 3, ord("l"): 3}[gtsam.Symbol(key).chr()]
+
+
+@register("batch")
+def make_batch(config: FgquadConfig, robot: RobotModel) -> BatchGraph:
+    """Factory: an ekf front end, the graph's keyframe builder, the LM settings."""
+    from fgquad.estimators.ekf import make_ekf
+
+    c = config.estimators.batch
+    ekf = make_ekf(config, robot)
+    return BatchGraph(
+        robot, ekf, make_keyframe_builder(config, robot, ekf),
+        max_iterations=c.max_iterations,
+        relative_error_tol=c.relative_error_tol,
+        imu_rate_output=c.imu_rate_output,
+        static_gyro_bias_sigma=static_gyro_bias_sigma(config),
+    )

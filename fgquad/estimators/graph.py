@@ -1,0 +1,444 @@
+"""``graph``: an iSAM2 fixed-lag smoother over keyframes, with the ``ekf`` beside it.
+
+The ``ekf`` runs on every measurement: it is the front end (contact state machine, leg
+odometry, slip test: ``graph_builder`` reads its results), the source of initial values
+and priors, and the fallback output. Per measurement:
+
+    every        1. the ekf consumes it
+    IMU sample   2. (at the start) a first keyframe with priors from the ekf's state and covariance
+                 3. the mean-value IMU interval into the open preintegration
+                 4. keyframe due (1/rate of IMU time): close it, guessed from the graph's own output
+                 5. ready keyframes (leg measurements in) → one smoother update each:
+                    IncrementalFixedLagSmoother (QR, fixed lag), marginals of the newest keyframe
+                 6. output: the newest smoothed keyframe propagated by the IMU through the
+                    keyframes still waiting and the open interval; the output never waits for
+                    an update, an update only moves the base of the next outputs
+    joint state  5. as above, once the front end has produced the sample's kinematics
+
+Fallback: an update that throws, yields a non-finite state or takes longer than
+``max_update_s`` switches the output to the ekf's (same sample, no gap); the smoother is
+rebuilt from the ekf's state and covariance at the next keyframe, and its output is used
+again after ``recover_updates`` good updates. Every fallback is counted by reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from typing import TYPE_CHECKING, Any
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+import factors
+from fgquad.estimators.base import StateEstimate, register
+from fgquad.estimators.graph_builder import (
+    Keyframe,
+    KeyframeBuilder,
+    NavGuess,
+    guess_from_ekf,
+    is_finite_nav,
+    prior_from_ekf,
+)
+from fgquad.geometry import quat_xyzw_from_matrix, skew
+from fgquad.measurements import ImuSample, JointState, Measurement
+
+if TYPE_CHECKING:
+    from fgquad.config import FgquadConfig
+    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.robot import RobotModel
+
+log = logging.getLogger(__name__)
+
+
+class SmootherFailure(RuntimeError):
+    """The smoother produced no usable estimate."""
+
+
+class FixedLagGraph:
+    """The online fixed-lag smoother.
+
+    Args:
+        robot: kinematics and the IMU mount.
+        ekf: the front end and fallback (its outputs are this estimator's when the graph is not healthy).
+        builder: keyframes and factors from the front end.
+        lag_s: smoother lag [s].
+        isam_params: iSAM2 parameters (factorisation, relinearisation, findUnusedFactorSlots).
+        covariance: output covariance from the marginals of the newest keyframe.
+        max_update_s: an update taking longer (wall time) counts as falling behind.
+        recover_updates: good updates after a rebuild before the output is the graph's again.
+        static_gyro_bias_sigma: the gyro bias prior at a static start [rad/s] (None: the ekf's).
+    """
+
+    name = "graph"
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        ekf: LegOdometryEkf,
+        builder: KeyframeBuilder,
+        lag_s: float,
+        isam_params: gtsam.ISAM2Params,
+        covariance: bool = True,
+        max_update_s: float = 0.5,
+        recover_updates: int = 3,
+        static_gyro_bias_sigma: float | None = None,
+    ) -> None:
+        self.robot = robot
+        self.ekf = ekf
+        self.builder = builder
+        self.lag_s = lag_s
+        self.isam_params = isam_params
+        self.covariance = covariance
+        self.max_update_s = max_update_s
+        self.recover_updates = recover_updates
+        self.static_gyro_bias_sigma = static_gyro_bias_sigma
+        self.base_R_imu = np.asarray(robot.base_R_imu, float)
+        self.imu_R_base = self.base_R_imu.T
+        self.base_p_imu = np.asarray(robot.base_p_imu, float)
+        self.imu_p_base = -self.imu_R_base @ self.base_p_imu
+        self._imu_lever = self.imu_R_base @ skew(self.base_p_imu) @ self.base_R_imu
+        self._out_J = np.zeros((6, 6))
+        self._out_J[3:6, 0:3] = self.base_R_imu
+        self.smoother: gtsam.IncrementalFixedLagSmoother | None = None
+        self._prev: ImuSample | None = None
+        self._rebuild_pending = False
+        self._good_updates = 0
+        self._healthy = False
+        self._smoothed_index: int | None = None  # newest keyframe the smoother has estimated
+        self._bias = gtsam.imuBias.ConstantBias()
+        self._anchor: gtsam.NavState | None = None  # the graph's state at the last closed keyframe
+        self._kf_cov: tuple[np.ndarray, np.ndarray] | None = None  # (pose (δθ, δt), velocity) of the newest smoothed keyframe
+        self._window: dict[int, float] = {}  # keyframes in the smoother: index -> stamp
+        self._smoothed: dict[int, tuple[float, gtsam.Pose3, np.ndarray, np.ndarray]] = {}  # index -> (t, pose, v, gyro bias)
+        self.update_times_s: list[float] = []
+        self._counters: Counter[str] = Counter()
+        self._fallbacks: Counter[str] = Counter()
+        self.last_ekf: tuple[Measurement, StateEstimate | None] | None = None  # the ekf's output for the last measurement
+
+    # ------------------------------------------------------------------ the stream
+
+    def process(self, m: Measurement) -> StateEstimate | None:
+        ekf_out = self.ekf.process(m)  # 1.
+        self.last_ekf = (m, ekf_out)
+        if isinstance(m, ImuSample):
+            return self._on_imu(m, ekf_out)
+        if isinstance(m, JointState) and self._prev is not None:
+            self.builder.on_joints()
+            self._update_ready(m.stamp_s)
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        times = np.asarray(self.update_times_s) * 1e3
+        out: dict[str, Any] = dict(self._counters)
+        out["fallbacks"] = sum(self._fallbacks.values())
+        out["fallbacks_by_reason"] = dict(self._fallbacks)
+        out["smoother_updates"] = len(times)
+        if len(times):
+            out["smoother_update_ms_p50"] = float(np.percentile(times, 50))
+            out["smoother_update_ms_p99"] = float(np.percentile(times, 99))
+            out["smoother_update_ms_max"] = float(times.max())
+        out["healthy_at_end"] = self._healthy
+        out.update(self.builder.counters)
+        out["ekf"] = self.ekf.summary()
+        return out
+
+    def finish(self) -> dict[str, list[StateEstimate]]:
+        """The keyframe-rate smoothed trajectory (each keyframe as last estimated, up to ``lag_s`` after it)."""
+        self._record_window()
+        return {"graph_keyframes": [self._keyframe_estimate(i) for i in sorted(self._smoothed)]}
+
+    # ------------------------------------------------------------------ IMU: 2.-6.
+
+    def _on_imu(self, sample: ImuSample, ekf_out: StateEstimate | None) -> StateEstimate | None:
+        if ekf_out is None or self.ekf.filter is None:
+            return None  # the ekf has not started, or rejected the sample
+        t = sample.stamp_s
+        if self._prev is None:
+            self._start(sample)  # 2.
+            return self._fallback_output(ekf_out, "warmup")
+        prev, self._prev = self._prev, sample
+        dt = t - prev.stamp_s
+        self.builder.integrate(sample.stamp_s, 0.5 * (prev.imu_omega + sample.imu_omega), 0.5 * (prev.imu_f + sample.imu_f), dt, sample.imu_omega)  # 3.
+        if self._rebuild_pending:
+            self._rebuild(sample)
+        elif self.builder.keyframe_due(t):  # 4.
+            closing = self.builder.pim
+            if self._anchor is not None:
+                self._anchor = closing.predict(self._anchor, self._bias)
+            if self._healthy:
+                guess = NavGuess(self._anchor.pose(), np.asarray(self._anchor.velocity(), float), self._bias)
+            else:
+                guess = guess_from_ekf(self.ekf)
+            self.builder.close_keyframe(t, guess, sample.imu_omega - guess.bias.gyroscope())
+        self._update_ready(t)  # 5.
+        if not self._healthy or self._anchor is None:
+            return self._fallback_output(ekf_out, "warmup" if not self._fallbacks else "fallback")
+        return self._output(sample)  # 6.
+
+    def _start(self, sample: ImuSample) -> None:
+        self._prev = sample
+        self._new_smoother()
+        static = bool(self.ekf.summary().get("init_static", False))
+        guess, prior = prior_from_ekf(self.ekf, self.static_gyro_bias_sigma if static else None)
+        self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
+
+    def _new_smoother(self) -> None:
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.isam_params)
+        self._window.clear()
+        self._smoothed_index = None
+        self._anchor = None
+        self._kf_cov = None
+        self._good_updates = 0
+
+    def _rebuild(self, sample: ImuSample) -> None:
+        """Start a new smoother at this sample from the ekf's state and marginals."""
+        self._rebuild_pending = False
+        self._counters["rebuilds"] += 1
+        self._new_smoother()
+        guess, prior = prior_from_ekf(self.ekf)
+        self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
+
+    # ------------------------------------------------------------------ 5. smoother updates
+
+    def _update_ready(self, now_s: float) -> None:
+        for kf in self.builder.ready(now_s):
+            if self._rebuild_pending:
+                continue  # the failed smoother's keyframes are dropped
+            self._update(kf)
+
+    def _update(self, kf: Keyframe) -> None:
+        timestamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        for key, t in kf.timestamps.items():
+            timestamps.insert((key, t))
+        t0 = time.perf_counter()
+        try:
+            self._record_leaving(kf.stamp_s)
+            self.smoother.update(kf.factors, kf.values, timestamps)
+            k = kf.index
+            pose = self.smoother.calculateEstimatePose3(X(k))
+            vel = np.asarray(self.smoother.calculateEstimateVector(V(k)), float)
+            bias = self.smoother.calculateEstimateConstantBias(B(k))
+            nav = NavGuess(pose, vel, bias)
+            if not is_finite_nav(nav):
+                raise SmootherFailure("non-finite estimate")
+            cov = None
+            if self.covariance:
+                cov = (self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k)))
+                if not (np.all(np.isfinite(cov[0])) and np.all(np.isfinite(cov[1]))):
+                    raise SmootherFailure("non-finite marginals")
+        except (RuntimeError, ValueError, IndexError) as e:
+            reason = "nonfinite" if isinstance(e, SmootherFailure) else "exception"
+            log.warning("graph: smoother update at keyframe %d (t=%.3f) failed (%s): %s", kf.index, kf.stamp_s, reason, e)
+            self._fail(reason)
+            return
+        elapsed = time.perf_counter() - t0
+        self.update_times_s.append(elapsed)
+        self._window[kf.index] = kf.stamp_s
+        self._smoothed[kf.index] = (kf.stamp_s, pose, vel, np.asarray(bias.gyroscope(), float))
+        if elapsed > self.max_update_s:
+            log.warning("graph: smoother update took %.3f s (limit %.3f s)", elapsed, self.max_update_s)
+            self._fail("behind")
+            return
+        self._smoothed_index, self._bias, self._kf_cov = kf.index, bias, cov
+        self._anchor = self._propagate_to_open(nav)
+        self._good_updates += 1
+        if not self._healthy and self._good_updates >= (self.recover_updates if self._fallbacks else 1):
+            self._healthy = True
+
+    def _propagate_to_open(self, nav: NavGuess) -> gtsam.NavState:
+        """The smoothed keyframe's state carried through the keyframes still waiting, to the open interval's start."""
+        state = nav.nav_state()
+        for waiting in self.builder.pending:
+            state = waiting.pim.predict(state, nav.bias)
+        return state
+
+    def _fail(self, reason: str) -> None:
+        self._fallbacks[reason] += 1
+        self._healthy = False
+        self._rebuild_pending = True
+
+    def _record_leaving(self, t_new: float) -> None:
+        """Keep the last estimate of keyframes the next update marginalises."""
+        leaving = [i for i, t in self._window.items() if t < t_new - self.lag_s]
+        for i in leaving:
+            del self._window[i]
+        self._record(leaving)
+
+    def _record_window(self) -> None:
+        self._record(list(self._window))
+
+    def _record(self, indices: list[int]) -> None:
+        if not indices or self.smoother is None:
+            return
+        try:
+            est = self.smoother.calculateEstimate()
+        except RuntimeError:
+            return
+        for i in indices:
+            if est.exists(X(i)):
+                t = self._smoothed[i][0]
+                self._smoothed[i] = (t, est.atPose3(X(i)), np.asarray(est.atVector(V(i)), float),
+                                     np.asarray(est.atConstantBias(B(i)).gyroscope(), float))
+
+    # ------------------------------------------------------------------ 6. output
+
+    def _fallback_output(self, ekf_out: StateEstimate, kind: str) -> StateEstimate:
+        self._counters[f"ekf_outputs_{kind}"] += 1
+        return ekf_out
+
+    def _output(self, sample: ImuSample) -> StateEstimate:
+        pim = self.builder.pim
+        nav = pim.predict(self._anchor, self._bias)
+        omega_imu = sample.imu_omega - self._bias.gyroscope()
+        pose_cov = vel_cov = None
+        if self._kf_cov is not None:
+            pose_cov, vel_cov = self._output_covariance(nav, pim)
+        return _base_estimate(sample.stamp_s, nav, omega_imu, self.imu_R_base, self.imu_p_base, pose_cov, vel_cov)
+
+    def _output_covariance(self, nav: gtsam.NavState, pim: gtsam.PreintegratedCombinedMeasurements) -> tuple[np.ndarray, np.ndarray]:
+        """Keyframe marginals plus the open interval's preintegration covariance, in fgquad's (δp, δθ) base convention.
+
+        First order and without cross terms: the preintegrated rotation/position/velocity
+        noise is added to the keyframe's marginal, both mapped at the current attitude.
+        """
+        pose_kf, vel_kf = self._kf_cov
+        R = nav.attitude().matrix()
+        C = pim.preintMeasCov()  # (δR, δp, δv, δb_a, δb_g), keyframe body frame
+        J = self._out_J  # (δθ_imu, δt_imu) -> (δp_base, δθ_base); the rows of δθ_base are constant
+        J[0:3, 3:6] = R
+        J[0:3, 0:3] = R @ self._imu_lever
+        pose = J @ (pose_kf + _block_diag_rot_pos(C)) @ J.T
+        vel = vel_kf + R @ C[6:9, 6:9] @ R.T
+        return pose, vel
+
+    def _keyframe_estimate(self, i: int) -> StateEstimate:
+        t, pose, vel, gyro_bias = self._smoothed[i]
+        return _base_estimate(t, gtsam.NavState(pose, vel), np.zeros(3), self.imu_R_base, self.imu_p_base, None, None)
+
+
+def _block_diag_rot_pos(C: np.ndarray) -> np.ndarray:
+    """The preintegrated rotation and position covariance as a (δθ, δt) block (cross terms dropped)."""
+    out = np.zeros((6, 6))
+    out[0:3, 0:3] = C[0:3, 0:3]
+    out[3:6, 3:6] = C[3:6, 3:6]
+    return out
+
+
+class EkfBesideGraph:
+    """The ``ekf`` estimator when ``graph`` runs in the same stream: the graph's own ekf
+    (identical config) already computes it, so its outputs are passed on instead of running
+    a second filter. Its processing time is counted in the graph's."""
+
+    name = "ekf"
+
+    def __init__(self, graph: FixedLagGraph) -> None:
+        self.graph = graph
+
+    def process(self, m: Measurement) -> StateEstimate | None:
+        last = self.graph.last_ekf
+        return last[1] if last is not None and last[0] is m else None
+
+    def summary(self) -> dict[str, Any]:
+        return {**self.graph.ekf.summary(), "shared_with": "graph"}
+
+
+def share_front_ends(estimators: dict[str, Any]) -> dict[str, Any]:
+    """With both ``graph`` and ``ekf`` requested, run one ekf: the graph's (the graph first, so its ekf output is ready)."""
+    graph = estimators.get("graph")
+    if not isinstance(graph, FixedLagGraph) or "ekf" not in estimators:
+        return estimators
+    order = ["graph"] + [n for n in estimators if n != "graph"]
+    shared = {n: estimators[n] for n in order}
+    shared["ekf"] = EkfBesideGraph(graph)
+    return shared
+
+
+def _base_estimate(
+    stamp_s: float, nav: gtsam.NavState, omega_imu: np.ndarray, imu_R_base: np.ndarray, imu_p_base: np.ndarray,
+    pose_cov: np.ndarray | None, vel_cov: np.ndarray | None,
+) -> StateEstimate:
+    """The base's state from the IMU frame's: world_T_base = world_T_imu imu_T_base, v_base = v_imu + R (ω × imu_p_base)."""
+    R = nav.attitude().matrix()
+    p = nav.position()
+    v = nav.velocity()
+    (wx, wy, wz), (rx, ry, rz) = omega_imu.tolist(), imu_p_base.tolist()
+    lever = np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx))  # ω × imu_p_base (np.cross is slow on 3-vectors)
+    world_R_base = R @ imu_R_base
+    return StateEstimate(
+        stamp_s=stamp_s,
+        world_p_base=p + R @ imu_p_base,
+        world_q_base_xyzw=quat_xyzw_from_matrix(world_R_base.tolist()),
+        world_v_base=v + R @ lever,
+        pose_covariance=pose_cov,
+        velocity_covariance=vel_cov,
+    )
+
+
+def make_isam_params(factorization: str, relinearize_threshold: float, relinearize_skip: int) -> gtsam.ISAM2Params:
+    """iSAM2 parameters: QR by default (GTSAM 4.3's Cholesky throws false "indeterminate
+    system" errors on ordinary IMU graphs), and reuse of removed factor slots so the graph
+    does not grow without bound."""
+    p = gtsam.ISAM2Params()
+    p.setFactorization(factorization)
+    p.setRelinearizeThreshold(relinearize_threshold)
+    p.relinearizeSkip = relinearize_skip
+    p.findUnusedFactorSlots = True
+    return p
+
+
+def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdometryEkf) -> KeyframeBuilder:
+    """The builder from the ``graph`` config (shared by ``batch``)."""
+    c = config.estimators.graph
+    n = config.imu_noise
+    params = factors.make_preintegration_params(
+        gyro_noise=c.gyro_noise if c.gyro_noise is not None else n.gyro_noise,
+        accel_noise=c.accel_noise if c.accel_noise is not None else n.accel_noise,
+        gyro_bias_rw=n.gyro_bias_rw,
+        accel_bias_rw=n.accel_bias_rw,
+        gravity_mps2=n.gravity_mps2,
+        integration_sigma=c.integration_sigma,
+    )
+    return KeyframeBuilder(
+        robot, ekf, params,
+        keyframe_rate_hz=c.keyframe_rate_hz,
+        keyframe_on_contact_events=c.keyframe_on_contact_events,
+        wait_s=c.measurement_wait_s,
+        encoder_sigma_rad=c.encoder_sigma_rad if c.encoder_sigma_rad is not None else config.leg_odometry.encoder_sigma_rad,
+        kinematic_floor_m=c.kinematic_floor_m,
+        contact_kernel=c.contact_kernel,
+        contact_kernel_k=c.contact_kernel_k,
+        slip_sigma_m=c.slip_sigma_m,
+        leg_velocity=c.leg_velocity,
+        leg_velocity_noise_scale=c.leg_velocity_noise_scale,
+        standstill_sigmas=tuple(c.standstill_sigmas) if c.standstill_factor else None,
+        leg_odometry=c.leg_odometry,
+        leg_odometry_noise_scale=c.leg_odometry_noise_scale,
+    )
+
+
+@register("graph")
+def make_graph(config: FgquadConfig, robot: RobotModel) -> FixedLagGraph:
+    """Factory: the ekf (front end and fallback), the keyframe builder and the smoother."""
+    from fgquad.estimators.ekf import make_ekf
+
+    c = config.estimators.graph
+    ekf = make_ekf(config, robot)
+    return FixedLagGraph(
+        robot, ekf, make_keyframe_builder(config, robot, ekf),
+        lag_s=c.lag_s,
+        isam_params=make_isam_params(c.factorization, c.relinearize_threshold, c.relinearize_skip),
+        covariance=c.covariance,
+        max_update_s=c.max_update_s,
+        recover_updates=c.recover_updates,
+        static_gyro_bias_sigma=static_gyro_bias_sigma(config),
+    )
+
+
+def static_gyro_bias_sigma(config: FgquadConfig) -> float:
+    """What the static window determines of the gyro bias: σ_g / √T (white gyro noise density σ_g)."""
+    c = config.estimators.graph
+    gyro = c.gyro_noise if c.gyro_noise is not None else config.imu_noise.gyro_noise
+    return gyro / config.init.static_window_s**0.5

@@ -1,0 +1,560 @@
+"""Keyframes and their factors, built from the ``ekf``'s proprioceptive front end.
+
+Shared by the online fixed-lag smoother (``graph``) and the full-batch re-optimisation
+(``batch``): both see the same keyframes, variables and factors.
+
+Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
+
+    variables  X(k) = world_T_imu, V(k) = world_v_imu, B(k) = IMU bias; one foothold
+               L(e) per contact episode e of a foot
+    factors    CombinedImuFactor (X, V, B)(k−1) → (X, V, B)(k)   (mean-value IMU samples)
+               contact: X(k) → L(e) for every stance foot (forward kinematics, robust)
+               slip: L(e) → L(e') when the front end flagged the foot slipping
+               leg velocity on (X(k), V(k))
+               standstill: X(k−1) → X(k) no motion, when the robot stood still in between
+               priors on X, V, B at the first keyframe (or a rebuild), from the EKF
+
+The leg measurements of t_k arrive late: the kinematic sample is held back by the
+front end's lift-off guard, the leg velocity by its differentiator. A keyframe is
+therefore *closed* at t_k (its IMU interval ends there) and *ready* once the first
+kinematic sample and the first leg velocity at or after t_k have arrived, or
+``wait_s`` after t_k without them.
+
+All vectors in the IMU frame (see ``factors``): the front end's base-frame kinematics
+are moved by imu_T_base here.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from collections import deque
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, L, V, X
+
+import factors
+from fgquad.frontend.leg_odometry import KinematicSample, LegVelocity
+
+if TYPE_CHECKING:
+    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.robot import RobotModel
+
+
+@dataclass
+class NavGuess:
+    """A navigation state of the IMU frame, as a guess or a smoothed value.
+
+    Attributes:
+        pose: world_T_imu.
+        velocity: world_v_imu [m/s].
+        bias: IMU bias (accel [m/s²], gyro [rad/s]; IMU frame).
+    """
+
+    pose: gtsam.Pose3
+    velocity: np.ndarray
+    bias: gtsam.imuBias.ConstantBias
+
+    def nav_state(self) -> gtsam.NavState:
+        return gtsam.NavState(self.pose, self.velocity)
+
+
+@dataclass
+class NavPriorCovariance:
+    """Prior covariances in GTSAM's tangent spaces: pose (δθ, δt_body) 6x6, velocity 3x3, bias (accel, gyro) 6x6."""
+
+    pose: np.ndarray
+    velocity: np.ndarray
+    bias: np.ndarray
+
+
+@dataclass
+class Keyframe:
+    """One keyframe, from closing to ready.
+
+    Attributes:
+        index: k.
+        stamp_s: t_k [s].
+        guess: the initial value of X(k), V(k), B(k).
+        pim: the IMU interval from the previous keyframe (None for the first).
+        imu_omega: bias-corrected gyro at t_k, IMU frame [rad/s] (lever arm of the leg velocity).
+        prior: priors on X, V, B (first keyframe, or a rebuild).
+        kinematics: the first kinematic sample at or after t_k.
+        leg: the leg velocity (base frame) and its covariance at t_k, slipping feet left out.
+        factors, values, timestamps: what the keyframe adds to the graph (filled when ready).
+    """
+
+    index: int
+    stamp_s: float
+    guess: NavGuess
+    pim: gtsam.PreintegratedCombinedMeasurements | None
+    imu_omega: np.ndarray
+    prior: NavPriorCovariance | None = None
+    kinematics: KinematicSample | None = None
+    leg: tuple[np.ndarray, np.ndarray] | None = None
+    factors: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
+    values: gtsam.Values = field(default_factory=gtsam.Values)
+    timestamps: dict[int, float] = field(default_factory=dict)
+    timed_out: bool = False
+    prev_stamp_s: float | None = None  # t_(k-1)
+    gyro_R: np.ndarray | None = None  # the gyro-integrated rotation at t_k (arbitrary origin)
+    start_gyro_R: np.ndarray | None = None  # ... and at t_(k-1)
+    displacement: LegDisplacement | None = None  # the preintegrated leg odometry of the interval into t_k
+    standstill: bool = False  # the robot stood still over the whole interval into this keyframe
+    episode_flags: tuple[list[bool], list[bool]] | None = None  # (broken, slipped) per foot since the previous keyframe
+
+
+class LegDisplacement:
+    """Leg velocities integrated over one keyframe interval, in the frame of its first keyframe."""
+
+    def __init__(self) -> None:
+        self.delta_p = np.zeros(3)
+        self.covariance = np.zeros((3, 3))
+        self.covered_s = 0.0
+        self.n = 0
+
+    def add(self, R0: np.ndarray, R1: np.ndarray, v0: np.ndarray, v1: np.ndarray, cov: np.ndarray, dt: float) -> None:
+        """A trapezoid: velocities v0, v1 (rotated by R0, R1 into the interval's frame) over dt."""
+        R = 0.5 * (R0 + R1)
+        self.delta_p += 0.5 * (R0 @ v0 + R1 @ v1) * dt
+        self.covariance += R @ cov @ R.T * (dt * dt)
+        self.covered_s += dt
+        self.n += 1
+
+
+class KeyframeBuilder:
+    """Turn the front end's results into keyframes with factors.
+
+    Args:
+        robot: kinematics and the IMU mount.
+        ekf: the front end (its contact machine, leg odometry and slip test); the builder
+            only reads it.
+        pim_params: IMU preintegration parameters (``factors.make_preintegration_params``).
+        keyframe_rate_hz: keyframes per second of IMU time.
+        keyframe_on_contact_events: also a keyframe when a foot's stance changes.
+        wait_s: how long a closed keyframe waits for its leg measurements [s].
+        encoder_sigma_rad: encoder noise for the kinematic covariance.
+        kinematic_floor_m: per-axis model-error standard deviation of a foot position [m].
+        contact_kernel, contact_kernel_k: robust kernel of the contact factors.
+        slip_sigma_m: tie between a slipped foot's old and new foothold [m].
+        leg_velocity: add the leg-velocity factor.
+        leg_velocity_noise_scale: factor on the leg-velocity covariance.
+        leg_odometry: add the preintegrated leg-odometry factor between keyframes
+            (``factors.leg_odometry``: every leg velocity, not one per keyframe).
+        leg_odometry_noise_scale: factor on its covariance (the leg velocities are
+            correlated over the differentiator window, so their independent sum is optimistic).
+        leg_odometry_min_coverage: the fraction of the interval the leg velocities must cover.
+        standstill_sigmas: (rotation [rad], translation [m]) of the zero-motion factor between
+            keyframes when the robot stood still over the interval (the graph's version of
+            the ekf's zero-rate update); None: off.
+    """
+
+    MAX_GAP_S = 0.1  # the longest span of missing leg velocities the leg odometry interpolates over [s]
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        ekf: LegOdometryEkf,
+        pim_params: gtsam.PreintegrationCombinedParams,
+        keyframe_rate_hz: float = 10.0,
+        keyframe_on_contact_events: bool = False,
+        wait_s: float = 0.1,
+        encoder_sigma_rad: float = 1.0e-3,
+        kinematic_floor_m: float = 0.003,
+        contact_kernel: str | None = "huber",
+        contact_kernel_k: float = 1.345,
+        slip_sigma_m: float = 0.05,
+        leg_velocity: bool = True,
+        leg_velocity_noise_scale: float = 1.0,
+        standstill_sigmas: tuple[float, float] | None = (1.0e-4, 1.0e-3),
+        leg_odometry: bool = True,
+        leg_odometry_noise_scale: float = 1.0,
+        leg_odometry_min_coverage: float = 0.8,
+    ) -> None:
+        self.robot = robot
+        self.ekf = ekf
+        self.pim_params = pim_params
+        self.period_s = 1.0 / keyframe_rate_hz
+        self.on_contact_events = keyframe_on_contact_events
+        self.wait_s = wait_s
+        self.encoder_sigma = encoder_sigma_rad
+        self.floor = kinematic_floor_m
+        self.kernel, self.kernel_k = contact_kernel, contact_kernel_k
+        self.slip_sigma = slip_sigma_m
+        self.use_leg_velocity = leg_velocity
+        self.leg_velocity_scale = leg_velocity_noise_scale
+        self.use_leg_odometry = leg_odometry
+        self.leg_odometry_scale = leg_odometry_noise_scale
+        self.leg_odometry_min_coverage = leg_odometry_min_coverage
+        self._gyro: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=800)  # (t, gyro-integrated R, ω) per IMU sample
+        self._gyro_R = np.eye(3)
+        self._last_closed_gyro_R = np.eye(3)
+        self._bias_gyro = np.zeros(3)
+        self._open_displacement = LegDisplacement()
+        self._last_leg: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # (t, gyro R, imu_v, imu_cov)
+        self._leg_dt: float | None = None  # the usual spacing of the leg velocities [s]
+        self.standstill_sigmas = None if standstill_sigmas is None else [standstill_sigmas[0]] * 3 + [standstill_sigmas[1]] * 3
+        self.imu_R_base = np.asarray(robot.base_R_imu, float).T
+        self.base_p_imu = np.asarray(robot.base_p_imu, float)
+        self.n_feet = len(robot.foot_names)
+        self.foot_names = list(robot.foot_names)
+        self.pim: gtsam.PreintegratedCombinedMeasurements | None = None  # the open interval since the last keyframe
+        self.pending: deque[Keyframe] = deque()
+        self.last_stamp_s: float | None = None  # t of the last closed keyframe
+        self.next_index = 0
+        self._next_foothold = 0
+        self._episode: list[int | None] = [None] * self.n_feet  # active foothold key per foot
+        self._broken = [True] * self.n_feet  # left stance (or history restarted) since the last keyframe's sample
+        self._slipped = [False] * self.n_feet  # flagged slipping since the last keyframe's sample
+        self._still = False  # every joint sample since the last keyframe closed was a standstill
+        self._seen_sample: KinematicSample | None = None
+        self._seen_leg: LegVelocity | None = None
+        self._seen_fused: tuple[float, tuple[np.ndarray, np.ndarray] | None] | None = None
+        self._last_stance: np.ndarray | None = None
+        self._contact_event = False
+        self.counters: dict[str, int] = {
+            "keyframes": 0, "contact_factors": 0, "footholds": 0, "slip_splits": 0,
+            "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
+            "standstill_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
+        }
+
+    # ------------------------------------------------------------------ IMU
+
+    def restart(self, stamp_s: float, guess: NavGuess, prior: NavPriorCovariance, imu_omega: np.ndarray) -> None:
+        """Start (or start again) with a first keyframe at ``stamp_s`` carrying priors."""
+        self.pending.clear()
+        self._episode = [None] * self.n_feet
+        self._broken = [True] * self.n_feet
+        self._slipped = [False] * self.n_feet
+        self._open_displacement = LegDisplacement()
+        self._close(stamp_s, guess, imu_omega, pim=None, prior=prior)
+
+    def integrate(self, stamp_s: float, omega_mean: np.ndarray, f_mean: np.ndarray, dt: float, omega: np.ndarray) -> None:
+        """One IMU interval of mean-value samples (IMU frame) ending at ``stamp_s`` into the open interval;
+        ``omega`` is the gyro sample at ``stamp_s``."""
+        self.pim.integrateMeasurement(f_mean, omega_mean, dt)
+        if self.use_leg_odometry:
+            self._gyro_R = self._gyro_R @ gtsam.Rot3.Expmap((omega_mean - self._bias_gyro) * dt).matrix()
+            self._gyro.append((stamp_s, self._gyro_R, omega - self._bias_gyro))
+
+    def keyframe_due(self, stamp_s: float) -> bool:
+        if self.last_stamp_s is None:
+            return False
+        elapsed = stamp_s - self.last_stamp_s
+        if elapsed >= self.period_s - 1e-9:
+            return True
+        return self._contact_event and elapsed >= 0.25 * self.period_s
+
+    def close_keyframe(self, stamp_s: float, guess: NavGuess, imu_omega: np.ndarray) -> Keyframe:
+        """End the open IMU interval at ``stamp_s``: a new keyframe, pending until its leg measurements arrive."""
+        return self._close(stamp_s, guess, imu_omega, pim=self.pim, prior=None)
+
+    def _close(
+        self, stamp_s: float, guess: NavGuess, imu_omega: np.ndarray,
+        pim: gtsam.PreintegratedCombinedMeasurements | None, prior: NavPriorCovariance | None,
+    ) -> Keyframe:
+        kf = Keyframe(self.next_index, stamp_s, guess, pim, np.asarray(imu_omega, float), prior)
+        kf.prev_stamp_s, kf.gyro_R = self.last_stamp_s if pim is not None else None, self._gyro_R
+        kf.start_gyro_R, self._last_closed_gyro_R = self._last_closed_gyro_R, self._gyro_R
+        kf.displacement, self._open_displacement = self._open_displacement, LegDisplacement()
+        self._bias_gyro = np.asarray(guess.bias.gyroscope(), float)
+        self.next_index += 1
+        kf.standstill = self._still and pim is not None
+        self._still = True
+        self.pending.append(kf)
+        self.pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, guess.bias)
+        self.last_stamp_s = stamp_s
+        self._contact_event = False
+        self.counters["keyframes"] += 1
+        return kf
+
+    # ------------------------------------------------------------------ joints
+
+    def on_joints(self) -> None:
+        """Read the front end's results of the joint sample it just processed.
+
+        A keyframe takes the kinematics and the leg velocity of its own time t_k,
+        interpolated linearly between the samples either side of it (the samples are
+        2.5 ms apart at 400 Hz, but the vertical velocity of a trot changes by ~1 cm/s
+        in that time, which the keyframes, sampling the gait at a few fixed phases,
+        would otherwise see as a bias).
+        """
+        ekf = self.ekf
+        self._still = self._still and self._is_standstill(ekf.last_leg)
+        sample = ekf.leg.last_sample
+        if sample is not None and sample is not self._seen_sample:
+            before, self._seen_sample = self._seen_sample, sample
+            self._track_episodes(sample)
+            for kf in self.pending:
+                if kf.kinematics is None and _near_after(sample.stamp_s, kf.stamp_s, self.period_s):
+                    kf.kinematics = _interpolate_kinematics(before, sample, kf.stamp_s)
+                    self._freeze_episode_flags(kf)
+                    break
+        leg = ekf.last_leg
+        if leg is not None and leg is not self._seen_leg:
+            self._seen_leg = leg
+            t = leg.stamp_s - leg.delay_s
+            before, self._seen_fused = self._seen_fused, (t, _fuse_without(leg, ekf.slipping_feet))
+            if self.use_leg_odometry:
+                self._integrate_leg(t, self._seen_fused[1])
+            for kf in self.pending:
+                if kf.leg is None and _near_after(t, kf.stamp_s, self.period_s):
+                    kf.leg = _interpolate_velocity(before, self._seen_fused, kf.stamp_s)
+                    break
+
+    def _integrate_leg(self, t: float, fused: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Add the span from the previous leg velocity to this one (of time ``t``) to the displacement
+        of the interval(s) it overlaps, by the trapezoidal rule.
+
+        Leg velocities are missing at some gait phases (no foot qualifies around a
+        touchdown); a span over such a gap (up to ``MAX_GAP_S``) is interpolated, with its
+        covariance inflated by the number of samples it stands for.
+        """
+        prev, self._last_leg = self._last_leg, None
+        if fused is None:
+            return
+        at = self._gyro_at(t)
+        if at is None:
+            return
+        R_t, omega = at
+        base_v, cov = fused
+        lever = np.cross(self.imu_R_base.T @ omega, self.base_p_imu)
+        imu_v = self.imu_R_base @ (base_v + lever)
+        imu_cov = self.imu_R_base @ cov @ self.imu_R_base.T
+        self._last_leg = (t, R_t, imu_v, imu_cov)
+        if prev is None or not t > prev[0] or t - prev[0] > self.MAX_GAP_S:
+            return
+        t_prev, R_prev, v_prev, cov_prev = prev
+        span_dt = t - t_prev
+        if self._leg_dt is None or span_dt < 1.5 * self._leg_dt:
+            self._leg_dt = span_dt if self._leg_dt is None else 0.9 * self._leg_dt + 0.1 * span_dt
+        inflation = max(1.0, span_dt / self._leg_dt)
+        spans = [(kf.prev_stamp_s, kf.stamp_s, kf) for kf in self.pending if kf.prev_stamp_s is not None]
+        spans.append((self.last_stamp_s, float("inf"), None))
+        for start, end, kf in spans:
+            lo, hi = max(t_prev, start), min(t, end)
+            if hi <= lo:
+                continue
+            acc = self._open_displacement if kf is None else kf.displacement
+            start_R = self._last_closed_gyro_R if kf is None else kf.start_gyro_R
+            acc.add(start_R.T @ R_prev, start_R.T @ R_t, v_prev, imu_v, 0.5 * inflation * (cov_prev + imu_cov), hi - lo)
+
+    def _gyro_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(gyro-integrated rotation, bias-corrected ω) of the IMU sample nearest ``t``."""
+        hist = self._gyro
+        if not hist or t < hist[0][0] - 0.01:
+            return None
+        k = bisect_left(hist, t, key=_first)
+        if k >= len(hist):
+            k = len(hist) - 1
+        elif k > 0 and t - hist[k - 1][0] < hist[k][0] - t:
+            k -= 1
+        return hist[k][1], hist[k][2]
+
+    def _is_standstill(self, leg: LegVelocity | None) -> bool:
+        """All feet planted, the legs' base speed below the ekf's standstill speed, the joints still."""
+        return (
+            leg is not None and len(leg.feet) == self.n_feet
+            and float(np.linalg.norm(leg.base_v)) <= self.ekf.standstill_speed and self.ekf.leg.joints_still()
+        )
+
+    def _track_episodes(self, sample: KinematicSample) -> None:
+        stance = sample.stance
+        for i in range(self.n_feet):
+            if not stance[i] or not sample.contiguous:
+                self._broken[i] = True
+        for foot in self.ekf.slipping_feet:
+            self._slipped[self.foot_names.index(foot)] = True
+        if self._last_stance is not None and not np.array_equal(stance, self._last_stance):
+            self._contact_event = self.on_contact_events
+        self._last_stance = np.array(stance, bool)
+
+    def _freeze_episode_flags(self, kf: Keyframe) -> None:
+        kf.episode_flags = (list(self._broken), list(self._slipped))
+        self._broken = [False] * self.n_feet
+        self._slipped = [False] * self.n_feet
+
+    # ------------------------------------------------------------------ ready keyframes
+
+    def ready(self, now_s: float) -> list[Keyframe]:
+        """Keyframes whose measurements are in (or timed out), in order, with their factors built."""
+        out = []
+        while self.pending:
+            kf = self.pending[0]
+            complete = kf.kinematics is not None and (kf.leg is not None or not self.use_leg_velocity)
+            if not complete and now_s - kf.stamp_s < self.wait_s:
+                break
+            kf.timed_out = not complete
+            self.pending.popleft()
+            self._build(kf)
+            out.append(kf)
+        return out
+
+    def _build(self, kf: Keyframe) -> None:
+        k, t = kf.index, kf.stamp_s
+        g = kf.guess
+        kf.values.insert(X(k), g.pose)
+        kf.values.insert(V(k), g.velocity)
+        kf.values.insert(B(k), g.bias)
+        kf.timestamps.update({X(k): t, V(k): t, B(k): t})
+        if kf.prior is not None:
+            kf.factors.add(gtsam.PriorFactorPose3(X(k), g.pose, factors.gaussian(kf.prior.pose)))
+            kf.factors.add(gtsam.PriorFactorVector(V(k), g.velocity, factors.gaussian(kf.prior.velocity)))
+            kf.factors.add(gtsam.PriorFactorConstantBias(B(k), g.bias, factors.gaussian(kf.prior.bias)))
+        if kf.pim is not None:
+            kf.factors.add(factors.make_imu_factor((X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k)), kf.pim))
+        if kf.standstill and self.standstill_sigmas is not None:
+            # the base did not move: no rotation (this observes the gyro bias, yaw's included) and no translation
+            kf.factors.add(factors.make_pose_between_factor((X(k - 1), X(k)), gtsam.Pose3(), np.diag(self.standstill_sigmas) ** 2))
+            self.counters["standstill_factors"] += 1
+        self._add_contacts(kf)
+        self._add_leg_velocity(kf)
+        self._add_leg_odometry(kf)
+
+    def _add_contacts(self, kf: Keyframe) -> None:
+        sample = kf.kinematics
+        if sample is None:
+            self.counters["keyframes_without_kinematics"] += 1
+            self._episode = [None] * self.n_feet  # continuity unknown: new episodes next time
+            return
+        broken, slipped = kf.episode_flags
+        k, t = kf.index, kf.stamp_s
+        jacobians = self.robot.foot_jacobians(sample.q) if sample.q is not None else None
+        for i in range(self.n_feet):
+            if not sample.stance[i] or not np.all(np.isfinite(sample.base_p_feet[i])):
+                self._episode[i] = None
+                continue
+            imu_p_foot = self.imu_R_base @ (sample.base_p_feet[i] - self.base_p_imu)
+            cov_base = (
+                factors.foot_point_covariance(jacobians[i], self.encoder_sigma, self.floor)
+                if jacobians is not None else self.floor**2 * np.eye(3)
+            )
+            cov = self.imu_R_base @ cov_base @ self.imu_R_base.T
+            old = self._episode[i]
+            if old is None or broken[i] or slipped[i]:
+                key = L(self._next_foothold)
+                self._next_foothold += 1
+                kf.values.insert(key, kf.guess.pose.transformFrom(imu_p_foot))
+                self.counters["footholds"] += 1
+                if old is not None and slipped[i] and not broken[i]:
+                    kf.factors.add(factors.make_slip_factor((old, key), self.slip_sigma))
+                    self.counters["slip_splits"] += 1
+                self._episode[i] = key
+            key = self._episode[i]
+            kf.factors.add(factors.make_contact_factor((X(k), key), imu_p_foot, cov, self.kernel, self.kernel_k))
+            kf.timestamps[key] = t
+            self.counters["contact_factors"] += 1
+
+    def _add_leg_odometry(self, kf: Keyframe) -> None:
+        d = kf.displacement
+        if not self.use_leg_odometry or kf.prev_stamp_s is None or d is None:
+            return
+        if d.covered_s < self.leg_odometry_min_coverage * (kf.stamp_s - kf.prev_stamp_s):
+            self.counters["keyframes_without_leg_odometry"] += 1
+            return
+        delta_R = kf.start_gyro_R.T @ kf.gyro_R
+        kf.factors.add(factors.make_leg_odometry_factor(
+            (X(kf.index - 1), X(kf.index)), delta_R, d.delta_p, self.leg_odometry_scale * d.covariance
+        ))
+        self.counters["leg_odometry_factors"] += 1
+
+    def _add_leg_velocity(self, kf: Keyframe) -> None:
+        if not self.use_leg_velocity:
+            return
+        if kf.leg is None:
+            self.counters["keyframes_without_leg_velocity"] += 1
+            return
+        base_v, cov = kf.leg
+        lever = np.cross(self.imu_R_base.T @ kf.imu_omega, self.base_p_imu)  # base ω × base_p_imu
+        imu_v = self.imu_R_base @ (base_v + lever)
+        cov_imu = self.leg_velocity_scale * (self.imu_R_base @ cov @ self.imu_R_base.T)
+        kf.factors.add(factors.make_leg_velocity_factor((X(kf.index), V(kf.index)), imu_v, cov_imu))
+        self.counters["leg_velocity_factors"] += 1
+
+
+def _first(entry: tuple) -> float:
+    return entry[0]
+
+
+def _near_after(t: float, stamp_s: float, period_s: float) -> bool:
+    """``t`` is at or after ``stamp_s``, by less than half a keyframe period (else it is another keyframe's)."""
+    return stamp_s - 1e-9 <= t < stamp_s + 0.5 * period_s
+
+
+def _interpolate_kinematics(before: KinematicSample | None, after: KinematicSample, t: float) -> KinematicSample:
+    """The kinematic sample at ``t`` (between ``before`` and ``after``): foot points interpolated where both
+    samples have the foot in stance and follow each other, else those of ``after``."""
+    if before is None or not after.contiguous or before.stamp_s >= t or after.stamp_s <= t:
+        return after
+    w = (t - before.stamp_s) / (after.stamp_s - before.stamp_s)
+    both = np.asarray(before.stance, bool) & np.asarray(after.stance, bool)
+    feet = np.array(after.base_p_feet, float)
+    feet[both] = (1.0 - w) * before.base_p_feet[both] + w * after.base_p_feet[both]
+    return KinematicSample(t, feet, after.stance, after.contiguous, after.world_R_base, after.q)
+
+
+def _interpolate_velocity(
+    before: tuple[float, tuple[np.ndarray, np.ndarray] | None] | None,
+    after: tuple[float, tuple[np.ndarray, np.ndarray] | None],
+    t: float,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fused leg velocity at ``t`` from the (time, (v, cov)) either side; None if the later one has no feet."""
+    t1, fused1 = after
+    if fused1 is None or before is None or before[1] is None or before[0] >= t or t1 <= t:
+        return fused1
+    t0, (v0, _) = before
+    w = (t - t0) / (t1 - t0)
+    return (1.0 - w) * v0 + w * fused1[0], fused1[1]
+
+
+def _fuse_without(leg: LegVelocity, left_out: frozenset[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The leg velocity fused over its feet minus ``left_out`` (information-weighted)."""
+    if not left_out:
+        return np.array(leg.base_v, float), np.array(leg.covariance, float)  # copies: the front end may reuse its buffers
+    feet = [f for f in leg.feet if f not in left_out]
+    if not feet:
+        return None
+    info = sum(np.linalg.inv(leg.per_foot_cov[f]) for f in feet)
+    vec = sum(np.linalg.solve(leg.per_foot_cov[f], leg.per_foot_v[f]) for f in feet)
+    cov = np.linalg.inv(info)
+    return cov @ vec, cov
+
+
+def prior_from_ekf(ekf: LegOdometryEkf, gyro_bias_sigma: float | None = None) -> tuple[NavGuess, NavPriorCovariance]:
+    """The EKF's current IMU state and marginals in GTSAM's variables and tangent spaces.
+
+    ESKF δx = [δp (world), δv (world), δθ (IMU, right), δb_a, δb_g]; GTSAM's Pose3
+    tangent is (δθ, δt) with δt = world_R_imuᵀ δp. ``gyro_bias_sigma`` replaces the gyro
+    bias standard deviation (at the start: what the static window actually determined,
+    σ_g / √T, rather than the ekf's configured initial sigma), cross terms dropped.
+    """
+    f = ekf.filter
+    R = np.asarray(f.R, float)
+    P = np.asarray(f.P, float)
+    idx = [6, 7, 8, 0, 1, 2]  # (δθ, δp)
+    Pxx = P[np.ix_(idx, idx)]
+    T = np.eye(6)
+    T[3:6, 3:6] = R.T
+    pose_cov = T @ Pxx @ T.T
+    bias_cov = P[9:15, 9:15].copy()
+    if gyro_bias_sigma is not None:
+        bias_cov[3:6, :] = bias_cov[:, 3:6] = 0.0
+        bias_cov[3:6, 3:6] = gyro_bias_sigma**2 * np.eye(3)
+    return guess_from_ekf(ekf), NavPriorCovariance(pose_cov, P[3:6, 3:6].copy(), bias_cov)
+
+
+def guess_from_ekf(ekf: LegOdometryEkf) -> NavGuess:
+    f = ekf.filter
+    return NavGuess(
+        gtsam.Pose3(gtsam.Rot3(np.asarray(f.R, float)), np.asarray(f.p, float)),
+        np.asarray(f.v, float).copy(),
+        gtsam.imuBias.ConstantBias(np.asarray(f.b_a, float), np.asarray(f.b_g, float)),
+    )
+
+
+def is_finite_nav(nav: NavGuess) -> bool:
+    return bool(
+        np.all(np.isfinite(nav.pose.matrix())) and np.all(np.isfinite(nav.velocity)) and np.all(np.isfinite(nav.bias.vector()))
+    )

@@ -1,0 +1,143 @@
+"""The factor-graph back end end to end: the online fixed-lag smoother (``graph``), its EKF
+fallback, the full-batch re-optimisation (``batch``), on simulated laps and the real Go1 lap."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+
+from fgquad import pipeline
+from fgquad.config import load_config
+from fgquad.eval.metrics import evaluate
+from fgquad.sim import simulate
+
+from conftest import CONFIGS
+
+# the ekf tests' short lap: 30 s, one lap of the square, a realistic gyro
+SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise": 2.0e-4}}}
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory) -> Path:
+    log = tmp_path_factory.mktemp("graph") / "short.mcap"
+    simulate(load_config(CONFIGS / "scenarios" / "default.yaml", overrides=SHORT), log)
+    return log
+
+
+def _run(log: Path, names: list[str], overrides: dict | None = None, config: Path | None = None):
+    cfg = load_config(config or CONFIGS / "scenarios" / "default.yaml", overrides={**SHORT, **(overrides or {})})
+    out = pipeline.run(log, cfg, names, require_ground_truth=True)
+    metrics = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)
+    return metrics["estimators"], out.results
+
+
+@pytest.fixture(scope="module")
+def short_run(short_log):
+    return _run(short_log, ["ekf", "graph", "batch"])
+
+
+def test_graph_on_the_simulated_lap(short_run):
+    metrics, results = short_run
+    m = metrics["graph"]
+    assert m["ate_rmse_m"] < 0.02
+    assert m["ddt_pct"]["x"] < 0.5 and m["ddt_pct"]["y"] < 0.5
+    assert m["rmse_rpy_deg"]["roll"] < 0.3 and m["rmse_rpy_deg"]["pitch"] < 0.3
+    res = results["graph"]
+    s = res.summary
+    assert s["fallbacks"] == 0 and s["healthy_at_end"]
+    assert s["smoother_updates"] >= 0.95 * s["keyframes"]
+    assert s["keyframes_without_kinematics"] <= 2
+    assert s["footholds"] > 100 and s["contact_factors"] > 2 * s["footholds"]
+    # every IMU sample gets an output, from the first one the ekf emits
+    assert len(res.estimates) == len(results["ekf"].estimates)
+    stamps = np.array([e.stamp_s for e in res.estimates])
+    assert np.max(np.diff(stamps)) < 1.5 / 400
+    # covariance from the smoother's marginals: finite, positive definite, yaw variance growing
+    cov = np.array([e.pose_covariance for e in res.estimates if e.pose_covariance is not None])
+    assert len(cov) > 0.9 * len(res.estimates)
+    assert np.all(np.isfinite(cov)) and np.all(np.linalg.eigvalsh(cov[-1]) > 0)
+    assert cov[-1, 5, 5] > cov[len(cov) // 10, 5, 5]
+    # the keyframe-rate smoothed trajectory
+    kf = results["graph_keyframes"].estimates
+    assert abs(len(kf) - s["smoother_updates"]) <= 1
+    assert metrics["graph_keyframes"]["ate_rmse_m"] < 0.02
+
+
+def test_batch_reoptimises_the_same_factors(short_run):
+    metrics, results = short_run
+    s = results["batch"].summary
+    assert s["error_final"] < 1e-2 * s["error_initial"]  # initialised from the ekf, LM brings the error down
+    assert s["keyframes"] == pytest.approx(results["graph"].summary["keyframes"], abs=2)
+    assert metrics["batch"]["ate_rmse_m"] <= 1.05 * metrics["graph"]["ate_rmse_m"]
+    assert metrics["batch"]["rmse_rpy_deg"]["roll"] <= metrics["graph"]["rmse_rpy_deg"]["roll"] + 0.01
+    assert metrics["batch"]["ate_rmse_m"] < 0.02
+    assert len(results["batch"].estimates) == pytest.approx(len(results["ekf"].estimates), rel=0.01)  # IMU-rate output
+
+
+class FlakySmoother(gtsam.IncrementalFixedLagSmoother):
+    """Throws like GTSAM's false "indeterminate system" error on a chosen update."""
+
+    fail_on = (40,)
+    calls = 0
+
+    def update(self, *args):
+        FlakySmoother.calls += 1
+        if FlakySmoother.calls in self.fail_on:
+            raise RuntimeError("Indeterminant linear system detected while working near variable x40 (injected)")
+        return super().update(*args)
+
+
+def test_graph_falls_back_to_the_ekf_and_recovers(short_log, monkeypatch):
+    """A smoother failure mid-run: output stays continuous (EKF), the smoother is rebuilt and trusted again."""
+    monkeypatch.setattr(gtsam, "IncrementalFixedLagSmoother", FlakySmoother)
+    FlakySmoother.calls = 0
+    metrics, results = _run(short_log, ["ekf", "graph"])
+    res = results["graph"]
+    s = res.summary
+    assert s["fallbacks"] == 1 and s["fallbacks_by_reason"] == {"exception": 1}
+    assert s["rebuilds"] == 1 and s["healthy_at_end"]
+    assert s["ekf_outputs_fallback"] > 0  # the EKF filled the gap ...
+    assert s["ekf_outputs_fallback"] < 400 * 1.0  # ... for well under a second
+    stamps = np.array([e.stamp_s for e in res.estimates])
+    assert len(stamps) == len(results["ekf"].estimates)
+    assert np.max(np.diff(stamps)) < 1.5 / 400  # no gap
+    p = np.array([e.world_p_base for e in res.estimates])
+    assert np.all(np.isfinite(p)) and np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) < 0.03  # no jump beyond the two estimators' disagreement (both within ~2 cm here)
+    assert metrics["graph"]["ate_rmse_m"] < 0.02
+
+
+def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
+    """A bad factor (NaN measurement) poisons the smoother: detected as non-finite, rebuilt from the EKF."""
+    from fgquad.estimators import graph_builder
+
+    original = graph_builder.KeyframeBuilder._build
+
+    def poisoned(self, kf):
+        original(self, kf)
+        if kf.index == 60:
+            kf.factors.add(gtsam.PriorFactorVector(gtsam.symbol_shorthand.V(kf.index), np.full(3, np.nan),
+                                                   gtsam.noiseModel.Isotropic.Sigma(3, 0.1)))
+
+    monkeypatch.setattr(graph_builder.KeyframeBuilder, "_build", poisoned)
+    metrics, results = _run(short_log, ["graph"])
+    s = results["graph"].summary
+    assert s["fallbacks"] >= 1 and set(s["fallbacks_by_reason"]) <= {"nonfinite", "exception"}
+    assert s["rebuilds"] >= 1 and s["healthy_at_end"]
+    p = np.array([e.world_p_base for e in results["graph"].estimates])
+    assert np.all(np.isfinite(p))
+    assert metrics["graph"]["ate_rmse_m"] < 0.02
+
+
+@pytest.mark.slow
+def test_graph_and_batch_on_the_real_lap(go1_log):
+    cfg = load_config(CONFIGS / "go1_square.yaml")
+    out = pipeline.run(go1_log, cfg, ["ekf", "graph", "batch"], require_ground_truth=True)
+    m = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)["estimators"]
+    # measured: graph ATE ~0.09-0.10 m, end ~1.0-1.3 %; gtsam_inekf 0.22 m / 1.13 % (see the issue note)
+    for name in ("graph", "batch"):
+        assert m[name]["ate_rmse_m"] < 0.15, (name, m[name])
+        assert m[name]["end_xy_pct"] < 2.0, (name, m[name])
+    assert out.results["graph"].summary["fallbacks"] == 0

@@ -387,6 +387,7 @@ class GraphConfig(_Model):
     contact_kernel: Literal["huber", "cauchy"] | None = "huber"
     contact_kernel_k: float = Field(1.345, gt=0.0)
     slip_sigma_m: float = Field(0.05, gt=0.0)
+    slip_handling: bool = True  # split the foothold of a foot flagged slipping and leave it out of the leg velocity
     leg_velocity: bool = True
     leg_velocity_noise_scale: float = Field(1.0, gt=0.0)
     leg_odometry: bool = False  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)

@@ -35,6 +35,17 @@ def _run(log: Path, names: list[str], overrides: dict | None = None, config: Pat
 
 
 @pytest.fixture(scope="module")
+def slip_log(tmp_path_factory) -> Path:
+    """The same lap with 13 slips of 8 cm (as tests/test_ekf.py)."""
+    feet = ["FL", "FR", "RL", "RR"]
+    slips = [{"start_s": 5.0 + 1.5 * k, "foot": feet[k % 4], "distance_m": 0.08, "duration_s": 0.1,
+              "direction_xy": [float(np.cos(0.7 * k)), float(np.sin(0.7 * k))]} for k in range(13)]
+    log = tmp_path_factory.mktemp("graph_slip") / "slip.mcap"
+    simulate(load_config(CONFIGS / "scenarios" / "default.yaml", overrides={"sim": {**SHORT["sim"], "slips": slips}}), log)
+    return log
+
+
+@pytest.fixture(scope="module")
 def short_run(short_log):
     return _run(short_log, ["ekf", "graph", "batch"])
 
@@ -75,6 +86,16 @@ def test_batch_reoptimises_the_same_factors(short_run):
     assert metrics["batch"]["rmse_rpy_deg"]["roll"] <= metrics["graph"]["rmse_rpy_deg"]["roll"] + 0.01
     assert metrics["batch"]["ate_rmse_m"] < 0.02
     assert len(results["batch"].estimates) == pytest.approx(len(results["ekf"].estimates), rel=0.01)  # IMU-rate output
+
+
+def test_graph_slip_handling(short_run, slip_log):
+    """Slips split the foothold (and leave the leg velocity): measured 0.006 -> 0.008 m with, 0.034 m without."""
+    clean = short_run[0]["graph"]["ate_rmse_m"]
+    on, res_on = _run(slip_log, ["graph"])
+    off, _ = _run(slip_log, ["graph"], {"estimators": {"graph": {"slip_handling": False, "contact_kernel": None}}})
+    assert res_on["graph"].summary["slip_splits"] >= 3  # measured 5 (a slip right after touchdown starts a new episode anyway)
+    assert on["graph"]["ate_rmse_m"] <= 1.5 * clean, (clean, on["graph"]["ate_rmse_m"])
+    assert off["graph"]["ate_rmse_m"] > 3.0 * on["graph"]["ate_rmse_m"], (on["graph"]["ate_rmse_m"], off["graph"]["ate_rmse_m"])
 
 
 class FlakySmoother(gtsam.IncrementalFixedLagSmoother):

@@ -414,6 +414,7 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdome
         leg_velocity=c.leg_velocity,
         leg_velocity_noise_scale=c.leg_velocity_noise_scale,
         standstill_sigmas=tuple(c.standstill_sigmas) if c.standstill_factor else None,
+        slip_handling=c.slip_handling,
         leg_odometry=c.leg_odometry,
         leg_odometry_noise_scale=c.leg_odometry_noise_scale,
     )

@@ -141,6 +141,8 @@ class KeyframeBuilder:
         slip_sigma_m: tie between a slipped foot's old and new foothold [m].
         leg_velocity: add the leg-velocity factor.
         leg_velocity_noise_scale: factor on the leg-velocity covariance.
+        slip_handling: split the foothold of a foot the front end flags slipping, and leave
+            it out of the leg velocity (else slips are ignored, only the robust kernel acts).
         leg_odometry: add the preintegrated leg-odometry factor between keyframes
             (``factors.leg_odometry``: every leg velocity, not one per keyframe).
         leg_odometry_noise_scale: factor on its covariance (the leg velocities are
@@ -169,6 +171,7 @@ class KeyframeBuilder:
         leg_velocity: bool = True,
         leg_velocity_noise_scale: float = 1.0,
         standstill_sigmas: tuple[float, float] | None = (1.0e-4, 1.0e-3),
+        slip_handling: bool = True,
         leg_odometry: bool = True,
         leg_odometry_noise_scale: float = 1.0,
         leg_odometry_min_coverage: float = 0.8,
@@ -185,6 +188,7 @@ class KeyframeBuilder:
         self.slip_sigma = slip_sigma_m
         self.use_leg_velocity = leg_velocity
         self.leg_velocity_scale = leg_velocity_noise_scale
+        self.slip_handling = slip_handling
         self.use_leg_odometry = leg_odometry
         self.leg_odometry_scale = leg_odometry_noise_scale
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
@@ -296,7 +300,7 @@ class KeyframeBuilder:
         if leg is not None and leg is not self._seen_leg:
             self._seen_leg = leg
             t = leg.stamp_s - leg.delay_s
-            before, self._seen_fused = self._seen_fused, (t, _fuse_without(leg, ekf.slipping_feet))
+            before, self._seen_fused = self._seen_fused, (t, _fuse_without(leg, ekf.slipping_feet if self.slip_handling else frozenset()))
             if self.use_leg_odometry:
                 self._integrate_leg(t, self._seen_fused[1])
             for kf in self.pending:
@@ -365,7 +369,7 @@ class KeyframeBuilder:
         for i in range(self.n_feet):
             if not stance[i] or not sample.contiguous:
                 self._broken[i] = True
-        for foot in self.ekf.slipping_feet:
+        for foot in self.ekf.slipping_feet if self.slip_handling else ():
             self._slipped[self.foot_names.index(foot)] = True
         if self._last_stance is not None and not np.array_equal(stance, self._last_stance):
             self._contact_event = self.on_contact_events

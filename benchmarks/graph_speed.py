@@ -4,8 +4,9 @@
 
 1. Smoother update times (p50 / p99 / max, 10 Hz keyframes, 2 s lag: the ``graph``
    defaults) and the real-time factor of ``graph`` + ``ekf`` streamed together, as
-   ``fgquad run LOG --estimators graph,ekf`` does, on the real Go1 log; the ``ekf`` alone
-   in the same run is the baseline to compare with (this 2-core machine is noisy).
+   ``fgquad run LOG --estimators graph,ekf`` does (one ekf, shared), on the real Go1 log;
+   the ``ekf`` alone, run next in the same process, is the baseline (this 2-core machine
+   is noisy: compare the ratio).
 2. ``batch`` on a 10-minute simulated log: wall time of the whole job (reading, the ekf
    front end, building the graph, Levenberg–Marquardt, the IMU-rate output).
 3. Memory: a 30-minute simulated log through the streaming ``run`` (graph + ekf); the
@@ -44,7 +45,9 @@ def real_log(config: Path) -> dict:
         wall = time.perf_counter() - t0
     g, e = out.results["graph"], out.results["ekf"]
     s = g.summary
-    both = out.log_duration_s / (g.total_time_s + e.total_time_s)
+    both = out.log_duration_s / (g.total_time_s + e.total_time_s)  # the ekf is the graph's own (shared), its time is in g
+    with tempfile.TemporaryDirectory() as d:  # the baseline: the ekf alone, same process
+        alone = pipeline.run(go1_square_log(), cfg, ["ekf"], stream_to=Path(d)).results["ekf"]
     return {
         "log_s": out.log_duration_s,
         "smoother_updates": s["smoother_updates"],
@@ -53,8 +56,8 @@ def real_log(config: Path) -> dict:
         "update_ms_max": s["smoother_update_ms_max"],
         "fallbacks": s["fallbacks"],
         "realtime_graph_plus_ekf": both,
-        "realtime_graph_alone": g.timing()["realtime_factor"],
-        "realtime_ekf_alone": e.timing()["realtime_factor"],
+        "realtime_ekf_alone": alone.timing()["realtime_factor"],
+        "graph_plus_ekf_time_over_ekf_alone": (g.total_time_s + e.total_time_s) / alone.total_time_s,
         "wall_s": wall,
     }
 

@@ -123,9 +123,17 @@ def _run_and_report(log: str, config: Any, names: list[str], out: Path) -> int:
     pipeline.write_summary(output, out, config)
     for name, res in output.results.items():
         t = res.timing()
-        print(f"{name:>16}: {res.n_outputs} outputs at {t['output_rate_hz']:.0f} Hz, "
-              f"update p50 {t['update_ms_p50']:.3f} ms / p99 {t['update_ms_p99']:.3f} ms, "
-              f"{t['realtime_factor']:.1f}x real time  {json.dumps(res.summary, default=str)}")
+        if "shared_with" in res.summary:
+            speed = f"computed inside {res.summary['shared_with']} (its time is counted there)"
+        elif "derived_from" in res.summary:
+            speed = f"from {res.summary['derived_from']}"
+        else:
+            speed = (f"update p50 {t['update_ms_p50']:.3f} ms / p99 {t['update_ms_p99']:.3f} ms, "
+                     f"{t['realtime_factor']:.1f}x real time")
+        print(f"{name:>16}: {res.n_outputs} outputs at {t['output_rate_hz']:.0f} Hz, {speed}  {json.dumps(res.summary, default=str)}")
+    total = sum(r.total_time_s for r in output.results.values())
+    if total > 0:
+        print(f"all together: {output.log_duration_s / total:.1f}x real time ({total:.1f} s for {output.log_duration_s:.1f} s of log)")
     print(f"reader: {json.dumps(output.reader_stats)}")
     print(f"wrote {', '.join(str(out / f'{n}.tum') for n in output.results)}, {out / 'estimates.mcap'} and {out / 'summary.json'}")
     return 0

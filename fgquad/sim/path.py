@@ -62,20 +62,50 @@ class CurvatureProfile:
         self.dk = np.asarray(deltas_per_m, dtype=float)
         self.heading0 = float(heading0_rad)
 
-    def _u(self, s: np.ndarray) -> np.ndarray:
-        return (np.asarray(s, dtype=float)[..., None] - self.c) / self.l
+    CHUNK = 65536  # values of s per block: memory and time stay linear in the log length
+
+    def _terms(self, s: np.ndarray, order: int) -> np.ndarray:
+        """Σ_j of the ``order``-th term (-1 heading integral, 0 curvature, 1 rate, 2 accel), blockwise.
+
+        Per block only the steps under way in its range of s are evaluated; the steps
+        already complete add their closed form (curvature dk, heading dk (s − c − l/2)),
+        those not yet begun add nothing. A long log (hundreds of corners) then costs
+        O(N), not O(N × corners).
+        """
+        s = np.asarray(s, dtype=float)
+        flat = s.reshape(-1)
+        out = np.empty_like(flat)
+        end = self.c + self.l
+        for a in range(0, len(flat), self.CHUNK):
+            block = flat[a : a + self.CHUNK]
+            lo, hi = block.min(), block.max()
+            active = (self.c < hi) & (end > lo)
+            done = (end <= lo) & ~active
+            c, l, dk = self.c[active], self.l[active], self.dk[active]
+            u = (block[:, None] - c) / l
+            if order == -1:
+                part = np.sum(dk * l * step_integral(u), axis=-1)
+                part += block * self.dk[done].sum() - np.sum(self.dk[done] * (self.c[done] + 0.5 * self.l[done]))
+            elif order == 0:
+                part = np.sum(dk * step(u), axis=-1) + self.dk[done].sum()
+            elif order == 1:
+                part = np.sum(dk / l * step_d1(u), axis=-1)
+            else:
+                part = np.sum(dk / l**2 * step_d2(u), axis=-1)
+            out[a : a + self.CHUNK] = part
+        return out.reshape(s.shape)
 
     def heading(self, s: np.ndarray) -> np.ndarray:
-        return self.heading0 + np.sum(self.dk * self.l * step_integral(self._u(s)), axis=-1)
+        return self.heading0 + self._terms(s, -1)
 
     def curvature(self, s: np.ndarray) -> np.ndarray:
-        return np.sum(self.dk * step(self._u(s)), axis=-1)
+        return self._terms(s, 0)
 
     def curvature_rate(self, s: np.ndarray) -> np.ndarray:
-        return np.sum(self.dk / self.l * step_d1(self._u(s)), axis=-1)
+        return self._terms(s, 1)
 
     def curvature_accel(self, s: np.ndarray) -> np.ndarray:
-        return np.sum(self.dk / self.l**2 * step_d2(self._u(s)), axis=-1)
+        return self._terms(s, 2)
 
 
 class PlanarPath:

@@ -66,3 +66,15 @@ def test_malformed_row_is_a_log_error(tmp_path, body):
 def test_missing_file_is_a_log_error(tmp_path):
     with pytest.raises(LogError, match="not found"):
         read_tum(tmp_path / "nope.tum")
+
+
+def test_stream_writer_writes_what_write_tum_writes(tmp_path, rng):
+    from fgquad.io.tum import TumStreamWriter
+
+    traj = _random_trajectory(rng, 200)
+    w = TumStreamWriter(tmp_path / "s" / "stream.tum")
+    for t, p, q in zip(traj.timestamps_s, traj.positions_xyz, traj.orientations_quat_xyzw):
+        w.write(float(t), p, q)
+    w.close()
+    write_tum(tmp_path / "whole.tum", traj)
+    assert (tmp_path / "s" / "stream.tum").read_text() == (tmp_path / "whole.tum").read_text()

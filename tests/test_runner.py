@@ -1,0 +1,72 @@
+"""The runner: constant-memory timing, streaming outputs, end-of-stream outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fgquad.estimators.base import StateEstimate
+from fgquad.estimators.runner import LatencyHistogram, run_estimators
+from fgquad.measurements import GroundTruthPose, ImuSample
+
+
+def test_latency_histogram_percentiles_match_numpy_within_a_bin(rng):
+    times = rng.lognormal(np.log(2e-4), 1.0, 50000)  # a long tail, like update times
+    h = LatencyHistogram()
+    for t in times:
+        h.add(float(t))
+    for q in (50, 90, 99):
+        assert h.percentile_s(q) == pytest.approx(np.percentile(times, q), rel=0.06)
+    assert LatencyHistogram().percentile_s(50) == 0.0
+
+
+class _Echo:
+    """Outputs one estimate per IMU sample and two trajectories at the end."""
+
+    name = "echo"
+
+    def process(self, m):
+        if isinstance(m, ImuSample):
+            return StateEstimate(m.stamp_s, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))
+        return None
+
+    def summary(self):
+        return {"ok": True}
+
+    def finish(self):
+        e = StateEstimate(99.0, np.ones(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))
+        return {"echo": [e], "echo_smoothed": [e, e]}
+
+
+class _Sink:
+    def __init__(self):
+        self.out: list[tuple[str, float]] = []
+        self.truth = 0
+
+    def write(self, name, e):
+        self.out.append((name, e.stamp_s))
+
+    def write_truth(self, m):
+        self.truth += 1
+
+
+def _stream(n: int):
+    for k in range(n):
+        yield ImuSample(0.01 * k, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        yield GroundTruthPose(0.01 * k, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def test_streaming_run_keeps_nothing_and_sends_everything_to_the_sink():
+    sink = _Sink()
+    results, truth = run_estimators(_stream(100), {"echo": _Echo()}, sink=sink)
+    assert results["echo"].estimates == [] and results["echo"].n_outputs == 101
+    assert results["echo_smoothed"].n_outputs == 2 and results["echo_smoothed"].summary == {"derived_from": "echo"}
+    assert len(sink.out) == 103 and sink.truth == 100 and truth.poses == []
+    assert results["echo"].timing()["output_rate_hz"] > 0
+
+
+def test_in_memory_run_keeps_outputs_and_end_of_stream_trajectories():
+    results, truth = run_estimators(_stream(10), {"echo": _Echo()})
+    assert len(results["echo"].estimates) == 11 and results["echo"].estimates[-1].stamp_s == 99.0
+    assert len(results["echo_smoothed"].estimates) == 2
+    assert len(truth.poses) == 10

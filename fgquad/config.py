@@ -390,8 +390,8 @@ class GraphConfig(_Model):
     slip_handling: bool = True  # split the foothold of a foot flagged slipping and leave it out of the leg velocity
     leg_velocity: bool = True
     leg_velocity_noise_scale: float = Field(1.0, gt=0.0)
-    leg_odometry: bool = False  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)
-    leg_odometry_noise_scale: float = Field(1.0, gt=0.0)
+    leg_odometry: bool = True  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)
+    leg_odometry_noise_scale: float = Field(10.0, gt=0.0)  # the velocities are correlated (differentiator window, foot compliance)
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
     standstill_sigmas: list[float] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
     integration_sigma: float = Field(1.0e-4, ge=0.0)  # preintegration discretisation noise [m/sqrt(s)]

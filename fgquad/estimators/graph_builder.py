@@ -316,12 +316,12 @@ class KeyframeBuilder:
         touchdown); a span over such a gap (up to ``MAX_GAP_S``) is interpolated, with its
         covariance inflated by the number of samples it stands for.
         """
-        prev, self._last_leg = self._last_leg, None
         if fused is None:
-            return
+            return  # every stance foot slipping: the span is bridged from the last good velocity to the next
         at = self._gyro_at(t)
         if at is None:
             return
+        prev = self._last_leg
         R_t, omega = at
         base_v, cov = fused
         lever = np.cross(self.imu_R_base.T @ omega, self.base_p_imu)

@@ -399,6 +399,8 @@ class GraphConfig(_Model):
     gyro_noise: float | None = None  # overrides imu_noise.gyro_noise [rad/s/sqrt(Hz)]
     covariance: bool = True  # output covariance from the smoother's marginals at keyframes
     max_update_s: float = Field(0.5, gt=0.0)
+    max_velocity_disagreement_mps: float = Field(0.5, gt=0.0)  # body-frame velocity vs the ekf's: beyond it the graph has diverged
+    max_jump_m: float = Field(0.3, gt=0.0)  # an update moving the newest keyframe further than this from its prediction: diverged
     recover_updates: int = Field(3, ge=1)
 
 

@@ -152,6 +152,26 @@ def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
     assert metrics["graph"]["ate_rmse_m"] < 0.02
 
 
+def test_graph_falls_back_when_it_diverges(short_log, monkeypatch):
+    """A finite but wrong estimate (a bad factor drags the velocity to 3 m/s) is caught against the ekf."""
+    from fgquad.estimators import graph_builder
+
+    original = graph_builder.KeyframeBuilder._build
+
+    def dragged(self, kf):
+        original(self, kf)
+        if kf.index == 60:
+            kf.factors.add(gtsam.PriorFactorVector(gtsam.symbol_shorthand.V(kf.index), np.array([3.0, 0.0, 0.0]),
+                                                   gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)))
+
+    monkeypatch.setattr(graph_builder.KeyframeBuilder, "_build", dragged)
+    metrics, results = _run(short_log, ["graph"])
+    s = results["graph"].summary
+    assert s["fallbacks_by_reason"].get("diverged", 0) >= 1
+    assert s["rebuilds"] >= 1 and s["healthy_at_end"]
+    assert metrics["graph"]["ate_rmse_m"] < 0.02
+
+
 @pytest.mark.slow
 def test_graph_and_batch_on_the_real_lap(go1_log):
     cfg = load_config(CONFIGS / "go1_square.yaml")

@@ -15,10 +15,11 @@ and priors, and the fallback output. Per measurement:
                     an update, an update only moves the base of the next outputs
     joint state  5. as above, once the front end has produced the sample's kinematics
 
-Fallback: an update that throws, yields a non-finite state or takes longer than
-``max_update_s`` switches the output to the ekf's (same sample, no gap); the smoother is
-rebuilt from the ekf's state and covariance at the next keyframe, and its output is used
-again after ``recover_updates`` good updates. Every fallback is counted by reason.
+Fallback: an update that throws, yields a non-finite state, a body-frame velocity far
+from the ekf's or a keyframe far from its prediction (diverged), or takes longer than ``max_update_s``, switches the output to
+the ekf's (same sample, no gap); the smoother is rebuilt from the ekf's state and
+covariance at the next keyframe, and its output is used again after ``recover_updates``
+good updates. Every fallback is counted by reason.
 """
 
 from __future__ import annotations
@@ -57,6 +58,10 @@ class SmootherFailure(RuntimeError):
     """The smoother produced no usable estimate."""
 
 
+class Diverged(SmootherFailure):
+    """The smoother's estimate is finite but implausible."""
+
+
 class FixedLagGraph:
     """The online fixed-lag smoother.
 
@@ -70,6 +75,10 @@ class FixedLagGraph:
         max_update_s: an update taking longer (wall time) counts as falling behind.
         recover_updates: good updates after a rebuild before the output is the graph's again.
         static_gyro_bias_sigma: the gyro bias prior at a static start [rad/s] (None: the ekf's).
+        max_velocity_disagreement_mps: a newest keyframe whose body-frame velocity is further
+            than this from the ekf's counts as diverged (a finite but broken smoother).
+        max_jump_m: ... and so does one that an update moves further than this from its
+            prediction (a healthy update corrects it by millimetres to centimetres).
     """
 
     name = "graph"
@@ -85,6 +94,8 @@ class FixedLagGraph:
         max_update_s: float = 0.5,
         recover_updates: int = 3,
         static_gyro_bias_sigma: float | None = None,
+        max_velocity_disagreement_mps: float = 0.5,
+        max_jump_m: float = 0.3,
     ) -> None:
         self.robot = robot
         self.ekf = ekf
@@ -95,6 +106,8 @@ class FixedLagGraph:
         self.max_update_s = max_update_s
         self.recover_updates = recover_updates
         self.static_gyro_bias_sigma = static_gyro_bias_sigma
+        self.max_velocity_disagreement_mps = max_velocity_disagreement_mps
+        self.max_jump_m = max_jump_m
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -224,13 +237,19 @@ class FixedLagGraph:
             nav = NavGuess(pose, vel, bias)
             if not is_finite_nav(nav):
                 raise SmootherFailure("non-finite estimate")
+            disagreement = self._velocity_disagreement(nav)
+            if disagreement > self.max_velocity_disagreement_mps:
+                raise Diverged(f"body-frame velocity {disagreement:.2f} m/s away from the ekf's")
+            jump = float(np.linalg.norm(np.asarray(pose.translation()) - np.asarray(kf.guess.pose.translation())))
+            if jump > self.max_jump_m:
+                raise Diverged(f"the newest keyframe moved {jump:.2f} m from its prediction")
             cov = None
             if self.covariance:
                 cov = (self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k)))
                 if not (np.all(np.isfinite(cov[0])) and np.all(np.isfinite(cov[1]))):
                     raise SmootherFailure("non-finite marginals")
         except (RuntimeError, ValueError, IndexError) as e:
-            reason = "nonfinite" if isinstance(e, SmootherFailure) else "exception"
+            reason = "diverged" if isinstance(e, Diverged) else "nonfinite" if isinstance(e, SmootherFailure) else "exception"
             log.warning("graph: smoother update at keyframe %d (t=%.3f) failed (%s): %s", kf.index, kf.stamp_s, reason, e)
             self._fail(reason)
             return
@@ -247,6 +266,19 @@ class FixedLagGraph:
         self._good_updates += 1
         if not self._healthy and self._good_updates >= (self.recover_updates if self._fallbacks else 1):
             self._healthy = True
+
+    def _velocity_disagreement(self, nav: NavGuess) -> float:
+        """|body-frame velocity of the newest keyframe − the ekf's now| [m/s].
+
+        Body-frame, so that the two estimators' different (unobservable) heading drift does
+        not count; the ekf's velocity is observed by the legs at every joint sample. The
+        keyframe is a few tens of ms older than the ekf's state, which a trot's velocity
+        ripple (~0.1 m/s) does not come near the threshold in.
+        """
+        f = self.ekf.filter
+        ours = nav.pose.rotation().unrotate(nav.velocity)
+        theirs = np.asarray(f.R, float).T @ np.asarray(f.v, float)
+        return float(np.linalg.norm(np.asarray(ours, float) - theirs))
 
     def _propagate_to_open(self, nav: NavGuess) -> gtsam.NavState:
         """The smoothed keyframe's state carried through the keyframes still waiting, to the open interval's start."""
@@ -435,6 +467,8 @@ def make_graph(config: FgquadConfig, robot: RobotModel) -> FixedLagGraph:
         max_update_s=c.max_update_s,
         recover_updates=c.recover_updates,
         static_gyro_bias_sigma=static_gyro_bias_sigma(config),
+        max_velocity_disagreement_mps=c.max_velocity_disagreement_mps,
+        max_jump_m=c.max_jump_m,
     )
 
 

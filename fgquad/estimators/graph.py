@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import time
+from array import array
 from collections import Counter
 from typing import TYPE_CHECKING, Any
 
@@ -125,8 +126,9 @@ class FixedLagGraph:
         self._anchor: gtsam.NavState | None = None  # the graph's state at the last closed keyframe
         self._kf_cov: tuple[np.ndarray, np.ndarray] | None = None  # (pose (δθ, δt), velocity) of the newest smoothed keyframe
         self._window: dict[int, float] = {}  # keyframes in the smoother: index -> stamp
-        self._smoothed: dict[int, tuple[float, gtsam.Pose3, np.ndarray, np.ndarray]] = {}  # index -> (t, pose, v, gyro bias)
-        self.update_times_s: list[float] = []
+        self._smoothed: dict[int, tuple[float, gtsam.Pose3, np.ndarray, np.ndarray]] = {}  # in the window: index -> (t, pose, v, gyro bias)
+        self._final = array("d")  # keyframes that left the window: (index, t, p (3), R (9), v (3)) each, 17 floats
+        self.update_times_s = array("d")
         self._counters: Counter[str] = Counter()
         self._fallbacks: Counter[str] = Counter()
         self.last_ekf: tuple[Measurement, StateEstimate | None] | None = None  # the ekf's output for the last measurement
@@ -161,7 +163,10 @@ class FixedLagGraph:
     def finish(self) -> dict[str, list[StateEstimate]]:
         """The keyframe-rate smoothed trajectory (each keyframe as last estimated, up to ``lag_s`` after it)."""
         self._record_window()
-        return {"graph_keyframes": [self._keyframe_estimate(i) for i in sorted(self._smoothed)]}
+        self._finalize(list(self._smoothed))
+        rows = np.frombuffer(self._final, dtype=float).reshape(-1, 17)
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        return {"graph_keyframes": [self._keyframe_estimate(row) for row in rows]}
 
     # ------------------------------------------------------------------ IMU: 2.-6.
 
@@ -200,6 +205,7 @@ class FixedLagGraph:
 
     def _new_smoother(self) -> None:
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.isam_params)
+        self._finalize(list(self._window))  # as last estimated by the smoother being replaced
         self._window.clear()
         self._smoothed_index = None
         self._anchor = None
@@ -298,6 +304,16 @@ class FixedLagGraph:
         for i in leaving:
             del self._window[i]
         self._record(leaving)
+        self._finalize(leaving)
+
+    def _finalize(self, indices: list[int]) -> None:
+        """Move keyframes out of the window's store into the compact one (flat memory over long runs)."""
+        for i in indices:
+            entry = self._smoothed.pop(i, None)
+            if entry is None:
+                continue
+            t, pose, vel, _ = entry
+            self._final.extend([float(i), t, *np.asarray(pose.translation(), float), *pose.rotation().matrix().ravel(), *vel])
 
     def _record_window(self) -> None:
         self._record(list(self._window))
@@ -346,9 +362,10 @@ class FixedLagGraph:
         vel = vel_kf + R @ C[6:9, 6:9] @ R.T
         return pose, vel
 
-    def _keyframe_estimate(self, i: int) -> StateEstimate:
-        t, pose, vel, gyro_bias = self._smoothed[i]
-        return _base_estimate(t, gtsam.NavState(pose, vel), np.zeros(3), self.imu_R_base, self.imu_p_base, None, None)
+    def _keyframe_estimate(self, row: np.ndarray) -> StateEstimate:
+        pose = gtsam.Pose3(gtsam.Rot3(row[5:14].reshape(3, 3)), row[2:5])
+        return _base_estimate(float(row[1]), gtsam.NavState(pose, row[14:17].copy()), np.zeros(3), self.imu_R_base,
+                              self.imu_p_base, None, None)
 
 
 def _block_diag_rot_pos(C: np.ndarray) -> np.ndarray:

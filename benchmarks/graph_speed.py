@@ -11,7 +11,7 @@
    front end, building the graph, Levenberg–Marquardt, the IMU-rate output).
 3. Memory: a 30-minute simulated log through the streaming ``run`` (graph + ekf); the
    resident set size at minutes 1, 5, 10, 20 and 30 of log time, and the growth between
-   minute 5 and minute 30.
+   minute 5 and minute 30, in a fresh process.
 
 ``--skip-long`` runs only 1.
 """
@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -113,7 +115,14 @@ def main() -> None:
     ap.add_argument("--config", default=str(ROOT / "configs" / "go1_square.yaml"))
     ap.add_argument("--skip-long", action="store_true")
     ap.add_argument("--out", default=None, help="keep the simulated logs here (default: a temporary folder)")
+    ap.add_argument("--memory-only", action="store_true", help="only 3., in this process (main runs it so, in a fresh one)")
     args = ap.parse_args()
+    if args.memory_only:
+        with tempfile.TemporaryDirectory() as d:
+            tmp = Path(args.out or d)
+            tmp.mkdir(parents=True, exist_ok=True)
+            print(json.dumps({"memory_30min": memory_30min(tmp)}))
+        return
     report = {"real_log": real_log(Path(args.config))}
     print(json.dumps(report, indent=2))
     if not args.skip_long:
@@ -122,7 +131,10 @@ def main() -> None:
             tmp.mkdir(parents=True, exist_ok=True)
             report["batch_10min"] = batch_10min(tmp)
             print(json.dumps(report["batch_10min"], indent=2))
-            report["memory_30min"] = memory_30min(tmp)
+            # a fresh process: one whose heap already grew (the batch job above) hides any growth
+            proc = subprocess.run([sys.executable, __file__, "--memory-only", "--out", str(tmp)],
+                                  capture_output=True, text=True, check=True)
+            report.update(json.loads(proc.stdout.strip().splitlines()[-1]))
             print(json.dumps(report["memory_30min"], indent=2))
     print(json.dumps(report, indent=2))
 

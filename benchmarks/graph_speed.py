@@ -89,7 +89,6 @@ def memory_30min(tmp: Path) -> dict:
     cfg = load_config(ROOT / "configs" / "scenarios" / "default.yaml")
     marks = [60.0, 300.0, 600.0, 1200.0, 1799.0]
     rss: dict[str, float] = {}
-    start: list[float] = []
 
     def progress(total_s: float, label: str):
         from contextlib import contextmanager

@@ -18,7 +18,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.noise import gaussian
+from factors.noise import bind_custom, gaussian
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -47,18 +47,8 @@ def make_leg_kinematic_factor(
     keys: tuple[int, int], imu_p_foot: np.ndarray, noise: gtsam.noiseModel.Base | np.ndarray
 ) -> gtsam.CustomFactor:
     """Bind eq. (3): keys (X pose, foothold point); ``noise`` a model or a 3x3 covariance."""
-    measured = np.array(imu_p_foot, float)
     model = noise if isinstance(noise, gtsam.noiseModel.Base) else gaussian(noise)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
-        pose = values.atPose3(this.keys()[0])
-        foot = values.atPoint3(this.keys()[1])
-        r, H_pose, H_foot = leg_kinematic_residual(pose, foot, measured, H is not None)
-        if H is not None:
-            H[0], H[1] = H_pose, H_foot
-        return r
-
-    return gtsam.CustomFactor(model, list(keys), error)
+    return bind_custom(keys, model, leg_kinematic_residual, gtsam.Values.atPoint3, np.array(imu_p_foot, float))
 
 
 def foot_point_covariance(foot_jacobian: np.ndarray, encoder_sigma_rad: float, floor_m: float = 0.0) -> np.ndarray:

@@ -19,7 +19,7 @@ import gtsam
 import numpy as np
 
 from factors.leg_kinematic import skew
-from factors.noise import gaussian, robust
+from factors.noise import bind_custom, gaussian, robust
 
 
 def leg_velocity_residual(
@@ -42,15 +42,5 @@ def make_leg_velocity_factor(
     k: float = 1.345,
 ) -> gtsam.CustomFactor:
     """Bind eq. (4): keys (X pose, V velocity); 3x3 covariance [m²/s²], optional robust kernel."""
-    measured = np.array(imu_v_imu, float)
     model = robust(gaussian(covariance), kernel, k)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
-        pose = values.atPose3(this.keys()[0])
-        vel = values.atVector(this.keys()[1])
-        r, H_pose, H_vel = leg_velocity_residual(pose, vel, measured, H is not None)
-        if H is not None:
-            H[0], H[1] = H_pose, H_vel
-        return r
-
-    return gtsam.CustomFactor(model, list(keys), error)
+    return bind_custom(keys, model, leg_velocity_residual, gtsam.Values.atVector, np.array(imu_v_imu, float))

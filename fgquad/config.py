@@ -101,6 +101,11 @@ class ImuNoiseConfig(_Model):
     accel_bias_rw: float = 1.0e-4  # [m/s^3/sqrt(Hz)]
     gravity_mps2: float = 9.81
 
+    def overridden(self, gyro_noise: float | None, accel_noise: float | None) -> ImuNoiseConfig:
+        """These densities with an estimator's own ``gyro_noise`` / ``accel_noise`` (None: keep) applied."""
+        update = {k: v for k, v in (("gyro_noise", gyro_noise), ("accel_noise", accel_noise)) if v is not None}
+        return self.model_copy(update=update)
+
 
 class InitConfig(_Model):
     """Initialisation at rest: the static window used for gravity alignment and gyro bias.

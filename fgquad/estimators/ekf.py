@@ -31,9 +31,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
-from fgquad.errors import RobotError
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.eskf_core import BG_, UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _matmul, _update3_kernel
+from fgquad.estimators.eskf_core import UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _matmul, _update3_kernel
 from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
 from fgquad.geometry import skew
 from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
@@ -540,9 +539,10 @@ def make_ekf(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
 
     c = config.estimators.ekf
     n = config.imu_noise
+    own = n.overridden(c.gyro_noise, c.accel_noise)
     noise = ImuNoise(
-        gyro=c.gyro_noise if c.gyro_noise is not None else n.gyro_noise,
-        accel=c.accel_noise if c.accel_noise is not None else n.accel_noise,
+        gyro=own.gyro_noise,
+        accel=own.accel_noise,
         gyro_bias_rw=n.gyro_bias_rw,
         accel_bias_rw=n.accel_bias_rw,
     )

@@ -441,10 +441,10 @@ def make_isam_params(factorization: str, relinearize_threshold: float, relineari
 def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdometryEkf) -> KeyframeBuilder:
     """The builder from the ``graph`` config (shared by ``batch``)."""
     c = config.estimators.graph
-    n = config.imu_noise
+    n = config.imu_noise.overridden(c.gyro_noise, c.accel_noise)
     params = factors.make_preintegration_params(
-        gyro_noise=c.gyro_noise if c.gyro_noise is not None else n.gyro_noise,
-        accel_noise=c.accel_noise if c.accel_noise is not None else n.accel_noise,
+        gyro_noise=n.gyro_noise,
+        accel_noise=n.accel_noise,
         gyro_bias_rw=n.gyro_bias_rw,
         accel_bias_rw=n.accel_bias_rw,
         gravity_mps2=n.gravity_mps2,
@@ -492,5 +492,5 @@ def make_graph(config: FgquadConfig, robot: RobotModel) -> FixedLagGraph:
 def static_gyro_bias_sigma(config: FgquadConfig) -> float:
     """What the static window determines of the gyro bias: σ_g / √T (white gyro noise density σ_g)."""
     c = config.estimators.graph
-    gyro = c.gyro_noise if c.gyro_noise is not None else config.imu_noise.gyro_noise
+    gyro = config.imu_noise.overridden(c.gyro_noise, None).gyro_noise
     return gyro / config.init.static_window_s**0.5

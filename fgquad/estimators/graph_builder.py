@@ -173,7 +173,7 @@ class KeyframeBuilder:
         standstill_sigmas: tuple[float, float] | None = (1.0e-4, 1.0e-3),
         slip_handling: bool = True,
         leg_odometry: bool = True,
-        leg_odometry_noise_scale: float = 1.0,
+        leg_odometry_noise_scale: float = 10.0,
         leg_odometry_min_coverage: float = 0.8,
     ) -> None:
         self.robot = robot
@@ -200,8 +200,10 @@ class KeyframeBuilder:
         self._last_leg: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # (t, gyro R, imu_v, imu_cov)
         self._leg_dt: float | None = None  # the usual spacing of the leg velocities [s]
         self.standstill_sigmas = None if standstill_sigmas is None else [standstill_sigmas[0]] * 3 + [standstill_sigmas[1]] * 3
-        self.imu_R_base = np.asarray(robot.base_R_imu, float).T
+        self.base_R_imu = np.asarray(robot.base_R_imu, float)
+        self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
+        self._p_imu = self.base_p_imu.tolist()
         self.n_feet = len(robot.foot_names)
         self.foot_names = list(robot.foot_names)
         self.pim: gtsam.PreintegratedCombinedMeasurements | None = None  # the open interval since the last keyframe
@@ -324,8 +326,7 @@ class KeyframeBuilder:
         prev = self._last_leg
         R_t, omega = at
         base_v, cov = fused
-        lever = np.cross(self.imu_R_base.T @ omega, self.base_p_imu)
-        imu_v = self.imu_R_base @ (base_v + lever)
+        imu_v = self.imu_R_base @ (base_v + self._lever_velocity(omega))
         imu_cov = self.imu_R_base @ cov @ self.imu_R_base.T
         self._last_leg = (t, R_t, imu_v, imu_cov)
         if prev is None or not t > prev[0] or t - prev[0] > self.MAX_GAP_S:
@@ -344,6 +345,11 @@ class KeyframeBuilder:
             acc = self._open_displacement if kf is None else kf.displacement
             start_R = self._last_closed_gyro_R if kf is None else kf.start_gyro_R
             acc.add(start_R.T @ R_prev, start_R.T @ R_t, v_prev, imu_v, 0.5 * inflation * (cov_prev + imu_cov), hi - lo)
+
+    def _lever_velocity(self, imu_omega: np.ndarray) -> np.ndarray:
+        """base ω × base_p_imu (base frame), with ω the IMU-frame rate: the IMU point's velocity relative to the base's."""
+        (wx, wy, wz), (rx, ry, rz) = (self.base_R_imu @ imu_omega).tolist(), self._p_imu
+        return np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx))  # np.cross costs ~10x on 3-vectors
 
     def _gyro_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
         """(gyro-integrated rotation, bias-corrected ω) of the IMU sample nearest ``t``."""
@@ -471,8 +477,7 @@ class KeyframeBuilder:
             self.counters["keyframes_without_leg_velocity"] += 1
             return
         base_v, cov = kf.leg
-        lever = np.cross(self.imu_R_base.T @ kf.imu_omega, self.base_p_imu)  # base ω × base_p_imu
-        imu_v = self.imu_R_base @ (base_v + lever)
+        imu_v = self.imu_R_base @ (base_v + self._lever_velocity(kf.imu_omega))
         cov_imu = self.leg_velocity_scale * (self.imu_R_base @ cov @ self.imu_R_base.T)
         kf.factors.add(factors.make_leg_velocity_factor((X(kf.index), V(kf.index)), imu_v, cov_imu))
         self.counters["leg_velocity_factors"] += 1

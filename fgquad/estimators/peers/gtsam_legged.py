@@ -359,13 +359,14 @@ class GtsamLeggedPeer:
 def legged_peer_options(config: FgquadConfig, c: GtsamLeggedConfig, robot: RobotModel) -> dict[str, Any]:
     """The :class:`GtsamLeggedPeer` constructor arguments from the config, ``c`` the peer's section."""
     noise = config.imu_noise
+    own = noise.overridden(c.gyro_noise, c.accel_noise)
     return dict(
         robot=robot,
         initializer=make_static_initializer(config.init, noise, robot.base_R_imu),
         detector=make_contact_detector(config.robot.feet),
         gravity_mps2=noise.gravity_mps2,
-        gyro_noise=c.gyro_noise if c.gyro_noise is not None else noise.gyro_noise,
-        accel_noise=c.accel_noise if c.accel_noise is not None else noise.accel_noise,
+        gyro_noise=own.gyro_noise,
+        accel_noise=own.accel_noise,
         integration_sigma=c.integration_sigma,
         contact_rate_hz=c.contact_rate_hz,
         contact_sigma_m=c.contact_sigma_m,

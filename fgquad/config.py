@@ -116,11 +116,16 @@ class InitConfig(_Model):
     robot standing up or swaying fails it however quiet the IMU), the raw spread is below
     the ``*_std_max`` bounds (vibration) and the mean specific force is g within
     ``static_gravity_tol_mps2``. If no window qualifies within ``max_wait_s`` of the first
-    IMU sample, the stillest window seen is used (gyro bias then left at zero).
+    IMU sample, the stillest window seen is used (gyro bias then left at zero). With
+    ``kinematic_gyro_bias`` the gyro bias is the window's mean gyro less the base rotation
+    the standing feet saw over the window (the robot sways while it stands), if the feet
+    fit rigidly within ``kinematic_fit_tol_m``.
     """
 
     static_window_s: float = 1.0
     estimate_gyro_bias: bool = True
+    kinematic_gyro_bias: bool = True  # less the base rotation the standing feet saw over the window
+    kinematic_fit_tol_m: float = Field(0.001, gt=0.0)  # the feet count as still if they fit rigidly within this RMS (Go1: 0.1 mm)
     static_block_s: float = 0.1
     static_max_variance_ratio: float = 3.5
     static_gyro_std_max_radps: float = 0.1

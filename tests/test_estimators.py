@@ -18,7 +18,7 @@ from fgquad.estimators.dead_reckoning import DeadReckoning
 from fgquad.estimators.peers.gtsam_inekf import GtsamInekf
 from fgquad.frontend.contact_threshold import ThresholdContactDetector
 from fgquad.frontend.static_init import StaticInitializer, initial_base_position
-from fgquad.geometry import matrix_from_quat_xyzw, roll_pitch_of, rot_x, rot_y, rot_z, so3_log, wrap_angle, yaw_of
+from fgquad.geometry import matrix_from_quat_xyzw, roll_pitch_of, rot_x, rot_y, rot_z, so3_exp, so3_log, wrap_angle, yaw_of
 from fgquad.measurements import FootForce, ImuSample, JointState
 
 G = 9.81
@@ -98,6 +98,64 @@ def test_static_init_recovers_roll_pitch_and_gyro_bias_after_standing_up(rng: np
     assert abs(est_roll - roll) < 1e-3 and abs(est_pitch - pitch) < 1e-3
     assert abs(yaw_of(result.world_R_base)) < 1e-12
     np.testing.assert_allclose(result.imu_gyro_bias, bias, atol=2e-3)
+
+
+GO1_FEET = np.array([[0.19, -0.13, 0.0], [0.19, 0.13, 0.0], [-0.19, -0.13, 0.0], [-0.19, 0.13, 0.0]])  # world, on the ground
+
+
+def _swaying_start(rate: np.ndarray, base_R_imu: np.ndarray, bias: np.ndarray, rng: np.random.Generator):
+    """IMU samples and per-sample foot positions of a base turning slowly at ``rate`` (world) on fixed feet."""
+
+    def R(t: float) -> np.ndarray:
+        return so3_exp(rate * t) @ rot_x(0.02)
+
+    def p(t: float) -> np.ndarray:
+        return np.array([0.0, 0.0, 0.3])
+
+    stamps = stamps_until(2.0)
+    samples = imu_stream(R, p, stamps, base_R_imu, np.zeros(3), bias, 0.002, 0.02, rng)
+    feet = [(GO1_FEET - p(t)) @ R(t) + rng.normal(0.0, 1e-4, GO1_FEET.shape) for t in stamps]
+    return samples, feet
+
+
+def _initialise(init: StaticInitializer, samples: list[ImuSample], feet: list[np.ndarray] | None):
+    for k, sample in enumerate(samples):
+        if feet is not None:
+            init.add_feet(sample.stamp_s, feet[k])
+        if (result := init.add(sample)) is not None:
+            return result
+    raise AssertionError("no initial state")
+
+
+def test_static_init_takes_the_sway_the_feet_see_out_of_the_gyro_bias(rng: np.random.Generator) -> None:
+    # the real Go1 turns at ~1.6e-3 rad/s in yaw while it "stands still"; the gyro mean then
+    # reads bias + sway, which the stillness test cannot tell apart
+    rate = np.array([-4e-4, 3e-4, 1.6e-3])
+    base_R_imu = rot_z(0.4) @ rot_x(np.pi)
+    bias = np.array([0.002, -0.001, 0.0015])
+    samples, feet = _swaying_start(rate, base_R_imu, bias, rng)
+    with_feet = _initialise(initializer(base_R_imu), samples, feet)
+    gyro_only = _initialise(initializer(base_R_imu), samples, None)
+    assert with_feet.static and gyro_only.static
+    imu_rate = base_R_imu.T @ rot_x(0.02).T @ rate  # the world rate in the IMU axes (the sway is small)
+    np.testing.assert_allclose(gyro_only.imu_gyro_bias, bias + imu_rate, atol=3e-4)
+    np.testing.assert_allclose(with_feet.imu_feet_rate, imu_rate, atol=1e-4)
+    np.testing.assert_allclose(with_feet.imu_gyro_bias, bias, atol=3e-4)
+
+
+def test_static_init_leaves_the_gyro_mean_alone_when_the_feet_see_no_rotation(rng: np.random.Generator) -> None:
+    samples, feet = _swaying_start(np.zeros(3), np.eye(3), np.array([0.002, -0.001, 0.0015]), rng)
+    with_feet = _initialise(initializer(), samples, feet)
+    gyro_only = _initialise(initializer(), samples, None)
+    assert with_feet.imu_feet_rate is None, "encoder noise taken for a rotation"
+    np.testing.assert_array_equal(with_feet.imu_gyro_bias, gyro_only.imu_gyro_bias)
+
+
+def test_static_init_ignores_feet_that_moved(rng: np.random.Generator) -> None:
+    samples, feet = _swaying_start(np.array([0.0, 0.0, 1.6e-3]), np.eye(3), np.zeros(3), rng)
+    feet = [f + np.array([[0.0, 0.0, 0.0]] * 3 + [[0.02 * k / len(feet), 0.0, 0.0]]) for k, f in enumerate(feet)]  # one foot slides 2 cm
+    result = _initialise(initializer(), samples, feet)
+    assert result.imu_feet_rate is None
 
 
 def test_static_init_gives_up_after_max_wait_on_a_moving_imu(rng: np.random.Generator) -> None:

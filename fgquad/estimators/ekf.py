@@ -210,6 +210,8 @@ class LegOdometryEkf:
         )
         self._imu = sample
         self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
+        if init.imu_feet_rate is not None:
+            self._info["init_feet_rate_radps"] = init.imu_feet_rate.tolist()  # the base's sway, taken out of the gyro bias
         self._last_output: StateEstimate | None = None
 
     def _restart_from_last_output(self) -> None:
@@ -244,7 +246,10 @@ class LegOdometryEkf:
             self._counters["rejected_nonfinite_joints"] += 1
             return
         self._q = self.robot.q_from_named(js.names, js.positions)  # RobotError on unknown joints
-        if self.filter is None or self._imu is None:
+        if self.filter is None:
+            self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
+            return
+        if self._imu is None:
             return
         f = self.filter
         if self._B_is_identity:  # the products with the identity, exactly

@@ -338,6 +338,7 @@ class KinematicOdometry:
             return
         if not self._initialised:
             self._q = self.robot.q_from_named(js.names, js.positions)  # RobotError on unknown joints
+            self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
             return
         world_R_base = self.R @ self.imu_R_base
         omega = self.base_R_imu @ (np.asarray(self._imu.imu_omega, float) - self.gyro_bias)

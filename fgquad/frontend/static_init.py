@@ -4,7 +4,20 @@ IMU samples are buffered until the last ``window_s`` of them are static; then
 
 * world_R_imu is the tilt that takes the mean specific force to world up (yaw 0),
 * world_R_base = world_R_imu · imu_R_base with its yaw set to 0 (the BASE starts at yaw 0),
-* the gyro bias (IMU frame) is the mean gyro of the window.
+* the gyro bias (IMU frame) is the mean gyro of the window, less the base rotation the
+  stance feet saw over it (below).
+
+A robot that stands still still sways: on the real Go1 the base turns at ~1e-3 rad/s in a
+window that passes the stillness test, and the window's gyro mean moves by ~1.5e-3 rad/s
+in yaw with where the window starts. Given the foot positions of the joint samples
+(``add_feet``), the rigid rotation that carries the feet of the window's first block
+(mean of its joint samples) onto those of its last block is the base's own rotation
+between the two (the feet stand still on the ground), and the bias is the mean gyro
+between the blocks' stamps less that rotation over the time between them. It is applied
+only if the fit is rigid (RMS residual within ``kinematic_fit_tol_m``: no foot moved)
+and the rotation stands out of the encoder noise. On the Go1 lap it takes the yaw bias
+from 16e-4 to 3e-4 rad/s; windows starting at 0.7-1.2 s then agree within 5e-4 rad/s,
+where their raw gyro means spread over 15e-4 (the sway is ~1.6e-3 rad/s in yaw).
 
 "Static" is judged from the window split into blocks: per axis of gyro and specific
 force, the variance of the block means times the block length over the mean
@@ -31,13 +44,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgquad.config import ImuNoiseConfig, InitConfig
-from fgquad.geometry import remove_yaw, so3_exp, tilt_from_specific_force
+from fgquad.eval.alignment import umeyama_alignment
+from fgquad.geometry import remove_yaw, so3_exp, so3_log, tilt_from_specific_force
 from fgquad.measurements import ImuSample
 
 log = logging.getLogger(__name__)
 
 _GYRO_VAR_FLOOR = 1e-4**2  # [rad/s]^2: quantisation-level floor of the within-block variance
 _ACCEL_VAR_FLOOR = 1e-3**2  # [m/s^2]^2
+_CHI2_3DOF_1PCT = 11.345  # the 99 % point of χ² with 3 degrees of freedom
 
 
 @dataclass(slots=True)
@@ -54,6 +69,8 @@ class InitialState:
         static: True if a static window was found, False for the bounded-wait fallback.
         window_s: (start, end) stamps of the window used [s].
         imu_f_mean: mean specific force of the window, IMU frame [m/s^2].
+        imu_feet_rate: the base's mean angular rate over the window seen by the feet, IMU
+            frame [rad/s] (subtracted from the gyro mean), or None when not used.
     """
 
     stamp_s: float
@@ -65,6 +82,7 @@ class InitialState:
     static: bool
     window_s: tuple[float, float]
     imu_f_mean: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    imu_feet_rate: np.ndarray | None = None
 
 
 @dataclass(slots=True)
@@ -90,6 +108,8 @@ class StaticInitializer:
         gravity_tol_mps2: bound on | |mean specific force| - g |.
         max_wait_s: give up waiting this long after the first sample and use the stillest window.
         estimate_gyro_bias: take the window's mean gyro as the bias (else zero).
+        kinematic_gyro_bias: subtract the base rotation seen by the feet (``add_feet``).
+        kinematic_fit_tol_m: largest RMS residual of the rigid fit of the feet.
     """
 
     def __init__(
@@ -104,17 +124,23 @@ class StaticInitializer:
         gravity_tol_mps2: float = 0.5,
         max_wait_s: float = 10.0,
         estimate_gyro_bias: bool = True,
+        kinematic_gyro_bias: bool = True,
+        kinematic_fit_tol_m: float = 0.001,
     ) -> None:
         self.imu_R_base = np.asarray(base_R_imu, float).T
         self.gravity = gravity_mps2
         self.window_s = window_s
         self.n_blocks = max(2, int(round(window_s / block_s)))
+        self.block_s = block_s
         self.max_variance_ratio = max_variance_ratio
         self.gyro_std_max = gyro_std_max_radps
         self.accel_std_max = accel_std_max_mps2
         self.gravity_tol = gravity_tol_mps2
         self.max_wait_s = max(max_wait_s, window_s)
         self.estimate_gyro_bias = estimate_gyro_bias
+        self.kinematic_gyro_bias = kinematic_gyro_bias
+        self.kinematic_fit_tol_m = kinematic_fit_tol_m
+        self._feet: list[tuple[float, np.ndarray]] = []
         self._stamps: list[float] = []
         self._omega: list[np.ndarray] = []
         self._f: list[np.ndarray] = []
@@ -149,6 +175,51 @@ class StaticInitializer:
             return self.result
         return None
 
+    def add_feet(self, stamp_s: float, base_p_feet: np.ndarray) -> None:
+        """Buffer one joint sample's foot positions in the base frame, (F, 3) [m], until initialised."""
+        if self.result is None and self.kinematic_gyro_bias and np.all(np.isfinite(base_p_feet)):
+            if self._stamps and stamp_s < self._stamps[0] - 0.1:
+                return
+            self._feet.append((stamp_s, np.array(base_p_feet, float)))
+
+    def _feet_rotation(self, t0: float, t1: float, block_s: float) -> tuple[np.ndarray, float, float] | None:
+        """The base's rotation seen by the feet between the first and last ``block_s`` of [t0, t1].
+
+        Feet fixed in the world give base_p_feet(t) = R(t)ᵀ (f − p(t)), so the first set
+        maps onto the last by base0_R_base1ᵀ and a translation. Each end is the mean of
+        its block's joint samples (encoder noise averages down), at the block's mean stamp.
+        The rotation counts only if it stands out of its own noise (χ², 3 dof, 1 %), the
+        noise being the scatter of the single samples' rotations about their block's mean:
+        a robot that truly stands still (a simulation) keeps the gyro mean unchanged.
+
+        Returns:
+            (rotation vector of base0_R_base1 in the base frame [rad], stamp of the first
+            block, stamp of the last block), or None if a block has too few samples, the
+            feet do not fit rigidly or the rotation is within its noise.
+        """
+        if not self._feet:
+            return None
+        stamps = np.array([s for s, _ in self._feet])
+        first = (stamps >= t0) & (stamps <= t0 + block_s)
+        last = (stamps >= t1 - block_s) & (stamps <= t1)
+        if first.sum() < 3 or last.sum() < 3:
+            return None
+        feet = np.array([p for _, p in self._feet])
+        p0, p1 = feet[first].mean(axis=0), feet[last].mean(axis=0)
+        s0, s1 = float(stamps[first].mean()), float(stamps[last].mean())
+        if s1 - s0 <= 0.5 * (t1 - t0):
+            return None
+        fit = umeyama_alignment(p0, p1)
+        rms = float(np.sqrt(np.mean(np.sum((p1 - (p0 @ fit.rotation.T + fit.translation)) ** 2, axis=1))))
+        if rms > self.kinematic_fit_tol_m:
+            log.info("static window: the feet moved (rigid-fit RMS %.1f mm); gyro bias from the gyro alone", rms * 1e3)
+            return None
+        rotation = so3_log(fit.rotation.T)
+        var = sum(_rotation_scatter(feet[block], mean) / block.sum() for block, mean in ((first, p0), (last, p1)))
+        if float(np.sum(rotation**2 / np.maximum(var, 1e-18))) < _CHI2_3DOF_1PCT:
+            return None
+        return rotation, s0, s1
+
     # ------------------------------------------------------------------ stillness test
 
     def _latest_window(self) -> _Window | None:
@@ -178,6 +249,15 @@ class StaticInitializer:
 
     def _initial_state(self, window: _Window, static: bool) -> InitialState:
         gyro_bias = window.gyro_mean.copy() if (static and self.estimate_gyro_bias) else np.zeros(3)
+        feet_rate = None
+        if static and self.estimate_gyro_bias and self.kinematic_gyro_bias:
+            seen = self._feet_rotation(self._stamps[window.start_index], self._stamps[window.end_index], self.block_s)
+            if seen is not None:
+                rotation, s0, s1 = seen
+                stamps = np.asarray(self._stamps[window.start_index : window.end_index + 1])
+                span = (stamps >= s0) & (stamps <= s1)
+                feet_rate = self.imu_R_base @ rotation / (s1 - s0)
+                gyro_bias = np.asarray(self._omega[window.start_index : window.end_index + 1])[span].mean(axis=0) - feet_rate
         world_R_imu = tilt_from_specific_force(window.f_mean)
         # carry the attitude from the window's end to the latest sample (fallback only)
         for k in range(window.end_index + 1, len(self._stamps)):
@@ -195,8 +275,9 @@ class StaticInitializer:
             static=static,
             window_s=(self._stamps[window.start_index], self._stamps[window.end_index]),
             imu_f_mean=window.f_mean.copy(),
+            imu_feet_rate=feet_rate,
         )
-        self._stamps, self._omega, self._f = [], [], []
+        self._stamps, self._omega, self._f, self._feet = [], [], [], []
         return state
 
     def _fallback(self) -> InitialState:
@@ -211,6 +292,12 @@ class StaticInitializer:
                 window.score,
             )
         return self._initial_state(window, static=False)
+
+
+def _rotation_scatter(samples: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Per-axis variance of the rotations carrying ``mean`` (F, 3) onto each of ``samples`` (N, F, 3) [rad²]."""
+    rotations = np.array([so3_log(umeyama_alignment(mean, p).rotation) for p in samples])
+    return rotations.var(axis=0, ddof=1)
 
 
 def _variance_ratio(x: np.ndarray, n_blocks: int, var_floor: float) -> float:
@@ -251,4 +338,6 @@ def make_static_initializer(init: InitConfig, imu_noise: ImuNoiseConfig, base_R_
         gravity_tol_mps2=init.static_gravity_tol_mps2,
         max_wait_s=init.max_wait_s,
         estimate_gyro_bias=init.estimate_gyro_bias,
+        kinematic_gyro_bias=init.kinematic_gyro_bias,
+        kinematic_fit_tol_m=init.kinematic_fit_tol_m,
     )

@@ -171,6 +171,8 @@ class GtsamLeggedPeer:
         if isinstance(measurement, JointState):
             if np.all(np.isfinite(measurement.positions)):
                 self._q = self.robot.q_from_named(measurement.names, measurement.positions)  # RobotError on unknown joints
+                if self.initializer.result is None:
+                    self.initializer.add_feet(measurement.stamp_s, self.robot.base_p_feet(self._q))
             else:
                 self._counters["rejected_nonfinite"] += 1
         elif isinstance(measurement, FootForce):

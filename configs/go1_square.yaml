@@ -54,3 +54,9 @@ estimators:
     accel_noise: 0.1
   graph:
     accel_noise: 0.03  # the Go1 accelerometer holds every second sample; chosen on this lap from 0.01 / 0.03 / 0.1 (ATE 0.092 / 0.088 / 0.095 m)
+    # The Cerberus lab floor is flat and level: every foothold at the first footholds' height
+    # (robust, 2 cm). Without it the legs and the IMU drift 0.13-0.16 m down over the lap
+    # (DDT z 1.3-1.6 % in every estimator) while the mocap height stays within 3 cm. On
+    # this lap: ATE 0.081 -> 0.066 m, DDT z 1.37 -> 0.01 %; terrain_sigma_m 0.005 / 0.02 /
+    # 0.05 give ATE 0.067 / 0.066 / 0.067 m. Leave it off for a robot on uneven ground.
+    terrain: flat

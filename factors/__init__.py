@@ -6,7 +6,7 @@ GTSAM factor wherever one fits (a Python ``CustomFactor`` is ~10x slower to line
 
     imu           preintegration parameters from IMU noise densities; CombinedImuFactor
     leg_kinematic a foot point seen from the pose through forward kinematics (custom)
-    contact       the foothold episode: robust kinematic factor, slip link (built-in)
+    contact       the foothold episode: robust kinematic factor, slip link, flat-ground height (built-in)
     leg_velocity  body-frame velocity from the legs on (X, V) (custom)
     leg_odometry  the legs' velocities preintegrated between keyframes (built-in between)
     pose          pose prior / between for LiDAR and AprilTag (built-ins)
@@ -21,7 +21,7 @@ rotation right-perturbed: R ← R Exp(δθ), t ← t + R δt (first order, GTSAM
 retraction).
 """
 
-from factors.contact import make_contact_factor, make_foothold_prior, make_slip_factor
+from factors.contact import make_contact_factor, make_foothold_prior, make_slip_factor, make_terrain_height_factor
 from factors.imu import make_imu_factor, make_preintegration_params
 from factors.leg_odometry import make_leg_odometry_factor
 from factors.leg_kinematic import foot_point_covariance, leg_kinematic_residual, make_leg_kinematic_factor
@@ -44,6 +44,7 @@ __all__ = [
     "make_pose_prior_factor",
     "make_preintegration_params",
     "make_slip_factor",
+    "make_terrain_height_factor",
     "pose_covariance_to_gtsam",
     "robust",
 ]

@@ -10,6 +10,10 @@ amount). A touchdown starts a new episode with no tie at all.
     r_contact(X, f_e)  = eq. (3) of leg_kinematic, robust (Huber / Cauchy)
     r_slip(f_e, f_e')  = f_e' − f_e                       (built-in BetweenFactorPoint3)
     r_prior(f_e)       = f_e − f̂                          (built-in PriorFactorPoint3)
+    r_terrain(f_e)     = z(f_e) − h                        (built-in PriorFactorPoint3, x and y free)
+
+The terrain factor is for ground known to be flat and level (a lab floor): every
+foothold at the same height h, within a robust ``sigma_m``.
 """
 
 from __future__ import annotations
@@ -47,3 +51,14 @@ def make_slip_factor(keys: tuple[int, int], sigma_m: float) -> gtsam.BetweenFact
 def make_foothold_prior(key: int, world_p_foot: np.ndarray, sigma_m: float) -> gtsam.PriorFactorPoint3:
     """A prior on a foothold (e.g. terrain height known, or a rebuilt smoother's start)."""
     return gtsam.PriorFactorPoint3(key, np.asarray(world_p_foot, float), gaussian(sigma_m**2, 3))
+
+
+_FREE_M = 1.0e3  # the standard deviation that leaves a foothold's x and y to the other factors [m]
+
+
+def make_terrain_height_factor(
+    key: int, height_m: float, sigma_m: float, kernel: str | None = "huber", k: float = 1.345
+) -> gtsam.PriorFactorPoint3:
+    """A flat-ground prior: the foothold's world z at ``height_m``, its x and y free."""
+    noise = robust(gtsam.noiseModel.Diagonal.Sigmas(np.array([_FREE_M, _FREE_M, sigma_m])), kernel, k)
+    return gtsam.PriorFactorPoint3(key, np.array([0.0, 0.0, height_m]), noise)

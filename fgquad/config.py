@@ -404,6 +404,8 @@ class GraphConfig(_Model):
     leg_odometry_noise_scale: float = Field(10.0, gt=0.0)  # the velocities are correlated (differentiator window, foot compliance)
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
     standstill_sigmas: list[float] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
+    terrain: Literal["flat"] | None = None  # "flat": flat, level ground; every foothold at the first footholds' height
+    terrain_sigma_m: float = Field(0.02, gt=0.0)  # robust (contact_kernel) standard deviation of that height [m]
     integration_sigma: float = Field(1.0e-4, ge=0.0)  # preintegration discretisation noise [m/sqrt(s)]
     accel_noise: float | None = None  # overrides imu_noise.accel_noise [m/s^2/sqrt(Hz)]
     gyro_noise: float | None = None  # overrides imu_noise.gyro_noise [rad/s/sqrt(Hz)]

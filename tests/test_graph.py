@@ -177,8 +177,22 @@ def test_graph_and_batch_on_the_real_lap(go1_log):
     cfg = load_config(CONFIGS / "go1_square.yaml")
     out = pipeline.run(go1_log, cfg, ["ekf", "graph", "batch"], require_ground_truth=True)
     m = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)["estimators"]
-    # measured: graph ATE ~0.09-0.10 m, end ~1.0-1.3 %; gtsam_inekf 0.22 m / 1.13 % (see the issue note)
+    # measured: ekf ATE 0.087 m, end 0.45 %; graph 0.066 m / 0.83 %; batch 0.062 m / 0.81 %;
+    # gtsam_inekf 0.224 m / 1.05 % (see the issue note)
     for name in ("graph", "batch"):
         assert m[name]["ate_rmse_m"] < 0.15, (name, m[name])
         assert m[name]["end_xy_pct"] < 2.0, (name, m[name])
+        assert abs(m[name]["ddt_pct"]["z"]) < 0.3, (name, m[name])  # flat ground (the config's terrain factor)
+    assert m["graph"]["ate_rmse_m"] <= 0.8 * m["ekf"]["ate_rmse_m"], (m["graph"], m["ekf"])
+    assert m["batch"]["ate_rmse_m"] <= m["graph"]["ate_rmse_m"], (m["batch"], m["graph"])
     assert out.results["graph"].summary["fallbacks"] == 0
+    assert out.results["graph"].summary["terrain_factors"] == out.results["graph"].summary["footholds"]
+
+
+@pytest.mark.slow
+def test_the_terrain_factor_holds_the_real_lap_level(go1_log):
+    cfg = load_config(CONFIGS / "go1_square.yaml", overrides={"estimators": {"graph": {"terrain": None}}})
+    out = pipeline.run(go1_log, cfg, ["graph"], require_ground_truth=True)
+    m = evaluate(out.truth.trajectory(), {"graph": out.results["graph"].trajectory()}, None, cfg.eval)["estimators"]["graph"]
+    assert abs(m["ddt_pct"]["z"]) > 1.0, m  # measured 1.37 %: the legs and the IMU sink 0.13 m over the lap
+    assert out.results["graph"].summary["terrain_factors"] == 0

@@ -466,6 +466,7 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdome
         slip_handling=c.slip_handling,
         leg_odometry=c.leg_odometry,
         leg_odometry_noise_scale=c.leg_odometry_noise_scale,
+        terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
     )
 
 

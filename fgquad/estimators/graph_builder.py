@@ -10,6 +10,7 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
     factors    CombinedImuFactor (X, V, B)(k−1) → (X, V, B)(k)   (mean-value IMU samples)
                contact: X(k) → L(e) for every stance foot (forward kinematics, robust)
                slip: L(e) → L(e') when the front end flagged the foot slipping
+               terrain (optional, flat ground): z of L(e) at the first footholds' height
                leg velocity on (X(k), V(k))
                standstill: X(k−1) → X(k) no motion, when the robot stood still in between
                priors on X, V, B at the first keyframe (or a rebuild), from the EKF
@@ -151,6 +152,8 @@ class KeyframeBuilder:
         standstill_sigmas: (rotation [rad], translation [m]) of the zero-motion factor between
             keyframes when the robot stood still over the interval (the graph's version of
             the ekf's zero-rate update); None: off.
+        terrain_sigma_m: flat ground: every new foothold's height tied to that of the first
+            footholds by a robust prior of this standard deviation [m]; None: off.
     """
 
     MAX_GAP_S = 0.1  # the longest span of missing leg velocities the leg odometry interpolates over [s]
@@ -175,6 +178,7 @@ class KeyframeBuilder:
         leg_odometry: bool = True,
         leg_odometry_noise_scale: float = 10.0,
         leg_odometry_min_coverage: float = 0.8,
+        terrain_sigma_m: float | None = None,
     ) -> None:
         self.robot = robot
         self.ekf = ekf
@@ -192,6 +196,8 @@ class KeyframeBuilder:
         self.use_leg_odometry = leg_odometry
         self.leg_odometry_scale = leg_odometry_noise_scale
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
+        self.terrain_sigma = terrain_sigma_m
+        self.ground_z: float | None = None  # the first footholds' height (flat ground)
         self._gyro: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=800)  # (t, gyro-integrated R, ω) per IMU sample
         self._gyro_R = np.eye(3)
         self._last_closed_gyro_R = np.eye(3)
@@ -224,6 +230,7 @@ class KeyframeBuilder:
             "keyframes": 0, "contact_factors": 0, "footholds": 0, "slip_splits": 0,
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
             "standstill_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
+            "terrain_factors": 0,
         }
 
     # ------------------------------------------------------------------ IMU
@@ -446,8 +453,14 @@ class KeyframeBuilder:
             if old is None or broken[i] or slipped[i]:
                 key = L(self._next_foothold)
                 self._next_foothold += 1
-                kf.values.insert(key, kf.guess.pose.transformFrom(imu_p_foot))
+                world_p_foot = kf.guess.pose.transformFrom(imu_p_foot)
+                kf.values.insert(key, world_p_foot)
                 self.counters["footholds"] += 1
+                if self.terrain_sigma is not None:
+                    if self.ground_z is None:
+                        self.ground_z = float(world_p_foot[2])
+                    kf.factors.add(factors.make_terrain_height_factor(key, self.ground_z, self.terrain_sigma, self.kernel, self.kernel_k))
+                    self.counters["terrain_factors"] += 1
                 if old is not None and slipped[i] and not broken[i]:
                     kf.factors.add(factors.make_slip_factor((old, key), self.slip_sigma))
                     self.counters["slip_splits"] += 1

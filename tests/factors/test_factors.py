@@ -163,6 +163,24 @@ def test_contact_factor_is_robust_and_slip_factor_is_a_point_between(rng):
         factors.make_contact_factor((X(0), L(0)), meas, cov, kernel="tukeyish")
 
 
+def test_terrain_factor_weighs_only_the_height_and_is_robust(rng):
+    values = gtsam.Values()
+    foot = rng.normal(0.0, 1.0, 3)
+    values.insert(L(0), foot)
+    terrain = factors.make_terrain_height_factor(L(0), foot[2] - 0.01, 0.02, kernel=None)
+    assert terrain.error(values) == pytest.approx(0.5 * 0.5**2, rel=1e-3)  # a 1 cm step at 2 cm: half a sigma
+    shifted = gtsam.Values()
+    shifted.insert(L(0), foot + np.array([5.0, -5.0, 0.0]))  # 5 m away in x and y: costs ~nothing
+    assert terrain.error(shifted) == pytest.approx(terrain.error(values), abs=5e-5)
+    assert_jacobians_match(terrain, values)
+    step = gtsam.Values()
+    step.insert(L(0), foot + np.array([0.0, 0.0, 0.2]))  # a 20 cm step up: 10 sigma
+    gauss = factors.make_terrain_height_factor(L(0), foot[2], 0.02, kernel=None)
+    huber = factors.make_terrain_height_factor(L(0), foot[2], 0.02, kernel="huber")
+    assert gauss.error(step) == pytest.approx(0.5 * 10.0**2, rel=1e-3)
+    assert huber.error(step) == pytest.approx(1.345 * (10.0 - 1.345 / 2), rel=1e-3)  # linear beyond k: k (|r| - k/2)
+
+
 # ----------------------------------------------------------------------------- pose prior / between
 
 

@@ -158,6 +158,12 @@ def test_static_init_ignores_feet_that_moved(rng: np.random.Generator) -> None:
     assert result.imu_feet_rate is None
 
 
+def test_static_init_falls_back_to_the_gyro_on_two_feet(rng: np.random.Generator) -> None:
+    samples, feet = _swaying_start(np.array([0.0, 0.0, 1.6e-3]), np.eye(3), np.zeros(3), rng)
+    result = _initialise(initializer(), samples, [f[:2] for f in feet])  # two points fix no rotation about their line
+    assert result.static and result.imu_feet_rate is None
+
+
 def test_static_init_gives_up_after_max_wait_on_a_moving_imu(rng: np.random.Generator) -> None:
     def R(t: float) -> np.ndarray:
         return rot_x(0.1 * np.sin(2.0 * t)) @ rot_z(0.3 * t)

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgquad.config import ImuNoiseConfig, InitConfig
+from fgquad.errors import EvalError
 from fgquad.eval.alignment import umeyama_alignment
 from fgquad.geometry import remove_yaw, so3_exp, so3_log, tilt_from_specific_force
 from fgquad.measurements import ImuSample
@@ -178,12 +179,10 @@ class StaticInitializer:
     def add_feet(self, stamp_s: float, base_p_feet: np.ndarray) -> None:
         """Buffer one joint sample's foot positions in the base frame, (F, 3) [m], until initialised."""
         if self.result is None and self.kinematic_gyro_bias and np.all(np.isfinite(base_p_feet)):
-            if self._stamps and stamp_s < self._stamps[0] - 0.1:
-                return
             self._feet.append((stamp_s, np.array(base_p_feet, float)))
 
-    def _feet_rotation(self, t0: float, t1: float, block_s: float) -> tuple[np.ndarray, float, float] | None:
-        """The base's rotation seen by the feet between the first and last ``block_s`` of [t0, t1].
+    def _feet_rotation(self, t0: float, t1: float) -> tuple[np.ndarray, float, float] | None:
+        """The base's rotation seen by the feet between the first and last block of [t0, t1].
 
         Feet fixed in the world give base_p_feet(t) = R(t)ᵀ (f − p(t)), so the first set
         maps onto the last by base0_R_base1ᵀ and a translation. Each end is the mean of
@@ -195,13 +194,14 @@ class StaticInitializer:
         Returns:
             (rotation vector of base0_R_base1 in the base frame [rad], stamp of the first
             block, stamp of the last block), or None if a block has too few samples, the
-            feet do not fit rigidly or the rotation is within its noise.
+            feet do not fit rigidly (or cannot: fewer than three feet off one line) or
+            the rotation is within its noise.
         """
         if not self._feet:
             return None
         stamps = np.array([s for s, _ in self._feet])
-        first = (stamps >= t0) & (stamps <= t0 + block_s)
-        last = (stamps >= t1 - block_s) & (stamps <= t1)
+        first = (stamps >= t0) & (stamps <= t0 + self.block_s)
+        last = (stamps >= t1 - self.block_s) & (stamps <= t1)
         if first.sum() < 3 or last.sum() < 3:
             return None
         feet = np.array([p for _, p in self._feet])
@@ -209,7 +209,10 @@ class StaticInitializer:
         s0, s1 = float(stamps[first].mean()), float(stamps[last].mean())
         if s1 - s0 <= 0.5 * (t1 - t0):
             return None
-        fit = umeyama_alignment(p0, p1)
+        try:
+            fit = umeyama_alignment(p0, p1)
+        except EvalError:  # the feet do not determine a rotation (a biped's two feet)
+            return None
         rms = float(np.sqrt(np.mean(np.sum((p1 - (p0 @ fit.rotation.T + fit.translation)) ** 2, axis=1))))
         if rms > self.kinematic_fit_tol_m:
             log.info("static window: the feet moved (rigid-fit RMS %.1f mm); gyro bias from the gyro alone", rms * 1e3)
@@ -251,7 +254,7 @@ class StaticInitializer:
         gyro_bias = window.gyro_mean.copy() if (static and self.estimate_gyro_bias) else np.zeros(3)
         feet_rate = None
         if static and self.estimate_gyro_bias and self.kinematic_gyro_bias:
-            seen = self._feet_rotation(self._stamps[window.start_index], self._stamps[window.end_index], self.block_s)
+            seen = self._feet_rotation(self._stamps[window.start_index], self._stamps[window.end_index])
             if seen is not None:
                 rotation, s0, s1 = seen
                 stamps = np.asarray(self._stamps[window.start_index : window.end_index + 1])

@@ -256,6 +256,33 @@ def test_ddt_and_end_drift_of_a_known_drift():
     assert metrics.end_drift(ref, offset).yaw_error_deg == pytest.approx(5.0, abs=1e-8)
 
 
+def _dead_reckoned(ref: Trajectory, yaw_error_rad: np.ndarray, speed_scale: float) -> Trajectory:
+    """The reference's path walked step by step with a heading off by ``yaw_error_rad`` and a speed scale."""
+    step = np.diff(ref.positions_xyz, axis=0) * speed_scale
+    mid = 0.5 * (yaw_error_rad[1:] + yaw_error_rad[:-1])
+    p = ref.positions_xyz[0] + np.vstack([np.zeros(3), np.cumsum(rot_z(mid).apply(step), axis=0)])
+    q = (rot_z(yaw_error_rad) * Rotation.from_quat(ref.orientations_quat_xyzw)).as_quat()
+    return Trajectory(ref.timestamps_s, p, q)
+
+
+def test_heading_corrected_end_error_separates_heading_from_translation():
+    ref = lissajous(np.arange(0.0, 30.0, 0.01))  # ~22 m of turning path
+    frame, shift = Rotation.from_euler("z", -0.7), np.array([2.0, 1.0, 0.0])
+    gyro_drift = np.deg2rad(6.0) * ref.timestamps_s / 30.0
+
+    heading_only = metrics.end_drift(ref, rigidly_moved(_dead_reckoned(ref, gyro_drift, 1.0), frame, shift))
+    assert heading_only.xy_m > 0.1 and heading_only.yaw_error_deg == pytest.approx(6.0, abs=0.01)
+    assert heading_only.xy_heading_corrected_m < 1e-6
+
+    legs_only = metrics.end_drift(ref, rigidly_moved(_dead_reckoned(ref, 0.0 * gyro_drift, 1.02), frame, shift))
+    assert legs_only.xy_m > 0.01
+    np.testing.assert_allclose(legs_only.heading_corrected_error_xy_m, legs_only.error_xyz_m[:2], atol=1e-9)
+
+    both = metrics.end_drift(ref, rigidly_moved(_dead_reckoned(ref, gyro_drift, 1.02), frame, shift))
+    np.testing.assert_allclose(both.heading_corrected_error_xy_m, legs_only.error_xyz_m[:2], atol=1e-9)
+    assert both.xy_m != pytest.approx(legs_only.xy_m, abs=0.01)
+
+
 def test_path_length_ignores_smoothing_on_a_straight_run_and_is_horizontal():
     ref = _straight_run()
     bob = np.outer(np.sin(20 * ref.timestamps_s), [0, 0, 0.05])
@@ -326,7 +353,7 @@ def test_go1_ground_truth_path_length_is_the_documented_lap():
 
 ESTIMATOR_KEYS = {
     "ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps",
-    "end_xy_m", "end_yaw_deg", "end_xy_pct", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor",
+    "end_xy_m", "end_yaw_deg", "end_xy_pct", "end_xy_heading_corrected_m", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor",
 }  # fmt: skip
 
 

@@ -22,7 +22,10 @@ Every metric scores the pose pairs found by ``association.associate`` (evo's
   associated pose gives ``end_xy_m``, the DDT per axis (eq. 5: |error on the axis| /
   distance travelled x 100) and ``end_xy_pct``. ``end_yaw_deg`` is
   |wrap((yaw_est_end − yaw_est_0) − (yaw_ref_end − yaw_ref_0))|, which a constant
-  marker-to-base rotation does not change.
+  marker-to-base rotation does not change. ``end_xy_heading_corrected_m`` splits the
+  end error: the same end error had the estimate's heading followed the reference's at
+  every step (``heading_corrected_end_xy``), i.e. the part the translation (legs, speed,
+  side slip) made; the rest is the heading's (gyro), which proprioception cannot observe.
 
 Distance travelled (path length) is that of the reference in the horizontal plane,
 after a centred moving average of ``smoothing_s`` (0.1 s) over its positions: mocap
@@ -125,15 +128,23 @@ class EndDrift:
         error_xyz_m: (3,) estimate − reference position at the end [m].
         yaw_error_deg: signed, wrapped (yaw_est_end − yaw_est_0) − (yaw_ref_end − yaw_ref_0) [deg].
         distance_m: reference distance travelled between the first and last pair [m].
+        heading_corrected_error_xy_m: (2,) the end xy error had the estimate's heading
+            followed the reference's: each step of the estimate's path turned by the yaw
+            error at that step (:func:`heading_corrected_end_xy`) [m].
     """
 
     error_xyz_m: np.ndarray
     yaw_error_deg: float
     distance_m: float
+    heading_corrected_error_xy_m: np.ndarray
 
     @property
     def xy_m(self) -> float:
         return float(np.hypot(self.error_xyz_m[0], self.error_xyz_m[1]))
+
+    @property
+    def xy_heading_corrected_m(self) -> float:
+        return float(np.hypot(*self.heading_corrected_error_xy_m))
 
     @property
     def xy_pct(self) -> float | None:
@@ -299,7 +310,27 @@ def _end_drift(a: Association, cum_distance: np.ndarray) -> EndDrift:
     yaw_ref = np.rad2deg(yaw_rad(ref.orientations_quat_xyzw[[0, -1]]))
     dyaw = float(wrap_deg((yaw_est[1] - yaw_est[0]) - (yaw_ref[1] - yaw_ref[0])))
     distance = float(cum_distance[a.ref_idx[-1]] - cum_distance[a.ref_idx[0]])
-    return EndDrift(err, dyaw, distance)
+    return EndDrift(err, dyaw, distance, heading_corrected_end_xy(a, al))
+
+
+def heading_corrected_end_xy(a: Association, al: Alignment) -> np.ndarray:
+    """End xy error [m] with the heading error taken out: the part the legs (speed, side slip) made.
+
+    The estimate's horizontal path after ``al`` (the first-pose alignment), step by step,
+    each step turned by minus the yaw error at its midpoint, (yaw_est − yaw_est_0) −
+    (yaw_ref − yaw_ref_0), and summed from the reference's first position. With the true
+    heading at every step this is the estimate's end error; the rest of ``end_xy`` is what
+    its heading error (gyro bias and scale: unobservable without exteroception) did.
+    """
+    ref, est = a.reference, a.estimate
+    p = (est.positions_xyz @ al.rotation.T)[:, :2]
+    yaw_err = np.unwrap(yaw_rad(est.orientations_quat_xyzw)) - np.unwrap(yaw_rad(ref.orientations_quat_xyzw))
+    yaw_err = yaw_err - yaw_err[0]
+    mid = 0.5 * (yaw_err[1:] + yaw_err[:-1])
+    step = np.diff(p, axis=0)
+    c, s = np.cos(mid), np.sin(mid)
+    turned = np.stack([c * step[:, 0] + s * step[:, 1], -s * step[:, 0] + c * step[:, 1]], axis=1)
+    return ref.positions_xyz[0, :2] + turned.sum(axis=0) - ref.positions_xyz[-1, :2]
 
 
 # ----------------------------------------------------------------------------- public metrics
@@ -482,6 +513,7 @@ def _score(
         "end_xy_m": _num(drift.xy_m),
         "end_yaw_deg": _num(abs(drift.yaw_error_deg)),
         "end_xy_pct": _num(drift.xy_pct),
+        "end_xy_heading_corrected_m": _num(drift.xy_heading_corrected_m),
         **{k: _num(timing.get(k)) for k in TIMING_KEYS},
     }
 
@@ -505,7 +537,8 @@ def evaluate(
 
     Returns:
         ``{"log", "duration_s", "path_length_m", "estimators": {name: {...}}}`` with the
-        per-estimator keys of DESIGN.md plus ``end_xy_pct``; plain floats, ``None`` where
+        per-estimator keys of DESIGN.md plus ``end_xy_pct`` and
+        ``end_xy_heading_corrected_m``; plain floats, ``None`` where
         a metric does not apply (see the module docstring).
 
     Raises:

@@ -30,6 +30,7 @@ ACCURACY_COLUMNS: list[tuple[str, Callable[[Entry], str]]] = [
     ("end xy [m]", lambda e: _fmt(e["end_xy_m"], 3)),
     ("end xy [%]", lambda e: _fmt(e.get("end_xy_pct"), 2)),
     ("end yaw [deg]", lambda e: _fmt(e["end_yaw_deg"], 2)),
+    ("end xy, true heading [m]", lambda e: _fmt(e.get("end_xy_heading_corrected_m"), 3)),
 ]
 RUNTIME_COLUMNS: list[tuple[str, Callable[[Entry], str]]] = [
     ("rate [Hz]", lambda e: _fmt(e["output_rate_hz"], 1)),
@@ -54,6 +55,10 @@ LEGEND = """\
   pose after aligning the first pose by translation + yaw (roll and pitch are not aligned:
   gravity makes them observable); `end xy [%]` is end xy / distance travelled. Needs no
   precise timing, so it is the trustworthy number on logs with estimated mocap stamps.
+- **end xy, true heading** — the end xy error had the estimate's heading been the truth's
+  at every step (each step of its path turned by its yaw error there): the part of the
+  end error the translation made (leg speed, side slip). The rest is the heading's: gyro
+  bias and scale, which no proprioceptive sensor observes.
 - **distance travelled** — horizontal length of the reference path smoothed over 0.1 s.
 - **rate, update p50/p99, real-time factor** — estimator output rate, wall time spent per
   output (median, 99th percentile), and log duration / total processing time (> 1 is

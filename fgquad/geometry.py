@@ -169,3 +169,40 @@ def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+class DegenerateFitError(ValueError):
+    """Points that do not determine a rotation (all on one point or one line)."""
+
+
+def rigid_fit(source_xyz: np.ndarray, target_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R, t minimising sum |target − (R source + t)|² (Umeyama 1991, no scale).
+
+    As evo's ``umeyama_alignment``: means, cross-covariance, SVD, reflection fix.
+
+    Args:
+        source_xyz: (N, 3) points.
+        target_xyz: (N, 3) the corresponding points.
+
+    Returns:
+        (3, 3) rotation and (3,) translation.
+
+    Raises:
+        DegenerateFitError: the points do not determine a rotation.
+        ValueError: the arrays are not both (N, 3).
+    """
+    x = np.asarray(source_xyz, dtype=float)
+    y = np.asarray(target_xyz, dtype=float)
+    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3:
+        raise ValueError("source and target must both be (N, 3)")
+    mean_x = x.mean(axis=0)
+    mean_y = y.mean(axis=0)
+    cov_xy = (y - mean_y).T @ (x - mean_x) / len(x)
+    u, d, vt = np.linalg.svd(cov_xy)
+    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
+        raise DegenerateFitError("the points do not determine a rotation")
+    s = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+        s[2, 2] = -1.0
+    r = u @ s @ vt
+    return r, mean_y - r @ mean_x

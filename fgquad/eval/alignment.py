@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fgquad.errors import EvalError
+from fgquad.geometry import DegenerateFitError, rigid_fit
 from fgquad.trajectory import Trajectory
 
 
@@ -46,7 +47,7 @@ class Alignment:
 def umeyama_alignment(source_xyz: np.ndarray, target_xyz: np.ndarray) -> Alignment:
     """Rotation and translation minimising sum |target - (R source + t)|^2 (Umeyama 1991, no scale).
 
-    Follows evo's implementation step by step (means, covariance, SVD, reflection fix).
+    Follows evo's implementation step by step (:func:`fgquad.geometry.rigid_fit`).
 
     Args:
         source_xyz: (N, 3) estimate positions [m].
@@ -55,21 +56,11 @@ def umeyama_alignment(source_xyz: np.ndarray, target_xyz: np.ndarray) -> Alignme
     Raises:
         EvalError: the points do not determine a rotation (all on one point or one line).
     """
-    x = np.asarray(source_xyz, dtype=float)
-    y = np.asarray(target_xyz, dtype=float)
-    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3:
-        raise ValueError("source and target must both be (N, 3)")
-    mean_x = x.mean(axis=0)
-    mean_y = y.mean(axis=0)
-    cov_xy = (y - mean_y).T @ (x - mean_x) / len(x)
-    u, d, vt = np.linalg.svd(cov_xy)
-    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
-        raise EvalError("degenerate trajectory: the positions do not determine an SE(3) alignment")
-    s = np.eye(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
-        s[2, 2] = -1.0
-    r = u @ s @ vt
-    return Alignment(r, mean_y - r @ mean_x)
+    try:
+        r, t = rigid_fit(source_xyz, target_xyz)
+    except DegenerateFitError:
+        raise EvalError("degenerate trajectory: the positions do not determine an SE(3) alignment") from None
+    return Alignment(r, t)
 
 
 def yaw_rad(quat_xyzw: np.ndarray) -> np.ndarray:

@@ -44,9 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgquad.config import ImuNoiseConfig, InitConfig
-from fgquad.errors import EvalError
-from fgquad.eval.alignment import umeyama_alignment
-from fgquad.geometry import remove_yaw, so3_exp, so3_log, tilt_from_specific_force
+from fgquad.geometry import DegenerateFitError, remove_yaw, rigid_fit, so3_exp, so3_log, tilt_from_specific_force
 from fgquad.measurements import ImuSample
 
 log = logging.getLogger(__name__)
@@ -210,14 +208,14 @@ class StaticInitializer:
         if s1 - s0 <= 0.5 * (t1 - t0):
             return None
         try:
-            fit = umeyama_alignment(p0, p1)
-        except EvalError:  # the feet do not determine a rotation (a biped's two feet)
+            rot, trans = rigid_fit(p0, p1)
+        except DegenerateFitError:  # the feet do not determine a rotation (a biped's two feet)
             return None
-        rms = float(np.sqrt(np.mean(np.sum((p1 - (p0 @ fit.rotation.T + fit.translation)) ** 2, axis=1))))
+        rms = float(np.sqrt(np.mean(np.sum((p1 - (p0 @ rot.T + trans)) ** 2, axis=1))))
         if rms > self.kinematic_fit_tol_m:
             log.info("static window: the feet moved (rigid-fit RMS %.1f mm); gyro bias from the gyro alone", rms * 1e3)
             return None
-        rotation = so3_log(fit.rotation.T)
+        rotation = so3_log(rot.T)
         var = sum(_rotation_scatter(feet[block], mean) / block.sum() for block, mean in ((first, p0), (last, p1)))
         if float(np.sum(rotation**2 / np.maximum(var, 1e-18))) < _CHI2_3DOF_1PCT:
             return None
@@ -299,7 +297,7 @@ class StaticInitializer:
 
 def _rotation_scatter(samples: np.ndarray, mean: np.ndarray) -> np.ndarray:
     """Per-axis variance of the rotations carrying ``mean`` (F, 3) onto each of ``samples`` (N, F, 3) [rad²]."""
-    rotations = np.array([so3_log(umeyama_alignment(mean, p).rotation) for p in samples])
+    rotations = np.array([so3_log(rigid_fit(mean, p)[0]) for p in samples])
     return rotations.var(axis=0, ddof=1)
 
 

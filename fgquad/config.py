@@ -335,6 +335,8 @@ class EkfConfig(_Model):
     standstill_update: bool = True
     standstill_speed_mps: float = 0.02
     delay_compensation: bool = True  # compare delayed leg velocities with the state of their time
+    terrain: Literal["flat"] | None = None  # "flat": every stance episode's foot at the first one's height (as graph.terrain)
+    terrain_sigma_m: float = Field(0.02, gt=0.0)  # standard deviation of that height, one χ²-gated update per episode [m]
 
 
 class KinConfig(_Model):

@@ -67,6 +67,20 @@ def test_body_velocity_jacobian(rng):
         np.testing.assert_allclose((h1 - h0) / eps, H[:, k], atol=1e-6)
 
 
+def test_point_height_jacobian(rng):
+    f = _filter(rng)
+    x = np.array([0.19, -0.11, -0.32])  # a foot in the IMU frame
+    h0, H = f.point_height_model(x)
+    assert h0[0] == pytest.approx((f.p + f.R @ x)[2])
+    eps = 1e-7
+    for k in range(15):
+        e = np.zeros(15)
+        e[k] = eps
+        h1, _ = _perturbed(f, e).point_height_model(x)
+        np.testing.assert_allclose((h1 - h0) / eps, H[:, k], atol=1e-6)
+    assert np.abs(H[0, TH_]).max() > 0.05  # the tilt moves a foot's height: the attitude columns are not empty
+
+
 def test_update_corrects_towards_the_measurement_and_gates_outliers(rng):
     f = _filter(rng, P0=np.eye(15) * 0.01)
     h, H = f.body_velocity_model()

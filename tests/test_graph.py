@@ -196,3 +196,15 @@ def test_the_terrain_factor_holds_the_real_lap_level(go1_log):
     m = evaluate(out.truth.trajectory(), {"graph": out.results["graph"].trajectory()}, None, cfg.eval)["estimators"]["graph"]
     assert abs(m["ddt_pct"]["z"]) > 1.0, m  # measured 1.37 %: the legs and the IMU sink 0.13 m over the lap
     assert out.results["graph"].summary["terrain_factors"] == 0
+
+
+@pytest.mark.slow
+def test_the_ekf_terrain_option_holds_the_real_lap_level(go1_log):
+    """``ekf.terrain: flat``, the counterpart of the graph's factor (off in go1_square.yaml: the ekf stays the paper's)."""
+    cfg = load_config(CONFIGS / "go1_square.yaml", overrides={"estimators": {"ekf": {"terrain": "flat"}}})
+    out = pipeline.run(go1_log, cfg, ["ekf"], require_ground_truth=True)
+    m = evaluate(out.truth.trajectory(), {"ekf": out.results["ekf"].trajectory()}, None, cfg.eval)["estimators"]["ekf"]
+    assert abs(m["ddt_pct"]["z"]) < 0.3, m  # measured 0.07 %; 1.57 % without it
+    assert m["ate_rmse_m"] < 0.085, m  # measured 0.077 m; 0.087 m without it
+    counters = out.results["ekf"].summary
+    assert counters["terrain_updates"] > 100 and counters.get("terrain_updates_rejected", 0) < 0.1 * counters["terrain_updates"]

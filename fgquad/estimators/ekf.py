@@ -66,6 +66,10 @@ class LegOdometryEkf:
         standstill_speed_mps: fused leg speed below which the robot may be still.
         delay_compensation: compare a delayed leg velocity (``LegVelocity.delay_s``) with
             the filter's velocity of that time, kept for ``history_s``.
+        terrain_sigma_m: flat, level ground (None: no assumption): once per stance
+            episode, at the foot's first leg update, its world height is measured as the
+            first episode's, with this standard deviation (χ²-gated like the leg
+            velocity). The counterpart of the graph's terrain factor.
     """
 
     name = "ekf"
@@ -87,6 +91,7 @@ class LegOdometryEkf:
         standstill_speed_mps: float = 0.02,
         delay_compensation: bool = True,
         history_s: float = 0.1,
+        terrain_sigma_m: float | None = None,
     ) -> None:
         self.robot = robot
         self.initializer = initializer
@@ -102,6 +107,9 @@ class LegOdometryEkf:
         self.standstill_update = standstill_update
         self.standstill_speed = standstill_speed_mps
         self.delay_compensation = delay_compensation
+        self.terrain_sigma = terrain_sigma_m
+        self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
+        self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=max(2, int(history_s * 1000)))
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
@@ -265,6 +273,8 @@ class LegOdometryEkf:
             self._counters["leg_updates_skipped"] += 1
             return
         self._leg_update(leg, omega_base)
+        if self.terrain_sigma is not None:
+            self._terrain(stance, leg)
         if self.standstill_update and len(leg.feet) == len(self.robot.foot_names):
             self._standstill(leg)
         self._gyro_sum[:] = 0.0
@@ -300,6 +310,22 @@ class LegOdometryEkf:
             self._counters["leg_updates_all_slipping"] += 1
             return
         self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
+
+    def _terrain(self, stance: dict[str, bool], leg: LegVelocity) -> None:
+        """Flat ground: a foot's first leg update of a stance episode measures its height as the ground's."""
+        self._on_ground.intersection_update(ft for ft, s in stance.items() if s)
+        f = self.filter
+        for foot in leg.feet:
+            if foot in self._on_ground or foot in self.slipping_feet:
+                continue
+            self._on_ground.add(foot)
+            base_p_foot = self.leg.base_p_feet[self.robot.foot_names.index(foot)]
+            z, H = f.point_height_model(self.imu_R_base @ (base_p_foot - self.base_p_imu))
+            if self.ground_z is None:
+                self.ground_z = float(z[0])
+                continue
+            ok = f.update(np.array([self.ground_z]) - z, H, np.array([[self.terrain_sigma**2]])).accepted
+            self._counters["terrain_updates" if ok else "terrain_updates_rejected"] += 1
 
     def _past_body_velocity(self, stamp_s: float) -> list[float] | None:
         """h(x) at an earlier time: the nominal IMU velocity in the IMU frame, from the history (None: the current one).
@@ -567,4 +593,5 @@ def make_ekf(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
         standstill_update=c.standstill_update,
         standstill_speed_mps=c.standstill_speed_mps,
         delay_compensation=c.delay_compensation,
+        terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
     )

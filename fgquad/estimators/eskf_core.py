@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 from scipy.stats import chi2
 
-from fgquad.geometry import so3_exp_rows
+from fgquad.geometry import skew, so3_exp_rows
 
 P_, V_, TH_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -198,6 +198,17 @@ class ErrorStateKalmanFilter:
         H = np.zeros((3, 15))
         H[:, 3:9] = ((r00, r10, r20, 0.0, -z, y), (r01, r11, r21, z, 0.0, -x), (r02, r12, r22, -y, x, 0.0))  # [Rᵀ, [v_body]×]
         return v_body, H
+
+    def point_height_model(self, imu_p_point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """h(x) = e_zᵀ (p̂ + R̂ imu_p_point): the world height of a point fixed on the IMU frame, and its 1x15 H.
+
+        With R = R̂ Exp(δθ), R x ≈ R̂ x − R̂ [x]× δθ, so H = [e_zᵀ, 0, −e_zᵀ R̂ [x]×, 0, 0].
+        """
+        x = np.asarray(imu_p_point, float)
+        H = np.zeros((1, 15))
+        H[0, 2] = 1.0
+        H[0, TH_] = -self.R[2] @ skew(x)
+        return np.array([self.p[2] + self.R[2] @ x]), H
 
     def gyro_bias_model(self) -> tuple[np.ndarray, np.ndarray]:
         """h(x) = b̂_g: a zero-rate update at standstill observes the gyro bias directly."""

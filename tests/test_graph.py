@@ -130,19 +130,23 @@ def test_graph_falls_back_to_the_ekf_and_recovers(short_log, monkeypatch):
     assert metrics["graph"]["ate_rmse_m"] < 0.02
 
 
-def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
-    """A bad factor (NaN measurement) poisons the smoother: detected as non-finite, rebuilt from the EKF."""
+def _inject_velocity_prior(monkeypatch, keyframe: int, world_v: np.ndarray, sigma: float) -> None:
+    """A bad factor: keyframe ``keyframe``'s velocity pulled to ``world_v`` (σ ``sigma``) when its factors are built."""
     from fgquad.estimators import graph_builder
 
     original = graph_builder.KeyframeBuilder._build
 
-    def poisoned(self, kf):
+    def injected(self, kf):
         original(self, kf)
-        if kf.index == 60:
-            kf.factors.add(gtsam.PriorFactorVector(gtsam.symbol_shorthand.V(kf.index), np.full(3, np.nan),
-                                                   gtsam.noiseModel.Isotropic.Sigma(3, 0.1)))
+        if kf.index == keyframe:
+            kf.factors.add(gtsam.PriorFactorVector(gtsam.symbol_shorthand.V(kf.index), world_v, gtsam.noiseModel.Isotropic.Sigma(3, sigma)))
 
-    monkeypatch.setattr(graph_builder.KeyframeBuilder, "_build", poisoned)
+    monkeypatch.setattr(graph_builder.KeyframeBuilder, "_build", injected)
+
+
+def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
+    """A bad factor (NaN measurement) poisons the smoother: detected as non-finite, rebuilt from the EKF."""
+    _inject_velocity_prior(monkeypatch, 60, np.full(3, np.nan), 0.1)
     metrics, results = _run(short_log, ["graph"])
     s = results["graph"].summary
     assert s["fallbacks"] >= 1 and set(s["fallbacks_by_reason"]) <= {"nonfinite", "exception"}
@@ -154,17 +158,7 @@ def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
 
 def test_graph_falls_back_when_it_diverges(short_log, monkeypatch):
     """A finite but wrong estimate (a bad factor drags the velocity to 3 m/s) is caught against the ekf."""
-    from fgquad.estimators import graph_builder
-
-    original = graph_builder.KeyframeBuilder._build
-
-    def dragged(self, kf):
-        original(self, kf)
-        if kf.index == 60:
-            kf.factors.add(gtsam.PriorFactorVector(gtsam.symbol_shorthand.V(kf.index), np.array([3.0, 0.0, 0.0]),
-                                                   gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)))
-
-    monkeypatch.setattr(graph_builder.KeyframeBuilder, "_build", dragged)
+    _inject_velocity_prior(monkeypatch, 60, np.array([3.0, 0.0, 0.0]), 1e-4)
     metrics, results = _run(short_log, ["graph"])
     s = results["graph"].summary
     assert s["fallbacks_by_reason"].get("diverged", 0) >= 1

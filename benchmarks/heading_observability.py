@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from fgquad.config import load_config
 from fgquad.datasets import go1_square_log
 from fgquad.estimators.base import load_all, make_estimator
+from fgquad.estimators.kin import _threshold_detector
 from fgquad.io.reader import LogReader
 from fgquad.measurements import FootForce, GroundTruthPose, ImuSample, JointState
 from fgquad.robot import load_robot
@@ -43,7 +44,7 @@ def _read(log: Path, config_path: Path) -> dict:
     config = load_config(config_path)
     load_all()
     robot = load_robot(config.robot)
-    ekf = make_estimator("ekf", config, robot)  # only for its initialiser: the bias every estimator starts from
+    ekf = make_estimator("ekf", config, robot)  # fed until its initialiser is done: the bias every estimator starts from
     imu_t, imu_w, js_t, feet, gt_t, gt_q = [], [], [], [], [], []
     force: dict[str, list[tuple[float, float]]] = {f: [] for f in robot.foot_names}
     for m in LogReader(log, config.topics, robot.foot_names):
@@ -51,7 +52,8 @@ def _read(log: Path, config_path: Path) -> dict:
             gt_t.append(m.stamp_s)
             gt_q.append(m.world_q_body_xyzw)
             continue
-        ekf.process(m)
+        if ekf.initializer.result is None:
+            ekf.process(m)
         if isinstance(m, ImuSample):
             imu_t.append(m.stamp_s)
             imu_w.append(m.imu_omega)
@@ -61,11 +63,11 @@ def _read(log: Path, config_path: Path) -> dict:
         elif isinstance(m, FootForce):
             force[m.foot].append((m.stamp_s, m.value))
     init = ekf.initializer.result
-    thresholds = config.estimators.kin.stance_thresholds or {}
+    well_loaded = _threshold_detector(config.robot.feet, config.estimators.kin.stance_thresholds).on  # kin's, robot foot order
     return {
         "imu_t": np.array(imu_t), "base_w": np.array(imu_w) @ ekf.base_R_imu.T, "bias": ekf.base_R_imu @ init.imu_gyro_bias,
         "init_s": init.stamp_s, "js_t": np.array(js_t), "feet": np.array(feet), "names": list(robot.foot_names),
-        "force": {f: np.array(v) for f, v in force.items()}, "on": {f: thresholds.get(f, (80.0, 40.0))[0] for f in robot.foot_names},
+        "force": {f: np.array(v) for f, v in force.items()}, "on": dict(zip(robot.foot_names, well_loaded)),
         "gt": Slerp(np.array(gt_t), Rotation.from_quat(np.array(gt_q))), "gt_t": np.array(gt_t),
     }  # fmt: skip
 

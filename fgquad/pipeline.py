@@ -245,6 +245,8 @@ def compare(
     progress: Callable[[float, str], Any] | None = None,
 ) -> dict[str, Any]:
     """Run the estimators on one log and score them against its ground truth."""
+    from fgquad.eval.report import run_sections
+
     out_dir = Path(out_dir)
     output = run(log_path, config, names, progress, require_ground_truth=True)
     write_run_outputs(output, out_dir, config)
@@ -253,40 +255,5 @@ def compare(
         raise EvalError(f"{Path(log_path).name}: no ground truth to score against")
     estimates = {n: r.trajectory() for n, r in output.results.items()}
     timings = {n: r.timing() for n, r in output.results.items()}
-    return score(reference, estimates, timings, config, out_dir, str(log_path), _run_sections(output))
-
-
-def _run_sections(output: RunOutput) -> dict[str, str]:
-    sections = {}
-    graph = _graph_section(output)
-    if graph:
-        sections["Factor graph"] = graph
-    lines = [f"- reader: {json.dumps(output.reader_stats, default=_json_default)}"]
-    for name, res in output.results.items():
-        lines.append(f"- {name}: {res.n_outputs} outputs; {json.dumps(res.summary, default=_json_default)}")
-    sections["Run summary"] = "\n".join(lines)
-    return sections
-
-
-def _graph_section(output: RunOutput) -> str:
-    """The smoother's health and cost: fallbacks, update times, keyframes; which outputs are which."""
-    rows = []
-    for name, res in output.results.items():
-        s = res.summary
-        if "smoother_updates" in s:
-            rows.append(
-                f"| {name} | {s.get('keyframes', 0)} | {s['smoother_updates']} | {s.get('smoother_update_ms_p50', 0):.2f} | "
-                f"{s.get('smoother_update_ms_p99', 0):.2f} | {s.get('fallbacks', 0)} {s.get('fallbacks_by_reason', {}) or ''} | "
-                f"{s.get('rebuilds', 0)} | {s.get('ekf_outputs_fallback', 0)} |"
-            )
-        elif "iterations" in s:
-            rows.append(f"| {name} | {s.get('keyframes', 0)} | LM: {s['iterations']} iterations, error "
-                        f"{s.get('error_initial', 0):.4g} → {s.get('error_final', 0):.4g} | | | | | |")
-    if not rows:
-        return ""
-    head = ("`graph` is the IMU-rate real-time output (the newest smoothed keyframe propagated by the IMU); "
-            "`graph_keyframes` the keyframe-rate smoothed trajectory (each keyframe as last estimated, up to the lag after it); "
-            "`batch` the full-batch re-optimisation.\n\n"
-            "| estimator | keyframes | smoother updates | update p50 [ms] | update p99 [ms] | fallbacks | rebuilds | EKF outputs while falling back |\n"
-            "|---|---|---|---|---|---|---|---|")
-    return "\n".join([head, *rows])
+    sections = run_sections(output.reader_stats, output.results)
+    return score(reference, estimates, timings, config, out_dir, str(log_path), sections)

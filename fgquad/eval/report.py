@@ -1,14 +1,25 @@
-"""The comparison report: ``report.md`` with the metrics tables, the plots and a legend;
-and the same table as plain text (or a rich Table) for the CLI."""
+"""The comparison report: ``report.md`` with the metrics tables, the plots, the run's
+sections (factor graph health, run summary) and a legend; and the same table as plain
+text (or a rich Table) for the CLI."""
 
 from __future__ import annotations
 
+import json
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+import numpy as np
 
 Entry = dict[str, Any]
+
+
+class RunCounts(Protocol):
+    """What the report reads of an estimator's run (``estimators.runner.RunResult``)."""
+
+    n_outputs: int
+    summary: dict[str, Any]
 
 
 def _fmt(x: Any, digits: int) -> str:
@@ -163,3 +174,57 @@ def write_report(
     target = out / "report.md"
     target.write_text("\n\n".join(parts) + "\n")
     return target
+
+
+# ----------------------------------------------------------------------------- run sections
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def run_sections(reader_stats: dict[str, Any], results: Mapping[str, RunCounts]) -> dict[str, str]:
+    """The report sections of a run, title -> markdown: ``Factor graph`` (if a graph or
+    batch estimator ran) and ``Run summary`` (reader statistics, each estimator's counters).
+
+    Args:
+        reader_stats: the log reader's statistics (``LogReader.stats.as_dict()``).
+        results: name -> the estimator's run (``RunResult``), in report order.
+    """
+    sections = {}
+    graph = _graph_section(results)
+    if graph:
+        sections["Factor graph"] = graph
+    lines = [f"- reader: {json.dumps(reader_stats, default=_json_default)}"]
+    for name, res in results.items():
+        lines.append(f"- {name}: {res.n_outputs} outputs; {json.dumps(res.summary, default=_json_default)}")
+    sections["Run summary"] = "\n".join(lines)
+    return sections
+
+
+def _graph_section(results: Mapping[str, RunCounts]) -> str:
+    """The smoother's health and cost: fallbacks, update times, keyframes; which outputs are which."""
+    rows = []
+    for name, res in results.items():
+        s = res.summary
+        if "smoother_updates" in s:
+            rows.append(
+                f"| {name} | {s.get('keyframes', 0)} | {s['smoother_updates']} | {s.get('smoother_update_ms_p50', 0):.2f} | "
+                f"{s.get('smoother_update_ms_p99', 0):.2f} | {s.get('fallbacks', 0)} {s.get('fallbacks_by_reason', {}) or ''} | "
+                f"{s.get('rebuilds', 0)} | {s.get('ekf_outputs_fallback', 0)} |"
+            )
+        elif "iterations" in s:
+            rows.append(f"| {name} | {s.get('keyframes', 0)} | LM: {s['iterations']} iterations, error "
+                        f"{s.get('error_initial', 0):.4g} → {s.get('error_final', 0):.4g} | | | | | |")
+    if not rows:
+        return ""
+    head = ("`graph` is the IMU-rate real-time output (the newest smoothed keyframe propagated by the IMU); "
+            "`graph_keyframes` the keyframe-rate smoothed trajectory (each keyframe as last estimated, up to the lag after it); "
+            "`batch` the full-batch re-optimisation.\n\n"
+            "| estimator | keyframes | smoother updates | update p50 [ms] | update p99 [ms] | fallbacks | rebuilds | EKF outputs while falling back |\n"
+            "|---|---|---|---|---|---|---|---|")
+    return "\n".join([head, *rows])

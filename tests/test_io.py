@@ -123,6 +123,78 @@ def test_stamps_from_header_then_log_time_and_reordering(tmp_path):
     assert reader.stats.stamp_from_log_time == 1
     assert reader.stats.dropped_duplicate["ImuSample"] == 1
     assert reader.stats.dropped_non_monotonic["ImuSample"] == 1
+    assert reader.stats.reordered == 1  # 1.02 was read before 1.01 and emitted after it
+    assert not reader.stats.clock_jumps_back and not reader.stats.dropped_clock_jump
+
+
+def _imu_msg(stamp_ns: int) -> dict:
+    return {
+        "header": {"stamp": {"sec": stamp_ns // 1_000_000_000, "nanosec": stamp_ns % 1_000_000_000}, "frame_id": "imu"},
+        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}, "orientation_covariance": [0.0] * 9,
+        "angular_velocity": {"x": 0.0, "y": 0.0, "z": 0.0}, "angular_velocity_covariance": [0.0] * 9,
+        "linear_acceleration": {"x": 0.0, "y": 0.0, "z": 9.81}, "linear_acceleration_covariance": [0.0] * 9,
+    }
+
+
+def _joint_msg(stamp_ns: int) -> dict:
+    return {"header": {"stamp": {"sec": stamp_ns // 1_000_000_000, "nanosec": stamp_ns % 1_000_000_000}, "frame_id": ""},
+            "name": list(JOINTS), "position": [0.1, 0.2, 0.3], "velocity": [], "effort": []}
+
+
+def test_backward_clock_jump_is_warned_once_counted_and_dropped(tmp_path, caplog):
+    """The sender's clock steps back 1 s at 2.00 s (the recorder's log time runs on): the repeated
+    second is dropped and counted per stream, the rest is emitted in order, one warning."""
+    from fgquad.io import schemas
+
+    path = tmp_path / "jump.mcap"
+    stamps_ns = [1_000_000_000 + 10_000_000 * i for i in range(101)]  # 1.00 .. 2.00 s
+    stamps_ns += [1_010_000_000 + 10_000_000 * i for i in range(200)]  # the clock steps back: 1.01 .. 3.00 s
+    with LogWriter(path) as w:
+        for i, ns in enumerate(stamps_ns):
+            log_s = 1.0 + 0.01 * i  # the recorder's clock does not jump
+            w.write_raw("/imu", schemas.IMU, _imu_msg(ns), log_s)
+            w.write_raw("/joint_states", schemas.JOINT_STATE, _joint_msg(ns), log_s)
+    reader = LogReader(path, required=("imu", "joint_states"))
+    with caplog.at_level("WARNING", logger="fgquad.io.reader"):
+        got = list(reader)
+    jump_warnings = [r for r in caplog.records if "clock jumped back" in r.getMessage()]
+    assert len(jump_warnings) == 1
+    assert "from 2.000 s to 1.010 s" in jump_warnings[0].getMessage()
+    expected = pytest.approx([1.0 + 0.01 * i for i in range(101)] + [2.01 + 0.01 * i for i in range(100)])
+    for kind in ("ImuSample", "JointState"):
+        assert [m.stamp_s for m in got if type(m).__name__ == kind] == expected
+    s = reader.stats
+    assert s.clock_jumps_back == {"ImuSample": 1, "JointState": 1}
+    assert s.dropped_clock_jump == {"ImuSample": 100, "JointState": 100}  # 1.01 .. 2.00 s, the repeated second
+    assert not s.dropped_non_monotonic and not s.dropped_duplicate
+    assert s.messages == 2 * len(stamps_ns) and s.reordered == 0 and s.stopped_at_s is None
+    assert s.as_dict()["dropped_clock_jump"] == {"ImuSample": 100, "JointState": 100}
+
+
+def test_request_stop_ends_the_stream_early(tmp_path, rng):
+    from fgquad.io.reader import clear_stop, request_stop
+
+    path = tmp_path / "log.mcap"
+    _write_small_log(path, rng, n=400)
+    reader = LogReader(path, TopicsConfig(), FEET)
+    got = []
+    try:
+        for m in reader:
+            got.append(m)
+            if m.stamp_s >= 10.5:
+                request_stop()
+    finally:
+        clear_stop()
+    assert 10.5 <= got[-1].stamp_s < 10.5 + 0.2 + 0.01  # what was read within the reorder window still comes
+    assert reader.stats.stopped_at_s == got[-1].stamp_s
+    again = LogReader(path, TopicsConfig(), FEET)
+    assert len(list(again)) == 400 * 10 and again.stats.stopped_at_s is None
+    assert again.stats.reordered == 0  # stamps equal across streams keep their read order
+
+
+def test_a_directory_is_not_a_log(tmp_path):
+    with pytest.raises(LogError, match="is a directory"):
+        read_summary(tmp_path)
 
 
 def test_nonfinite_imu_samples_are_dropped_and_counted(tmp_path):

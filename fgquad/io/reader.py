@@ -2,9 +2,11 @@
 
 Stamps come from the message header; where a header stamp is missing or zero, from
 the log time. Messages are re-ordered by stamp within a bounded window of log time
-(the reader streams; memory stays flat on long logs). Per topic, a stamp that does not
-increase is reported and the message dropped; IMU samples with NaN/Inf are dropped
-and counted.
+(the reader streams; memory stays flat on long logs). Per stream, a stamp that does not
+increase is dropped and counted; a backward clock jump is warned about once and the
+messages behind it are dropped and counted (``LogReader``); IMU samples with NaN/Inf
+are dropped and counted. ``request_stop()`` ends every stream early, as if the log
+ended there (a graceful stop on a signal).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import heapq
 import logging
 import struct
+import threading
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -72,14 +75,37 @@ class LogSummary:
 
 @dataclass
 class ReadStats:
-    """What the reader dropped or repaired, for the run summary."""
+    """What the reader dropped or repaired, for the run summary.
+
+    Attributes:
+        messages: messages decoded into a measurement (messages of types the reader
+            does not know are skipped and not counted).
+        dropped_nonfinite_imu: IMU samples with a NaN/Inf reading, dropped.
+        dropped_non_monotonic: per stream, messages stamped before the stream's last
+            emitted stamp (out of order beyond the reorder window), dropped; not those
+            after a clock jump.
+        dropped_duplicate: per stream, messages with the stamp of the stream's last
+            emitted one, dropped.
+        clock_jumps_back: per stream, backward jumps of the stamps by more than the
+            reader's ``clock_jump_s``.
+        dropped_clock_jump: per stream, messages dropped after a backward clock jump
+            because their stamps were behind the time already emitted.
+        stamp_from_log_time: messages without a header stamp, stamped with their log time.
+        reordered: messages emitted before a message that was read ahead of them (put
+            in stamp order by the reorder window).
+        stopped_at_s: the stamp of the last message emitted when ``request_stop()``
+            ended the stream early; None if the stream ran to the end of the log.
+    """
 
     messages: int = 0
     dropped_nonfinite_imu: int = 0
     dropped_non_monotonic: Counter[str] = field(default_factory=Counter)
     dropped_duplicate: Counter[str] = field(default_factory=Counter)
+    clock_jumps_back: Counter[str] = field(default_factory=Counter)
+    dropped_clock_jump: Counter[str] = field(default_factory=Counter)
     stamp_from_log_time: int = 0
     reordered: int = 0
+    stopped_at_s: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -87,15 +113,37 @@ class ReadStats:
             "dropped_nonfinite_imu": self.dropped_nonfinite_imu,
             "dropped_non_monotonic": dict(self.dropped_non_monotonic),
             "dropped_duplicate": dict(self.dropped_duplicate),
+            "clock_jumps_back": dict(self.clock_jumps_back),
+            "dropped_clock_jump": dict(self.dropped_clock_jump),
             "stamp_from_log_time": self.stamp_from_log_time,
             "reordered": self.reordered,
+            "stopped_at_s": self.stopped_at_s,
         }
+
+
+_stop = threading.Event()
+
+
+def request_stop() -> None:
+    """End every LogReader stream at its next message, as if the log ended there.
+
+    Safe to call from a signal handler. The messages already read are still emitted
+    (in order); ``ReadStats.stopped_at_s`` records where the stream ended.
+    """
+    _stop.set()
+
+
+def clear_stop() -> None:
+    """Undo ``request_stop()``: readers iterated from now on read to the end again."""
+    _stop.clear()
 
 
 def _open_reader(path: Path) -> tuple[Any, Any]:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
+    if path.is_dir():
+        raise LogError(f"{path}: is a directory, not an MCAP log file")
     if not path.is_file():
         raise LogError(f"log not found: {path}")
     f = open(path, "rb")
@@ -240,6 +288,15 @@ class LogReader:
         ground_truth: also emit ground-truth measurements.
         reorder_window_s: how far (in log time) a header stamp may run behind the
             log time and still be put in order.
+        clock_jump_s: a stamp this far [s] or more behind its stream's last emitted
+            stamp is a backward clock jump, not a late message.
+
+    A backward clock jump (the sender's clock reset or stepped back) is dropped with a
+    loud count, not re-segmented: the first one is logged as a warning, and every
+    message of a stream stamped at or before the time that stream already emitted is
+    dropped (``stats.dropped_clock_jump``) until its stamps pass that time again. The
+    stream stays causal and time-ordered, and no stamp is invented; the price is the
+    data of the repeated interval (the jump's length, per stream).
     """
 
     def __init__(
@@ -250,6 +307,7 @@ class LogReader:
         required: tuple[str, ...] = ("imu",),
         ground_truth: bool = True,
         reorder_window_s: float = 0.2,
+        clock_jump_s: float = 0.5,
     ) -> None:
         self.path = Path(path)
         self.topics = topics or TopicsConfig()
@@ -257,6 +315,7 @@ class LogReader:
         self.summary = read_summary(self.path)
         self.stats = ReadStats()
         self._window_ns = int(reorder_window_s * 1e9)
+        self._jump_ns = int(clock_jump_s * 1e9)
         self._foot_of_topic = {self.topics.foot_force.format(foot=f): f for f in self.feet}
         self._wanted = self._wanted_topics(ground_truth)
         self._check_required(required)
@@ -286,30 +345,64 @@ class LogReader:
         return topic in self.summary.topics and self.summary.topics[topic].count > 0
 
     def __iter__(self) -> Iterator[Measurement]:
-        heap: list[tuple[int, int, Measurement]] = []
-        last_emitted: dict[str, int] = {}
+        heap: list[tuple[int, int, Measurement, str, bool]] = []
+        state = _StreamState()
         seq = 0
         for log_ns, stamp_ns, topic, m in self._decoded():
-            heapq.heappush(heap, (stamp_ns, seq, m))
+            key = _stream_key(m)
+            heapq.heappush(heap, (stamp_ns, seq, m, key, self._after_clock_jump(key, stamp_ns, state)))
             seq += 1
             while heap and heap[0][0] <= log_ns - self._window_ns:
-                out = self._accept(heapq.heappop(heap), last_emitted)
+                out = self._accept(heapq.heappop(heap), state)
                 if out is not None:
                     yield out
+            if _stop.is_set():
+                break
         while heap:
-            out = self._accept(heapq.heappop(heap), last_emitted)
+            out = self._accept(heapq.heappop(heap), state)
             if out is not None:
                 yield out
+        if _stop.is_set():
+            self.stats.stopped_at_s = state.last_stamp_s
+            log.warning("%s: stopped on request at %s s", self.path.name, state.last_stamp_s)
 
-    def _accept(self, item: tuple[int, int, Measurement], last_emitted: dict[str, int]) -> Measurement | None:
-        stamp_ns, _, m = item
-        key = _stream_key(m)
-        prev = last_emitted.get(key)
+    def _after_clock_jump(self, key: str, stamp_ns: int, state: _StreamState) -> bool:
+        """Detect a backward jump of the stream's stamps as it is read; True while the stream is behind one."""
+        recent = state.recent_ns.get(key)
+        jumped = recent is not None and recent - stamp_ns >= self._jump_ns
+        state.recent_ns[key] = stamp_ns if recent is None or jumped else max(recent, stamp_ns)
+        if jumped:
+            self.stats.clock_jumps_back[key] += 1
+            state.jump_until_ns[key] = max(state.jump_until_ns.get(key, recent), recent)
+            if not state.warned_jump:
+                state.warned_jump = True
+                log.warning(
+                    "%s: clock jumped back %.3f s on %s (from %.3f s to %.3f s); its messages stamped up to %.3f s "
+                    "again are dropped (reader stats: clock_jumps_back, dropped_clock_jump)",
+                    self.path.name, (recent - stamp_ns) * 1e-9, key, recent * 1e-9, stamp_ns * 1e-9, recent * 1e-9,
+                )
+        until = state.jump_until_ns.get(key)
+        if until is not None and stamp_ns > until:
+            del state.jump_until_ns[key]
+            return False
+        return until is not None
+
+    def _accept(self, item: tuple[int, int, Measurement, str, bool], state: _StreamState) -> Measurement | None:
+        stamp_ns, seq, m, key, after_jump = item
+        prev = state.last_ns.get(key)
         if prev is not None and stamp_ns <= prev:
-            counter = self.stats.dropped_duplicate if stamp_ns == prev else self.stats.dropped_non_monotonic
-            counter[key] += 1
+            if after_jump:
+                self.stats.dropped_clock_jump[key] += 1
+            elif stamp_ns == prev:
+                self.stats.dropped_duplicate[key] += 1
+            else:
+                self.stats.dropped_non_monotonic[key] += 1
             return None
-        last_emitted[key] = stamp_ns
+        state.last_ns[key] = stamp_ns
+        if seq < state.max_seq:
+            self.stats.reordered += 1
+        state.max_seq = max(state.max_seq, seq)
+        state.last_stamp_s = m.stamp_s
         return m
 
     def _decoded(self) -> Iterator[tuple[int, int, str, Measurement]]:
@@ -378,6 +471,18 @@ class LogReader:
             log.debug("no decoder for %s on %s", ros_type, topic)
             return None
         return decoder(msg, topic)
+
+
+@dataclass
+class _StreamState:
+    """What ``LogReader.__iter__`` remembers of the stamps it read and emitted, per stream."""
+
+    last_ns: dict[str, int] = field(default_factory=dict)  # the last stamp emitted
+    recent_ns: dict[str, int] = field(default_factory=dict)  # the newest stamp read since the last clock jump
+    jump_until_ns: dict[str, int] = field(default_factory=dict)  # behind a clock jump until the stamps pass this
+    max_seq: int = -1  # the highest read position emitted (any stream)
+    last_stamp_s: float | None = None
+    warned_jump: bool = False
 
 
 def _stream_key(m: Measurement) -> str:

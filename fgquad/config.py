@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationError, model_validator
 
 from fgquad.errors import ConfigError
 
@@ -71,7 +71,7 @@ class RobotConfig(_Model):
     feet: list[FootConfig] = Field(default_factory=_go1_feet)
     joint_map: dict[str, str] = Field(default_factory=dict)
     imu: ImuMountConfig = Field(default_factory=ImuMountConfig)
-    standing_height_m: float = 0.30
+    standing_height_m: float = Field(0.30, gt=0.0)
 
 
 # ----------------------------------------------------------------------------- sensors and topics
@@ -95,11 +95,11 @@ class TopicsConfig(_Model):
 class ImuNoiseConfig(_Model):
     """Continuous-time IMU noise densities and bias random walks, as the estimators assume."""
 
-    gyro_noise: float = 1.0e-3  # [rad/s/sqrt(Hz)]
-    accel_noise: float = 1.0e-2  # [m/s^2/sqrt(Hz)]
-    gyro_bias_rw: float = 1.0e-5  # [rad/s^2/sqrt(Hz)]
-    accel_bias_rw: float = 1.0e-4  # [m/s^3/sqrt(Hz)]
-    gravity_mps2: float = 9.81
+    gyro_noise: float = Field(1.0e-3, gt=0.0)  # [rad/s/sqrt(Hz)]
+    accel_noise: float = Field(1.0e-2, gt=0.0)  # [m/s^2/sqrt(Hz)]
+    gyro_bias_rw: float = Field(1.0e-5, gt=0.0)  # [rad/s^2/sqrt(Hz)]
+    accel_bias_rw: float = Field(1.0e-4, gt=0.0)  # [m/s^3/sqrt(Hz)]
+    gravity_mps2: float = Field(9.81, gt=0.0)
 
     def overridden(self, gyro_noise: float | None, accel_noise: float | None) -> ImuNoiseConfig:
         """These densities with an estimator's own ``gyro_noise`` / ``accel_noise`` (None: keep) applied."""
@@ -122,16 +122,16 @@ class InitConfig(_Model):
     fit rigidly within ``kinematic_fit_tol_m``.
     """
 
-    static_window_s: float = 1.0
+    static_window_s: float = Field(1.0, gt=0.0)
     estimate_gyro_bias: bool = True
     kinematic_gyro_bias: bool = True  # less the base rotation the standing feet saw over the window
     kinematic_fit_tol_m: float = Field(0.001, gt=0.0)  # the feet count as still if they fit rigidly within this RMS (Go1: 0.1 mm)
-    static_block_s: float = 0.1
-    static_max_variance_ratio: float = 3.5
-    static_gyro_std_max_radps: float = 0.1
-    static_accel_std_max_mps2: float = 1.0
-    static_gravity_tol_mps2: float = 0.5
-    max_wait_s: float = 10.0
+    static_block_s: float = Field(0.1, gt=0.0)
+    static_max_variance_ratio: float = Field(3.5, gt=0.0)
+    static_gyro_std_max_radps: float = Field(0.1, gt=0.0)
+    static_accel_std_max_mps2: float = Field(1.0, gt=0.0)
+    static_gravity_tol_mps2: float = Field(0.5, gt=0.0)
+    max_wait_s: float = Field(10.0, ge=0.0)  # at least the window, whatever is set
     height_from_kinematics: bool = True  # start z = base height above the mean foot height
 
 
@@ -261,7 +261,7 @@ class LegOdometryConfig(_Model):
     velocity_floor_mps: float = Field(0.01, ge=0.0)
     differentiator_window: int = Field(5, ge=2)
     differentiator_order: Literal[1, 2] = 1
-    differentiator_lag: int | None = None
+    differentiator_lag: int | None = Field(None, ge=0)  # less than the window (checked by the differentiator)
     window_samples: int = Field(15, ge=1)
     window_omega: Literal["mean", "latest"] = "mean"
     skip_touchdown_samples: int = Field(0, ge=0)
@@ -281,33 +281,33 @@ class LegOdometryConfig(_Model):
 class DeadReckoningConfig(_Model):
     """IMU-only integration; outputs every ``output_every`` IMU samples."""
 
-    output_every: int = 1
-    initial_sigma_rot_rad: float = 0.01  # roll/pitch after gravity alignment (yaw is 0 by definition)
-    initial_sigma_vel_mps: float = 0.01
+    output_every: int = Field(1, ge=1)
+    initial_sigma_rot_rad: float = Field(0.01, gt=0.0)  # roll/pitch after gravity alignment (yaw is 0 by definition)
+    initial_sigma_vel_mps: float = Field(0.01, gt=0.0)
 
 
 class GtsamLeggedConfig(_Model):
     """What the peers around GTSAM's legged estimators share (``gtsam.LeggedEstimatorParams``)."""
 
-    contact_rate_hz: float = 10.0
-    contact_sigma_m: list[float] = Field(default_factory=lambda: [0.03, 0.03, 0.02])
-    foothold_init_sigma_m: float = 0.5
-    initial_sigma_rot_rad: float = 0.01
-    initial_sigma_pos_m: float = 0.01
-    initial_sigma_vel_mps: float = 0.05
-    initial_sigma_yaw_rad: float = 1.0e-3  # yaw is 0 by definition at the start
-    integration_sigma: float = 1.0e-3  # GTSAM preintegration integration noise
+    contact_rate_hz: float = Field(10.0, gt=0.0)
+    contact_sigma_m: list[PositiveFloat] = Field(default_factory=lambda: [0.03, 0.03, 0.02])
+    foothold_init_sigma_m: float = Field(0.5, gt=0.0)
+    initial_sigma_rot_rad: float = Field(0.01, gt=0.0)
+    initial_sigma_pos_m: float = Field(0.01, gt=0.0)
+    initial_sigma_vel_mps: float = Field(0.05, gt=0.0)
+    initial_sigma_yaw_rad: float = Field(1.0e-3, gt=0.0)  # yaw is 0 by definition at the start
+    integration_sigma: float = Field(1.0e-3, ge=0.0)  # GTSAM preintegration integration noise
     use_full_contact_initialization: bool = True  # GTSAM: (re)initialise from the first full contact, terrain z = 0
-    robust_contact_huber_k: float | None = None  # Huber kernel on contact residuals; None = Gaussian
+    robust_contact_huber_k: float | None = Field(None, gt=0.0)  # Huber kernel on contact residuals; None = Gaussian
     imu_midpoint: bool = True  # predict with the mean of consecutive samples (else hold the previous one)
-    accel_noise: float | None = None  # overrides imu_noise.accel_noise for this estimator [m/s^2/sqrt(Hz)]
-    gyro_noise: float | None = None  # overrides imu_noise.gyro_noise for this estimator [rad/s/sqrt(Hz)]
+    accel_noise: float | None = Field(None, gt=0.0)  # overrides imu_noise.accel_noise for this estimator [m/s^2/sqrt(Hz)]
+    gyro_noise: float | None = Field(None, gt=0.0)  # overrides imu_noise.gyro_noise for this estimator [rad/s/sqrt(Hz)]
 
 
 class GtsamInekfConfig(GtsamLeggedConfig):
     """Peer adapter around gtsam.LeggedInvariantEKF."""
 
-    foothold_process_sigma_m: float = 1.0e-4  # foothold random walk [m/sqrt(s)]
+    foothold_process_sigma_m: float = Field(1.0e-4, ge=0.0)  # foothold random walk [m/sqrt(s)]
     marginalize_leaving_foot: bool = True
 
 
@@ -320,20 +320,20 @@ class GtsamFlsConfig(GtsamLeggedConfig):
 class EkfConfig(_Model):
     """The paper's leg-odometry ESKF (``ekf``). Noise overrides default to ``imu_noise``."""
 
-    gyro_noise: float | None = None  # [rad/s/sqrt(Hz)]
-    accel_noise: float | None = None  # [m/s^2/sqrt(Hz)]
-    initial_sigma_tilt_rad: float = 0.01
-    initial_sigma_yaw_rad: float = 1.0e-3
-    initial_sigma_pos_m: float = 0.01
-    initial_sigma_vel_mps: float = 0.05
-    initial_sigma_accel_bias_mps2: float = 0.05
-    initial_sigma_gyro_bias_radps: float = 2.0e-3
-    gate_probability: float | None = 0.999  # chi-square gate of the leg-velocity update; null: off
-    slip_speed_mps: float = 0.25  # world speed of a stance foot above which it may be slipping
+    gyro_noise: float | None = Field(None, gt=0.0)  # [rad/s/sqrt(Hz)]
+    accel_noise: float | None = Field(None, gt=0.0)  # [m/s^2/sqrt(Hz)]
+    initial_sigma_tilt_rad: float = Field(0.01, gt=0.0)
+    initial_sigma_yaw_rad: float = Field(1.0e-3, gt=0.0)
+    initial_sigma_pos_m: float = Field(0.01, gt=0.0)
+    initial_sigma_vel_mps: float = Field(0.05, gt=0.0)
+    initial_sigma_accel_bias_mps2: float = Field(0.05, gt=0.0)
+    initial_sigma_gyro_bias_radps: float = Field(2.0e-3, gt=0.0)
+    gate_probability: float | None = Field(0.999, gt=0.0, lt=1.0)  # chi-square gate of the leg-velocity update; null: off
+    slip_speed_mps: float = Field(0.25, gt=0.0)  # world speed of a stance foot above which it may be slipping
     slip_handling: bool = True
-    leg_noise_scale: float = 1.0  # factor on the leg-velocity covariance
+    leg_noise_scale: float = Field(1.0, gt=0.0)  # factor on the leg-velocity covariance
     standstill_update: bool = True
-    standstill_speed_mps: float = 0.02
+    standstill_speed_mps: float = Field(0.02, gt=0.0)
     delay_compensation: bool = True  # compare delayed leg velocities with the state of their time
     terrain: Literal["flat"] | None = None  # "flat": every stance episode's foot at the first one's height (as graph.terrain)
     terrain_sigma_m: float = Field(0.02, gt=0.0)  # standard deviation of that height, one χ²-gated update per episode [m]
@@ -366,7 +366,7 @@ class KinConfig(_Model):
     acceleration_window_s: float = Field(0.1, gt=0.0)
     gyro_bias_gain: float = Field(0.0, ge=0.0)
     max_coast_s: float = Field(0.2, ge=0.0)
-    initial_sigma_rot_rad: float = 0.01
+    initial_sigma_rot_rad: float = Field(0.01, gt=0.0)
     output_every: int = Field(1, ge=1)
 
 
@@ -394,7 +394,7 @@ class GraphConfig(_Model):
     relinearize_threshold: float = Field(0.01, gt=0.0)
     relinearize_skip: int = Field(1, ge=1)
     measurement_wait_s: float = Field(0.1, ge=0.0)
-    encoder_sigma_rad: float | None = None
+    encoder_sigma_rad: float | None = Field(None, ge=0.0)
     kinematic_floor_m: float = Field(0.003, ge=0.0)
     contact_kernel: Literal["huber", "cauchy"] | None = "huber"
     contact_kernel_k: float = Field(1.345, gt=0.0)
@@ -405,12 +405,12 @@ class GraphConfig(_Model):
     leg_odometry: bool = True  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)
     leg_odometry_noise_scale: float = Field(10.0, gt=0.0)  # the velocities are correlated (differentiator window, foot compliance)
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
-    standstill_sigmas: list[float] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
+    standstill_sigmas: list[PositiveFloat] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
     terrain: Literal["flat"] | None = None  # "flat": flat, level ground; every foothold at the first footholds' height
     terrain_sigma_m: float = Field(0.02, gt=0.0)  # robust (contact_kernel) standard deviation of that height [m]
     integration_sigma: float = Field(1.0e-4, ge=0.0)  # preintegration discretisation noise [m/sqrt(s)]
-    accel_noise: float | None = None  # overrides imu_noise.accel_noise [m/s^2/sqrt(Hz)]
-    gyro_noise: float | None = None  # overrides imu_noise.gyro_noise [rad/s/sqrt(Hz)]
+    accel_noise: float | None = Field(None, gt=0.0)  # overrides imu_noise.accel_noise [m/s^2/sqrt(Hz)]
+    gyro_noise: float | None = Field(None, gt=0.0)  # overrides imu_noise.gyro_noise [rad/s/sqrt(Hz)]
     covariance: bool = True  # output covariance from the smoother's marginals at keyframes
     max_update_s: float = Field(0.5, gt=0.0)
     max_velocity_disagreement_mps: float = Field(0.5, gt=0.0)  # body-frame velocity vs the ekf's: beyond it the graph has diverged
@@ -442,9 +442,9 @@ class EstimatorsConfig(_Model):
 class EvalConfig(_Model):
     """Scoring: association tolerance, RPE segment length, start/end windows."""
 
-    max_time_diff_s: float = 0.01
-    rpe_delta_m: float = 1.0
-    path_smoothing_s: float = 0.1  # moving average over reference positions for path length / differentiated velocity [s]
+    max_time_diff_s: float = Field(0.01, gt=0.0)
+    rpe_delta_m: float = Field(1.0, gt=0.0)
+    path_smoothing_s: float = Field(0.1, ge=0.0)  # moving average over reference positions for path length / differentiated velocity [s]
     plots: bool = True
 
 
@@ -453,41 +453,41 @@ class EvalConfig(_Model):
 
 class PathConfig(_Model):
     kind: Literal["straight", "square", "figure_eight", "turn_in_place"] = "square"
-    size_m: float = 3.0
-    speed_mps: float = 0.5
-    yaw_rate_radps: float = 0.5
-    laps: float = 2.0
-    corner_radius_m: float = 0.3
+    size_m: float = Field(3.0, gt=0.0)
+    speed_mps: float = Field(0.5, gt=0.0)
+    yaw_rate_radps: float = Field(0.5, gt=0.0)
+    laps: float = Field(2.0, gt=0.0)
+    corner_radius_m: float = Field(0.3, ge=0.0)
 
 
 class GaitConfig(_Model):
-    swing_s: float = 0.3
-    stance_s: float = 0.3
-    step_height_m: float = 0.08
+    swing_s: float = Field(0.3, gt=0.0)
+    stance_s: float = Field(0.3, gt=0.0)
+    step_height_m: float = Field(0.08, ge=0.0)
 
 
 class SimRatesConfig(_Model):
-    imu_hz: float = 400.0
-    joints_hz: float = 100.0
-    feet_hz: float = 100.0
-    gait_plan_hz: float = 100.0
-    ground_truth_hz: float = 100.0
+    imu_hz: float = Field(400.0, gt=0.0)
+    joints_hz: float = Field(100.0, gt=0.0)
+    feet_hz: float = Field(100.0, gt=0.0)
+    gait_plan_hz: float = Field(100.0, gt=0.0)
+    ground_truth_hz: float = Field(100.0, gt=0.0)
 
 
 class SimImuConfig(_Model):
     """Simulated IMU: white noise std per sample derived from densities, bias random walk."""
 
-    gyro_noise: float = 1.0e-3  # [rad/s/sqrt(Hz)]
-    accel_noise: float = 1.0e-2  # [m/s^2/sqrt(Hz)]
-    gyro_bias_rw: float = 1.0e-5
-    accel_bias_rw: float = 1.0e-4
+    gyro_noise: float = Field(1.0e-3, ge=0.0)  # [rad/s/sqrt(Hz)]
+    accel_noise: float = Field(1.0e-2, ge=0.0)  # [m/s^2/sqrt(Hz)]
+    gyro_bias_rw: float = Field(1.0e-5, ge=0.0)
+    accel_bias_rw: float = Field(1.0e-4, ge=0.0)
     gyro_bias0: list[float] = Field(default_factory=lambda: [0.002, -0.001, 0.0015])
     accel_bias0: list[float] = Field(default_factory=lambda: [0.02, -0.015, 0.01])
 
 
 class SimEncoderConfig(_Model):
-    noise_rad: float = 1.0e-3
-    resolution_rad: float = 2.0 * 3.141592653589793 / 2**14
+    noise_rad: float = Field(1.0e-3, ge=0.0)
+    resolution_rad: float = Field(2.0 * 3.141592653589793 / 2**14, ge=0.0)  # 0: no quantisation
 
 
 class SimFootSensorConfig(_Model):
@@ -495,27 +495,27 @@ class SimFootSensorConfig(_Model):
 
     offsets: list[float] = Field(default_factory=lambda: [5.0, -3.0, 8.0, 0.0])
     gains: list[float] = Field(default_factory=lambda: [1.0, 0.35, 0.8, 1.2])
-    full_scale: float = 600.0
-    noise: float = 8.0
-    touchdown_jitter_s: float = 0.02  # std of early(-)/late(+) touchdown vs the plan
-    liftoff_jitter_s: float = 0.02
+    full_scale: float = Field(600.0, gt=0.0)
+    noise: float = Field(8.0, ge=0.0)
+    touchdown_jitter_s: float = Field(0.02, ge=0.0)  # std of early(-)/late(+) touchdown vs the plan
+    liftoff_jitter_s: float = Field(0.02, ge=0.0)
 
 
 class SlipConfig(_Model):
     """A stance foot sliding in the world by ``distance_m`` along ``direction`` at ``start_s``."""
 
-    start_s: float
+    start_s: float = Field(ge=0.0)
     foot: str
-    distance_m: float = 0.05
-    duration_s: float = 0.1
+    distance_m: float = Field(0.05, ge=0.0)
+    duration_s: float = Field(0.1, gt=0.0)
     direction_xy: list[float] = Field(default_factory=lambda: [1.0, 0.0])
 
 
 class SimConfig(_Model):
     """The default: a Go1 trotting two laps of a 3 m square at 0.5 m/s (~24 m, 55 s)."""
 
-    duration_s: float = 55.0
-    standing_s: float = 2.0
+    duration_s: float = Field(55.0, gt=0.0)
+    standing_s: float = Field(2.0, ge=0.0)
     path: PathConfig = Field(default_factory=PathConfig)
     gait: GaitConfig = Field(default_factory=GaitConfig)
     rates: SimRatesConfig = Field(default_factory=SimRatesConfig)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import yaml
 
@@ -67,3 +69,69 @@ def test_resolved_config_round_trips(tmp_path):
 def test_default_scenario_yaml_matches_code_defaults():
     """configs/scenarios/default.yaml restates the built-in scenario that `fgquad demo` runs."""
     assert load_config(CONFIGS / "scenarios" / "default.yaml") == load_config()
+
+
+def _numeric_fields(model: type, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], str]]:
+    """(path, annotation) of every float/int field below a model, through nested models (not lists)."""
+    from pydantic import BaseModel
+
+    out = []
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out += _numeric_fields(ann, (*prefix, name))
+        elif ann in (float, int) or str(ann) in ("float | None", "int | None", "typing.Optional[float]"):
+            out.append(((*prefix, name), str(ann)))
+    return out
+
+
+def _nested(path: tuple[str, ...], value: object) -> dict:
+    out: object = value
+    for key in reversed(path):
+        out = {key: out}
+    return out  # type: ignore[return-value]
+
+
+# raw sensor units, where a negative reading or threshold can be real; a seed; signed quantities
+UNCONSTRAINED = {"threshold_on", "threshold_off", "seed"}
+POSITIVE_KINDS = re.compile(r"noise|sigma|_hz$|rate|_rw$|threshold|tol|scale|gain|_s$|_m$|_mps|_radps|_mps2|every|samples|window")
+
+
+def test_every_noise_sigma_rate_and_threshold_rejects_a_negative():
+    from fgquad.config import FgquadConfig
+
+    checked = []
+    for path, _ in _numeric_fields(FgquadConfig):
+        if path[-1] in UNCONSTRAINED or not POSITIVE_KINDS.search(path[-1]):
+            continue
+        with pytest.raises(ConfigError, match=re.escape(".".join(path))):
+            load_config(overrides=_nested(path, -1.0))
+        checked.append(".".join(path))
+    assert "imu_noise.gyro_noise" in checked and "estimators.ekf.initial_sigma_tilt_rad" in checked and len(checked) > 100
+
+
+@pytest.mark.parametrize(
+    "override, where",
+    [
+        ({"imu_noise": {"gyro_noise": -1.0e-3}}, "imu_noise.gyro_noise"),
+        ({"imu_noise": {"accel_noise": 0.0}}, "imu_noise.accel_noise"),  # a zero density makes the covariance singular
+        ({"estimators": {"ekf": {"gate_probability": 1.5}}}, "estimators.ekf.gate_probability"),
+        ({"estimators": {"gtsam_inekf": {"contact_sigma_m": [0.03, -0.03, 0.02]}}}, "estimators.gtsam_inekf.contact_sigma_m.1"),
+        ({"estimators": {"graph": {"standstill_sigmas": [0.0, 1.0e-3]}}}, "estimators.graph.standstill_sigmas.0"),
+        ({"sim": {"rates": {"imu_hz": 0}}}, "sim.rates.imu_hz"),
+    ],
+)
+def test_bad_numbers_are_one_line_config_errors(override, where):
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=override)
+    message = str(err.value)
+    assert "\n" not in message and where in message and ("greater than" in message or "less than" in message), message
+
+
+def test_values_with_a_meaning_at_zero_or_none_are_accepted():
+    cfg = load_config(overrides={
+        "sim": {"imu": {"gyro_noise": 0.0, "accel_bias_rw": 0.0}, "encoders": {"resolution_rad": 0.0}},  # a noiseless simulation
+        "estimators": {"ekf": {"gate_probability": None, "gyro_noise": None}, "graph": {"encoder_sigma_rad": None}},
+        "init": {"max_wait_s": 0.0},
+    })
+    assert cfg.estimators.ekf.gate_probability is None and cfg.sim.imu.gyro_noise == 0.0

@@ -217,22 +217,22 @@ def score(
     log_name: str,
     extra_sections: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """Metrics, plots and report for trajectories against a reference; writes metrics.json."""
+    """Metrics, plots and report for trajectories against a reference; writes metrics.json.
+
+    An estimate that cannot be scored is named under ``metrics["failed"]`` and in the
+    report, and left out of the plots; only when none can be scored is it an ``EvalError``.
+    """
     from fgquad.eval.metrics import evaluate, write_metrics
     from fgquad.eval.report import write_report
 
-    usable = {n: t for n, t in estimates.items() if len(t) > 0}
-    for n in estimates.keys() - usable.keys():
-        log.warning("estimator %s produced no output; not scored", n)
-    if not usable:
-        raise EvalError("no estimator produced any output to score")
-    metrics = evaluate(reference, usable, timings, config.eval, log_name)
+    metrics = evaluate(reference, estimates, timings, config.eval, log_name)
     write_metrics(out_dir, metrics)
     plots: list[Path] = []
     if config.eval.plots:
         from fgquad.eval.plots import plot_all
 
-        plots = plot_all(reference, usable, metrics, out_dir, config.eval.max_time_diff_s)
+        scored = {n: estimates[n] for n in metrics["estimators"]}
+        plots = plot_all(reference, scored, metrics, out_dir, config.eval.max_time_diff_s)
     write_report(out_dir, metrics, plots, extra_sections)
     return metrics
 

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fgquad.config import EvalConfig
+from fgquad.config import EvalConfig, load_config
 from fgquad.errors import EvalError
 from fgquad.eval import metrics
-from fgquad.eval.association import matching_time_indices
-from fgquad.eval.plots import plot_all
+from fgquad.eval.association import matching_time_indices, subset
+from fgquad.eval.error_series import pose_errors
+from fgquad.eval.plots import error_axis_limit, plot_all
 from fgquad.eval.report import format_table, metrics_table, write_report
 from fgquad.io.tum import read_tum, write_tum
 from fgquad.trajectory import Trajectory
@@ -368,8 +369,8 @@ def scored(rng) -> tuple[Trajectory, dict[str, Trajectory], dict]:
 
 def test_evaluate_returns_exactly_the_metrics_schema(scored):
     ref, estimates, out = scored
-    assert set(out) == {"log", "duration_s", "path_length_m", "estimators"}
-    assert out["log"] == "synthetic.mcap"
+    assert set(out) == {"log", "duration_s", "path_length_m", "estimators", "failed"}
+    assert out["log"] == "synthetic.mcap" and out["failed"] == {}
     assert out["path_length_m"] == pytest.approx(metrics.path_length(ref))
     assert set(out["estimators"]) == {"ekf", "exact"}
     for entry in out["estimators"].values():
@@ -389,7 +390,7 @@ def test_evaluate_returns_exactly_the_metrics_schema(scored):
 def test_plots_and_report_are_written(tmp_path, scored):
     ref, estimates, out = scored
     pngs = plot_all(ref, estimates, out, tmp_path / "plots")
-    assert len(pngs) == 3
+    assert [p.name for p in pngs] == ["xy_path.png", "errors.png", "metrics_bars.png"]
     for png in pngs:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     report = write_report(tmp_path, out, pngs, {"Notes": "synthetic run"})
@@ -410,3 +411,116 @@ def test_rich_table_has_a_row_per_estimator(scored):
     text = console.export_text()
     assert "ekf" in text and "exact" in text and f"{scored[2]['estimators']['ekf']['ate_rmse_m']:.3f}" in text
     assert "ATE RMSE [m]" in text and "RMSE v [m/s]" in text  # units survive rich markup
+
+
+# ----------------------------------------------------------------------------- error plots
+
+
+def test_pose_errors_of_a_known_drift_roll_offset_and_yaw_drift():
+    t = np.arange(0.0, 30.0, 0.01)
+    ref = lissajous(t)
+    drift_mps = np.array([0.004, -0.002, 0.001])
+    rpy_ref = metrics.euler_rpy_deg(ref.orientations_quat_xyzw)
+    yaw_rate_dps = 15.0  # 450 deg over the run: the error must come out wrapped
+    rpy_est = rpy_ref + np.column_stack([np.full_like(t, 1.0), np.zeros_like(t), yaw_rate_dps * t])
+    est = Trajectory(t, ref.positions_xyz + np.outer(t, drift_mps), Rotation.from_euler("xyz", rpy_est, degrees=True).as_quat())
+    est = rigidly_moved(est, Rotation.from_euler("z", 0.5), np.array([1.0, -2.0, 0.3]))  # undone by the first-pose alignment
+
+    err = pose_errors(ref, est)
+    np.testing.assert_allclose(err.timestamps_s, t)
+    np.testing.assert_allclose(err.position_xyz_m, np.outer(t, drift_mps), atol=1e-9)
+    np.testing.assert_allclose(err.rpy_deg[:, :2], np.tile([1.0, 0.0], (len(t), 1)), atol=1e-6)
+    assert np.abs(metrics.wrap_deg(err.rpy_deg[:, 2] - yaw_rate_dps * t)).max() < 1e-6
+    assert err.rpy_deg[:, 2].min() >= -180.0 and err.rpy_deg[:, 2].max() < 180.0
+    assert err.rpy_deg[:, 2].max() > 170.0 and err.rpy_deg[-1, 2] == pytest.approx(metrics.wrap_deg(yaw_rate_dps * t[-1]), abs=1e-6)
+
+
+def test_pose_errors_are_the_errors_the_metrics_score(rng):
+    ref = lissajous(jittered_stamps(rng, 0.0, 30.0, 0.01))
+    est = noisy_estimate(rng, np.arange(0.0, 30.0, 1 / 400))
+    first = pose_errors(ref, est)
+    se3 = pose_errors(ref, est, alignment="se3")
+    np.testing.assert_allclose(np.linalg.norm(se3.position_xyz_m, axis=1), metrics.ate(ref, est).errors, atol=1e-12)
+    for k, r in enumerate(metrics.rpy_errors(ref, est).values()):
+        np.testing.assert_allclose(np.abs(first.rpy_deg[:, k]), r.errors, atol=1e-9)
+    np.testing.assert_allclose(first.position_xyz_m[-1], metrics.end_drift(ref, est).error_xyz_m, atol=1e-12)
+    assert np.abs(first.position_xyz_m[0]).max() < 1e-12  # the first pose is put on the truth
+
+
+def test_error_axis_limit_leaves_a_diverging_estimate_off_scale():
+    small, medium, diverged = np.full(100, 0.01), np.full(100, -0.05), np.linspace(0.0, 20.0, 100)
+    limit, off = error_axis_limit([small, medium, diverged])
+    assert limit == pytest.approx(1.2 * 0.05) and off == [2]
+    assert error_axis_limit([small, medium]) == (pytest.approx(1.2 * 0.05), [])
+    assert error_axis_limit([np.zeros(10)]) == (None, [])
+
+
+# ----------------------------------------------------------------------------- estimators that cannot be scored
+
+
+def _still(t: np.ndarray) -> Trajectory:
+    """Every position the same: no SE(3) alignment is determined."""
+    truth = lissajous(t)
+    return Trajectory(t, np.ones_like(truth.positions_xyz), truth.orientations_quat_xyzw)
+
+
+@pytest.mark.parametrize(
+    ("make", "reason"),
+    [
+        (_still, "degenerate trajectory"),
+        (lambda t: subset(lissajous(t), np.arange(2)), "only 2 poses matched"),
+        (lambda t: Trajectory(t, np.full((len(t), 3), np.nan), lissajous(t).orientations_quat_xyzw), "NaN/Inf"),
+        (lambda t: Trajectory(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))), "produced no output"),
+    ],
+    ids=["identical_positions", "two_poses", "all_nan", "empty"],
+)
+def test_an_estimate_that_cannot_be_scored_is_named_and_the_others_scored(rng, make, reason):
+    t = np.arange(0.0, 30.0, 0.01)
+    ref = lissajous(t)
+    out = metrics.evaluate(ref, {"good": noisy_estimate(rng, t), "bad": make(t)}, None, EvalConfig(), "x.mcap")
+    assert list(out["estimators"]) == ["good"] and set(out["estimators"]["good"]) == ESTIMATOR_KEYS
+    assert list(out["failed"]) == ["bad"] and reason in out["failed"]["bad"]
+    assert not out["failed"]["bad"].startswith("bad:")  # the name is the key, not repeated
+    json.dumps(out, allow_nan=False)
+
+
+def test_score_writes_every_file_with_one_estimator_failed(tmp_path, rng):
+    from fgquad.pipeline import score
+
+    t = np.arange(0.0, 30.0, 0.01)
+    ref = lissajous(t, with_velocity=False)
+    estimates = {"good": noisy_estimate(rng, t), "still": _still(t)}
+    out = score(ref, estimates, {}, load_config(), tmp_path, "x.mcap", {"Notes": "one fails"})
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk == out
+    assert list(on_disk["estimators"]) == ["good"] and on_disk["estimators"]["good"]["ate_rmse_m"] < 0.1
+    assert on_disk["failed"] == {"still": "degenerate trajectory: the positions do not determine an SE(3) alignment"}
+    for png in ("xy_path.png", "errors.png", "metrics_bars.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = (tmp_path / "report.md").read_text()
+    assert "| good | " in report and "| still | failed | – |" in report
+    assert "- **still** failed, not scored: degenerate trajectory" in report and "## Notes" in report
+    table = format_table(out).splitlines()
+    assert table[2].split() == ["metric", "good", "still"]
+    assert table[4].split()[-1] == "failed"  # the ATE RMSE row
+    assert table[-1].startswith("still failed, not scored: degenerate trajectory")
+
+
+def test_rich_table_names_a_failed_estimator(rng):
+    from rich.console import Console
+
+    t = np.arange(0.0, 30.0, 0.01)
+    out = metrics.evaluate(lissajous(t), {"good": noisy_estimate(rng, t), "still": _still(t)})
+    console = Console(record=True, width=250)
+    console.print(metrics_table(out))
+    text = console.export_text()
+    assert "still" in text and "failed" in text and "degenerate trajectory" in text
+
+
+def test_no_estimate_scorable_is_an_error_naming_each(tmp_path):
+    from fgquad.pipeline import score
+
+    t = np.arange(0.0, 30.0, 0.01)
+    estimates = {"still": _still(t), "empty": Trajectory(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))}
+    with pytest.raises(EvalError, match=r"no estimator could be scored \(still: degenerate trajectory.*; empty: produced no output\)"):
+        score(lissajous(t), estimates, {}, load_config(), tmp_path, "x.mcap")

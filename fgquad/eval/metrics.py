@@ -37,6 +37,13 @@ a warning is logged); more than 1 % of them is an ``EvalError`` (the estimator d
 Metrics that cannot be computed for an estimate (no velocity output, less than
 ``delta_m`` of travel for the RPE, no travel for DDT) are ``None`` in ``evaluate``'s
 output (``null`` in metrics.json).
+
+Failed estimators: an estimate that cannot be scored at all (no output, diverged, no
+overlap with the reference, fewer than ``MIN_ASSOCIATED_POSES`` pairs, positions that do
+not determine the alignment) does not stop the others. ``evaluate`` leaves it out of
+``"estimators"`` (whose entries all have the DESIGN keys) and names it with the reason
+under a top-level ``"failed": {name: reason}`` (``{}`` when every estimate was scored).
+Only when no estimate can be scored is ``evaluate`` an ``EvalError``.
 """
 
 from __future__ import annotations
@@ -445,6 +452,26 @@ def ddt(
     return end_drift(reference, estimate, max_diff_s, smoothing_s, name).ddt_pct
 
 
+def aligned_pairs(
+    reference: Trajectory, estimate: Trajectory, method: str = "se3", max_diff_s: float = 0.01, name: str = "estimate"
+) -> tuple[Association, Alignment]:
+    """The pose pairs the metrics score and the alignment they score them after.
+
+    Args:
+        method: ``"se3"`` (the ATE alignment) or ``"first_pose"`` (translation + yaw of
+            the first pair: orientation, velocity, end drift and DDT).
+
+    Raises:
+        EvalError: as ``ate``.
+    """
+    _, a = _pairs(reference, estimate, max_diff_s, name)
+    if method == "se3":
+        return a, _se3(a)
+    if method == "first_pose":
+        return a, _first_pose(a)
+    raise ValueError(f"unknown alignment method '{method}' (se3, first_pose)")
+
+
 def align_trajectory(
     reference: Trajectory, estimate: Trajectory, method: str = "se3", max_diff_s: float = 0.01, name: str = "estimate"
 ) -> Trajectory:
@@ -453,13 +480,7 @@ def align_trajectory(
     Args:
         method: ``"se3"`` (the ATE alignment) or ``"first_pose"`` (translation + yaw of the first pair).
     """
-    _, a = _pairs(reference, estimate, max_diff_s, name)
-    if method == "se3":
-        al = _se3(a)
-    elif method == "first_pose":
-        al = _first_pose(a)
-    else:
-        raise ValueError(f"unknown alignment method '{method}' (se3, first_pose)")
+    _, al = aligned_pairs(reference, estimate, method, max_diff_s, name)
     return al.apply(_finite(estimate))
 
 
@@ -481,7 +502,7 @@ def _optional(fn: Any, what: str, name: str) -> Any:
     try:
         return fn()
     except EvalError as exc:
-        log.warning("%s: no %s (%s)", name, what, exc)
+        log.warning("%s: no %s (%s)", name, what, _reason(exc, name))
         return None
 
 
@@ -536,14 +557,14 @@ def evaluate(
         log_name: the log's name for the ``"log"`` field.
 
     Returns:
-        ``{"log", "duration_s", "path_length_m", "estimators": {name: {...}}}`` with the
-        per-estimator keys of DESIGN.md plus ``end_xy_pct`` and
-        ``end_xy_heading_corrected_m``; plain floats, ``None`` where
-        a metric does not apply (see the module docstring).
+        ``{"log", "duration_s", "path_length_m", "estimators": {name: {...}}, "failed":
+        {name: reason}}``: per scored estimator the keys of DESIGN.md plus ``end_xy_pct``
+        and ``end_xy_heading_corrected_m``, plain floats, ``None`` where a metric does not
+        apply; per estimate that could not be scored the reason (see the module docstring).
 
     Raises:
-        EvalError: an estimate that cannot be scored (no overlap, < 10 pairs, diverged),
-            or a reference with fewer than two poses.
+        EvalError: no estimate can be scored (each one's reason in the message), or a
+            reference with fewer than two poses.
     """
     config = config or EvalConfig()
     reference = _finite(reference)
@@ -552,15 +573,32 @@ def evaluate(
     cum = cumulative_distance(reference, config.path_smoothing_s)
     ref_velocity = reference_velocity(reference, config.path_smoothing_s)
     timings = timings or {}
-    scores = {
-        name: _score(reference, est, cum, ref_velocity, timings.get(name), config, name) for name, est in estimates.items()
-    }
+    scores: dict[str, Any] = {}
+    failed: dict[str, str] = {}
+    for name, est in estimates.items():
+        try:
+            if len(est) == 0:
+                raise EvalError("produced no output")
+            scores[name] = _score(reference, est, cum, ref_velocity, timings.get(name), config, name)
+        except EvalError as exc:
+            failed[name] = _reason(exc, name)
+            log.warning("%s: not scored (%s)", name, failed[name])
+    if not scores:
+        reasons = "; ".join(f"{n}: {r}" for n, r in failed.items()) or "no estimates given"
+        raise EvalError(f"no estimator could be scored ({reasons})")
     return {
         "log": log_name,
         "duration_s": _num(reference.duration_s),
         "path_length_m": _num(cum[-1]),
         "estimators": scores,
+        "failed": failed,
     }
+
+
+def _reason(exc: EvalError, name: str) -> str:
+    """The error's message without a leading ``"<name>: "`` (the name is the key)."""
+    text = str(exc)
+    return text[len(name) + 2 :] if text.startswith(f"{name}: ") else text
 
 
 def write_metrics(out_dir: str | Path, metrics: dict[str, Any], filename: str = "metrics.json") -> Path:

@@ -1,9 +1,9 @@
-"""PNG plots of a comparison: states over time (paper Fig. 18), metric bars (Fig. 17), xy paths.
+"""PNG plots of a comparison: xy paths, errors over time (paper Fig. 18), metric bars (Fig. 17).
 
 Figures are built with matplotlib's object API (``matplotlib.figure.Figure``, rendered by
 Agg), so nothing here touches pyplot's global state or needs a display. Estimates are
-shown after the ATE's SE(3) alignment unless stated otherwise; one that cannot be aligned
-(no overlap with the reference) is left out with a warning.
+shown after the alignment the metrics use (stated in each title); one that cannot be
+aligned (no overlap with the reference, degenerate) is left out with a warning.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from fgquad.errors import EvalError
-from fgquad.eval.metrics import RPY, align_trajectory, euler_rpy_deg, wrap_deg
+from fgquad.eval.error_series import PoseErrors, pose_errors
+from fgquad.eval.metrics import AXES, RPY, align_trajectory
 from fgquad.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -42,13 +43,6 @@ def _save(fig: Figure, out_dir: str | Path, filename: str) -> Path:
     return target
 
 
-def _rpy_near_truth(reference: Trajectory, traj: Trajectory, ref_rpy_unwrapped: np.ndarray) -> np.ndarray:
-    """Euler angles of ``traj`` [deg], shifted by multiples of 360° to lie next to the truth's."""
-    rpy = euler_rpy_deg(traj.orientations_quat_xyzw)
-    truth = np.column_stack([np.interp(traj.timestamps_s, reference.timestamps_s, ref_rpy_unwrapped[:, k]) for k in range(3)])
-    return truth + wrap_deg(rpy - truth)
-
-
 def _limits(values: np.ndarray, margin_m: float) -> tuple[float, float]:
     """The range of ``values`` widened by a margin and by half its own span."""
     lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
@@ -56,54 +50,95 @@ def _limits(values: np.ndarray, margin_m: float) -> tuple[float, float]:
     return lo - pad, hi + pad
 
 
-def plot_states_over_time(
+def _errors(reference: Trajectory, estimates: dict[str, Trajectory], max_diff_s: float) -> dict[str, PoseErrors]:
+    out = {}
+    for name, est in estimates.items():
+        try:
+            out[name] = pose_errors(reference, est, max_diff_s, "first_pose", name)
+        except EvalError as exc:
+            log.warning("plots: leaving out %s (%s)", name, exc)
+    return out
+
+
+def error_axis_limit(series: list[np.ndarray], spread: float = 10.0) -> tuple[float | None, list[int]]:
+    """A symmetric y-limit for error curves that a diverging estimate does not flatten.
+
+    The scale is set by the estimates whose 99th-percentile |error| is within ``spread``
+    times the smallest one's; the others leave the plot.
+
+    Args:
+        series: one error series per estimate (any unit).
+        spread: how many times the best estimate's error still sets the scale.
+
+    Returns:
+        The limit (None: let matplotlib choose, all errors being zero) and the indices of
+        the series that go off the scale.
+    """
+    p99 = [float(np.nanpercentile(np.abs(e), 99)) if len(e) else 0.0 for e in series]
+    positive = [v for v in p99 if v > 1e-9]  # an exact estimate (synthetic tests) sets no scale
+    if not positive:
+        return None, []
+    cap = spread * min(positive)
+    limit = 1.2 * max(v for v in p99 if v <= cap)
+    return limit, [k for k, v in enumerate(p99) if v > cap]
+
+
+def _error_panel(ax: Any, ylabel: str, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """One error axis: the truth as the zero line, one curve per estimate, a shared scale."""
+    ax.axhline(0.0, **{**TRUTH_STYLE, "linestyle": "-"})
+    for name, (t, e) in curves.items():
+        ax.plot(t, e, linewidth=1.0, label=name)
+    limit, off = error_axis_limit([e for _, e in curves.values()])
+    if limit is not None:
+        ax.set_ylim(-limit, limit)
+    if off:
+        names = ", ".join(list(curves)[k] for k in off)
+        ax.text(0.01, 0.97, f"off scale: {names}", transform=ax.transAxes, va="top", fontsize="small")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+
+
+def plot_errors_over_time(
     reference: Trajectory,
     estimates: dict[str, Trajectory],
     out_dir: str | Path,
     max_diff_s: float = 0.01,
-    filename: str = "states.png",
+    filename: str = "errors.png",
 ) -> Path:
-    """Position x/y/z [m] and roll/pitch/yaw [deg] of every estimate and the truth over time.
+    """Position error per axis [m] and roll/pitch/yaw error [deg] of every estimate over time.
 
-    Estimates are put on the truth by their first pose (translation + yaw), as the end
-    drift and the orientation RMSE are computed, so the drift shows growing over time.
-    Position axes are limited to the truth's range plus a margin: a diverging estimate
-    leaves the plot instead of flattening the others.
+    Errors are estimate − truth at the associated pose pairs after the first-pose
+    alignment (translation + yaw), as DDT, end drift and the orientation RMSE are
+    computed (:func:`fgquad.eval.error_series.pose_errors`): the drift grows from zero,
+    and the last position error is the end drift. Angles are wrapped to ±180°. Each
+    axis is scaled by the estimates that agree to within 10× (:func:`error_axis_limit`);
+    one that diverges leaves the plot and is named on it.
 
     Args:
         reference: ground truth.
         estimates: name -> trajectory.
         out_dir: directory for the PNG.
-        max_diff_s: association tolerance for the alignment [s].
+        max_diff_s: association tolerance [s].
         filename: PNG name.
 
     Returns:
         The PNG path.
     """
-    aligned = _aligned(reference, estimates, "first_pose", max_diff_s)
+    errors = _errors(reference, estimates, max_diff_s)
     t0 = reference.timestamps_s[0]
-    ref_rpy = np.rad2deg(np.unwrap(np.deg2rad(euler_rpy_deg(reference.orientations_quat_xyzw)), axis=0))
     fig = Figure(figsize=(12, 9), layout="constrained")
     axes = fig.subplots(3, 2, sharex=True)
-    for k, axis in enumerate("xyz"):
-        ax = axes[k, 0]
-        ax.plot(reference.timestamps_s - t0, reference.positions_xyz[:, k], **TRUTH_STYLE)
-        for name, traj in aligned.items():
-            ax.plot(traj.timestamps_s - t0, traj.positions_xyz[:, k], linewidth=1.0, label=name)
-        ax.set_ylim(*_limits(reference.positions_xyz[:, k], margin_m=0.5))
-        ax.set_ylabel(f"{axis} [m]")
+    for k, axis in enumerate(AXES):
+        curves = {n: (e.timestamps_s - t0, e.position_xyz_m[:, k]) for n, e in errors.items()}
+        _error_panel(axes[k, 0], f"{axis} error [m]", curves)
     for k, angle in enumerate(RPY):
-        ax = axes[k, 1]
-        ax.plot(reference.timestamps_s - t0, ref_rpy[:, k], **TRUTH_STYLE)
-        for name, traj in aligned.items():
-            ax.plot(traj.timestamps_s - t0, _rpy_near_truth(reference, traj, ref_rpy)[:, k], linewidth=1.0, label=name)
-        ax.set_ylabel(f"{angle} [deg]")
+        curves = {n: (e.timestamps_s - t0, e.rpy_deg[:, k]) for n, e in errors.items()}
+        _error_panel(axes[k, 1], f"{angle} error [deg]", curves)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    for ax in axes.flat:
-        ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(loc="best", fontsize="small")
-    fig.suptitle("Estimates (first pose aligned: translation + yaw) against ground truth")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize="small")
+    fig.suptitle("Errors against ground truth (estimate − truth; first pose aligned: translation + yaw)")
     return _save(fig, out_dir, filename)
 
 
@@ -193,13 +228,13 @@ def plot_all(
     out_dir: str | Path,
     max_diff_s: float = 0.01,
 ) -> list[Path]:
-    """All three figures into ``out_dir``: states over time, metric bars, xy paths.
+    """All three figures into ``out_dir``: xy paths, errors over time, metric bars.
 
     Returns:
         The PNG paths, in that order.
     """
     return [
-        plot_states_over_time(reference, estimates, out_dir, max_diff_s),
-        plot_metric_bars(metrics, out_dir),
         plot_xy_paths(reference, estimates, out_dir, max_diff_s),
+        plot_errors_over_time(reference, estimates, out_dir, max_diff_s),
+        plot_metric_bars(metrics, out_dir),
     ]

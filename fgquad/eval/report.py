@@ -74,11 +74,36 @@ LEGEND = """\
 - **rate, update p50/p99, real-time factor** — estimator output rate, wall time spent per
   output (median, 99th percentile), and log duration / total processing time (> 1 is
   faster than real time).
+- **failed** — the estimator's output could not be scored at all (the reason is given
+  under the accuracy table); the other estimators are scored as usual, and the plots
+  leave it out.
 - **–** — not applicable (e.g. no velocity output, less than 1 m travelled)."""
 
 
-def _rows(metrics: dict[str, Any], columns: list[tuple[str, Callable[[Entry], str]]]) -> list[list[str]]:
-    return [[name, *(fmt(entry) for _, fmt in columns)] for name, entry in metrics["estimators"].items()]
+FAILED = "failed"
+
+
+def _failed(metrics: dict[str, Any]) -> dict[str, str]:
+    """name -> reason of the estimators that could not be scored (none in older metrics.json)."""
+    return metrics.get("failed") or {}
+
+
+def _failed_cells(n: int) -> list[str]:
+    return [FAILED, *["–"] * (n - 1)]
+
+
+def _rows(
+    metrics: dict[str, Any], columns: list[tuple[str, Callable[[Entry], str]]], with_failed: bool = False
+) -> list[list[str]]:
+    rows = [[name, *(fmt(entry) for _, fmt in columns)] for name, entry in metrics["estimators"].items()]
+    if with_failed:
+        rows += [[name, *_failed_cells(len(columns))] for name in _failed(metrics)]
+    return rows
+
+
+def _failed_lines(metrics: dict[str, Any], bold: bool = False) -> list[str]:
+    mark = "**" if bold else ""
+    return [f"{mark}{name}{mark} {FAILED}, not scored: {reason}" for name, reason in _failed(metrics).items()]
 
 
 def _markdown_table(headers: list[str], rows: Iterable[list[str]]) -> str:
@@ -102,22 +127,28 @@ def _summary_line(metrics: dict[str, Any]) -> str:
 
 
 def _transposed(metrics: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """One row per metric, one column per estimator: fits a terminal for any number of metrics."""
+    """One row per metric, one column per estimator: fits a terminal for any number of metrics.
+    An estimator that could not be scored gets a column reading ``failed``."""
     names = list(metrics["estimators"])
     entries = [metrics["estimators"][n] for n in names]
-    rows = [[header, *(fmt(e) for e in entries)] for header, fmt in ACCURACY_COLUMNS + RUNTIME_COLUMNS]
-    return ["metric", *names], rows
+    columns = ACCURACY_COLUMNS + RUNTIME_COLUMNS
+    failed = [_failed_cells(len(columns)) for _ in _failed(metrics)]
+    rows = [[header, *(fmt(e) for e in entries), *(f[k] for f in failed)] for k, (header, fmt) in enumerate(columns)]
+    return ["metric", *names, *_failed(metrics)], rows
 
 
 def format_table(metrics: dict[str, Any]) -> str:
     """The metrics as plain text for a terminal: a summary line, then one row per metric
-    and one column per estimator.
+    and one column per estimator (``failed`` for one that could not be scored), then why
+    each failed one failed.
 
     Args:
         metrics: the output of ``eval.metrics.evaluate``.
     """
     headers, rows = _transposed(metrics)
-    return _summary_line(metrics) + "\n\n" + _plain_table(headers, rows)
+    text = _summary_line(metrics) + "\n\n" + _plain_table(headers, rows)
+    failed = _failed_lines(metrics)
+    return text + "\n\n" + "\n".join(failed) if failed else text
 
 
 def metrics_table(metrics: dict[str, Any]) -> Any:
@@ -126,7 +157,8 @@ def metrics_table(metrics: dict[str, Any]) -> Any:
     from rich.table import Table
 
     headers, rows = _transposed(metrics)  # escape: "[m]" would be read as rich markup
-    table = Table(title=escape(_summary_line(metrics)))
+    caption = "\n".join(_failed_lines(metrics))
+    table = Table(title=escape(_summary_line(metrics)), caption=escape(caption) if caption else None)
     table.add_column(escape(headers[0]), no_wrap=True)
     for name in headers[1:]:
         table.add_column(escape(name), justify="right", no_wrap=True)
@@ -143,6 +175,9 @@ def write_report(
 ) -> Path:
     """Write ``report.md`` into ``out_dir``: metrics tables, plots (relative links), legend.
 
+    An estimator under ``metrics["failed"]`` gets a ``failed`` row in the accuracy table
+    and its reason below it.
+
     Args:
         out_dir: the output directory.
         metrics: the output of ``eval.metrics.evaluate``.
@@ -158,7 +193,11 @@ def write_report(
         f"# fgquad report: {metrics['log'] or 'comparison'}",
         _summary_line(metrics),
         "## Accuracy",
-        _markdown_table(["estimator", *(h for h, _ in ACCURACY_COLUMNS)], _rows(metrics, ACCURACY_COLUMNS)),
+        _markdown_table(["estimator", *(h for h, _ in ACCURACY_COLUMNS)], _rows(metrics, ACCURACY_COLUMNS, with_failed=True)),
+    ]
+    if _failed(metrics):
+        parts.append("\n".join(f"- {line}" for line in _failed_lines(metrics, bold=True)))
+    parts += [
         "## Run time",
         _markdown_table(["estimator", *(h for h, _ in RUNTIME_COLUMNS)], _rows(metrics, RUNTIME_COLUMNS)),
     ]

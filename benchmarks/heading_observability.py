@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from fgquad.config import load_config
 from fgquad.datasets import go1_square_log
-from fgquad.estimators.base import load_all, make_estimator
+from fgquad.estimators.base import load_all
 from fgquad.estimators.kin import _threshold_detector
 from fgquad.io.reader import LogReader
 from fgquad.measurements import FootForce, GroundTruthPose, ImuSample, JointState
@@ -44,7 +44,9 @@ def _read(log: Path, config_path: Path) -> dict:
     config = load_config(config_path)
     load_all()
     robot = load_robot(config.robot)
-    ekf = make_estimator("ekf", config, robot)  # fed until its initialiser is done: the bias every estimator starts from
+    from fgquad.frontend.frontend import make_frontend
+
+    front = make_frontend(config, robot)  # fed until its initialiser is done: the bias every estimator starts from
     imu_t, imu_w, js_t, feet, gt_t, gt_q = [], [], [], [], [], []
     force: dict[str, list[tuple[float, float]]] = {f: [] for f in robot.foot_names}
     for m in LogReader(log, config.topics, robot.foot_names):
@@ -52,8 +54,8 @@ def _read(log: Path, config_path: Path) -> dict:
             gt_t.append(m.stamp_s)
             gt_q.append(m.world_q_body_xyzw)
             continue
-        if ekf.initializer.result is None:
-            ekf.process(m)
+        if not front.started:
+            front.process(m)
         if isinstance(m, ImuSample):
             imu_t.append(m.stamp_s)
             imu_w.append(m.imu_omega)
@@ -62,10 +64,10 @@ def _read(log: Path, config_path: Path) -> dict:
             feet.append(robot.base_p_feet(robot.q_from_named(m.names, m.positions)))
         elif isinstance(m, FootForce):
             force[m.foot].append((m.stamp_s, m.value))
-    init = ekf.initializer.result
+    init = front.initializer.result
     well_loaded = _threshold_detector(config.robot.feet, config.estimators.kin.stance_thresholds).on  # kin's, robot foot order
     return {
-        "imu_t": np.array(imu_t), "base_w": np.array(imu_w) @ ekf.base_R_imu.T, "bias": ekf.base_R_imu @ init.imu_gyro_bias,
+        "imu_t": np.array(imu_t), "base_w": np.array(imu_w) @ front.base_R_imu.T, "bias": front.base_R_imu @ init.imu_gyro_bias,
         "init_s": init.stamp_s, "js_t": np.array(js_t), "feet": np.array(feet), "names": list(robot.foot_names),
         "force": {f: np.array(v) for f, v in force.items()}, "on": dict(zip(robot.foot_names, well_loaded)),
         "gt": Slerp(np.array(gt_t), Rotation.from_quat(np.array(gt_q))), "gt_t": np.array(gt_t),

@@ -112,7 +112,7 @@ def _foot_motion_samples(log_path: Path, config_path: Path) -> dict[str, Any]:
     """
     from fgquad.config import load_config
     from fgquad.frontend.contact_threshold import ThresholdContactDetector
-    from fgquad.frontend.leg_odometry import LegOdometry
+    from fgquad.frontend.leg_velocity import LegOdometry
     from fgquad.io.reader import LogReader
     from fgquad.measurements import FootForce, ImuSample, JointState
     from fgquad.robot import load_robot

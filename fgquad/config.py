@@ -239,7 +239,7 @@ class ContactConfig(_Model):
 
 
 class LegOdometryConfig(_Model):
-    """Base velocity from the stance legs (``frontend/leg_odometry.py``).
+    """Base velocity from the stance legs (``frontend/leg_velocity.py``).
 
     ``method``: ``jacobian`` = −(J q̇ + ω × p) per stance foot, q̇ from a causal
     least-squares differentiator (``differentiator_*``: window N, polynomial order, lag in
@@ -526,6 +526,14 @@ class SimConfig(_Model):
     seed: int = 0
 
 
+class FrontendConfig(_Model):
+    """The front end's fault handling (``frontend/frontend.py``)."""
+
+    # An IMU interval longer than this many typical intervals (learnt from the stream, so
+    # any rate works) is a gap: reported as a fault, never integrated across.
+    max_imu_gap_samples: float = Field(10.0, gt=1.0)
+
+
 # ----------------------------------------------------------------------------- root
 
 
@@ -538,6 +546,7 @@ class FgquadConfig(_Model):
     init: InitConfig = Field(default_factory=InitConfig)
     contact: ContactConfig = Field(default_factory=ContactConfig)
     leg_odometry: LegOdometryConfig = Field(default_factory=LegOdometryConfig)
+    frontend: FrontendConfig = Field(default_factory=FrontendConfig)
     estimators: EstimatorsConfig = Field(default_factory=EstimatorsConfig)
     eval: EvalConfig = Field(default_factory=EvalConfig)
     sim: SimConfig = Field(default_factory=SimConfig)

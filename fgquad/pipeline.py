@@ -33,20 +33,14 @@ class RunOutput:
     log_duration_s: float
 
 
-# the default order of the comparison: the paper's EKF against the graph first
-FIRST = ("ekf", "graph", "batch")
-OFFLINE = ("batch",)
-
-
 def estimator_names(requested: str | None, online_only: bool = False) -> list[str]:
-    """Parse ``--estimators a,b``; None means every registered estimator (``online_only``:
-    all but the offline ones), ekf and graph first."""
+    """Parse ``--estimators a,b``; None means every registered estimator in the registry's
+    report order (``online_only``: all but the offline ones)."""
     from fgquad.estimators.base import load_all
 
     registry = load_all()
     if not requested:
-        names = [n for n in FIRST if n in registry] + [n for n in registry if n not in FIRST]
-        return [n for n in names if not (online_only and n in OFFLINE)]
+        return [n for n, info in registry.items() if info.online or not online_only]
     names = [n.strip() for n in requested.split(",") if n.strip()]
     unknown = [n for n in names if n not in registry]
     if unknown:
@@ -79,24 +73,22 @@ def run(
             ``ground_truth.tum``) into this folder as it is produced and keep none in
             memory (flat memory on long logs); else outputs are kept in the results.
     """
-    from fgquad.estimators.base import make_estimator
-    from fgquad.estimators.graph import share_front_ends
+    from fgquad.estimators.base import make_estimators
     from fgquad.io.reader import LogReader
     from fgquad.robot import load_robot
 
     robot = load_robot(config.robot)
     required = ("imu", "joint_states") + (("ground_truth_pose",) if require_ground_truth else ())
     reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
-    estimators = {name: make_estimator(name, config, robot) for name in names}
-    if stream_to is not None:  # as on the robot: one ekf serves as graph front end and as ekf output
-        estimators = share_front_ends(estimators)
+    estimators, context = make_estimators(names, config, robot)  # one front end and one ekf for all of them
     summary = reader.summary
     start = summary.start_s
     bar = progress or _null_progress
     sink = None if stream_to is None else _StreamingOutputs(stream_to)
     try:
         with bar(summary.duration_s, f"running {', '.join(names)}") as tick:
-            results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start), sink=sink)
+            results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start), sink=sink,
+                                            front_end=context.shared, dependents=context.dependents)
     finally:
         if sink is not None:
             sink.close()

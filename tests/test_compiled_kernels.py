@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fgquad.estimators.eskf_core import ErrorStateKalmanFilter, ImuNoise
-from fgquad.frontend.leg_odometry import LegOdometry
+from fgquad.frontend.leg_velocity import LegOdometry
 from fgquad.geometry import so3_exp
 
 NOISE = ImuNoise(gyro=1e-3, accel=1e-2, gyro_bias_rw=1e-5, accel_bias_rw=1e-4)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fgquad.estimators.base import load_all
+from fgquad.estimators.base import load_all, make_estimator
 from fgquad.estimators.dead_reckoning import DeadReckoning
 from fgquad.estimators.peers.gtsam_inekf import GtsamInekf
 from fgquad.frontend.contact_threshold import ThresholdContactDetector
@@ -406,8 +406,23 @@ def test_factories_are_registered(go1_robot) -> None:
 
     registry = load_all()
     config = load_config()
-    assert isinstance(registry["dead_reckoning"](config, go1_robot), DeadReckoning)
-    assert isinstance(registry["gtsam_inekf"](config, go1_robot), GtsamInekf)
+    assert isinstance(registry["dead_reckoning"].factory(config, go1_robot, None), DeadReckoning)
+    assert isinstance(registry["gtsam_inekf"].factory(config, go1_robot, None), GtsamInekf)
+    # the registry's metadata: report order (the paper's ekf, then the graph), online or offline
+    assert list(registry)[:3] == ["ekf", "graph", "batch"]
+    assert not registry["batch"].online and registry["graph"].online and registry["ekf"].online
+
+
+def test_estimators_of_one_run_share_one_front_end_and_one_ekf(go1_robot) -> None:
+    from fgquad.config import load_config
+    from fgquad.estimators.base import make_estimators
+
+    estimators, context = make_estimators(["ekf", "graph", "batch", "kin"], load_config(), go1_robot)
+    shared = context.shared
+    assert shared is not None and context.dependents == {"ekf", "graph", "batch"}
+    assert estimators["graph"].shared is shared and estimators["batch"].shared is shared and estimators["ekf"].shared is shared
+    alone = make_estimator("graph", load_config(), go1_robot)
+    assert alone.shared is not shared  # built alone, an estimator has a front end of its own
 
 
 def _end_drift(result, truth) -> tuple[float, float, float]:

@@ -22,7 +22,8 @@ from fgquad.errors import ConfigError
 from fgquad.estimators.base import load_all, make_estimator
 from fgquad.estimators.kin import KinematicOdometry
 from fgquad.frontend.differentiator import LeastSquaresDifferentiator
-from fgquad.frontend.leg_odometry import FootholdLegPosition, IncrementalLegPosition, LegOdometry, LegVelocity, make_leg_odometry
+from fgquad.estimators.leg_position import FootholdLegPosition, IncrementalLegPosition
+from fgquad.frontend.leg_velocity import LegOdometry, LegVelocity, make_leg_odometry
 from fgquad.geometry import rot_y, so3_log
 from fgquad.io.reader import LogReader
 from fgquad.measurements import GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
@@ -305,7 +306,7 @@ def test_algorithms_1_and_2_track_the_true_position(go1_robot, walk: TruthLog) -
 
 
 def test_algorithm_2_registers_footholds_at_touchdown_and_forgets_them_at_liftoff(go1_robot) -> None:
-    from fgquad.frontend.leg_odometry import KinematicSample
+    from fgquad.frontend.leg_velocity import KinematicSample
 
     feet = np.array([[0.2, 0.1, -0.3], [0.2, -0.1, -0.3], [-0.2, 0.1, -0.3], [-0.2, -0.1, -0.3]])
     alg = FootholdLegPosition(np.array([1.0, 2.0, 0.3]), 4)

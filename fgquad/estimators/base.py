@@ -2,7 +2,11 @@
 
 An estimator consumes one measurement at a time, in stamp order, and may emit a state
 estimate in response. It never sees ground truth and knows nothing of files or the CLI.
-Factories ``(config, robot) -> Estimator`` unpack the config into constructor arguments.
+Factories ``(config, robot, context) -> Estimator`` unpack the config into constructor
+arguments; the context (:class:`fgquad.estimators.context.BuildContext`) hands out what
+the estimators of one run share (the front end and the ekf beside it). The registry
+carries each estimator's metadata: online (causal, outputs as it streams) or offline,
+and its place in reports.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from fgquad.measurements import Measurement
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
+    from fgquad.estimators.context import BuildContext
     from fgquad.robot import RobotModel
 
 
@@ -67,38 +72,67 @@ class FinishingEstimator(Estimator, Protocol):
         ...
 
 
-EstimatorFactory = Callable[["FgquadConfig", "RobotModel"], Estimator]
-
-ESTIMATORS: dict[str, EstimatorFactory] = {}
+EstimatorFactory = Callable[["FgquadConfig", "RobotModel", "BuildContext"], Estimator]
 
 
-def register(name: str) -> Callable[[EstimatorFactory], EstimatorFactory]:
+@dataclass(frozen=True)
+class EstimatorInfo:
+    """A registry entry.
+
+    Attributes:
+        factory: builds the estimator.
+        online: causal, one output per measurement as on the robot (else: outputs at the end).
+        order: place in reports and default runs (lower first).
+    """
+
+    factory: EstimatorFactory
+    online: bool = True
+    order: int = 50
+
+
+ESTIMATORS: dict[str, EstimatorInfo] = {}
+
+
+def register(name: str, online: bool = True, order: int = 50) -> Callable[[EstimatorFactory], EstimatorFactory]:
     """Decorator: add a factory to :data:`ESTIMATORS` under ``name``."""
 
     def wrap(factory: EstimatorFactory) -> EstimatorFactory:
-        ESTIMATORS[name] = factory
+        ESTIMATORS[name] = EstimatorInfo(factory, online, order)
         return factory
 
     return wrap
 
 
-def load_all() -> dict[str, EstimatorFactory]:
-    """Import the estimator modules so that they register; return the registry."""
-    from fgquad.estimators import dead_reckoning, ekf  # noqa: F401
-    from fgquad.estimators import batch, graph, kin  # noqa: F401
-    from fgquad.estimators.peers import gtsam_inekf  # noqa: F401
-    from fgquad.estimators.peers import gtsam_fls  # noqa: F401  (after gtsam_inekf: registry order is report order)
+def load_all() -> dict[str, EstimatorInfo]:
+    """Import the estimator modules so that they register; return the registry in report order."""
+    from fgquad.estimators import batch, dead_reckoning, ekf, graph, kin  # noqa: F401
+    from fgquad.estimators.peers import gtsam_fls, gtsam_inekf  # noqa: F401
 
-    return ESTIMATORS
+    return dict(sorted(ESTIMATORS.items(), key=lambda item: item[1].order))
 
 
-def make_estimator(name: str, config: FgquadConfig, robot: RobotModel) -> Estimator:
-    """Build the registered estimator ``name``.
+def make_estimator(name: str, config: FgquadConfig, robot: RobotModel, context: BuildContext | None = None) -> Estimator:
+    """Build the registered estimator ``name`` (in ``context``, else in a context of its own).
 
     Raises:
         EstimatorError: unknown name.
     """
+    from fgquad.estimators.context import BuildContext
+
     registry = load_all()
     if name not in registry:
-        raise EstimatorError(f"unknown estimator '{name}' (registered: {', '.join(sorted(registry))})")
-    return registry[name](config, robot)
+        raise EstimatorError(f"unknown estimator '{name}' (registered: {', '.join(registry)})")
+    context = context or BuildContext(config, robot)
+    context.building = name
+    try:
+        return registry[name].factory(config, robot, context)
+    finally:
+        context.building = None
+
+
+def make_estimators(names: list[str], config: FgquadConfig, robot: RobotModel) -> tuple[dict[str, Estimator], BuildContext]:
+    """Build ``names`` in one context: one front end and one ekf for all of them."""
+    from fgquad.estimators.context import BuildContext
+
+    context = BuildContext(config, robot)
+    return {name: make_estimator(name, config, robot, context) for name in names}, context

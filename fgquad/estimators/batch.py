@@ -1,10 +1,11 @@
 """``batch``: the graph's factors over the whole log, optimised at once (Levenberg–Marquardt).
 
 What users run to re-optimise a log after the fact. The stream is consumed exactly as by
-``graph`` (the ``ekf`` as front end, the same ``KeyframeBuilder``), but nothing is
-marginalised and every keyframe is initialised from the ekf's state at its time:
+``graph`` (the run's shared front end and the ekf beside it, the same
+``KeyframeBuilder``), but nothing is marginalised and every keyframe is initialised from
+the ekf's state at its time:
 
-    stream    1. the ekf consumes every measurement
+    stream    1. the front end's sample and the ekf's output for every measurement
               2. keyframes and their factors are collected (IMU, contact, slip, leg velocity;
                  priors from the ekf at the first keyframe)
     finish    3. Levenberg–Marquardt over the whole graph
@@ -23,13 +24,14 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.graph import _base_estimate, make_keyframe_builder, static_gyro_bias_sigma
-from fgquad.estimators.graph_builder import Keyframe, KeyframeBuilder, guess_from_ekf, prior_from_ekf
-from fgquad.measurements import ImuSample, JointState, Measurement
+from fgquad.estimators.graph import make_keyframe_builder, static_gyro_bias_sigma
+from fgquad.estimators.graph_builder import Keyframe, KeyframeBuilder, base_estimate, guess_from_ekf, prior_from_ekf
+from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
+from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
-    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.estimators.context import BuildContext, SharedFrontEnd
     from fgquad.robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -40,7 +42,7 @@ class BatchGraph:
 
     Args:
         robot: kinematics and the IMU mount.
-        ekf: the front end and the initial values.
+        shared: the run's front end and the ekf beside it (the initial values).
         builder: keyframes and factors (the same as the online graph's).
         max_iterations, relative_error_tol: Levenberg–Marquardt stopping rules.
         imu_rate_output: also output every IMU sample between keyframes.
@@ -52,7 +54,7 @@ class BatchGraph:
     def __init__(
         self,
         robot: RobotModel,
-        ekf: LegOdometryEkf,
+        shared: SharedFrontEnd,
         builder: KeyframeBuilder,
         max_iterations: int = 50,
         relative_error_tol: float = 1.0e-6,
@@ -60,7 +62,8 @@ class BatchGraph:
         static_gyro_bias_sigma: float | None = None,
     ) -> None:
         self.robot = robot
-        self.ekf = ekf
+        self.shared = shared
+        self.ekf = shared.ekf
         self.builder = builder
         self.max_iterations = max_iterations
         self.relative_error_tol = relative_error_tol
@@ -79,26 +82,32 @@ class BatchGraph:
     # ------------------------------------------------------------------ 1.-2. the stream
 
     def process(self, m: Measurement) -> StateEstimate | None:
-        ekf_out = self.ekf.process(m)
-        if isinstance(m, ImuSample):
-            if ekf_out is not None and self.ekf.filter is not None:
-                self._on_imu(m)
-        elif isinstance(m, JointState) and self._prev is not None:
-            self.builder.on_joints()
-            self._collect(m.stamp_s)
+        step = self.shared.step(m)
+        sample = step.sample
+        if isinstance(sample, (ImuSample, StaticInit, ImuGap)):
+            if step.ekf_output is not None:
+                self._on_imu(sample)
+        elif isinstance(sample, LegSample) and self._prev is not None:
+            self.builder.on_leg(sample, step.slipping_feet)
+            self._collect(sample.stamp_s)
         return None  # nothing until the end
 
-    def _on_imu(self, sample: ImuSample) -> None:
-        if self._prev is None:
-            static = bool(self.ekf.summary().get("init_static", False))
-            guess, prior = prior_from_ekf(self.ekf, self.static_gyro_bias_sigma if static else None)
+    def _on_imu(self, item: ImuSample | StaticInit | ImuGap) -> None:
+        sample = item if isinstance(item, ImuSample) else item.imu
+        if self._prev is None or isinstance(item, ImuGap):
+            # the start, or a new segment after an IMU gap (never integrated across): priors from the ekf
+            static = self._prev is None and self.ekf.initial_state().static
+            if self._prev is not None:
+                self._counters["imu_gaps"] += 1
+                self._collect(float("inf"))
+            guess, prior = prior_from_ekf(self.ekf.nav_state(), self.static_gyro_bias_sigma if static else None)
             self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
         else:
             prev = self._prev
             dt = sample.stamp_s - prev.stamp_s
             self.builder.integrate(sample.stamp_s, 0.5 * (prev.imu_omega + sample.imu_omega), 0.5 * (prev.imu_f + sample.imu_f), dt, sample.imu_omega)
             if self.builder.keyframe_due(sample.stamp_s):
-                guess = guess_from_ekf(self.ekf)
+                guess = guess_from_ekf(self.ekf.nav_state())
                 self.builder.close_keyframe(sample.stamp_s, guess, sample.imu_omega - guess.bias.gyroscope())
         self._prev = sample
         if self.imu_rate_output:
@@ -184,7 +193,7 @@ class BatchGraph:
             for k, t in self.keyframes
         ]
         if not self.imu_rate_output:
-            return [_base_estimate(t, nav, np.zeros(3), self.imu_R_base, self.imu_p_base, None, None) for t, nav, _ in states]
+            return [base_estimate(t, nav, np.zeros(3), self.imu_R_base, self.imu_p_base, None, None) for t, nav, _ in states]
         return self._imu_rate(states)
 
     def _imu_rate(self, states: list[tuple[float, gtsam.NavState, gtsam.imuBias.ConstantBias]]) -> list[StateEstimate]:
@@ -204,7 +213,7 @@ class BatchGraph:
             prev_t, prev_omega, prev_f = stamp, omega, f
             if pim is not None:
                 nav = pim.predict(nav0, bias)
-                out.append(_base_estimate(stamp, nav, omega - bias.gyroscope(), self.imu_R_base, self.imu_p_base, None, None))
+                out.append(base_estimate(stamp, nav, omega - bias.gyroscope(), self.imu_R_base, self.imu_p_base, None, None))
         return out
 
     def summary(self) -> dict[str, Any]:
@@ -219,15 +228,12 @@ def _dim(values: gtsam.Values, key: int) -> int:
     return {ord("x"): 6, ord("b"): 6, ord("v"): 3, ord("l"): 3}[gtsam.Symbol(key).chr()]
 
 
-@register("batch")
-def make_batch(config: FgquadConfig, robot: RobotModel) -> BatchGraph:
-    """Factory: an ekf front end, the graph's keyframe builder, the LM settings."""
-    from fgquad.estimators.ekf import make_ekf
-
+@register("batch", online=False, order=20)
+def make_batch(config: FgquadConfig, robot: RobotModel, context: BuildContext) -> BatchGraph:
+    """Factory: the shared front end and ekf, the graph's keyframe builder, the LM settings."""
     c = config.estimators.batch
-    ekf = make_ekf(config, robot)
     return BatchGraph(
-        robot, ekf, make_keyframe_builder(config, robot, ekf),
+        robot, context.shared_front_end(), make_keyframe_builder(config, robot),
         max_iterations=c.max_iterations,
         relative_error_tol=c.relative_error_tol,
         imu_rate_output=c.imu_rate_output,

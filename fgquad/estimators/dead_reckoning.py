@@ -31,6 +31,7 @@ from fgquad.geometry import quat_xyzw_from_matrix, skew, so3_exp
 from fgquad.measurements import ImuSample, JointState, Measurement
 
 if TYPE_CHECKING:
+    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig
     from fgquad.robot import RobotModel
 
@@ -189,8 +190,8 @@ class DeadReckoning:
         )
 
 
-@register("dead_reckoning")
-def make_dead_reckoning(config: FgquadConfig, robot: RobotModel) -> DeadReckoning:
+@register("dead_reckoning", order=30)
+def make_dead_reckoning(config: FgquadConfig, robot: RobotModel, context: BuildContext | None = None) -> DeadReckoning:
     """Factory: unpack the config into :class:`DeadReckoning` arguments."""
     dr = config.estimators.dead_reckoning
     noise = config.imu_noise

@@ -1,23 +1,25 @@
 """``ekf``: the paper's loosely coupled leg odometry (Kin + EKF) as a 15-state ESKF.
 
 The filter core (``eskf_core.ErrorStateKalmanFilter``) states the error-state order and
-the equations. This module wires the proprioceptive front end into it, per measurement:
+the equations. This module feeds it the front end's typed samples
+(:mod:`fgquad.frontend.samples`), one at a time:
 
-    IMU sample     1. (before the start) static initialisation: gravity-aligned attitude,
-                      gyro bias from the standing window, height from leg kinematics
-                   2. prediction over the last IMU interval (mean-value integration)
+    StaticInit     1. the start: gravity-aligned attitude and gyro bias from the standing
+                      window, height from leg kinematics
+    ImuSample      2. prediction over the last IMU interval (mean-value integration)
                    3. output at IMU rate: the base pose, velocity and covariance
-    foot sensor    4. contact state machine (sensor + planned gait when there is one)
-    gait plan      4. contact state machine
-    joint state    5. leg velocity of every stance foot (Jacobian or the paper's eq. 3)
-                   6. slip: a stance foot whose world velocity (from kinematics and the
+    ImuGap         2'. the IMU stopped: no integration across the gap; the position is
+                      bridged on the leg-observed velocity, the covariance inflated by what
+                      the gap leaves unknown (``gap_rate_sigma_radps``, ``gap_accel_sigma_mps2``)
+    LegSample      6. slip: a stance foot whose world velocity (from kinematics and the
                       current estimate) exceeds a speed and fails a χ² test is left out
                    7. update with the fused velocity of the remaining feet, χ²-gated
                    8. standstill (all feet planted, joints still): zero-rate update of
                       the gyro bias
 
-The ESKF runs on the IMU frame; the leg velocity, measured for the base, is moved to the
-IMU point: imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
+(4.-5., contact and leg velocity, are the front end's.) The ESKF runs on the IMU frame;
+the leg velocity, measured for the base, is moved to the IMU point:
+imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import logging
 import math
 from bisect import bisect_left
 from collections import Counter, deque
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -33,27 +36,47 @@ from numba import njit
 
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.eskf_core import UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _matmul, _update3_kernel
-from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
+from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
+from fgquad.frontend.static_init import InitialState, initial_base_position
 from fgquad.geometry import skew
-from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
+from fgquad.measurements import ImuSample
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
-    from fgquad.frontend.contact import ContactDetector
-    from fgquad.frontend.leg_odometry import LegOdometry, LegVelocity
+    from fgquad.estimators.context import BuildContext
+    from fgquad.frontend.leg_velocity import LegVelocity
+    from fgquad.frontend.samples import FrontendSample
     from fgquad.robot import RobotModel
 
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True, slots=True)
+class ImuNavState:
+    """A snapshot of the filter's IMU state and covariance (what the graph takes its priors from).
+
+    Attributes:
+        world_p_imu [m], world_v_imu [m/s], world_R_imu: the nominal state.
+        imu_accel_bias [m/s²], imu_gyro_bias [rad/s]: IMU-frame biases.
+        covariance: (15, 15) of δx = [δp, δv, δθ (IMU, right), δb_a, δb_g].
+    """
+
+    world_p_imu: np.ndarray
+    world_v_imu: np.ndarray
+    world_R_imu: np.ndarray
+    imu_accel_bias: np.ndarray
+    imu_gyro_bias: np.ndarray
+    covariance: np.ndarray
+
+
 class LegOdometryEkf:
     """The paper's Kin + EKF leg odometry.
 
+    A consumer of the front end's samples, and the front end's :class:`StateFeedback`
+    (its attitude and gyro bias turn the gyro into the base rate the kinematics use).
+
     Args:
-        robot: kinematics and the IMU mount (base_T_imu).
-        initializer: static start.
-        contact: the contact state machine.
-        leg_odometry: per-foot base velocity from the joints.
+        robot: the IMU mount (base_T_imu) and the feet.
         noise: IMU noise densities the filter assumes.
         gravity_mps2: magnitude of gravity.
         initial_sigmas: (roll/pitch [rad], yaw [rad], position [m], velocity [m/s],
@@ -70,6 +93,9 @@ class LegOdometryEkf:
             episode, at the foot's first leg update, its world height is measured as the
             first episode's, with this standard deviation (χ²-gated like the leg
             velocity). The counterpart of the graph's terrain factor.
+        gap_rate_sigma_radps, gap_accel_sigma_mps2: what an IMU gap leaves unknown: the
+            angular rate (σ per axis, as a random walk of the attitude over the gap) and the
+            acceleration (σ, of the velocity) [rad/s], [m/s²].
     """
 
     name = "ekf"
@@ -77,9 +103,6 @@ class LegOdometryEkf:
     def __init__(
         self,
         robot: RobotModel,
-        initializer: StaticInitializer,
-        contact: ContactDetector,
-        leg_odometry: LegOdometry,
         noise: ImuNoise,
         gravity_mps2: float = 9.81,
         initial_sigmas: tuple[float, float, float, float, float, float] = (0.01, 1e-3, 0.01, 0.05, 0.05, 2e-3),
@@ -92,11 +115,11 @@ class LegOdometryEkf:
         delay_compensation: bool = True,
         history_s: float = 0.1,
         terrain_sigma_m: float | None = None,
+        gap_rate_sigma_radps: float = 0.5,
+        gap_accel_sigma_mps2: float = 1.0,
     ) -> None:
         self.robot = robot
-        self.initializer = initializer
-        self.contact = contact
-        self.leg = leg_odometry
+        self.foot_names = list(robot.foot_names)
         self.noise = noise
         self.gravity = np.array([0.0, 0.0, -gravity_mps2])
         self.initial_sigmas = initial_sigmas
@@ -108,9 +131,12 @@ class LegOdometryEkf:
         self.standstill_speed = standstill_speed_mps
         self.delay_compensation = delay_compensation
         self.terrain_sigma = terrain_sigma_m
+        self.gap_rate_sigma = gap_rate_sigma_radps
+        self.gap_accel_sigma = gap_accel_sigma_mps2
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
-        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=max(2, int(history_s * 1000)))
+        self.history_s = history_s
+        self._history: deque[tuple[float, np.ndarray]] = deque()  # (t, body velocity) over the last history_s
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -120,15 +146,14 @@ class LegOdometryEkf:
         self._lever_skew_B = skew(self.base_p_imu) @ self.base_R_imu
         self.filter: ErrorStateKalmanFilter | None = None
         self._imu: ImuSample | None = None  # the latest IMU sample (end of the last interval)
-        self._dt = 1.0 / 400.0  # the latest IMU interval [s]
-        self._q: np.ndarray | None = None
+        self._dt = 0.0025  # the latest IMU interval [s] (set by every prediction; only the warm-up uses this value)
         self._gyro_sum = np.zeros(3)
         self._gyro_n = 0
         self._counters: Counter[str] = Counter()
         self._info: dict[str, Any] = {}
-        # the front end's latest results, for estimators that share it (the graph): set on every joint sample
-        self.last_leg: LegVelocity | None = None  # the leg velocity of that sample, or None
-        self.slipping_feet: frozenset[str] = frozenset()  # stance feet the slip test flagged on that sample
+        self._initial: InitialState | None = None
+        self._last_output: StateEstimate | None = None
+        self.slipping_feet: frozenset[str] = frozenset()  # stance feet the slip test flagged on the latest leg sample
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -147,53 +172,60 @@ class LegOdometryEkf:
 
     # ------------------------------------------------------------------ the stream
 
-    def process(self, m: Measurement) -> StateEstimate | None:
-        if isinstance(m, FootForce):  # the most frequent: one per foot per cycle
-            if math.isfinite(m.value):
-                self.contact.on_force(m)
-            else:
-                self._counters["rejected_nonfinite_force"] += 1
-        elif isinstance(m, ImuSample):
-            return self._on_imu(m)
-        elif isinstance(m, JointState):
-            self._on_joints(m)
-        elif isinstance(m, GaitPlan):
-            self.contact.on_plan(m)
+    def process(self, sample: FrontendSample) -> StateEstimate | None:
+        """Consume one front-end sample; an output on every IMU sample once started."""
+        if isinstance(sample, ImuSample):
+            return self._on_imu(sample)
+        if isinstance(sample, LegSample):
+            self._on_leg(sample)
+        elif isinstance(sample, StaticInit):
+            self._start(sample.initial, sample.imu, sample.base_p_feet)
+            return self._output(sample.stamp_s)
+        elif isinstance(sample, ImuGap):
+            return self._on_gap(sample)
         return None
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = dict(self._counters)
         out.update(self._info)
-        out["contact"] = self.contact.summary()
-        out["leg_odometry"] = self.leg.summary()
         if self.filter is not None:
             out["accel_bias_mps2"] = self.filter.b_a.tolist()
             out["gyro_bias_radps"] = self.filter.b_g.tolist()
         return out
 
+    # ------------------------------------------------------------------ typed views for the front end and the graph
+
+    def imu_attitude_and_gyro_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """The front end's :class:`StateFeedback`: (world_R_imu, imu gyro bias [rad/s]) now."""
+        return self.filter.R, self.filter.b_g
+
+    def started(self) -> bool:
+        return self.filter is not None
+
+    def initial_state(self) -> InitialState | None:
+        """The static initialisation the filter started from (None before the start)."""
+        return self._initial
+
+    def nav_state(self) -> ImuNavState:
+        """A copy of the current IMU state and its covariance."""
+        f = self.filter
+        return ImuNavState(f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy())
+
+    def latest_slipping_feet(self) -> frozenset[str]:
+        """The stance feet the slip test left out of the latest leg sample's update."""
+        return self.slipping_feet
+
     # ------------------------------------------------------------------ IMU: 1.-3.
 
     def _on_imu(self, sample: ImuSample) -> StateEstimate | None:
-        if not (_all_finite(sample.imu_omega) and _all_finite(sample.imu_f)):
-            self._counters["rejected_nonfinite_imu"] += 1
-            return None
         if self.filter is None:
-            init = self.initializer.add(sample)
-            if init is None:
-                return None
-            self._start(init, sample)
-            return self._output(sample.stamp_s)
+            return None
         prev = self._imu
         dt = sample.stamp_s - prev.stamp_s
-        if dt <= 0.0:
-            self._counters["rejected_stamp"] += 1
-            return None
-        if dt > 0.1:
-            self._counters["imu_gaps"] += 1
         self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
         if self.delay_compensation:
-            self._history.append((sample.stamp_s, self.filter.R.T @ self.filter.v))
+            self._remember_velocity(sample.stamp_s)
         self._gyro_sum += sample.imu_omega
         self._gyro_n += 1
         self._counters["imu_samples"] += 1
@@ -202,8 +234,32 @@ class LegOdometryEkf:
             self._restart_from_last_output()
         return self._output(sample.stamp_s)
 
-    def _start(self, init: InitialState, sample: ImuSample) -> None:
-        base_p_feet = None if self._q is None else self.robot.base_p_feet(self._q)
+    def _remember_velocity(self, stamp_s: float) -> None:
+        hist = self._history
+        hist.append((stamp_s, self.filter.R.T @ self.filter.v))
+        while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
+            hist.popleft()
+
+    def _on_gap(self, gap: ImuGap) -> StateEstimate | None:
+        """2'. No IMU for ``gap.gap_s``: bridge on the velocity the legs kept observing, inflate, restart the interval."""
+        if self.filter is None:
+            return None
+        f, dt = self.filter, gap.gap_s
+        self._counters["imu_gaps"] += 1
+        f.p = f.p + f.v * dt
+        P = f.P.copy()
+        P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
+        P[3:6, 3:6] += np.eye(3) * (self.gap_accel_sigma**2 * dt)
+        P[6:9, 6:9] += np.eye(3) * (self.gap_rate_sigma**2 * dt)
+        f.P = P
+        self._imu = gap.imu
+        self._history.clear()
+        self._gyro_sum[:] = 0.0
+        self._gyro_n = 0
+        return self._output(gap.stamp_s)
+
+    def _start(self, init: InitialState, sample: ImuSample, base_p_feet: np.ndarray | None) -> None:
+        self._initial = init
         world_R_base = init.world_R_base
         world_p_base = initial_base_position(world_R_base, base_p_feet)
         world_R_imu = world_R_base @ self.base_R_imu
@@ -220,7 +276,6 @@ class LegOdometryEkf:
         self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
         if init.imu_feet_rate is not None:
             self._info["init_feet_rate_radps"] = init.imu_feet_rate.tolist()  # the base's sway, taken out of the gyro bias
-        self._last_output: StateEstimate | None = None
 
     def _restart_from_last_output(self) -> None:
         """Keep running after a numerical failure: restart at the last good output, loosely."""
@@ -247,36 +302,21 @@ class LegOdometryEkf:
         self._last_output = out
         return out
 
-    # ------------------------------------------------------------------ joints: 5.-8.
+    # ------------------------------------------------------------------ leg samples: 6.-8.
 
-    def _on_joints(self, js: JointState) -> None:
-        if not _all_finite(js.positions):
-            self._counters["rejected_nonfinite_joints"] += 1
-            return
-        self._q = self.robot.q_from_named(js.names, js.positions)  # RobotError on unknown joints
+    def _on_leg(self, sample: LegSample) -> None:
         if self.filter is None:
-            self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
             return
-        if self._imu is None:
-            return
-        f = self.filter
-        if self._B_is_identity:  # the products with the identity, exactly
-            omega_base, world_R_base = self._imu.imu_omega - f.b_g, f.R
-        else:
-            omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - f.b_g), f.R @ self.imu_R_base
-        contacts = self.contact.contacts(js.stamp_s)
-        stance = {foot: c.in_contact for foot, c in contacts.items()}
-        leg = self.leg.update(js, omega_base, stance, world_R_base)
-        self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
-        self.last_leg, self.slipping_feet = leg, frozenset()
+        leg = sample.velocity
+        self.slipping_feet = frozenset()
         if leg is None:
             self._counters["leg_updates_skipped"] += 1
             return
-        self._leg_update(leg, omega_base)
+        self._leg_update(leg, sample.base_omega)
         if self.terrain_sigma is not None:
-            self._terrain(stance, leg)
-        if self.standstill_update and len(leg.feet) == len(self.robot.foot_names):
-            self._standstill(leg)
+            self._terrain(sample.stance(), leg, sample.base_p_feet)
+        if self.standstill_update and sample.standstill:
+            self._standstill()
         self._gyro_sum[:] = 0.0
         self._gyro_n = 0
 
@@ -311,7 +351,7 @@ class LegOdometryEkf:
             return
         self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
 
-    def _terrain(self, stance: dict[str, bool], leg: LegVelocity) -> None:
+    def _terrain(self, stance: dict[str, bool], leg: LegVelocity, base_p_feet: np.ndarray) -> None:
         """Flat ground: a foot's first leg update of a stance episode measures its height as the ground's."""
         self._on_ground.intersection_update(ft for ft, s in stance.items() if s)
         f = self.filter
@@ -319,7 +359,7 @@ class LegOdometryEkf:
             if foot in self._on_ground or foot in self.slipping_feet:
                 continue
             self._on_ground.add(foot)
-            base_p_foot = self.leg.base_p_feet[self.robot.foot_names.index(foot)]
+            base_p_foot = base_p_feet[self.foot_names.index(foot)]
             z, H = f.point_height_model(self.imu_R_base @ (base_p_foot - self.base_p_imu))
             if self.ground_z is None:
                 self.ground_z = float(z[0])
@@ -346,9 +386,9 @@ class LegOdometryEkf:
         u = 1.0 - w
         return [u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1]
 
-    def _standstill(self, leg: LegVelocity) -> None:
-        """8. All feet planted and the base not moving: the mean gyro reading is its bias."""
-        if self._gyro_n == 0 or math.sqrt(sum(x * x for x in leg.base_v.tolist())) > self.standstill_speed or not self.leg.joints_still():
+    def _standstill(self) -> None:
+        """8. All feet planted and the base not moving (the front end's standstill): the mean gyro reading is its bias."""
+        if self._gyro_n == 0:
             return
         f = self.filter
         z = self._gyro_sum / self._gyro_n
@@ -562,12 +602,8 @@ def _leg_update_kernel(  # noqa: ANN202
     return status, slipping, p1, v1, R1, ba1, bg1, P1
 
 
-@register("ekf")
-def make_ekf(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
-    """Factory: unpack the config into :class:`LegOdometryEkf` arguments."""
-    from fgquad.frontend.contact import make_contact_detector
-    from fgquad.frontend.leg_odometry import make_leg_odometry
-
+def make_ekf_filter(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
+    """Unpack the config into :class:`LegOdometryEkf` arguments (the filter alone, without a front end)."""
     c = config.estimators.ekf
     n = config.imu_noise
     own = n.overridden(c.gyro_noise, c.accel_noise)
@@ -579,9 +615,6 @@ def make_ekf(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
     )
     return LegOdometryEkf(
         robot=robot,
-        initializer=make_static_initializer(config.init, n, robot.base_R_imu),
-        contact=make_contact_detector(config, list(robot.foot_names)),
-        leg_odometry=make_leg_odometry(config, robot),
         noise=noise,
         gravity_mps2=n.gravity_mps2,
         initial_sigmas=(c.initial_sigma_tilt_rad, c.initial_sigma_yaw_rad, c.initial_sigma_pos_m, c.initial_sigma_vel_mps,
@@ -595,3 +628,25 @@ def make_ekf(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
         delay_compensation=c.delay_compensation,
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
     )
+
+
+class EkfOutput:
+    """The ``ekf`` estimator: the outputs of the run's shared front end and ekf
+    (:class:`fgquad.estimators.context.SharedFrontEnd`), which the graph and batch read too."""
+
+    name = "ekf"
+
+    def __init__(self, shared: Any) -> None:
+        self.shared = shared
+
+    def process(self, m: Any) -> StateEstimate | None:
+        return self.shared.step(m).ekf_output
+
+    def summary(self) -> dict[str, Any]:
+        return self.shared.summary()
+
+
+@register("ekf", order=0)
+def make_ekf(config: FgquadConfig, robot: RobotModel, context: BuildContext) -> EkfOutput:
+    """Factory: the run's shared front end and ekf, as an estimator."""
+    return EkfOutput(context.shared_front_end())

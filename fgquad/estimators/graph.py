@@ -1,10 +1,12 @@
 """``graph``: an iSAM2 fixed-lag smoother over keyframes, with the ``ekf`` beside it.
 
-The ``ekf`` runs on every measurement: it is the front end (contact state machine, leg
-odometry, slip test: ``graph_builder`` reads its results), the source of initial values
-and priors, and the fallback output. Per measurement:
+The run's shared front end (:class:`fgquad.estimators.context.SharedFrontEnd`) turns
+every measurement into a typed sample, and the ekf beside it consumes the sample first:
+the graph reads the sample (contacts, kinematics, leg velocity, standstill), the ekf's
+slip verdict and output, and the ekf's state only as its source of initial values and
+priors and as the fallback output. Per measurement:
 
-    every        1. the ekf consumes it
+    every        1. the front end's sample and the ekf's output for it
     IMU sample   2. (at the start) a first keyframe with priors from the ekf's state and covariance
                  3. the mean-value IMU interval into the open preintegration
                  4. keyframe due (1/rate of IMU time): close it, guessed from the graph's own output
@@ -13,7 +15,8 @@ and priors, and the fallback output. Per measurement:
                  6. output: the newest smoothed keyframe propagated by the IMU through the
                     keyframes still waiting and the open interval; the output never waits for
                     an update, an update only moves the base of the next outputs
-    joint state  5. as above, once the front end has produced the sample's kinematics
+    leg sample   5. as above, once the front end has produced the sample's kinematics
+    IMU gap      the smoother is rebuilt from the ekf after the gap (never integrated across)
 
 Fallback: an update that throws, yields a non-finite state, a body-frame velocity far
 from the ekf's or a keyframe far from its prediction (diverged), or takes longer than ``max_update_s``, switches the output to
@@ -38,6 +41,7 @@ import factors
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.graph_builder import (
     Keyframe,
+    base_estimate,
     KeyframeBuilder,
     NavGuess,
     guess_from_ekf,
@@ -45,11 +49,12 @@ from fgquad.estimators.graph_builder import (
     prior_from_ekf,
 )
 from fgquad.geometry import quat_xyzw_from_matrix, skew
-from fgquad.measurements import ImuSample, JointState, Measurement
+from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
+from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
-    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.estimators.context import BuildContext, SharedFrontEnd
     from fgquad.robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -68,7 +73,8 @@ class FixedLagGraph:
 
     Args:
         robot: kinematics and the IMU mount.
-        ekf: the front end and fallback (its outputs are this estimator's when the graph is not healthy).
+        shared: the run's front end and the ekf beside it (the ekf's outputs are this
+            estimator's when the graph is not healthy).
         builder: keyframes and factors from the front end.
         lag_s: smoother lag [s].
         isam_params: iSAM2 parameters (factorisation, relinearisation, findUnusedFactorSlots).
@@ -87,7 +93,7 @@ class FixedLagGraph:
     def __init__(
         self,
         robot: RobotModel,
-        ekf: LegOdometryEkf,
+        shared: SharedFrontEnd,
         builder: KeyframeBuilder,
         lag_s: float,
         isam_params: gtsam.ISAM2Params,
@@ -99,7 +105,8 @@ class FixedLagGraph:
         max_jump_m: float = 0.3,
     ) -> None:
         self.robot = robot
-        self.ekf = ekf
+        self.shared = shared
+        self.ekf = shared.ekf
         self.builder = builder
         self.lag_s = lag_s
         self.isam_params = isam_params
@@ -131,18 +138,22 @@ class FixedLagGraph:
         self.update_times_s = array("d")
         self._counters: Counter[str] = Counter()
         self._fallbacks: Counter[str] = Counter()
-        self.last_ekf: tuple[Measurement, StateEstimate | None] | None = None  # the ekf's output for the last measurement
 
     # ------------------------------------------------------------------ the stream
 
     def process(self, m: Measurement) -> StateEstimate | None:
-        ekf_out = self.ekf.process(m)  # 1.
-        self.last_ekf = (m, ekf_out)
-        if isinstance(m, ImuSample):
-            return self._on_imu(m, ekf_out)
-        if isinstance(m, JointState) and self._prev is not None:
-            self.builder.on_joints()
-            self._update_ready(m.stamp_s)
+        step = self.shared.step(m)  # 1.
+        sample = step.sample
+        if isinstance(sample, ImuSample):
+            return self._on_imu(sample, step.ekf_output)
+        if isinstance(sample, LegSample):
+            if self._prev is not None:
+                self.builder.on_leg(sample, step.slipping_feet)
+                self._update_ready(sample.stamp_s)
+        elif isinstance(sample, StaticInit):
+            return self._on_imu(sample.imu, step.ekf_output)
+        elif isinstance(sample, ImuGap):
+            return self._on_gap(sample, step.ekf_output)
         return None
 
     def summary(self) -> dict[str, Any]:
@@ -157,7 +168,7 @@ class FixedLagGraph:
             out["smoother_update_ms_max"] = float(times.max())
         out["healthy_at_end"] = self._healthy
         out.update(self.builder.counters)
-        out["ekf"] = self.ekf.summary()
+        out["ekf"] = self.shared.summary()
         return out
 
     def finish(self) -> dict[str, list[StateEstimate]]:
@@ -170,9 +181,19 @@ class FixedLagGraph:
 
     # ------------------------------------------------------------------ IMU: 2.-6.
 
+    def _on_gap(self, gap: ImuGap, ekf_out: StateEstimate | None) -> StateEstimate | None:
+        """No IMU over the gap: the smoother restarts from the ekf (which bridged it) at the sample after it."""
+        if ekf_out is None or self._prev is None:
+            return ekf_out
+        self._counters["imu_gaps"] += 1
+        self._fail("imu_gap")
+        self._prev = gap.imu
+        self._rebuild(gap.imu)
+        return self._fallback_output(ekf_out, "fallback")
+
     def _on_imu(self, sample: ImuSample, ekf_out: StateEstimate | None) -> StateEstimate | None:
-        if ekf_out is None or self.ekf.filter is None:
-            return None  # the ekf has not started, or rejected the sample
+        if ekf_out is None:
+            return None  # the ekf has not started
         t = sample.stamp_s
         if self._prev is None:
             self._start(sample)  # 2.
@@ -189,7 +210,7 @@ class FixedLagGraph:
             if self._healthy:
                 guess = NavGuess(self._anchor.pose(), np.asarray(self._anchor.velocity(), float), self._bias)
             else:
-                guess = guess_from_ekf(self.ekf)
+                guess = guess_from_ekf(self.ekf.nav_state())
             self.builder.close_keyframe(t, guess, sample.imu_omega - guess.bias.gyroscope())
         self._update_ready(t)  # 5.
         if not self._healthy or self._anchor is None:
@@ -199,8 +220,8 @@ class FixedLagGraph:
     def _start(self, sample: ImuSample) -> None:
         self._prev = sample
         self._new_smoother()
-        static = bool(self.ekf.summary().get("init_static", False))
-        guess, prior = prior_from_ekf(self.ekf, self.static_gyro_bias_sigma if static else None)
+        static = self.ekf.initial_state().static
+        guess, prior = prior_from_ekf(self.ekf.nav_state(), self.static_gyro_bias_sigma if static else None)
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     def _new_smoother(self) -> None:
@@ -217,7 +238,7 @@ class FixedLagGraph:
         self._rebuild_pending = False
         self._counters["rebuilds"] += 1
         self._new_smoother()
-        guess, prior = prior_from_ekf(self.ekf)
+        guess, prior = prior_from_ekf(self.ekf.nav_state())
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     # ------------------------------------------------------------------ 5. smoother updates
@@ -281,9 +302,9 @@ class FixedLagGraph:
         keyframe is a few tens of ms older than the ekf's state, which a trot's velocity
         ripple (~0.1 m/s) does not come near the threshold in.
         """
-        f = self.ekf.filter
+        f = self.ekf.nav_state()
         ours = nav.pose.rotation().unrotate(nav.velocity)
-        theirs = np.asarray(f.R, float).T @ np.asarray(f.v, float)
+        theirs = f.world_R_imu.T @ f.world_v_imu
         return float(np.linalg.norm(np.asarray(ours, float) - theirs))
 
     def _propagate_to_open(self, nav: NavGuess) -> gtsam.NavState:
@@ -344,7 +365,7 @@ class FixedLagGraph:
         pose_cov = vel_cov = None
         if self._kf_cov is not None:
             pose_cov, vel_cov = self._output_covariance(nav, pim)
-        return _base_estimate(sample.stamp_s, nav, omega_imu, self.imu_R_base, self.imu_p_base, pose_cov, vel_cov)
+        return base_estimate(sample.stamp_s, nav, omega_imu, self.imu_R_base, self.imu_p_base, pose_cov, vel_cov)
 
     def _output_covariance(self, nav: gtsam.NavState, pim: gtsam.PreintegratedCombinedMeasurements) -> tuple[np.ndarray, np.ndarray]:
         """Keyframe marginals plus the open interval's preintegration covariance, in fgquad's (δp, δθ) base convention.
@@ -364,7 +385,7 @@ class FixedLagGraph:
 
     def _keyframe_estimate(self, row: np.ndarray) -> StateEstimate:
         pose = gtsam.Pose3(gtsam.Rot3(row[5:14].reshape(3, 3)), row[2:5])
-        return _base_estimate(float(row[1]), gtsam.NavState(pose, row[14:17].copy()), np.zeros(3), self.imu_R_base,
+        return base_estimate(float(row[1]), gtsam.NavState(pose, row[14:17].copy()), np.zeros(3), self.imu_R_base,
                               self.imu_p_base, None, None)
 
 
@@ -374,56 +395,6 @@ def _block_diag_rot_pos(C: np.ndarray) -> np.ndarray:
     out[0:3, 0:3] = C[0:3, 0:3]
     out[3:6, 3:6] = C[3:6, 3:6]
     return out
-
-
-class EkfBesideGraph:
-    """The ``ekf`` estimator when ``graph`` runs in the same stream: the graph's own ekf
-    (identical config) already computes it, so its outputs are passed on instead of running
-    a second filter. Its processing time is counted in the graph's."""
-
-    name = "ekf"
-
-    def __init__(self, graph: FixedLagGraph) -> None:
-        self.graph = graph
-
-    def process(self, m: Measurement) -> StateEstimate | None:
-        last = self.graph.last_ekf
-        return last[1] if last is not None and last[0] is m else None
-
-    def summary(self) -> dict[str, Any]:
-        return {**self.graph.ekf.summary(), "shared_with": "graph"}
-
-
-def share_front_ends(estimators: dict[str, Any]) -> dict[str, Any]:
-    """With both ``graph`` and ``ekf`` requested, run one ekf: the graph's (the graph first, so its ekf output is ready)."""
-    graph = estimators.get("graph")
-    if not isinstance(graph, FixedLagGraph) or "ekf" not in estimators:
-        return estimators
-    order = ["graph"] + [n for n in estimators if n != "graph"]
-    shared = {n: estimators[n] for n in order}
-    shared["ekf"] = EkfBesideGraph(graph)
-    return shared
-
-
-def _base_estimate(
-    stamp_s: float, nav: gtsam.NavState, omega_imu: np.ndarray, imu_R_base: np.ndarray, imu_p_base: np.ndarray,
-    pose_cov: np.ndarray | None, vel_cov: np.ndarray | None,
-) -> StateEstimate:
-    """The base's state from the IMU frame's: world_T_base = world_T_imu imu_T_base, v_base = v_imu + R (ω × imu_p_base)."""
-    R = nav.attitude().matrix()
-    p = nav.position()
-    v = nav.velocity()
-    (wx, wy, wz), (rx, ry, rz) = omega_imu.tolist(), imu_p_base.tolist()
-    lever = np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx))  # ω × imu_p_base (np.cross is slow on 3-vectors)
-    world_R_base = R @ imu_R_base
-    return StateEstimate(
-        stamp_s=stamp_s,
-        world_p_base=p + R @ imu_p_base,
-        world_q_base_xyzw=quat_xyzw_from_matrix(world_R_base.tolist()),
-        world_v_base=v + R @ lever,
-        pose_covariance=pose_cov,
-        velocity_covariance=vel_cov,
-    )
 
 
 def make_isam_params(factorization: str, relinearize_threshold: float, relinearize_skip: int) -> gtsam.ISAM2Params:
@@ -438,7 +409,7 @@ def make_isam_params(factorization: str, relinearize_threshold: float, relineari
     return p
 
 
-def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdometryEkf) -> KeyframeBuilder:
+def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBuilder:
     """The builder from the ``graph`` config (shared by ``batch``)."""
     c = config.estimators.graph
     n = config.imu_noise.overridden(c.gyro_noise, c.accel_noise)
@@ -451,7 +422,7 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdome
         integration_sigma=c.integration_sigma,
     )
     return KeyframeBuilder(
-        robot, ekf, params,
+        robot, params,
         keyframe_rate_hz=c.keyframe_rate_hz,
         keyframe_on_contact_events=c.keyframe_on_contact_events,
         wait_s=c.measurement_wait_s,
@@ -470,15 +441,12 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, ekf: LegOdome
     )
 
 
-@register("graph")
-def make_graph(config: FgquadConfig, robot: RobotModel) -> FixedLagGraph:
-    """Factory: the ekf (front end and fallback), the keyframe builder and the smoother."""
-    from fgquad.estimators.ekf import make_ekf
-
+@register("graph", order=10)
+def make_graph(config: FgquadConfig, robot: RobotModel, context: BuildContext) -> FixedLagGraph:
+    """Factory: the shared front end and ekf (fallback), the keyframe builder and the smoother."""
     c = config.estimators.graph
-    ekf = make_ekf(config, robot)
     return FixedLagGraph(
-        robot, ekf, make_keyframe_builder(config, robot, ekf),
+        robot, context.shared_front_end(), make_keyframe_builder(config, robot),
         lag_s=c.lag_s,
         isam_params=make_isam_params(c.factorization, c.relinearize_threshold, c.relinearize_skip),
         covariance=c.covariance,

@@ -1,4 +1,4 @@
-"""Keyframes and their factors, built from the ``ekf``'s proprioceptive front end.
+"""Keyframes and their factors, built from the front end's typed samples.
 
 Shared by the online fixed-lag smoother (``graph``) and the full-batch re-optimisation
 (``batch``): both see the same keyframes, variables and factors.
@@ -37,10 +37,13 @@ import numpy as np
 from gtsam.symbol_shorthand import B, L, V, X
 
 import factors
-from fgquad.frontend.leg_odometry import KinematicSample, LegVelocity
+from fgquad.estimators.base import StateEstimate
+from fgquad.geometry import quat_xyzw_from_matrix
+from fgquad.frontend.leg_velocity import KinematicSample, LegVelocity
 
 if TYPE_CHECKING:
-    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.estimators.ekf import ImuNavState
+    from fgquad.frontend.samples import LegSample
     from fgquad.robot import RobotModel
 
 
@@ -130,8 +133,6 @@ class KeyframeBuilder:
 
     Args:
         robot: kinematics and the IMU mount.
-        ekf: the front end (its contact machine, leg odometry and slip test); the builder
-            only reads it.
         pim_params: IMU preintegration parameters (``factors.make_preintegration_params``).
         keyframe_rate_hz: keyframes per second of IMU time.
         keyframe_on_contact_events: also a keyframe when a foot's stance changes.
@@ -157,11 +158,11 @@ class KeyframeBuilder:
     """
 
     MAX_GAP_S = 0.1  # the longest span of missing leg velocities the leg odometry interpolates over [s]
+    GYRO_HISTORY_S = 2.0  # how far back leg velocities look up the gyro-integrated rotation [s] (they are ~30 ms late)
 
     def __init__(
         self,
         robot: RobotModel,
-        ekf: LegOdometryEkf,
         pim_params: gtsam.PreintegrationCombinedParams,
         keyframe_rate_hz: float = 10.0,
         keyframe_on_contact_events: bool = False,
@@ -181,7 +182,6 @@ class KeyframeBuilder:
         terrain_sigma_m: float | None = None,
     ) -> None:
         self.robot = robot
-        self.ekf = ekf
         self.pim_params = pim_params
         self.period_s = 1.0 / keyframe_rate_hz
         self.on_contact_events = keyframe_on_contact_events
@@ -198,7 +198,7 @@ class KeyframeBuilder:
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
         self.terrain_sigma = terrain_sigma_m
         self.ground_z: float | None = None  # the first footholds' height (flat ground)
-        self._gyro: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=800)  # (t, gyro-integrated R, ω) per IMU sample
+        self._gyro: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, gyro-integrated R, ω) per IMU sample, GYRO_HISTORY_S
         self._gyro_R = np.eye(3)
         self._last_closed_gyro_R = np.eye(3)
         self._bias_gyro = np.zeros(3)
@@ -250,7 +250,10 @@ class KeyframeBuilder:
         self.pim.integrateMeasurement(f_mean, omega_mean, dt)
         if self.use_leg_odometry:
             self._gyro_R = self._gyro_R @ gtsam.Rot3.Expmap((omega_mean - self._bias_gyro) * dt).matrix()
-            self._gyro.append((stamp_s, self._gyro_R, omega - self._bias_gyro))
+            hist = self._gyro
+            hist.append((stamp_s, self._gyro_R, omega - self._bias_gyro))
+            while stamp_s - hist[0][0] > self.GYRO_HISTORY_S:
+                hist.popleft()
 
     def keyframe_due(self, stamp_s: float) -> bool:
         if self.last_stamp_s is None:
@@ -285,8 +288,8 @@ class KeyframeBuilder:
 
     # ------------------------------------------------------------------ joints
 
-    def on_joints(self) -> None:
-        """Read the front end's results of the joint sample it just processed.
+    def on_leg(self, leg_sample: LegSample, slipping_feet: frozenset[str]) -> None:
+        """Take the front end's result of one joint sample, with the feet the ekf's slip test left out.
 
         A keyframe takes the kinematics and the leg velocity of its own time t_k,
         interpolated linearly between the samples either side of it (the samples are
@@ -294,22 +297,21 @@ class KeyframeBuilder:
         in that time, which the keyframes, sampling the gait at a few fixed phases,
         would otherwise see as a bias).
         """
-        ekf = self.ekf
-        self._still = self._still and self._is_standstill(ekf.last_leg)
-        sample = ekf.leg.last_sample
+        self._still = self._still and leg_sample.standstill
+        sample = leg_sample.kinematics
         if sample is not None and sample is not self._seen_sample:
             before, self._seen_sample = self._seen_sample, sample
-            self._track_episodes(sample)
+            self._track_episodes(sample, slipping_feet)
             for kf in self.pending:
                 if kf.kinematics is None and _near_after(sample.stamp_s, kf.stamp_s, self.period_s):
                     kf.kinematics = _interpolate_kinematics(before, sample, kf.stamp_s)
                     self._freeze_episode_flags(kf)
                     break
-        leg = ekf.last_leg
+        leg = leg_sample.velocity
         if leg is not None and leg is not self._seen_leg:
             self._seen_leg = leg
             t = leg.stamp_s - leg.delay_s
-            before, self._seen_fused = self._seen_fused, (t, _fuse_without(leg, ekf.slipping_feet if self.slip_handling else frozenset()))
+            before, self._seen_fused = self._seen_fused, (t, _fuse_without(leg, slipping_feet if self.slip_handling else frozenset()))
             if self.use_leg_odometry:
                 self._integrate_leg(t, self._seen_fused[1])
             for kf in self.pending:
@@ -370,19 +372,12 @@ class KeyframeBuilder:
             k -= 1
         return hist[k][1], hist[k][2]
 
-    def _is_standstill(self, leg: LegVelocity | None) -> bool:
-        """All feet planted, the legs' base speed below the ekf's standstill speed, the joints still."""
-        return (
-            leg is not None and len(leg.feet) == self.n_feet
-            and float(np.linalg.norm(leg.base_v)) <= self.ekf.standstill_speed and self.ekf.leg.joints_still()
-        )
-
-    def _track_episodes(self, sample: KinematicSample) -> None:
+    def _track_episodes(self, sample: KinematicSample, slipping_feet: frozenset[str]) -> None:
         stance = sample.stance
         for i in range(self.n_feet):
             if not stance[i] or not sample.contiguous:
                 self._broken[i] = True
-        for foot in self.ekf.slipping_feet if self.slip_handling else ():
+        for foot in slipping_feet if self.slip_handling else ():
             self._slipped[self.foot_names.index(foot)] = True
         if self._last_stance is not None and not np.array_equal(stance, self._last_stance):
             self._contact_event = self.on_contact_events
@@ -544,7 +539,7 @@ def _fuse_without(leg: LegVelocity, left_out: frozenset[str]) -> tuple[np.ndarra
     return cov @ vec, cov
 
 
-def prior_from_ekf(ekf: LegOdometryEkf, gyro_bias_sigma: float | None = None) -> tuple[NavGuess, NavPriorCovariance]:
+def prior_from_ekf(state: ImuNavState, gyro_bias_sigma: float | None = None) -> tuple[NavGuess, NavPriorCovariance]:
     """The EKF's current IMU state and marginals in GTSAM's variables and tangent spaces.
 
     ESKF δx = [δp (world), δv (world), δθ (IMU, right), δb_a, δb_g]; GTSAM's Pose3
@@ -552,9 +547,8 @@ def prior_from_ekf(ekf: LegOdometryEkf, gyro_bias_sigma: float | None = None) ->
     bias standard deviation (at the start: what the static window actually determined,
     σ_g / √T, rather than the ekf's configured initial sigma), cross terms dropped.
     """
-    f = ekf.filter
-    R = np.asarray(f.R, float)
-    P = np.asarray(f.P, float)
+    R = state.world_R_imu
+    P = state.covariance
     idx = [6, 7, 8, 0, 1, 2]  # (δθ, δp)
     Pxx = P[np.ix_(idx, idx)]
     T = np.eye(6)
@@ -564,19 +558,40 @@ def prior_from_ekf(ekf: LegOdometryEkf, gyro_bias_sigma: float | None = None) ->
     if gyro_bias_sigma is not None:
         bias_cov[3:6, :] = bias_cov[:, 3:6] = 0.0
         bias_cov[3:6, 3:6] = gyro_bias_sigma**2 * np.eye(3)
-    return guess_from_ekf(ekf), NavPriorCovariance(pose_cov, P[3:6, 3:6].copy(), bias_cov)
+    return guess_from_ekf(state), NavPriorCovariance(pose_cov, P[3:6, 3:6].copy(), bias_cov)
 
 
-def guess_from_ekf(ekf: LegOdometryEkf) -> NavGuess:
-    f = ekf.filter
+def guess_from_ekf(state: ImuNavState) -> NavGuess:
+    """The ekf's IMU state as the graph's initial values."""
     return NavGuess(
-        gtsam.Pose3(gtsam.Rot3(np.asarray(f.R, float)), np.asarray(f.p, float)),
-        np.asarray(f.v, float).copy(),
-        gtsam.imuBias.ConstantBias(np.asarray(f.b_a, float), np.asarray(f.b_g, float)),
+        gtsam.Pose3(gtsam.Rot3(state.world_R_imu), state.world_p_imu),
+        state.world_v_imu.copy(),
+        gtsam.imuBias.ConstantBias(state.imu_accel_bias, state.imu_gyro_bias),
     )
 
 
 def is_finite_nav(nav: NavGuess) -> bool:
     return bool(
         np.all(np.isfinite(nav.pose.matrix())) and np.all(np.isfinite(nav.velocity)) and np.all(np.isfinite(nav.bias.vector()))
+    )
+
+
+def base_estimate(
+    stamp_s: float, nav: gtsam.NavState, omega_imu: np.ndarray, imu_R_base: np.ndarray, imu_p_base: np.ndarray,
+    pose_cov: np.ndarray | None, vel_cov: np.ndarray | None,
+) -> StateEstimate:
+    """The base's state from the IMU frame's: world_T_base = world_T_imu imu_T_base, v_base = v_imu + R (ω × imu_p_base)."""
+    R = nav.attitude().matrix()
+    p = nav.position()
+    v = nav.velocity()
+    (wx, wy, wz), (rx, ry, rz) = omega_imu.tolist(), imu_p_base.tolist()
+    lever = np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx))  # ω × imu_p_base (np.cross is slow on 3-vectors)
+    world_R_base = R @ imu_R_base
+    return StateEstimate(
+        stamp_s=stamp_s,
+        world_p_base=p + R @ imu_p_base,
+        world_q_base_xyzw=quat_xyzw_from_matrix(world_R_base.tolist()),
+        world_v_base=v + R @ lever,
+        pose_covariance=pose_cov,
+        velocity_covariance=vel_cov,
     )

@@ -37,12 +37,14 @@ import numpy as np
 from fgquad.errors import ConfigError
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.frontend.contact_threshold import ThresholdContactDetector
-from fgquad.frontend.leg_odometry import FootholdLegPosition, cross, IncrementalLegPosition, LegOdometry, LegVelocity, make_leg_odometry
+from fgquad.estimators.leg_position import FootholdLegPosition, IncrementalLegPosition
+from fgquad.frontend.leg_velocity import LegOdometry, LegVelocity, cross, make_leg_odometry
 from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
 from fgquad.geometry import matmul33, quat_xyzw_from_matrix, skew, so3_exp_rows
 from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
 
 if TYPE_CHECKING:
+    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig, FootConfig
     from fgquad.frontend.contact import ContactDetector
     from fgquad.robot import RobotModel
@@ -394,8 +396,8 @@ def _threshold_detector(feet: list[FootConfig], overrides: dict[str, list[float]
     return ThresholdContactDetector(names, on, off)
 
 
-@register("kin")
-def make_kin(config: FgquadConfig, robot: RobotModel) -> KinematicOdometry:
+@register("kin", order=40)
+def make_kin(config: FgquadConfig, robot: RobotModel, context: BuildContext | None = None) -> KinematicOdometry:
     """Factory: unpack the config into :class:`KinematicOdometry` arguments."""
     c = config.estimators.kin
     noise = config.imu_noise

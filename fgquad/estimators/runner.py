@@ -2,7 +2,10 @@
 
 Every estimator sees every non-ground-truth measurement, one at a time, in stamp
 order. The runner times each ``process`` call; the time attributed to an output is the
-sum of the calls since the previous output (the cost of producing that output).
+sum of the calls since the previous output (the cost of producing that output). When
+the estimators share a front end (and the ekf beside it), the runner steps it first on
+every measurement and charges its time to each estimator that reads it: what each one
+would cost on the robot alone.
 """
 
 from __future__ import annotations
@@ -140,6 +143,8 @@ def run_estimators(
     estimators: dict[str, Estimator],
     on_measurement: Callable[[float], None] | None = None,
     sink: OutputSink | None = None,
+    front_end: Any | None = None,
+    dependents: Iterable[str] = (),
 ) -> tuple[dict[str, RunResult], GroundTruth]:
     """Run every estimator over one pass of the stream.
 
@@ -148,6 +153,9 @@ def run_estimators(
         estimators: name -> estimator instance.
         on_measurement: called with each measurement's stamp (progress reporting).
         sink: stream outputs and ground truth there instead of keeping them (flat memory).
+        front_end: the estimators' shared front end (``process(m)``, ``summary()``), stepped
+            first on every measurement; its time counts for each of ``dependents``.
+        dependents: the estimators that read ``front_end``.
 
     Returns:
         name -> RunResult, and the ground truth met in the stream (empty with a sink).
@@ -159,6 +167,8 @@ def run_estimators(
     first = last = None
     clock = time.perf_counter
     items = list(estimators.items())
+    charged = [name for name in estimators if name in set(dependents)] if front_end is not None else []
+    front_time = 0.0
     for m in stream:
         if first is None:
             first = m.stamp_s
@@ -171,6 +181,14 @@ def run_estimators(
             else:
                 sink.write_truth(m)
             continue
+        if charged:
+            t0 = clock()
+            front_end.process(m)
+            dt = clock() - t0
+            front_time += dt
+            for name in charged:
+                results[name].total_time_s += dt
+                pending[name] += dt
         for name, est in items:
             t0 = clock()
             out = est.process(m)
@@ -189,6 +207,8 @@ def run_estimators(
             _finish(name, est, results, sink)
     for name, est in items:
         results[name].summary = dict(est.summary())
+        if name in charged:
+            results[name].summary["front_end_time_s"] = front_time
     for res in results.values():
         res.log_duration_s = duration
     return results, truth

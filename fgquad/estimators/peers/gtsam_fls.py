@@ -36,6 +36,7 @@ from fgquad.frontend.contact_threshold import ThresholdContactDetector
 from fgquad.frontend.static_init import StaticInitializer
 
 if TYPE_CHECKING:
+    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig
     from fgquad.robot import RobotModel
 
@@ -81,8 +82,8 @@ class GtsamFls(GtsamLeggedPeer):
         return out
 
 
-@register("gtsam_fls")
-def make_gtsam_fls(config: FgquadConfig, robot: RobotModel) -> GtsamFls:
+@register("gtsam_fls", order=60)
+def make_gtsam_fls(config: FgquadConfig, robot: RobotModel, context: BuildContext | None = None) -> GtsamFls:
     """Factory: unpack the config into :class:`GtsamFls` arguments."""
     c = config.estimators.gtsam_fls
     return GtsamFls(lag_s=c.lag_s, **legged_peer_options(config, c, robot))

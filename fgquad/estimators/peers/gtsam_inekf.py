@@ -24,6 +24,7 @@ from fgquad.frontend.contact_threshold import ThresholdContactDetector
 from fgquad.frontend.static_init import StaticInitializer
 
 if TYPE_CHECKING:
+    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig
     from fgquad.robot import RobotModel
 
@@ -70,8 +71,8 @@ class GtsamInekf(GtsamLeggedPeer):
         params.marginalizeLeavingFoot = self.marginalize_leaving_foot
 
 
-@register("gtsam_inekf")
-def make_gtsam_inekf(config: FgquadConfig, robot: RobotModel) -> GtsamInekf:
+@register("gtsam_inekf", order=50)
+def make_gtsam_inekf(config: FgquadConfig, robot: RobotModel, context: BuildContext | None = None) -> GtsamInekf:
     """Factory: unpack the config into :class:`GtsamInekf` arguments."""
     c = config.estimators.gtsam_inekf
     return GtsamInekf(

@@ -1,5 +1,8 @@
-"""Leg odometry: base velocity from the stance legs (Jacobian or the paper's eq. 3) and
-base position by the paper's Algorithms 1 and 2.
+"""Leg velocity: base velocity from the stance legs (Jacobian or the paper's eq. 3), with covariance.
+
+The base position by the paper's Algorithms 1 and 2 lives with ``kin``
+(:mod:`fgquad.estimators.leg_position`); the chain kinematics next to the robot model
+(:mod:`fgquad.robot.kinematics`).
 
 A stance foot is taken to be still on the ground. With the base angular velocity ω (base
 frame) and the foot point c in the base frame, c's world velocity is
@@ -70,6 +73,7 @@ from numba import njit
 
 from fgquad.frontend.differentiator import LeastSquaresDifferentiator
 from fgquad.measurements import JointState
+from fgquad.robot.kinematics import chain_kinematics
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
@@ -414,13 +418,13 @@ class LegOdometry:
         self, t: float, q: np.ndarray, omega: np.ndarray, up: np.ndarray, stance: list[bool], qd: np.ndarray | None
     ) -> _Sample:
         if self._chains is not None:
-            contact, jac = _chain_kinematics(q, up, self.radius, self.rolling, *self._chains)
+            contact, jac = chain_kinematics(q, up, self.radius, self.rolling, *self._chains)
         else:
             contact, jac = self._pinocchio_kinematics(q, up, stance)
         return _Sample(t, q, omega, contact, jac, up, None, stance, qd)
 
     def _pinocchio_kinematics(self, q: np.ndarray, up: np.ndarray, stance: list[bool]) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`_chain_kinematics` by pinocchio, for joints it does not model."""
+        """:func:`chain_kinematics` by pinocchio, for joints it does not model."""
         pin, model, data = self._pin, self.robot.model, self.robot.data
         pin.computeJointJacobians(model, data, q)
         frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -554,83 +558,6 @@ _UP = np.array([0.0, 0.0, 1.0])
 # The per-joint-sample steps in numba (compiled on first use, cached on disk): the foot
 # kinematics, the rolling travel, the per-foot velocities and their fusion. The arithmetic
 # is written in the order the float code it replaced had it.
-
-
-@njit(cache=True)
-def _chain_kinematics(q, up, radius, rolling, q_index, joint_R, joint_t, axis_kind, axis, frame_R, frame_t):  # noqa: ANN001, ANN202
-    """Foot contact points (F, 3) and LOCAL_WORLD_ALIGNED foot-frame Jacobians (F, n, 6) over the leg joints.
-
-    Pinocchio's operations (``computeJointJacobians``, ``getFrameJacobian``,
-    ``updateFramePlacement``) on the chains of :class:`fgquad.robot.model.FootChains`: the
-    joint frame o_M_i = o_M_parent (placement · rotation(q)), the joint column (t_i × ω, ω)
-    with ω = R_i axis, moved to the foot frame's origin p: linear −= p × ω. The contact
-    point is p − r u for a rolling foot, else p.
-    """
-    F, n = q_index.shape
-    contact = np.empty((F, 3))
-    jac = np.empty((F, n, 6))
-    L = np.empty((3, 3))
-    R = np.empty((3, 3))
-    Rn = np.empty((3, 3))
-    t = np.empty(3)
-    for f in range(F):
-        R[:] = 0.0
-        R[0, 0] = R[1, 1] = R[2, 2] = 1.0
-        t[:] = 0.0
-        for k in range(n):
-            angle = q[q_index[f, k]]
-            c, s = math.cos(angle), math.sin(angle)
-            P = joint_R[f, k]
-            kind = axis_kind[f, k]
-            # L = placement rotation · joint rotation
-            for i in range(3):
-                p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
-                if kind == 0:  # [[1, 0, 0], [0, c, −s], [0, s, c]]
-                    L[i, 0], L[i, 1], L[i, 2] = p0, p1 * c + p2 * s, p2 * c - p1 * s
-                elif kind == 1:  # [[c, 0, s], [0, 1, 0], [−s, 0, c]]
-                    L[i, 0], L[i, 1], L[i, 2] = p0 * c - p2 * s, p1, p0 * s + p2 * c
-                elif kind == 2:  # [[c, −s, 0], [s, c, 0], [0, 0, 1]]
-                    L[i, 0], L[i, 1], L[i, 2] = p0 * c + p1 * s, p1 * c - p0 * s, p2
-                else:
-                    ax, ay, az = axis[f, k, 0], axis[f, k, 1], axis[f, k, 2]
-                    u = 1.0 - c
-                    m00, m01, m02 = c + u * ax * ax, u * ax * ay - s * az, u * ax * az + s * ay
-                    m10, m11, m12 = u * ax * ay + s * az, c + u * ay * ay, u * ay * az - s * ax
-                    m20, m21, m22 = u * ax * az - s * ay, u * ay * az + s * ax, c + u * az * az
-                    L[i, 0] = p0 * m00 + p1 * m10 + p2 * m20
-                    L[i, 1] = p0 * m01 + p1 * m11 + p2 * m21
-                    L[i, 2] = p0 * m02 + p1 * m12 + p2 * m22
-            # o_M_i = o_M_parent · (placement translation, L)
-            pt = joint_t[f, k]
-            t0 = R[0, 0] * pt[0] + R[0, 1] * pt[1] + R[0, 2] * pt[2] + t[0]
-            t1 = R[1, 0] * pt[0] + R[1, 1] * pt[1] + R[1, 2] * pt[2] + t[1]
-            t2 = R[2, 0] * pt[0] + R[2, 1] * pt[1] + R[2, 2] * pt[2] + t[2]
-            t[0], t[1], t[2] = t0, t1, t2
-            for i in range(3):
-                for j in range(3):
-                    Rn[i, j] = R[i, 0] * L[0, j] + R[i, 1] * L[1, j] + R[i, 2] * L[2, j]
-            R[:] = Rn
-            ax, ay, az = axis[f, k, 0], axis[f, k, 1], axis[f, k, 2]
-            wx = R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az
-            wy = R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az
-            wz = R[2, 0] * ax + R[2, 1] * ay + R[2, 2] * az
-            col = jac[f, k]
-            col[0], col[1], col[2] = t1 * wz - t2 * wy, t2 * wx - t0 * wz, t0 * wy - t1 * wx  # t_i × ω
-            col[3], col[4], col[5] = wx, wy, wz
-        ft = frame_t[f]
-        px = R[0, 0] * ft[0] + R[0, 1] * ft[1] + R[0, 2] * ft[2] + t[0]
-        py = R[1, 0] * ft[0] + R[1, 1] * ft[1] + R[1, 2] * ft[2] + t[1]
-        pz = R[2, 0] * ft[0] + R[2, 1] * ft[1] + R[2, 2] * ft[2] + t[2]
-        for k in range(n):
-            col = jac[f, k]
-            wx, wy, wz = col[3], col[4], col[5]
-            col[0], col[1], col[2] = col[0] - (py * wz - pz * wy), col[1] - (pz * wx - px * wz), col[2] - (px * wy - py * wx)
-        if rolling:
-            r = radius[f]
-            contact[f, 0], contact[f, 1], contact[f, 2] = px - r * up[0], py - r * up[1], pz - r * up[2]
-        else:
-            contact[f, 0], contact[f, 1], contact[f, 2] = px, py, pz
-    return contact, jac
 
 
 @njit(cache=True)
@@ -784,150 +711,6 @@ def _scaled_gram(columns: list[tuple[float, float, float]], scale: float) -> tup
         s12 += y * z
         s22 += z * z
     return scale * s00, scale * s01, scale * s02, scale * s11, scale * s12, scale * s22
-
-
-# ----------------------------------------------------------------------------- base position: Algorithms 1 and 2
-
-
-class _Coasting:
-    """Moves a position on a given velocity over steps no foot supports, for a bounded time."""
-
-    def __init__(self, max_coast_s: float) -> None:
-        self.max_coast_s = float(max_coast_s)
-        self._coasted_s = 0.0
-        self._stamp: float | None = None
-        self.unsupported = 0  # samples no foot supported
-        self.coasted = 0  # of those, samples moved on the velocity
-
-    def step_s(self, stamp_s: float) -> float:
-        dt = 0.0 if self._stamp is None else stamp_s - self._stamp
-        self._stamp = stamp_s
-        return dt
-
-    def supported(self) -> None:
-        self._coasted_s = 0.0
-
-    def coast(self, dt: float, world_v_base: np.ndarray | None) -> np.ndarray:
-        """Displacement for an unsupported step of ``dt``: on the velocity up to the limit, then none."""
-        self.unsupported += 1
-        used = min(dt, self.max_coast_s - self._coasted_s)
-        if world_v_base is None or used <= 0.0:
-            return np.zeros(3)
-        self._coasted_s += used
-        self.coasted += 1
-        return np.asarray(world_v_base, float) * used
-
-
-class IncrementalLegPosition:
-    """Paper Algorithm 1: base displacement from the per-sample change of the stance feet.
-
-    Over the feet in stance at both k−1 and k (and a contiguous history):
-
-        Δworld_p_base = −mean_i(world_R_base(k) a_i(k) − world_R_base(k−1) a_i(k−1))
-
-    with a_i the world-fixed foot points in the base frame (``LegOdometry.base_p_feet``).
-    A step no foot supports (a flight phase, a restart) moves the base on the velocity
-    given to :meth:`update`, for at most ``max_coast_s`` in a row, else holds it.
-
-    Args:
-        world_p_base0: start position [m].
-        max_coast_s: longest run of unsupported steps moved on the velocity [s].
-    """
-
-    def __init__(self, world_p_base0: np.ndarray, max_coast_s: float = 0.2) -> None:
-        self.world_p_base = np.asarray(world_p_base0, float).copy()
-        self._prev: tuple[np.ndarray, np.ndarray] | None = None  # (world-rotated feet, stance)
-        self.coasting = _Coasting(max_coast_s)
-
-    def update(self, world_R_base: np.ndarray, sample: KinematicSample, world_v_base: np.ndarray | None = None) -> bool:
-        """Advance by one joint sample; False when no foot supports the step.
-
-        Args:
-            world_R_base: base orientation at the sample.
-            sample: ``LegOdometry.last_sample``.
-            world_v_base: velocity to coast on if no foot supports the step [m/s].
-        """
-        dt = self.coasting.step_s(sample.stamp_s)
-        rotated = (sample.base_p_feet @ np.asarray(world_R_base, float).T).tolist()
-        stance = np.asarray(sample.stance, bool).tolist()
-        prev, self._prev = self._prev, (rotated, stance)
-        # mean over the feet in stance at both samples of the change of the world-rotated foot point (on floats)
-        n = 0
-        dx = dy = dz = 0.0
-        if prev is not None and sample.contiguous:
-            for (x1, y1, z1), (x0, y0, z0), on, was_on in zip(rotated, prev[0], stance, prev[1]):
-                if on and was_on:
-                    dx, dy, dz = dx + (x1 - x0), dy + (y1 - y0), dz + (z1 - z0)
-                    n += 1
-        if n == 0:
-            if prev is not None:
-                self.world_p_base = self.world_p_base + self.coasting.coast(dt, world_v_base)
-            return False
-        self.coasting.supported()
-        px, py, pz = self.world_p_base.tolist()
-        self.world_p_base = np.array((px - dx / n, py - dy / n, pz - dz / n))
-        return True
-
-
-class FootholdLegPosition:
-    """Paper Algorithm 2: base position relative to each leg's footholds.
-
-    At a touchdown the foothold world_p_foot_i = world_p_base + world_R_base a_i is
-    registered from the current estimate; while feet stand,
-
-        world_p_base = mean_i(world_p_foot_i − world_R_base a_i)
-
-    over the stance feet that already have a foothold; new footholds are registered after
-    the position is computed, and a lifted foot forgets its foothold. Unsupported steps
-    coast as in :class:`IncrementalLegPosition`.
-
-    Args:
-        world_p_base0: start position [m].
-        n_feet: number of feet.
-        max_coast_s: longest run of unsupported steps moved on the velocity [s].
-    """
-
-    def __init__(self, world_p_base0: np.ndarray, n_feet: int, max_coast_s: float = 0.2) -> None:
-        self.world_p_base = np.asarray(world_p_base0, float).copy()
-        self.footholds = np.full((n_feet, 3), np.nan)
-        self.coasting = _Coasting(max_coast_s)
-
-    def update(self, world_R_base: np.ndarray, sample: KinematicSample, world_v_base: np.ndarray | None = None) -> bool:
-        """Advance by one joint sample; False when no stance foot has a foothold yet."""
-        dt = self.coasting.step_s(sample.stamp_s)
-        R = np.asarray(world_R_base, float)
-        if not sample.contiguous:
-            self.footholds[:] = np.nan
-        rotated = (sample.base_p_feet @ R.T).tolist()
-        stance = np.asarray(sample.stance, bool).tolist()
-        footholds = self.footholds
-        # on floats: forget the footholds of lifted feet, average the known ones
-        n = 0
-        sx = sy = sz = 0.0
-        known = []
-        for i, (on, (fx, fy, fz), (rx, ry, rz)) in enumerate(zip(stance, footholds.tolist(), rotated)):
-            finite = math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)
-            if not on:
-                if not (math.isnan(fx) and math.isnan(fy) and math.isnan(fz)):
-                    footholds[i] = np.nan
-                known.append(False)
-            elif finite:
-                sx, sy, sz = sx + (fx - rx), sy + (fy - ry), sz + (fz - rz)
-                n += 1
-                known.append(True)
-            else:
-                known.append(False)
-        supported = n > 0
-        if supported:
-            self.coasting.supported()
-            self.world_p_base = np.array((sx / n, sy / n, sz / n))
-        elif dt > 0.0:
-            self.world_p_base = self.world_p_base + self.coasting.coast(dt, world_v_base)
-        px, py, pz = self.world_p_base.tolist()
-        for i, (on, k, (rx, ry, rz)) in enumerate(zip(stance, known, rotated)):
-            if on and not k:
-                footholds[i] = (px + rx, py + ry, pz + rz)
-        return supported
 
 
 # ----------------------------------------------------------------------------- factory

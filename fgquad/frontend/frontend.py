@@ -1,0 +1,193 @@
+"""The proprioceptive front end: raw measurements in, typed samples out.
+
+One object per run, shared by every estimator that consumes it (DESIGN, "Data flow").
+Per raw measurement, in stamp order, it returns at most one
+:data:`fgquad.frontend.samples.FrontendSample`:
+
+    IMU sample    1. reject non-finite values; before the start, feed the static initialiser
+                     and emit :class:`StaticInit` once it is done (nothing before)
+                  2. after the start, reject stamps that do not increase; a gap longer than
+                     ``max_imu_gap_s`` is emitted as :class:`ImuGap` (the estimators must not
+                     integrate across it); else the sample passes through
+    foot sensor   3. the contact state machine (nothing emitted)
+    gait plan     3. the contact state machine (nothing emitted)
+    joint state   4. before the start: the feet for the initialiser
+                  5. after: contact states at the stamp, leg velocity of the stance feet
+                     (Jacobian or eq. 3) and the kinematic sample, the kinematic contact
+                     check, standstill: emitted as :class:`LegSample`
+
+The kinematics need the current attitude and gyro bias (world up for rolling feet, the
+bias-corrected rate for ω × c): a :class:`StateFeedback` attached by the filter that
+runs beside the front end (the ``ekf``) provides them. The front end knows nothing else
+about its consumers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from fgquad.frontend.samples import FrontendSample, ImuGap, LegSample, StaticInit
+from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
+
+if TYPE_CHECKING:
+    from fgquad.config import FgquadConfig
+    from fgquad.frontend.contact import ContactDetector
+    from fgquad.frontend.leg_velocity import LegOdometry
+    from fgquad.frontend.static_init import StaticInitializer
+    from fgquad.robot import RobotModel
+
+log = logging.getLogger(__name__)
+
+
+class StateFeedback(Protocol):
+    """What the front end needs of the state estimate: the IMU attitude and gyro bias now."""
+
+    def imu_attitude_and_gyro_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """(world_R_imu, imu gyro bias [rad/s]) of the latest state."""
+        ...
+
+
+class FrontEnd:
+    """Contact detection, leg kinematics and velocity, static initialisation.
+
+    Args:
+        robot: kinematics, feet and the IMU mount.
+        initializer: the static start.
+        contact: the contact state machine.
+        leg_odometry: per-foot base velocity from the joints.
+        standstill_speed_mps: fused leg speed at or below which the robot may be still.
+        max_imu_gap_samples: an IMU interval longer than this many typical intervals is a
+            gap (a fault), not an interval; the typical interval is learnt from the stream.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        initializer: StaticInitializer,
+        contact: ContactDetector,
+        leg_odometry: LegOdometry,
+        standstill_speed_mps: float = 0.02,
+        max_imu_gap_samples: float = 10.0,
+    ) -> None:
+        self.robot = robot
+        self.initializer = initializer
+        self.contact = contact
+        self.leg = leg_odometry
+        self.standstill_speed = standstill_speed_mps
+        self.max_imu_gap_samples = max_imu_gap_samples
+        self._imu_dt: float | None = None  # the typical IMU interval [s] (a running mean of the ordinary ones)
+        self.base_R_imu = np.asarray(robot.base_R_imu, float)
+        self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
+        self.imu_R_base = self.base_R_imu.T
+        self.n_feet = len(robot.foot_names)
+        self.feedback: StateFeedback | None = None
+        self.started = False
+        self._imu: ImuSample | None = None  # the latest accepted IMU sample after the start
+        self._q: np.ndarray | None = None
+        self._counters: Counter[str] = Counter()
+
+    def attach(self, feedback: StateFeedback) -> None:
+        """The filter whose attitude and gyro bias the kinematics use."""
+        self.feedback = feedback
+
+    def process(self, m: Measurement) -> FrontendSample | None:
+        if isinstance(m, FootForce):  # the most frequent: one per foot per cycle
+            if math.isfinite(m.value):
+                self.contact.on_force(m)
+            else:
+                self._counters["rejected_nonfinite_force"] += 1
+        elif isinstance(m, ImuSample):
+            return self._on_imu(m)
+        elif isinstance(m, JointState):
+            return self._on_joints(m)
+        elif isinstance(m, GaitPlan):
+            self.contact.on_plan(m)
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self._counters)
+        out["contact"] = self.contact.summary()
+        out["leg_odometry"] = self.leg.summary()
+        return out
+
+    # ------------------------------------------------------------------ IMU: 1.-2.
+
+    def _on_imu(self, sample: ImuSample) -> FrontendSample | None:
+        if not (_all_finite(sample.imu_omega) and _all_finite(sample.imu_f)):
+            self._counters["rejected_nonfinite_imu"] += 1
+            return None
+        if not self.started:
+            init = self.initializer.add(sample)
+            if init is None:
+                return None
+            self.started, self._imu = True, sample
+            base_p_feet = None if self._q is None else self.robot.base_p_feet(self._q)
+            return StaticInit(sample.stamp_s, init, sample, base_p_feet)
+        dt = sample.stamp_s - self._imu.stamp_s
+        if dt <= 0.0:
+            self._counters["rejected_stamp"] += 1
+            return None
+        self._imu = sample
+        typical = self._imu_dt
+        if typical is not None and dt > self.max_imu_gap_samples * typical:
+            self._counters["imu_gaps"] += 1
+            self._counters["imu_gap_s"] += dt
+            if self._counters["imu_gaps"] == 1:
+                log.warning("IMU gap of %.3f s at t=%.3f s (%.0f samples): not integrated across; further gaps are counted",
+                            dt, sample.stamp_s, dt / typical)
+            return ImuGap(sample.stamp_s, dt, sample)
+        self._imu_dt = dt if typical is None else typical + 0.01 * (dt - typical)
+        return sample
+
+    # ------------------------------------------------------------------ joints: 4.-5.
+
+    def _on_joints(self, js: JointState) -> LegSample | None:
+        if not _all_finite(js.positions):
+            self._counters["rejected_nonfinite_joints"] += 1
+            return None
+        self._q = self.robot.q_from_named(js.names, js.positions)  # RobotError on unknown joints
+        if not self.started:
+            self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
+            return None
+        world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
+        if self._B_is_identity:  # the products with the identity, exactly
+            omega_base, world_R_base = self._imu.imu_omega - gyro_bias, world_R_imu
+        else:
+            omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
+        contacts = self.contact.contacts(js.stamp_s)
+        stance = {foot: c.in_contact for foot, c in contacts.items()}
+        leg = self.leg.update(js, omega_base, stance, world_R_base)
+        self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
+        standstill = (
+            leg is not None and len(leg.feet) == self.n_feet
+            and math.sqrt(sum(x * x for x in leg.base_v.tolist())) <= self.standstill_speed and self.leg.joints_still()
+        )
+        return LegSample(js.stamp_s, contacts, leg, self.leg.last_sample, self.leg.base_p_feet, omega_base, standstill)
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
+    if type(a) is np.ndarray and a.ndim == 1:
+        return all(map(math.isfinite, a.tolist()))
+    return bool(np.all(np.isfinite(a)))
+
+
+def make_frontend(config: FgquadConfig, robot: RobotModel) -> FrontEnd:
+    """Factory: the initialiser, the contact machine and the leg velocity from the config."""
+    from fgquad.frontend.contact import make_contact_detector
+    from fgquad.frontend.leg_velocity import make_leg_odometry
+    from fgquad.frontend.static_init import make_static_initializer
+
+    return FrontEnd(
+        robot,
+        initializer=make_static_initializer(config.init, config.imu_noise, robot.base_R_imu),
+        contact=make_contact_detector(config, list(robot.foot_names)),
+        leg_odometry=make_leg_odometry(config, robot),
+        standstill_speed_mps=config.estimators.ekf.standstill_speed_mps,
+        max_imu_gap_samples=config.frontend.max_imu_gap_samples,
+    )

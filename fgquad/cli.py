@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import re
+import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -12,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from fgquad.errors import FgquadError
+from fgquad.errors import FgquadError, OutputError
 
 log = logging.getLogger("fgquad")
 
@@ -46,6 +49,69 @@ def _progress(total_s: float, label: str) -> Iterator[Any]:
         bar.update(task, completed=total_s)
 
 
+def _writable_dir(out: str | Path) -> Path:
+    """Create the output folder and prove it writable (a probe file written and deleted), before any work.
+
+    Raises:
+        OutputError: a file in the way, or a folder that cannot be created or written.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out}: a file is in the way (the output must be a folder)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out {out}: cannot create the output folder ({exc.strerror or exc})") from None
+    probe = out / f".fgquad-probe-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"--out {out}: the output folder is not writable ({exc.strerror or exc})") from None
+    return out
+
+
+def _writable_file(path: str | Path) -> Path:
+    """Check that an output file can be written (its folder is created and probed; it is not a folder)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"--out {path}: is a folder (the output must be a file)")
+    _writable_dir(path.parent)
+    return path
+
+
+@contextmanager
+def _stop_on_signals() -> Iterator[dict[str, int]]:
+    """A first SIGTERM or SIGINT ends the log stream there, as if the log ended (every output is
+    then written as usual); a second one interrupts at once. Yields ``{"signal": number}`` once one came."""
+    from fgquad.io.reader import clear_stop, request_stop
+
+    got: dict[str, int] = {}
+
+    def handler(signum: int, frame: Any) -> None:
+        if got:
+            raise KeyboardInterrupt
+        got["signal"] = signum
+        request_stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield got
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        clear_stop()
+
+
+def _stopped(got: dict[str, int], out: Path) -> int:
+    """The exit status after a run: 128 + the signal that stopped it early, else 0."""
+    if not got:
+        return 0
+    name = signal.Signals(got["signal"]).name
+    print(f"fgquad: stopped by {name}; the outputs up to then are in {out}", file=sys.stderr)
+    return 128 + got["signal"]
+
+
 def _load_config(path: str | None) -> Any:
     from fgquad.config import load_config
 
@@ -69,6 +135,7 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
 def cmd_info(args: argparse.Namespace) -> int:
     from fgquad.io.reader import read_summary
 
+    out = _writable_dir(args.out) if args.out else None
     summary = read_summary(args.log, exact_times=True)
     rows = [
         {"topic": t.topic, "type": t.ros_type, "count": t.count, "rate_hz": round(t.rate_hz, 2)}
@@ -81,10 +148,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>8}  {'rate [Hz]':>9}")
     for r in rows:
         print(f"{r['topic']:<{width}}  {r['type']:<{twidth}}  {r['count']:>8}  {r['rate_hz']:>9.2f}")
-    if args.out:
+    if out is not None:
         from fgquad.config import write_resolved
 
-        out = Path(args.out)
         write_resolved(_load_config(args.config), out)
         (out / "info.json").write_text(json.dumps({"log": summary.path, "duration_s": summary.duration_s, "topics": rows}, indent=2))
     return 0
@@ -94,8 +160,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from fgquad.config import load_config, write_resolved
     from fgquad.sim import simulate
 
+    out = _writable_file(args.out)
     config = load_config(args.scenario or args.config)
-    out = Path(args.out)
     t0 = time.perf_counter()
     result = simulate(config, out, seed=args.seed)
     write_resolved(config, out.parent)
@@ -106,48 +172,105 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from fgquad import pipeline
 
+    out = _writable_dir(args.out)
     config = _load_config(args.config)
     names = pipeline.estimator_names(args.estimators, online_only=True)
-    return _run_and_report(args.log, config, names, Path(args.out))
+    return _run_and_report(args.log, config, names, out, args.verbose)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
+    out = _writable_dir(args.out)
     config = _load_config(args.config)
-    return _run_and_report(args.log, config, ["batch"], Path(args.out))
+    return _run_and_report(args.log, config, ["batch"], out, args.verbose)
 
 
-def _run_and_report(log: str, config: Any, names: list[str], out: Path) -> int:
+def _run_and_report(log: str, config: Any, names: list[str], out: Path, verbose: bool) -> int:
     from fgquad import pipeline
+    from fgquad.config import write_resolved
 
-    output = pipeline.run(log, config, names, _progress, stream_to=out)
-    pipeline.write_summary(output, out, config)
+    write_resolved(config, out)  # first: a run killed outright still leaves its config
+    with _stop_on_signals() as got:
+        output = pipeline.run(log, config, names, _progress, stream_to=out)
+        pipeline.write_summary(output, out, config)
+        _print_run(output, verbose)
+        print(f"wrote {', '.join(str(out / f'{n}.tum') for n in output.results)}, {out / 'estimates.mcap'} and {out / 'summary.json'}")
+    return _stopped(got, out)
+
+
+# the summary counters the run table adds up as warnings: inputs rejected or dropped, errors, restarts, IMU gaps
+_WARNING_COUNTERS = re.compile(r"^(rejected|dropped|unknown)_|_(rejected|errors)$|^(restarts|imu_gaps)$")
+
+
+def _warning_count(summary: dict[str, Any]) -> int:
+    n = 0
+    for key, value in summary.items():
+        if key == "ekf":  # a shared front end: counted in its own row
+            continue
+        if isinstance(value, dict):
+            n += _warning_count(value)
+        elif isinstance(value, int) and not isinstance(value, bool) and _WARNING_COUNTERS.search(key):
+            n += value
+    return n
+
+
+def _run_rows(output: Any) -> list[list[str]]:
+    rows = []
     for name, res in output.results.items():
-        t = res.timing()
-        if "shared_with" in res.summary:
-            speed = f"computed inside {res.summary['shared_with']} (its time is counted there)"
-        elif "derived_from" in res.summary:
-            speed = f"from {res.summary['derived_from']}"
+        t, s = res.timing(), res.summary
+        if "shared_with" in s or "derived_from" in s:
+            where = f"in {s['shared_with']}" if "shared_with" in s else f"from {s['derived_from']}"
+            speed = [where, "", ""]
         else:
-            speed = (f"update p50 {t['update_ms_p50']:.3f} ms / p99 {t['update_ms_p99']:.3f} ms, "
-                     f"{t['realtime_factor']:.1f}x real time")
-        print(f"{name:>16}: {res.n_outputs} outputs at {t['output_rate_hz']:.0f} Hz, {speed}  {json.dumps(res.summary, default=str)}")
+            speed = [f"{t['update_ms_p50']:.3f}", f"{t['update_ms_p99']:.3f}", f"{t['realtime_factor']:.1f}"]
+        fallbacks = s.get("fallbacks")
+        rows.append([name, str(res.n_outputs), f"{t['output_rate_hz']:.0f}", *speed,
+                     str(fallbacks) if isinstance(fallbacks, int) else "-", str(_warning_count(s))])
+    return rows
+
+
+def _reader_line(stats: dict[str, Any]) -> str:
+    parts = [f"{stats.get('messages', 0)} messages"]
+    for key, value in stats.items():
+        if key == "messages" or not value:
+            continue
+        if key == "stopped_at_s":
+            parts.append(f"stopped early at {value:.3f} s")
+        elif isinstance(value, dict):
+            parts.append(f"{key} {sum(value.values())} ({', '.join(f'{k} {v}' for k, v in value.items())})")
+        else:
+            parts.append(f"{key} {value}")
+    return "reader: " + ", ".join(parts)
+
+
+def _print_run(output: Any, verbose: bool) -> None:
+    """One row per estimator (its counters are in summary.json; ``-v`` prints them too), the reader's drops."""
+    head = ["estimator", "outputs", "rate [Hz]", "update p50 [ms]", "p99 [ms]", "real time [x]", "fallbacks", "warnings"]
+    rows = _run_rows(output)
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    for r in [head, *rows]:
+        print("  ".join([r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:])]).rstrip())
+    print("warnings: the rejected or dropped inputs, errors, restarts and IMU gaps in each estimator's counters (summary.json)")
     total = sum(r.total_time_s for r in output.results.values())
     if total > 0:
         print(f"all together: {output.log_duration_s / total:.1f}x real time ({total:.1f} s for {output.log_duration_s:.1f} s of log)")
-    print(f"reader: {json.dumps(output.reader_stats)}")
-    print(f"wrote {', '.join(str(out / f'{n}.tum') for n in output.results)}, {out / 'estimates.mcap'} and {out / 'summary.json'}")
-    return 0
+    print(_reader_line(output.reader_stats))
+    if verbose:
+        for name, res in output.results.items():
+            print(f"{name}: {json.dumps(res.summary, default=str)}")
+        print(f"reader: {json.dumps(output.reader_stats)}")
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from fgquad import pipeline
 
+    out = _writable_dir(args.out)
     config = _load_config(args.config)
     names = pipeline.estimator_names(args.estimators)
-    metrics = pipeline.compare(args.log, config, names, args.out, _progress)
-    _print_metrics(metrics)
-    print(f"wrote {Path(args.out) / 'metrics.json'} and {Path(args.out) / 'report.md'}")
-    return 0
+    with _stop_on_signals() as got:
+        metrics = pipeline.compare(args.log, config, names, out, _progress)
+        _print_metrics(metrics)
+        print(f"wrote {out / 'metrics.json'} and {out / 'report.md'}")
+    return _stopped(got, out)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -155,9 +278,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from fgquad.config import write_resolved
     from fgquad.io.tum import read_tum
 
+    out = _writable_dir(args.out)
     config = _load_config(args.config)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     write_resolved(config, out)
     reference = read_tum(args.reference)
     estimates = {Path(p).stem: read_tum(p) for p in args.estimates}
@@ -172,9 +294,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from fgquad.sim import simulate
 
     t0 = time.perf_counter()
+    out = _writable_dir(args.out)
     config = _load_config(args.config)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     log_path = out / "demo.mcap"
     _console().print(f"simulating the default scenario into {log_path} ...")
     simulate(config, log_path)
@@ -237,9 +358,14 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM as SIGINT (run, batch, compare stop gracefully)
     try:
         return int(args.func(args) or 0)
     except FgquadError as exc:
@@ -248,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fgquad: interrupted", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -23,3 +23,7 @@ class EstimatorError(FgquadError):
 
 class EvalError(FgquadError):
     """Trajectories that cannot be scored (no overlap with ground truth, too short)."""
+
+
+class OutputError(FgquadError):
+    """An output folder or file that cannot be created or written."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -73,12 +74,17 @@ def test_missing_ground_truth_for_compare(imu_only_log, tmp_path):
         ("robot:\n  urdf: no_such_robot\n", "unknown robot 'no_such_robot'"),
         ("robot:\n  feet:\n    - {name: FL, frame: FL_toe}\n", "frame 'FL_toe'"),
         ("robot:\n  joint_map: {FL_hip: FL_hip_jnt}\n", "joint 'FL_hip_jnt'"),
+        ("imu_noise:\n  gyro_noise: -0.001\n", "imu_noise.gyro_noise: Input should be greater than 0"),
     ],
 )
 def test_bad_config(go1_log, tmp_path, yaml_text, needle):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(yaml_text)
     assert_one_line_error(fgquad("run", str(go1_log), "--config", str(cfg), "--out", str(tmp_path / "o")), needle)
+
+
+def test_a_directory_as_log(tmp_path):
+    assert_one_line_error(fgquad("run", str(tmp_path), "--out", str(tmp_path / "o")), "is a directory")
 
 
 def test_unknown_estimator(go1_log, tmp_path):
@@ -128,7 +134,7 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     proc = fgquad("compare", str(short_sim), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators"}
+    assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators", "failed"} and metrics["failed"] == {}
     from fgquad.estimators.base import load_all
 
     # every registered estimator, plus the graph's keyframe-rate smoothed trajectory
@@ -174,7 +180,7 @@ def test_run_graph_with_ekf_and_batch(short_sim, tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert set(summary["estimators"]) == {"graph", "ekf", "graph_keyframes"}
-    assert summary["estimators"]["ekf"]["summary"]["shared_with"] == "graph"
+    assert summary["estimators"]["graph"]["summary"]["front_end_time_s"] > 0  # the one shared front end, charged to it
     assert summary["estimators"]["graph"]["summary"]["fallbacks"] == 0
     assert summary["estimators"]["graph"]["outputs"] == summary["estimators"]["ekf"]["outputs"]
     proc = fgquad("batch", str(short_sim), "--out", str(tmp_path / "batch"))
@@ -244,3 +250,125 @@ def test_demo_runs_end_to_end(tmp_path):
     header = next(line for line in proc.stdout.splitlines() if "metric" in line)
     assert header.index("ekf") < header.index("graph") < header.index("gtsam_inekf")  # EKF against graph first
     assert (tmp_path / "demo" / "metrics.json").is_file() and (tmp_path / "demo" / "report.md").is_file()
+
+
+# ----------------------------------------------------------------------------- outputs, signals, the run table
+
+
+def _run_main(capsys, *args: str) -> tuple[int, str, str]:
+    from fgquad.cli import main
+
+    code = main(list(args))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _assert_one_line(code: int, err: str, needle: str) -> None:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code != 0 and len(lines) == 1, err
+    assert lines[0].startswith("fgquad: error:") and needle in lines[0], lines[0]
+
+
+# every command that writes, with inputs that do not exist: the output is checked first, before they are read
+WRITING_COMMANDS = {
+    "simulate": lambda out, tmp: ["simulate", str(tmp / "no_scenario.yaml"), "--out", str(out / "log.mcap")],
+    "run": lambda out, tmp: ["run", str(tmp / "no.mcap"), "--out", str(out)],
+    "batch": lambda out, tmp: ["batch", str(tmp / "no.mcap"), "--out", str(out)],
+    "compare": lambda out, tmp: ["compare", str(tmp / "no.mcap"), "--out", str(out)],
+    "evaluate": lambda out, tmp: ["evaluate", str(tmp / "no_ref.tum"), str(tmp / "no_est.tum"), "--out", str(out)],
+    "demo": lambda out, tmp: ["demo", "--config", str(tmp / "no_config.yaml"), "--out", str(out)],
+    "info": lambda out, tmp: ["info", str(tmp / "no.mcap"), "--out", str(out)],
+}
+
+
+@pytest.mark.parametrize("command", sorted(WRITING_COMMANDS))
+def test_a_file_in_the_way_of_out_fails_first_in_one_line(command, tmp_path, capsys):
+    in_the_way = tmp_path / "results"
+    in_the_way.write_text("not a folder")
+    code, _, err = _run_main(capsys, *WRITING_COMMANDS[command](in_the_way, tmp_path))
+    _assert_one_line(code, err, str(in_the_way))
+    assert "in the way" in err or "cannot create" in err  # about the output, not the missing input
+    assert in_the_way.read_text() == "not a folder"
+
+
+@pytest.mark.parametrize("command", sorted(WRITING_COMMANDS))
+def test_an_unwritable_out_fails_first_in_one_line(command, tmp_path, capsys):
+    """/proc refuses new folders even to root; a read-only folder refuses a non-root user."""
+    code, _, err = _run_main(capsys, *WRITING_COMMANDS[command](Path("/proc/fgquad_out"), tmp_path))
+    _assert_one_line(code, err, "cannot create the output folder")
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o500)
+        code, _, err = _run_main(capsys, *WRITING_COMMANDS[command](ro, tmp_path))
+        _assert_one_line(code, err, "not writable" if command != "simulate" else "not writable")
+
+
+def test_out_a_folder_where_simulate_wants_a_file(tmp_path, capsys):
+    code, _, err = _run_main(capsys, "simulate", "--out", str(tmp_path))
+    _assert_one_line(code, err, "is a folder")
+
+
+def test_run_prints_a_short_table_and_the_counters_only_when_verbose(short_sim, tmp_path, capsys):
+    import json
+
+    code, out, err = _run_main(capsys, "run", str(short_sim), "--estimators", "dead_reckoning,gtsam_inekf", "--out", str(tmp_path / "run"))
+    assert code == 0, err
+    lines = out.splitlines()
+    header = next(ln for ln in lines if ln.startswith("estimator"))
+    for column in ("outputs", "rate [Hz]", "update p50 [ms]", "p99 [ms]", "real time [x]", "fallbacks", "warnings"):
+        assert column in header
+    rows = {ln.split()[0]: ln.split() for ln in lines[lines.index(header) + 1:] if ln.split() and ln.split()[0] in ("dead_reckoning", "gtsam_inekf")}
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    for name in ("dead_reckoning", "gtsam_inekf"):
+        assert rows[name][1] == str(summary["estimators"][name]["outputs"])
+        assert rows[name][2] == f"{summary['estimators'][name]['output_rate_hz']:.0f}" == "400"
+    assert max(len(ln) for ln in lines if not ln.startswith("wrote ")) < 150 and "{" not in out  # no counter dictionaries
+    assert "reader: " in out and "real time" in out
+    code, out_v, err = _run_main(capsys, "-v", "run", str(short_sim), "--estimators", "dead_reckoning", "--out", str(tmp_path / "run_v"))
+    assert code == 0, err
+    counters = next(ln for ln in out_v.splitlines() if ln.startswith("dead_reckoning: {"))
+    assert json.loads(counters.split(": ", 1)[1])["imu_samples"] == summary["estimators"]["dead_reckoning"]["summary"]["imu_samples"]
+
+
+def test_the_run_table_adds_up_the_warning_counters():
+    from fgquad.cli import _warning_count
+
+    summary = {"imu_samples": 10, "rejected_nonfinite": 2, "leg_updates_rejected": 3, "gtsam_errors": 1, "restarts": 1,
+               "imu_gaps": 4, "initialised": True, "contact": {"rejected_nonfinite_force": 5, "touchdowns": 9},
+               "ekf": {"rejected_nonfinite": 100}}
+    assert _warning_count(summary) == 2 + 3 + 1 + 1 + 4 + 5  # not the shared ekf's, not the plain counts
+
+
+def test_sigterm_stops_a_run_and_leaves_every_output(short_sim, tmp_path):
+    """SIGTERM mid-run: the stream ends there, and the MCAP (with its summary), the TUMs,
+    summary.json and config.yaml hold the run so far."""
+    import json
+    import signal
+    import time
+
+    from mcap.reader import make_reader
+
+    from fgquad.io.tum import read_tum
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "fgquad", "run", str(short_sim), "--estimators", "ekf,dead_reckoning,gtsam_inekf",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not ((out / "dead_reckoning.tum").is_file() and (out / "dead_reckoning.tum").stat().st_size > 0):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    assert "Traceback" not in stderr and "stopped by SIGTERM" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    stopped_at = summary["reader"]["stopped_at_s"]
+    assert stopped_at is not None and stopped_at < 13.0  # ended early: the log runs to 14 s
+    with open(out / "estimates.mcap", "rb") as f:
+        mcap_summary = make_reader(f).get_summary()
+    assert mcap_summary is not None and mcap_summary.statistics.message_count > 0
+    for name in ("ekf", "dead_reckoning", "gtsam_inekf"):
+        traj = read_tum(out / f"{name}.tum")
+        assert 0 < len(traj) == summary["estimators"][name]["outputs"]
+        assert traj.timestamps_s[-1] <= stopped_at + 1e-9
+    assert (out / "config.yaml").is_file()

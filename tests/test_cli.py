@@ -148,7 +148,7 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     assert metrics["estimators"]["gtsam_inekf"]["ate_rmse_m"] < 0.2
     assert metrics["estimators"]["gtsam_inekf"]["output_rate_hz"] == pytest.approx(400, rel=0.01)
     for name in ("dead_reckoning.tum", "gtsam_inekf.tum", "graph.tum", "batch.tum", "graph_keyframes.tum", "ground_truth.tum", "report.md", "config.yaml",
-                 "states.png", "metrics_bars.png", "xy_path.png", "estimates.mcap"):
+                 "errors.png", "metrics_bars.png", "xy_path.png", "estimates.mcap"):
         assert (out / name).stat().st_size > 0, name
     with AnyReader([out / "estimates.mcap"]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}

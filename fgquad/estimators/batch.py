@@ -88,6 +88,8 @@ class BatchGraph:
             if step.ekf_output is not None:
                 self._on_imu(sample)
         elif isinstance(sample, LegSample) and self._prev is not None:
+            if sample.bridge is not None and step.ekf_output is not None:  # the legs' bridge over an IMU stall
+                self._on_imu(sample.bridge)
             self.builder.on_leg(sample, step.slipping_feet)
             self._collect(sample.stamp_s)
         return None  # nothing until the end

@@ -138,6 +138,7 @@ class FixedLagGraph:
         self.update_times_s = array("d")
         self._counters: Counter[str] = Counter()
         self._fallbacks: Counter[str] = Counter()
+        self._bridging = False  # the IMU has stalled and the front end bridges it on the legs
 
     # ------------------------------------------------------------------ the stream
 
@@ -147,9 +148,19 @@ class FixedLagGraph:
         if isinstance(sample, ImuSample):
             return self._on_imu(sample, step.ekf_output)
         if isinstance(sample, LegSample):
+            out = None
+            if sample.bridge is not None:  # the IMU stalled: the smoother restarts from the ekf, then integrates the legs' bridge
+                if not self._bridging and self._prev is not None:
+                    self._counters["imu_gaps"] += 1
+                    self._fail("imu_gap")
+                self._bridging = True
+                out = self._on_imu(sample.bridge, step.ekf_output)
+            else:
+                self._bridging = False
             if self._prev is not None:
                 self.builder.on_leg(sample, step.slipping_feet)
                 self._update_ready(sample.stamp_s)
+            return out
         elif isinstance(sample, StaticInit):
             return self._on_imu(sample.imu, step.ekf_output)
         elif isinstance(sample, ImuGap):

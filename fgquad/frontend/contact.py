@@ -296,6 +296,7 @@ class ContactDetector:
                 relative motion of the stance feet that the base's rotation causes (omega x p).
         """
         t = float(stamp_s)
+        self._start(t)  # a foot whose sensor never reads becomes "missing" sensor_timeout_s after the joints start
         p = np.asarray(base_p_feet, dtype=float)
         if p.shape != (len(self._feet), 3):
             return

@@ -7,14 +7,22 @@ Per raw measurement, in stamp order, it returns at most one
     IMU sample    1. reject non-finite values; before the start, feed the static initialiser
                      and emit :class:`StaticInit` once it is done (nothing before)
                   2. after the start, reject stamps that do not increase; a gap longer than
-                     ``max_imu_gap_s`` is emitted as :class:`ImuGap` (the estimators must not
-                     integrate across it); else the sample passes through
+                     ``max_imu_gap_samples`` typical intervals that the legs did not bridge
+                     (no joint samples either) is emitted as :class:`ImuGap` (the estimators
+                     must not integrate across it); else the sample passes through
     foot sensor   3. the contact state machine (nothing emitted)
     gait plan     3. the contact state machine (nothing emitted)
     joint state   4. before the start: the feet for the initialiser
                   5. after: contact states at the stamp, leg velocity of the stance feet
                      (Jacobian or eq. 3) and the kinematic sample, the kinematic contact
                      check, standstill: emitted as :class:`LegSample`
+                  6. IMU stalled (the newest IMU sample is older than the gap limit): the
+                     legs bridge it. The base rotation since the previous joint sample from
+                     the stance feet (a rigid fit, or the smallest rotation of the foot-to-foot
+                     vector for two feet) replaces the gyro, and a virtual IMU sample at the
+                     joint stamp (that rate, the specific force of an unaccelerated base)
+                     rides on the leg sample (``LegSample.bridge``) for the estimators to
+                     integrate; they inflate their covariance for it
 
 The kinematics need the current attitude and gyro bias (world up for rolling feet, the
 bias-corrected rate for ω × c): a :class:`StateFeedback` attached by the filter that
@@ -51,6 +59,10 @@ class StateFeedback(Protocol):
         """(world_R_imu, imu gyro bias [rad/s]) of the latest state."""
         ...
 
+    def imu_accel_bias(self) -> np.ndarray:
+        """The accelerometer bias [m/s²], IMU frame, of the latest state."""
+        ...
+
 
 class FrontEnd:
     """Contact detection, leg kinematics and velocity, static initialisation.
@@ -73,6 +85,7 @@ class FrontEnd:
         leg_odometry: LegOdometry,
         standstill_speed_mps: float = 0.02,
         max_imu_gap_samples: float = 10.0,
+        gravity_mps2: float = 9.81,
     ) -> None:
         self.robot = robot
         self.initializer = initializer
@@ -81,6 +94,10 @@ class FrontEnd:
         self.standstill_speed = standstill_speed_mps
         self.max_imu_gap_samples = max_imu_gap_samples
         self._imu_dt: float | None = None  # the typical IMU interval [s] (a running mean of the ordinary ones)
+        self.gravity = gravity_mps2
+        self._bridging = False  # the IMU has stalled and the legs bridge it
+        self._bridge_rate: np.ndarray | None = None  # the latest base rate the legs gave while bridging [rad/s]
+        self._prev_feet: tuple[np.ndarray, list[bool], float] | None = None  # (q, stance, stamp) of the previous joint sample
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self.imu_R_base = self.base_R_imu.T
@@ -134,6 +151,11 @@ class FrontEnd:
             return None
         self._imu = sample
         typical = self._imu_dt
+        if self._bridging:  # the IMU is back after the legs bridged it
+            self._bridging = False
+            log.info("IMU back at t=%.3f s", sample.stamp_s)
+            if dt <= self._gap_limit_s():
+                return sample
         if typical is not None and dt > self.max_imu_gap_samples * typical:
             self._counters["imu_gaps"] += 1
             self._counters["imu_gap_s"] += dt
@@ -154,20 +176,84 @@ class FrontEnd:
         if not self.started:
             self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
             return None
+        contacts = self.contact.contacts(js.stamp_s)
+        stance = {foot: c.in_contact for foot, c in contacts.items()}
+        feet_now = (self._q, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
+        feet_before, self._prev_feet = self._prev_feet, feet_now
+        bridge = None
+        if self._bridging or js.stamp_s - self._imu.stamp_s > self._gap_limit_s():  # 6.
+            bridge = self._bridge(js.stamp_s, feet_before, feet_now)
         world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
-        if self._B_is_identity:  # the products with the identity, exactly
+        if bridge is not None:
+            omega_base, world_R_base = self.base_R_imu @ (bridge.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
+        elif self._B_is_identity:  # the products with the identity, exactly
             omega_base, world_R_base = self._imu.imu_omega - gyro_bias, world_R_imu
         else:
             omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
-        contacts = self.contact.contacts(js.stamp_s)
-        stance = {foot: c.in_contact for foot, c in contacts.items()}
         leg = self.leg.update(js, omega_base, stance, world_R_base)
         self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
         standstill = (
             leg is not None and len(leg.feet) == self.n_feet
             and math.sqrt(sum(x * x for x in leg.base_v.tolist())) <= self.standstill_speed and self.leg.joints_still()
         )
-        return LegSample(js.stamp_s, contacts, leg, self.leg.last_sample, self.leg.base_p_feet, omega_base, standstill)
+        return LegSample(js.stamp_s, contacts, leg, self.leg.last_sample, self.leg.base_p_feet, omega_base, standstill, bridge)
+
+    def _gap_limit_s(self) -> float:
+        return math.inf if self._imu_dt is None else self.max_imu_gap_samples * self._imu_dt
+
+    def _bridge(self, stamp_s: float, before: tuple[np.ndarray, list[bool], float] | None,
+                now: tuple[np.ndarray, list[bool], float]) -> ImuSample:
+        """6. A virtual IMU sample at ``stamp_s`` from the legs: their base rotation rate, zero acceleration."""
+        if not self._bridging:
+            self._bridging, self._bridge_rate = True, None
+            self._counters["imu_gaps"] += 1
+            if self._counters["imu_gaps"] == 1:
+                log.warning("IMU stalled at t=%.3f s (last sample %.3f s): bridged on the legs; further gaps are counted",
+                            stamp_s, self._imu.stamp_s)
+        self._counters["imu_bridged_samples"] += 1
+        dt = stamp_s - (before[2] if before is not None else stamp_s)
+        base_omega = None
+        if before is not None and dt > 0.0:
+            base_omega = _feet_rotation_rate(
+                (self.robot.base_p_feet(before[0]), before[1]), (self.robot.base_p_feet(now[0]), now[1]), dt
+            )
+        if base_omega is None:  # no rigid stance pair: the last rate the legs gave (the gyro's at first)
+            base_omega = self._bridge_rate if self._bridge_rate is not None else self.base_R_imu @ (self._imu.imu_omega - self.feedback.imu_attitude_and_gyro_bias()[1])
+            self._counters["imu_bridge_rate_held"] += 1
+        self._bridge_rate = base_omega
+        world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
+        imu_omega = self.imu_R_base @ base_omega + gyro_bias
+        imu_f = world_R_imu.T @ np.array([0.0, 0.0, self.gravity]) + self.feedback.imu_accel_bias()
+        self._imu = ImuSample(stamp_s, imu_omega, imu_f)
+        return self._imu
+
+
+def _feet_rotation_rate(before: tuple[np.ndarray, list[bool]], now: tuple[np.ndarray, list[bool]], dt: float) -> np.ndarray | None:
+    """The base yaw rate [rad/s] (about base z) that turned the world-fixed stance feet from ``before`` to ``now``.
+
+    World-fixed feet satisfy a(k) = ΔRᵀ a(k−1) + t with ΔR = R(k−1)ᵀ R(k) = Exp(ω dt), so
+    every foot-to-foot vector of the feet in stance at both samples turns by −ω dt. Only
+    the rotation about the base z axis is taken (the tilt the legs see is mostly their
+    compliance; gravity holds roll and pitch), as the mean over the pairs whose length is
+    kept to ``_RIGID_TOL_M`` (a foot still landing or lifting is not world-fixed). None
+    when no pair qualifies.
+    """
+    feet0, on0 = before
+    feet1, on1 = now
+    both = [i for i, (a, b) in enumerate(zip(on0, on1)) if a and b]
+    angles = []
+    for k, i in enumerate(both):
+        for j in both[k + 1:]:
+            d0, d1 = feet0[j] - feet0[i], feet1[j] - feet1[i]
+            if abs(float(np.linalg.norm(d1) - np.linalg.norm(d0))) > _RIGID_TOL_M or float(np.hypot(d0[0], d0[1])) < 0.05:
+                continue
+            angles.append(math.atan2(d0[0] * d1[1] - d0[1] * d1[0], d0[0] * d1[0] + d0[1] * d1[1]))
+    if not angles:
+        return None
+    return np.array([0.0, 0.0, -float(np.mean(angles)) / dt])
+
+
+_RIGID_TOL_M = 0.003  # a stance pair whose distance changes more between joint samples is not world-fixed [m]
 
 
 def _all_finite(a: np.ndarray) -> bool:
@@ -190,4 +276,5 @@ def make_frontend(config: FgquadConfig, robot: RobotModel) -> FrontEnd:
         leg_odometry=make_leg_odometry(config, robot),
         standstill_speed_mps=config.estimators.ekf.standstill_speed_mps,
         max_imu_gap_samples=config.frontend.max_imu_gap_samples,
+        gravity_mps2=config.imu_noise.gravity_mps2,
     )

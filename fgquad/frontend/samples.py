@@ -64,6 +64,9 @@ class LegSample:
         base_omega: the bias-corrected base angular rate used [rad/s], base frame.
         standstill: every foot in the velocity, its speed at most the standstill speed,
             and no joint moved over the still window.
+        bridge: while the IMU has stalled, the virtual IMU sample at this stamp that the legs
+            made (their base rotation rate, no acceleration): estimators integrate it before
+            this sample, with their covariance inflated for it; None normally.
     """
 
     stamp_s: float
@@ -73,6 +76,7 @@ class LegSample:
     base_p_feet: np.ndarray
     base_omega: np.ndarray
     standstill: bool
+    bridge: ImuSample | None = None
 
     def stance(self) -> dict[str, bool]:
         return {foot: c.in_contact for foot, c in self.contacts.items()}

@@ -319,6 +319,11 @@ class LogReader:
         self._foot_of_topic = {self.topics.foot_force.format(foot=f): f for f in self.feet}
         self._wanted = self._wanted_topics(ground_truth)
         self._check_required(required)
+        self.absent_feet = tuple(f for tp, f in self._foot_of_topic.items() if tp not in self.summary.topics)
+        if self.absent_feet:
+            log.warning("%s: no foot-sensor topic for %s (%s): contact from the kinematics for %s",
+                        self.path.name, ", ".join(self.absent_feet), self.topics.foot_force,
+                        "them" if len(self.absent_feet) > 1 else "it")
 
     def _wanted_topics(self, ground_truth: bool) -> set[str]:
         t = self.topics

@@ -9,6 +9,9 @@ on the same topics and at the same stamps, changing only the faulty stream insid
   stuck off: 0).
 * :func:`frozen_encoders` - every joint holds the position (and velocity/effort) of the
   last joint state before the fault.
+* :func:`imu_gap` - no IMU sample arrives during the fault (a driver stall, a USB reset).
+* :func:`without_foot_sensors` - the log has no foot-sensor topics at all (a robot
+  without them, or a recording that left them out).
 
 The rewrite covers the types the writer knows (IMU, joint states, foot sensors, gait
 plan and ground truth: everything the simulator writes); a log with other streams
@@ -37,7 +40,7 @@ from fgquad.measurements import (
     Measurement,
 )
 
-__all__ = ["frozen_encoders", "rewrite_log", "stuck_foot_sensor"]
+__all__ = ["frozen_encoders", "imu_gap", "rewrite_log", "stuck_foot_sensor", "without_foot_sensors"]
 
 
 def stuck_foot_sensor(
@@ -113,14 +116,33 @@ def frozen_encoders(
     return rewrite_log(in_path, out_path, fault, topics, _foot_names(Path(in_path), topics))
 
 
+def imu_gap(in_path: str | Path, out_path: str | Path, start_s: float, duration_s: float, topics: TopicsConfig | None = None) -> int:
+    """Copy a log without the IMU samples in ``[start_s, start_s + duration_s)``; return how many were dropped."""
+    end_s = start_s + duration_s
+
+    def fault(m: Measurement) -> Measurement | None:
+        return None if isinstance(m, ImuSample) and start_s <= m.stamp_s < end_s else m
+
+    return rewrite_log(in_path, out_path, fault, topics)
+
+
+def without_foot_sensors(in_path: str | Path, out_path: str | Path, topics: TopicsConfig | None = None) -> int:
+    """Copy a log without any foot-sensor reading (and without the gait plan); return how many were dropped."""
+
+    def fault(m: Measurement) -> Measurement | None:
+        return None if isinstance(m, (FootForce, GaitPlan)) else m
+
+    return rewrite_log(in_path, out_path, fault, topics)
+
+
 def rewrite_log(
     in_path: str | Path,
     out_path: str | Path,
-    fault: Callable[[Measurement], Measurement],
+    fault: Callable[[Measurement], Measurement | None],
     topics: TopicsConfig | None = None,
     feet: tuple[str, ...] | None = None,
 ) -> int:
-    """Copy a log measurement by measurement through ``fault``; return how many it changed.
+    """Copy a log measurement by measurement through ``fault`` (None: drop it); return how many it changed or dropped.
 
     Raises:
         LogError: unreadable log, ``out_path`` equal to ``in_path``, or a stream the writer cannot write.
@@ -136,7 +158,8 @@ def rewrite_log(
         for m in reader:
             out = fault(m)
             changed += out is not m
-            _write(writer, topics, out)
+            if out is not None:
+                _write(writer, topics, out)
     return changed
 
 

@@ -1,0 +1,83 @@
+"""Real sensor faults, end to end: an IMU gap, a filter whose velocity has run off the legs."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fgquad import pipeline
+from fgquad.config import load_config
+from fgquad.eval.metrics import evaluate
+from fgquad.sim.faults import imu_gap
+from fgquad.sim.simulator import simulate
+
+from conftest import CONFIGS
+
+# A 30 s lap of the default square with a realistic gyro, as tests/test_ekf.py has it.
+SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise": 2.0e-4}}}
+
+
+def _score(log: Path, names: list[str], overrides: dict | None = None) -> tuple[dict, dict]:
+    cfg = load_config(CONFIGS / "scenarios" / "default.yaml", overrides={**SHORT, **(overrides or {})})
+    out = pipeline.run(log, cfg, names)
+    metrics = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)
+    return metrics["estimators"], {n: r for n, r in out.results.items()}
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("faults")
+    clean, gap = out / "clean.mcap", out / "gap.mcap"
+    simulate(load_config(CONFIGS / "scenarios" / "default.yaml", overrides=copy.deepcopy(SHORT)), clean)
+    # 2 s without IMU from t = 10 s, through the second corner of the square (a 90 deg turn)
+    assert imu_gap(clean, gap, start_s=10.0, duration_s=2.0) > 700
+    return {"clean": clean, "gap": gap}
+
+
+def test_an_imu_gap_is_bridged_on_the_legs_not_integrated_across(logs):
+    # Before: the ekf integrated the 2 s in one step and ended metres off; the graph diverged.
+    metrics, results = _score(logs["gap"], ["ekf", "graph"])
+    for name in ("ekf", "graph"):
+        traj = results[name].trajectory()
+        assert np.all(np.isfinite(traj.positions_xyz)), name
+        # output continues through the gap (at the joint rate, from the legs' bridge)
+        stamps = traj.timestamps_s
+        inside = stamps[(stamps > 10.1) & (stamps < 11.9)]
+        assert len(inside) > 100, name
+    front = results["ekf"].summary
+    assert front["imu_gaps"] == 1 and front["imu_bridged_samples"] > 150
+    assert results["graph"].summary["fallbacks_by_reason"].get("imu_gap") == 1
+    # measured: ekf end 0.155 m / yaw 2.9 deg, graph 0.049 m / 0.4 deg (clean: 2-5 mm, 0.1 deg)
+    assert metrics["ekf"]["end_xy_m"] < 0.3 and metrics["ekf"]["end_yaw_deg"] < 6.0
+    assert metrics["graph"]["end_xy_m"] < 0.15 and metrics["graph"]["end_yaw_deg"] < 2.0
+    assert metrics["ekf"]["ate_rmse_m"] < 0.15 and metrics["graph"]["ate_rmse_m"] < 0.08
+
+
+def test_the_ekf_re_anchors_on_the_legs_instead_of_locking_itself_out(logs):
+    # A slip test 10x tighter than physics and a 10x tighter velocity noise: every foot looks
+    # like slipping once the velocity is a little off. The filter must still follow the legs.
+    tight = {"estimators": {"ekf": {"slip_speed_mps": 0.025, "leg_noise_scale": 0.01}}}
+    metrics, results = _score(logs["clean"], ["ekf"], tight)
+    s = results["ekf"].summary
+    assert s.get("leg_re_anchors", 0) >= 1, s
+    assert metrics["ekf"]["ate_rmse_m"] < 0.1 and metrics["ekf"]["end_xy_m"] < 0.2
+
+
+@pytest.mark.slow
+def test_the_real_lap_without_foot_sensors_detects_contact_from_the_kinematics(go1_log, tmp_path, caplog):
+    # Before: no foot topic meant no contact, no leg update, dead reckoning (ATE 18.8 m), silently.
+    from fgquad.sim.faults import without_foot_sensors
+
+    cfg = load_config(CONFIGS / "go1_square.yaml")
+    bare = tmp_path / "no_feet.mcap"
+    without_foot_sensors(go1_log, bare, cfg.topics)
+    with caplog.at_level("WARNING"):
+        out = pipeline.run(bare, cfg, ["ekf", "graph"])
+    assert any("no foot-sensor topic" in r.message for r in caplog.records)
+    m = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)["estimators"]
+    # measured: ekf 0.083 m, graph 0.072 m (with the sensors: 0.087 and 0.066 m); target 2x the clean ATE
+    assert m["ekf"]["ate_rmse_m"] < 2 * 0.087 and m["graph"]["ate_rmse_m"] < 2 * 0.066
+    assert out.results["ekf"].summary["contact"]["fallbacks_total"] >= 4

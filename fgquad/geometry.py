@@ -7,9 +7,14 @@ Z-Y-X (yaw-pitch-roll) decomposition; perturbations are on the right, R·Exp(δ�
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from fgquad import kernels
+
+# the compiled kernels' helpers, run as plain Python on floats (one definition, fgquad.kernels)
+_so3_exp9 = kernels.so3_exp9.py_func
+_inv33_checked = kernels.inv33_checked.py_func
+_quat_xyzw_from_rows = kernels.quat_xyzw_from_rows.py_func
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -24,18 +29,8 @@ def so3_exp_rows(x: float, y: float, z: float) -> list[list[float]]:
     For code that chains 3x3 products in plain Python, where numpy's per-call overhead
     exceeds the arithmetic.
     """
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-8:
-        a, b = 1.0, 0.5
-    else:
-        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle**2
-    # I + a [phi]x + (b [phi]x) [phi]x, the products in the order a 3x3 matmul takes them
-    bx, by, bz = b * x, b * y, b * z
-    return [
-        [1.0 - (bz * z + by * y), by * x - a * z, bz * x + a * y],
-        [bx * y + a * z, 1.0 - (bz * z + bx * x), bz * y - a * x],
-        [bx * z - a * y, by * z + a * x, 1.0 - (by * y + bx * x)],
-    ]
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _so3_exp9(x, y, z)
+    return [[e00, e01, e02], [e10, e11, e12], [e20, e21, e22]]
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:
@@ -59,16 +54,10 @@ def inv33(M: list[list[float]]) -> list[list[float]]:
         numpy.linalg.LinAlgError: a singular matrix, as ``np.linalg.inv`` would.
     """
     (a, b, c), (d, e, f), (g, h, i) = M
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
-    if det == 0.0:
+    ok, i00, i01, i02, i10, i11, i12, i20, i21, i22 = _inv33_checked(a, b, c, d, e, f, g, h, i)
+    if not ok:
         raise np.linalg.LinAlgError("Singular matrix")
-    r = 1.0 / det
-    return [
-        [A * r, (c * h - b * i) * r, (b * f - c * e) * r],
-        [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
-        [C * r, (b * g - a * h) * r, (a * e - b * d) * r],
-    ]
+    return [[i00, i01, i02], [i10, i11, i12], [i20, i21, i22]]
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -139,24 +128,7 @@ def tilt_from_specific_force(sensor_f: np.ndarray) -> np.ndarray:
 def quat_xyzw_from_matrix(R: np.ndarray | list[list[float]]) -> np.ndarray:
     """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (an array or nested lists, rows)."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist() if type(R) is np.ndarray else R
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
-    x, y, z, w = q
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0.0:
-        n = -n
-    return np.array((x / n, y / n, z / n, w / n))
+    return np.array(_quat_xyzw_from_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22))
 
 
 def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:

@@ -35,10 +35,11 @@ import numpy as np
 from numba import njit
 
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.eskf_core import UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _matmul, _update3_kernel
+from fgquad.estimators.eskf_core import UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _update3_kernel
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import InitialState, initial_base_position
 from fgquad.geometry import skew
+from fgquad.kernels import cross3, fuse_information, inv33, matmul, quat_xyzw_from_rows
 from fgquad.measurements import ImuSample
 
 if TYPE_CHECKING:
@@ -399,9 +400,9 @@ class LegOdometryEkf:
             self._counters["standstill_updates"] += 1
 
 
-def _cross3(a: list[float], b: list[float]) -> list[float]:
-    """a × b for two 3-vectors given as floats."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+def _cross3(a: list[float], b: list[float]) -> tuple[float, float, float]:
+    """a × b for two 3-vectors given as floats (:func:`fgquad.kernels.cross3`)."""
+    return cross3(a[0], a[1], a[2], b[0], b[1], b[2])
 
 
 def _all_finite(a: np.ndarray) -> bool:
@@ -438,7 +439,7 @@ def _output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_
             for j in range(3):
                 W[i, j] = R[i, 0] * B[j, 0] + R[i, 1] * B[j, 1] + R[i, 2] * B[j, 2]
     rx, ry, rz = base_p_imu[0], base_p_imu[1], base_p_imu[2]
-    lx, ly, lz = oy * rz - oz * ry, oz * rx - ox * rz, ox * ry - oy * rx
+    lx, ly, lz = cross3(ox, oy, oz, rx, ry, rz)
     world_p, world_v = np.empty(3), np.empty(3)
     for i in range(3):
         world_p[i] = p[i] - (W[i, 0] * rx + W[i, 1] * ry + W[i, 2] * rz)
@@ -467,41 +468,13 @@ def _output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_
                 acc += JP[i, k] * J[j, k]
             pose_cov[i, j] = acc
     vel_cov = P[3:6, 3:6].copy()
-    # world_q_base_xyzw (fgquad.geometry.quat_xyzw_from_matrix)
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = W[0, 0], W[0, 1], W[0, 2], W[1, 0], W[1, 1], W[1, 2], W[2, 0], W[2, 1], W[2, 2]
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0.0:
-        n = -n
+    x, y, z, w = quat_xyzw_from_rows(W[0, 0], W[0, 1], W[0, 2], W[1, 0], W[1, 1], W[1, 2], W[2, 0], W[2, 1], W[2, 2])
     q = np.empty(4)
-    q[0], q[1], q[2], q[3] = x / n, y / n, z / n, w / n
+    q[0], q[1], q[2], q[3] = x, y, z, w
     return world_p, q, world_v, pose_cov, vel_cov
 
 
 _ALL_SLIPPING = -1  # _leg_update_kernel's status when every foot was left out
-
-
-@njit(cache=True)
-def _inv33(a, b, c, d, e, f, g, h, i):  # noqa: ANN001, ANN202
-    """:func:`fgquad.geometry.inv33` compiled: the inverse of rows (a b c; d e f; g h i), row-major."""
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
-    if det == 0.0:
-        raise np.linalg.LinAlgError("Singular matrix")
-    r = 1.0 / det
-    return A * r, (c * h - b * i) * r, (b * f - c * e) * r, B * r, (a * i - c * g) * r, (c * d - a * f) * r, C * r, (b * g - a * h) * r, (a * e - b * d) * r
 
 
 @njit(cache=True)
@@ -533,12 +506,13 @@ def _leg_update_kernel(  # noqa: ANN202
     for k in range(3):
         H[0, 3 + k], H[1, 3 + k], H[2, 3 + k] = R[k, 0], R[k, 1], R[k, 2]
     H[0, 7], H[0, 8], H[1, 6], H[1, 8], H[2, 6], H[2, 7] = -z, y, z, -x, -y, x
-    HPHt = _matmul(H, _matmul(P, H.T.copy()))
+    HPHt = matmul(H, matmul(P, H.T.copy()))
     p00, p01, p02, p10, p11, p12, p20, p21, p22 = (HPHt[0, 0], HPHt[0, 1], HPHt[0, 2], HPHt[1, 0], HPHt[1, 1], HPHt[1, 2],
                                                    HPHt[2, 0], HPHt[2, 1], HPHt[2, 2])  # fmt: skip
     m = zs.shape[0]
     slipping = np.zeros(m, np.bool_)
-    kept = np.empty((m, 12))
+    kept_z = np.empty((m, 3))
+    kept_c = np.empty((m, 3, 3))
     n_kept = 0
     # 6. slip test per stance foot: world speed of the foot and its χ² consistency
     for k in range(m):
@@ -566,38 +540,24 @@ def _leg_update_kernel(  # noqa: ANN202
         r0, r1, r2 = zx - hx, zy - hy, zz - hz
         slip = False
         if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > slip_speed:  # |R r| = |r|
-            a, b, c, d, e, g, kk, mm, n = _inv33(p00 + c00, p01 + c01, p02 + c02, p10 + c10, p11 + c11, p12 + c12,
-                                                 p20 + c20, p21 + c21, p22 + c22)  # (H P Hᵀ + R_i)⁻¹  # fmt: skip
+            a, b, c, d, e, g, kk, mm, n = inv33(p00 + c00, p01 + c01, p02 + c02, p10 + c10, p11 + c11, p12 + c12,
+                                                p20 + c20, p21 + c21, p22 + c22)  # (H P Hᵀ + R_i)⁻¹  # fmt: skip
             slip = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (kk * r0 + mm * r1 + n * r2) > gate
         if slip:
             slipping[k] = True
             if slip_handling:
                 continue
-        row = kept[n_kept]
-        row[0], row[1], row[2], row[3], row[4], row[5] = zx, zy, zz, c00, c01, c02
-        row[6], row[7], row[8], row[9], row[10], row[11] = c10, c11, c12, c20, c21, c22
+        kept_z[n_kept, 0], kept_z[n_kept, 1], kept_z[n_kept, 2] = zx, zy, zz
+        kc = kept_c[n_kept]
+        kc[0, 0], kc[0, 1], kc[0, 2], kc[1, 0], kc[1, 1], kc[1, 2], kc[2, 0], kc[2, 1], kc[2, 2] = c00, c01, c02, c10, c11, c12, c20, c21, c22
         n_kept += 1
     if n_kept == 0:
         return _ALL_SLIPPING, slipping, p, v, R, b_a, b_g, P
     # 7. information-weighted fusion of the remaining feet, then one gated update
-    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0  # Σ R_i⁻¹
-    b0 = b1 = b2 = 0.0  # Σ R_i⁻¹ z_i
-    for k in range(n_kept):
-        zx, zy, zz, c00, c01, c02, c10, c11, c12, c20, c21, c22 = (kept[k, 0], kept[k, 1], kept[k, 2], kept[k, 3], kept[k, 4],
-                                                                   kept[k, 5], kept[k, 6], kept[k, 7], kept[k, 8], kept[k, 9],
-                                                                   kept[k, 10], kept[k, 11])  # fmt: skip
-        i00, i01, i02, i10, i11, i12, i20, i21, i22 = _inv33(c00, c01, c02, c10, c11, c12, c20, c21, c22)
-        s00, s01, s02, s10, s11, s12 = s00 + i00, s01 + i01, s02 + i02, s10 + i10, s11 + i11, s12 + i12
-        s20, s21, s22 = s20 + i20, s21 + i21, s22 + i22
-        b0 += i00 * zx + i01 * zy + i02 * zz
-        b1 += i10 * zx + i11 * zy + i12 * zz
-        b2 += i20 * zx + i21 * zy + i22 * zz
-    f00, f01, f02, f10, f11, f12, f20, f21, f22 = _inv33(s00, s01, s02, s10, s11, s12, s20, s21, s22)
+    (vx, vy, vz), (f00, f01, f02, f10, f11, f12, f20, f21, f22), _ = fuse_information(kept_z, kept_c, n_kept)
     Rn = np.empty((3, 3))
     Rn[0, 0], Rn[0, 1], Rn[0, 2], Rn[1, 0], Rn[1, 1], Rn[1, 2], Rn[2, 0], Rn[2, 1], Rn[2, 2] = f00, f01, f02, f10, f11, f12, f20, f21, f22
-    r0 = f00 * b0 + f01 * b1 + f02 * b2 - hx
-    r1 = f10 * b0 + f11 * b1 + f12 * b2 - hy
-    r2 = f20 * b0 + f21 * b1 + f22 * b2 - hz
+    r0, r1, r2 = vx - hx, vy - hy, vz - hz
     status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated)
     return status, slipping, p1, v1, R1, ba1, bg1, P1
 

@@ -40,6 +40,7 @@ from numba import njit
 from scipy.stats import chi2
 
 from fgquad.geometry import skew, so3_exp_rows
+from fgquad.kernels import cross3, inv33_checked, so3_exp9
 
 P_, V_, TH_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -254,22 +255,8 @@ def _transition_entries(R: list[list[float]], E: list[list[float]], fx: float, f
 # per-call overhead is many times the arithmetic. The nominal-state arithmetic is written
 # in the same order as the float code it replaced; the covariance products sum over the
 # non-zero entries of F and H only, which differs from dense BLAS products by rounding.
-
-
-@njit(cache=True, inline="always")
-def _so3_exp9(x: float, y: float, z: float) -> tuple[float, ...]:
-    """:func:`fgquad.geometry.so3_exp_rows`, compiled: the 9 entries, row-major, same operations."""
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-8:
-        a, b = 1.0, 0.5
-    else:
-        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle**2
-    bx, by, bz = b * x, b * y, b * z
-    return (
-        1.0 - (bz * z + by * y), by * x - a * z, bz * x + a * y,
-        bx * y + a * z, 1.0 - (bz * z + bx * x), bz * y - a * x,
-        bx * z - a * y, by * z + a * x, 1.0 - (by * y + bx * x),
-    )  # fmt: skip
+# Shared helpers (SO(3) exp, 3x3 inverse, cross product) live in fgquad.kernels; the numpy
+# twins the tests hold these kernels to are in tests/test_compiled_kernels.py.
 
 
 @njit(cache=True)
@@ -279,7 +266,7 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
     bax, bay, baz = b_a[0], b_a[1], b_a[2]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
     # 1.-2. attitude with the mean bias-corrected rate
-    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _so3_exp9(
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = so3_exp9(
         (0.5 * (w0x + w1x) - bgx) * dt, (0.5 * (w0y + w1y) - bgy) * dt, (0.5 * (w0z + w1z) - bgz) * dt
     )
     R1 = np.empty((3, 3))
@@ -302,7 +289,8 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
     B = np.empty((3, 3))
     for i in range(3):
         c0, c1, c2 = R[i, 0], R[i, 1], R[i, 2]
-        A[i, 0], A[i, 1], A[i, 2] = (c2 * fy - c1 * fz) * dt, (c0 * fz - c2 * fx) * dt, (c1 * fx - c0 * fy) * dt
+        x, y, z = cross3(fx, fy, fz, c0, c1, c2)  # row i of −R̄ [f̄]× is −(R̄_i × f̄) = f̄ × R̄_i
+        A[i, 0], A[i, 1], A[i, 2] = x * dt, y * dt, z * dt
         B[i, 0], B[i, 1], B[i, 2] = -c0 * dt, -c1 * dt, -c2 * dt
     Et = np.empty((3, 3))  # the δθ block of F: Eᵀ
     Et[0, 0], Et[0, 1], Et[0, 2] = e00, e10, e20
@@ -332,19 +320,6 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
 
 
 @njit(cache=True)
-def _matmul(A, B):  # noqa: ANN001, ANN202
-    """A B (dense, small), summing over the inner index in order."""
-    n, m, k = A.shape[0], B.shape[1], A.shape[1]
-    out = np.zeros((n, m))
-    for i in range(n):
-        for j in range(k):
-            a = A[i, j]
-            for c in range(m):
-                out[i, c] += a * B[j, c]
-    return out
-
-
-@njit(cache=True)
 def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
     """Steps 6-7 for a 3-vector residual (H 3x15): (status, NIS, δx, the Joseph-form P)."""
     PHt = np.zeros((15, 3))  # P Hᵀ
@@ -364,15 +339,10 @@ def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
     a, b, c = HPHt[0, 0] + Rn[0, 0], HPHt[0, 1] + Rn[0, 1], HPHt[0, 2] + Rn[0, 2]
     d, e, f = HPHt[1, 0] + Rn[1, 0], HPHt[1, 1] + Rn[1, 1], HPHt[1, 2] + Rn[1, 2]
     g, h, i = HPHt[2, 0] + Rn[2, 0], HPHt[2, 1] + Rn[2, 1], HPHt[2, 2] + Rn[2, 2]
-    # 6. S⁻¹ (adjugate over determinant, as fgquad.geometry.inv33) and the gate
-    cA, cB, cC = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * cA + b * cB + c * cC
-    if det == 0.0:
+    # 6. S⁻¹ and the gate
+    ok, s00, s01, s02, s10, s11, s12, s20, s21, s22 = inv33_checked(a, b, c, d, e, f, g, h, i)
+    if not ok:
         return UPDATE_SINGULAR, math.inf, np.zeros(15), P
-    rd = 1.0 / det
-    s00, s01, s02 = cA * rd, (c * h - b * i) * rd, (b * f - c * e) * rd
-    s10, s11, s12 = cB * rd, (a * i - c * g) * rd, (c * d - a * f) * rd
-    s20, s21, s22 = cC * rd, (b * g - a * h) * rd, (a * e - b * d) * rd
     nis = r0 * (s00 * r0 + s01 * r1 + s02 * r2) + r1 * (s10 * r0 + s11 * r1 + s12 * r2) + r2 * (s20 * r0 + s21 * r1 + s22 * r2)
     if not math.isfinite(nis) or (gated and nis > gate):
         return UPDATE_REJECTED, nis, np.zeros(15), P
@@ -428,7 +398,7 @@ def _inject_kernel(p, v, R, b_a, b_g, P, dx):  # noqa: ANN001, ANN202
     for k in range(3):
         p1[k], v1[k], ba1[k], bg1[k] = p[k] + dx[k], v[k] + dx[3 + k], b_a[k] + dx[9 + k], b_g[k] + dx[12 + k]
     x, y, z = dx[6], dx[7], dx[8]
-    e00, e01, e02, e10, e11, e12, e20, e21, e22 = _so3_exp9(x, y, z)
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = so3_exp9(x, y, z)
     R1 = np.empty((3, 3))
     for r in range(3):
         a0, a1, a2 = R[r, 0], R[r, 1], R[r, 2]

@@ -72,6 +72,7 @@ import numpy as np
 from numba import njit
 
 from fgquad.frontend.differentiator import LeastSquaresDifferentiator
+from fgquad.kernels import cross3, fuse_information
 from fgquad.measurements import JointState
 from fgquad.robot.kinematics import chain_kinematics
 
@@ -557,7 +558,9 @@ _UP = np.array([0.0, 0.0, 1.0])
 #
 # The per-joint-sample steps in numba (compiled on first use, cached on disk): the foot
 # kinematics, the rolling travel, the per-foot velocities and their fusion. The arithmetic
-# is written in the order the float code it replaced had it.
+# is written in the order the float code it replaced had it. Shared helpers (cross product,
+# 3x3 inverse, the information-weighted fusion) live in fgquad.kernels; the numpy twins the
+# tests hold these kernels to are in tests/test_compiled_kernels.py.
 
 
 @njit(cache=True)
@@ -584,11 +587,9 @@ def _roll_kernel(stance1, stance0, contact, J1, J0, q1, q0, cols, w0, w1, u0, u1
         fx, fy, fz = tx + fx * 0.5, ty + fy * 0.5, tz + fz * 0.5
         sx, sy, sz = rolled[i, 0], rolled[i, 1], rolled[i, 2]
         r = radius[i]
-        sx, sy, sz = (
-            sx - (ty * sz - tz * sy) + r * (fy * uz - fz * uy),
-            sy - (tz * sx - tx * sz) + r * (fz * ux - fx * uz),
-            sz - (tx * sy - ty * sx) + r * (fx * uy - fy * ux),
-        )
+        dx, dy, dz = cross3(tx, ty, tz, sx, sy, sz)  # dθ × s
+        gx, gy, gz = cross3(fx, fy, fz, ux, uy, uz)  # dφ × u
+        sx, sy, sz = sx - dx + r * gx, sy - dy + r * gy, sz - dz + r * gz
         out[i, 0], out[i, 1], out[i, 2] = sx, sy, sz
         anchors[i, 0], anchors[i, 1], anchors[i, 2] = contact[i, 0] - sx, contact[i, 1] - sy, contact[i, 2] - sz
     return anchors, out
@@ -609,7 +610,8 @@ def _jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd,
         for kk in range(n):
             c0, c1, c2, c3, c4, c5 = jac[i, kk, 0], jac[i, kk, 1], jac[i, kk, 2], jac[i, kk, 3], jac[i, kk, 4], jac[i, kk, 5]
             if rolling:  # J_c = J_p + r [u]× J_ω
-                x, y, z = c0 + r * (uy * c5 - uz * c4), c1 + r * (uz * c3 - ux * c5), c2 + r * (ux * c4 - uy * c3)
+                gx, gy, gz = cross3(ux, uy, uz, c3, c4, c5)
+                x, y, z = c0 + r * gx, c1 + r * gy, c2 + r * gz
             else:
                 x, y, z = c0, c1, c2
             qdj = qd[cols[i, kk]]
@@ -622,8 +624,8 @@ def _jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd,
             s11 += y * y
             s12 += y * z
             s22 += z * z
-        cx, cy, cz = contact[i, 0], contact[i, 1], contact[i, 2]
-        per_v[k, 0], per_v[k, 1], per_v[k, 2] = -(vx + (wy * cz - wz * cy)), -(vy + (wz * cx - wx * cz)), -(vz + (wx * cy - wy * cx))
+        lx, ly, lz = cross3(wx, wy, wz, contact[i, 0], contact[i, 1], contact[i, 2])  # ω × c
+        per_v[k, 0], per_v[k, 1], per_v[k, 2] = -(vx + lx), -(vy + ly), -(vz + lz)
         e = per_enc[k]
         e[0], e[1], e[2], e[3], e[4], e[5] = qd_var * s00, qd_var * s01, qd_var * s02, qd_var * s11, qd_var * s12, qd_var * s22
     levers = np.empty((m, 3))
@@ -631,17 +633,6 @@ def _jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd,
         levers[k] = contact[feet[k]]
     v, cov, per_cov = _fuse_kernel(per_v, per_enc, levers, gyro_var, floor)
     return v, cov, per_v, per_cov
-
-
-@njit(cache=True, inline="always")
-def _sym_inv33(m00, m01, m02, m11, m12, m22):  # noqa: ANN001, ANN202
-    """Inverse of a symmetric 3x3 given by its upper triangle (adjugate over determinant), same layout."""
-    c00, c01, c02 = m11 * m22 - m12 * m12, m12 * m02 - m01 * m22, m01 * m12 - m11 * m02
-    det = m00 * c00 + m01 * c01 + m02 * c02
-    if det == 0.0:
-        raise np.linalg.LinAlgError("Singular matrix")
-    r = 1.0 / det
-    return c00 * r, c01 * r, c02 * r, (m00 * m22 - m02 * m02) * r, (m02 * m01 - m00 * m12) * r, (m00 * m11 - m01 * m01) * r
 
 
 @njit(cache=True)
@@ -659,33 +650,34 @@ def _fuse_kernel(per_v, per_enc, levers, gyro_var, floor):  # noqa: ANN001, ANN2
         error δω is crossed with; gyro_var: σ_ω²; floor: the per-axis floor variance.
     """
     gv = gyro_var
-    s00 = s01 = s02 = s11 = s12 = s22 = 0.0  # Σ I_i
-    b0 = b1 = b2 = 0.0  # Σ I_i v_i
-    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # Σ I_i [c_i]×
     m = per_v.shape[0]
+    M = np.empty((m, 3, 3))  # M_i: the encoder terms and the floor
     per_cov = np.empty((m, 3, 3))
     for k in range(m):
         m00, m01, m02, m11, m12, m22 = per_enc[k, 0], per_enc[k, 1], per_enc[k, 2], per_enc[k, 3], per_enc[k, 4], per_enc[k, 5]
-        vx, vy, vz = per_v[k, 0], per_v[k, 1], per_v[k, 2]
-        lx, ly, lz = levers[k, 0], levers[k, 1], levers[k, 2]
         m00, m11, m22 = m00 + floor, m11 + floor, m22 + floor
-        i00, i01, i02, i11, i12, i22 = _sym_inv33(m00, m01, m02, m11, m12, m22)  # I = M⁻¹
-        s00, s01, s02, s11, s12, s22 = s00 + i00, s01 + i01, s02 + i02, s11 + i11, s12 + i12, s22 + i22
-        b0 += i00 * vx + i01 * vy + i02 * vz
-        b1 += i01 * vx + i11 * vy + i12 * vz
-        b2 += i02 * vx + i12 * vy + i22 * vz
-        # I [c]×: row k is I_k × c
-        a00, a01, a02 = a00 + (i01 * lz - i02 * ly), a01 + (i02 * lx - i00 * lz), a02 + (i00 * ly - i01 * lx)
-        a10, a11, a12 = a10 + (i11 * lz - i12 * ly), a11 + (i12 * lx - i01 * lz), a12 + (i01 * ly - i11 * lx)
-        a20, a21, a22 = a20 + (i12 * lz - i22 * ly), a21 + (i22 * lx - i02 * lz), a22 + (i02 * ly - i12 * lx)
+        Mk = M[k]
+        Mk[0, 0], Mk[0, 1], Mk[0, 2], Mk[1, 0], Mk[1, 1], Mk[1, 2], Mk[2, 0], Mk[2, 1], Mk[2, 2] = m00, m01, m02, m01, m11, m12, m02, m12, m22
         # M + σ_ω² [c]× [c]×ᵀ
+        lx, ly, lz = levers[k, 0], levers[k, 1], levers[k, 2]
         xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
         xx, yy, zz = m00 + gv * (lz * lz + ly * ly), m11 + gv * (lz * lz + lx * lx), m22 + gv * (ly * ly + lx * lx)
         c = per_cov[k]
         c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2] = xx, xy, xz, xy, yy, yz, xz, yz, zz
-    p00, p01, p02, p11, p12, p22 = _sym_inv33(s00, s01, s02, s11, s12, s22)  # Σ = (Σ I_i)⁻¹
+    # I_i = M_i⁻¹ (M_i symmetric, so I_i and Σ are exactly symmetric), Σ = (Σ I_i)⁻¹, v = Σ Σ_i I_i v_i
+    (vx, vy, vz), (p00, p01, p02, _, p11, p12, _, _, p22), infos = fuse_information(per_v, M, m)
+    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # Σ I_i [c_i]×: row j is Σ_i (I_i)_j × c_i
+    for k in range(m):
+        lx, ly, lz = levers[k, 0], levers[k, 1], levers[k, 2]
+        info = infos[k]
+        x, y, z = cross3(info[0, 0], info[0, 1], info[0, 2], lx, ly, lz)
+        a00, a01, a02 = a00 + x, a01 + y, a02 + z
+        x, y, z = cross3(info[0, 1], info[1, 1], info[1, 2], lx, ly, lz)
+        a10, a11, a12 = a10 + x, a11 + y, a12 + z
+        x, y, z = cross3(info[0, 2], info[1, 2], info[2, 2], lx, ly, lz)
+        a20, a21, a22 = a20 + x, a21 + y, a22 + z
     v = np.empty(3)
-    v[0], v[1], v[2] = p00 * b0 + p01 * b1 + p02 * b2, p01 * b0 + p11 * b1 + p12 * b2, p02 * b0 + p12 * b1 + p22 * b2
+    v[0], v[1], v[2] = vx, vy, vz
     # G = Σ Σ_i I_i [c_i]×, Cov(v) = Σ + σ_ω² G Gᵀ (both symmetric as computed)
     g00, g01, g02 = p00 * a00 + p01 * a10 + p02 * a20, p00 * a01 + p01 * a11 + p02 * a21, p00 * a02 + p01 * a12 + p02 * a22
     g10, g11, g12 = p01 * a00 + p11 * a10 + p12 * a20, p01 * a01 + p11 * a11 + p12 * a21, p01 * a02 + p11 * a12 + p12 * a22

@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit
 
+from fgquad.kernels import cross3
+
 
 @njit(cache=True)
 def chain_kinematics(q, up, radius, rolling, q_index, joint_R, joint_t, axis_kind, axis, frame_R, frame_t):  # noqa: ANN001, ANN202
@@ -73,7 +75,7 @@ def chain_kinematics(q, up, radius, rolling, q_index, joint_R, joint_t, axis_kin
             wy = R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az
             wz = R[2, 0] * ax + R[2, 1] * ay + R[2, 2] * az
             col = jac[f, k]
-            col[0], col[1], col[2] = t1 * wz - t2 * wy, t2 * wx - t0 * wz, t0 * wy - t1 * wx  # t_i × ω
+            col[0], col[1], col[2] = cross3(t0, t1, t2, wx, wy, wz)  # t_i × ω
             col[3], col[4], col[5] = wx, wy, wz
         ft = frame_t[f]
         px = R[0, 0] * ft[0] + R[0, 1] * ft[1] + R[0, 2] * ft[2] + t[0]
@@ -81,8 +83,8 @@ def chain_kinematics(q, up, radius, rolling, q_index, joint_R, joint_t, axis_kin
         pz = R[2, 0] * ft[0] + R[2, 1] * ft[1] + R[2, 2] * ft[2] + t[2]
         for k in range(n):
             col = jac[f, k]
-            wx, wy, wz = col[3], col[4], col[5]
-            col[0], col[1], col[2] = col[0] - (py * wz - pz * wy), col[1] - (pz * wx - px * wz), col[2] - (px * wy - py * wx)
+            x, y, z = cross3(px, py, pz, col[3], col[4], col[5])  # p × ω
+            col[0], col[1], col[2] = col[0] - x, col[1] - y, col[2] - z
         if rolling:
             r = radius[f]
             contact[f, 0], contact[f, 1], contact[f, 2] = px - r * up[0], py - r * up[1], pz - r * up[2]

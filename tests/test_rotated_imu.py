@@ -1,0 +1,55 @@
+"""A rotated IMU mount (configs/robots/go1_rotated_imu.yaml: 90° about z, 180° about x) scores
+as the identity mount: every use of base_R_imu in the front end and the estimators is exercised."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fgquad import pipeline
+from fgquad.config import load_config
+from fgquad.eval.metrics import evaluate
+from fgquad.robot import load_robot
+from fgquad.sim import simulate
+
+from conftest import CONFIGS
+
+# a 30 s lap with a noise-free IMU: the two logs then differ only in the IMU axes (and rounding),
+# so the estimates must agree far closer than any mount bug (a 180° roll, a swapped axis) allows
+SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0},
+                 "imu": {"gyro_noise": 0.0, "accel_noise": 0.0, "gyro_bias_rw": 0.0, "accel_bias_rw": 0.0}}}  # fmt: skip
+SCENARIOS = {"identity": CONFIGS / "scenarios" / "default.yaml", "rotated": CONFIGS / "scenarios" / "rotated_imu.yaml"}
+
+
+def test_rotated_mount_config():
+    cfg = load_config(SCENARIOS["rotated"])
+    B = load_robot(cfg.robot).base_R_imu
+    np.testing.assert_allclose(B, [[0, 1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-15)
+    # the same physical biases as the default scenario's
+    default = load_config(SCENARIOS["identity"]).sim.imu
+    np.testing.assert_allclose(B @ cfg.sim.imu.gyro_bias0, default.gyro_bias0, atol=1e-15)
+    np.testing.assert_allclose(B @ cfg.sim.imu.accel_bias0, default.accel_bias0, atol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def scores(tmp_path_factory) -> dict[str, dict]:
+    out = {}
+    for mount, scenario in SCENARIOS.items():
+        log = tmp_path_factory.mktemp(mount) / "lap.mcap"
+        cfg = load_config(scenario, overrides=SHORT)
+        simulate(cfg, log)
+        run = pipeline.run(log, cfg, ["ekf", "graph"], require_ground_truth=True)
+        out[mount] = evaluate(run.truth.trajectory(), {n: r.trajectory() for n, r in run.results.items()}, None, cfg.eval)["estimators"]
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ekf", "graph"])
+def test_rotated_mount_scores_as_the_identity_mount(scores, name):
+    ident, rot = scores["identity"][name], scores["rotated"][name]
+    assert ident["ate_rmse_m"] < 0.05
+    assert rot["ate_rmse_m"] == pytest.approx(ident["ate_rmse_m"], abs=2e-3, rel=0.05)
+    assert rot["end_xy_m"] == pytest.approx(ident["end_xy_m"], abs=5e-3)
+    assert rot["end_yaw_deg"] == pytest.approx(ident["end_yaw_deg"], abs=0.05)
+    for axis in ("roll", "pitch", "yaw"):
+        assert rot["rmse_rpy_deg"][axis] == pytest.approx(ident["rmse_rpy_deg"][axis], abs=0.05)

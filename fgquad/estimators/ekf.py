@@ -8,9 +8,11 @@ the equations. This module feeds it the front end's typed samples
                       window, height from leg kinematics
     ImuSample      2. prediction over the last IMU interval (mean-value integration)
                    3. output at IMU rate: the base pose, velocity and covariance
-    ImuGap         2'. the IMU stopped: no integration across the gap; the position is
-                      bridged on the leg-observed velocity, the covariance inflated by what
-                      the gap leaves unknown (``gap_rate_sigma_radps``, ``gap_accel_sigma_mps2``)
+    LegSample      2'. with a bridge (the IMU stalled): the legs' virtual IMU sample is
+       .bridge        integrated, the covariance inflated by what it leaves unknown
+                      (``gap_rate_sigma_radps``, ``gap_accel_sigma_mps2``)
+    ImuGap         2''. the IMU and the joints stopped: no integration across the gap; the
+                      position is bridged on the velocity, the covariance inflated as above
     LegSample      6. slip: a stance foot whose world velocity (from kinematics and the
                       current estimate) exceeds a speed and fails a χ² test is left out
                    7. update with the fused velocity of the remaining feet, χ²-gated
@@ -97,6 +99,10 @@ class LegOdometryEkf:
         gap_rate_sigma_radps, gap_accel_sigma_mps2: what an IMU gap leaves unknown: the
             angular rate (σ per axis, as a random walk of the attitude over the gap) and the
             acceleration (σ, of the velocity) [rad/s], [m/s²].
+        recover_after_s: when no leg update has been accepted for this long (every foot
+            flagged slipping or the update gated out), re-anchor on the legs (7') [s]. A
+            real slip lasts about a tenth of a second; a filter whose velocity has run
+            off would otherwise reject the legs forever.
     """
 
     name = "ekf"
@@ -116,8 +122,9 @@ class LegOdometryEkf:
         delay_compensation: bool = True,
         history_s: float = 0.1,
         terrain_sigma_m: float | None = None,
-        gap_rate_sigma_radps: float = 0.5,
-        gap_accel_sigma_mps2: float = 1.0,
+        gap_rate_sigma_radps: float = 0.05,
+        gap_accel_sigma_mps2: float = 0.3,
+        recover_after_s: float = 0.3,
     ) -> None:
         self.robot = robot
         self.foot_names = list(robot.foot_names)
@@ -134,6 +141,8 @@ class LegOdometryEkf:
         self.terrain_sigma = terrain_sigma_m
         self.gap_rate_sigma = gap_rate_sigma_radps
         self.gap_accel_sigma = gap_accel_sigma_mps2
+        self.recover_after_s = recover_after_s
+        self._last_leg_accept_s: float | None = None  # stamp of the latest accepted leg update
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
         self.history_s = history_s
@@ -178,8 +187,10 @@ class LegOdometryEkf:
         if isinstance(sample, ImuSample):
             return self._on_imu(sample)
         if isinstance(sample, LegSample):
+            out = None if sample.bridge is None else self._on_bridge(sample.bridge)
             self._on_leg(sample)
-        elif isinstance(sample, StaticInit):
+            return out
+        if isinstance(sample, StaticInit):
             self._start(sample.initial, sample.imu, sample.base_p_feet)
             return self._output(sample.stamp_s)
         elif isinstance(sample, ImuGap):
@@ -199,6 +210,10 @@ class LegOdometryEkf:
     def imu_attitude_and_gyro_bias(self) -> tuple[np.ndarray, np.ndarray]:
         """The front end's :class:`StateFeedback`: (world_R_imu, imu gyro bias [rad/s]) now."""
         return self.filter.R, self.filter.b_g
+
+    def imu_accel_bias(self) -> np.ndarray:
+        """The front end's :class:`StateFeedback`: the accelerometer bias [m/s²] now."""
+        return self.filter.b_a
 
     def started(self) -> bool:
         return self.filter is not None
@@ -241,6 +256,27 @@ class LegOdometryEkf:
         while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
             hist.popleft()
 
+    def _on_bridge(self, bridge: ImuSample) -> StateEstimate | None:
+        """2'. A virtual IMU sample from the legs while the IMU has stalled: integrated, with the
+        covariance of what the legs do not measure (the acceleration, the rotation about the
+        foot-to-foot line) added."""
+        if self.filter is None:
+            return None
+        dt = bridge.stamp_s - self._imu.stamp_s
+        out = self._on_imu(bridge)
+        self._counters["imu_bridged_samples"] += 1
+        self._inflate(dt, bridge_position=False)
+        return out
+
+    def _inflate(self, dt: float, bridge_position: bool) -> None:
+        f = self.filter
+        P = f.P.copy()
+        if bridge_position:  # the position moved on the velocity over dt
+            P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
+        P[3:6, 3:6] += np.eye(3) * (self.gap_accel_sigma**2 * dt)
+        P[6:9, 6:9] += np.eye(3) * (self.gap_rate_sigma**2 * dt)
+        f.P = P
+
     def _on_gap(self, gap: ImuGap) -> StateEstimate | None:
         """2'. No IMU for ``gap.gap_s``: bridge on the velocity the legs kept observing, inflate, restart the interval."""
         if self.filter is None:
@@ -248,11 +284,7 @@ class LegOdometryEkf:
         f, dt = self.filter, gap.gap_s
         self._counters["imu_gaps"] += 1
         f.p = f.p + f.v * dt
-        P = f.P.copy()
-        P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
-        P[3:6, 3:6] += np.eye(3) * (self.gap_accel_sigma**2 * dt)
-        P[6:9, 6:9] += np.eye(3) * (self.gap_rate_sigma**2 * dt)
-        f.P = P
+        self._inflate(dt, bridge_position=True)
         self._imu = gap.imu
         self._history.clear()
         self._gyro_sum[:] = 0.0
@@ -347,10 +379,43 @@ class LegOdometryEkf:
         self._counters["slip_detected"] += n_slip
         if n_slip:
             self.slipping_feet = frozenset(ft for ft, s in zip(feet, slipping) if s)
+        if status == UPDATE_ACCEPTED:
+            self._last_leg_accept_s = leg.stamp_s
+        elif self._last_leg_accept_s is not None and leg.stamp_s - self._last_leg_accept_s > self.recover_after_s:
+            self._re_anchor(leg, past, (lx, ly, lz))
+            return
         if status == _ALL_SLIPPING:
             self._counters["leg_updates_all_slipping"] += 1
             return
         self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
+
+    def _re_anchor(self, leg: LegVelocity, past: list[float] | None, lever: tuple[float, float, float]) -> None:
+        """7'. No leg update got in for ``recover_after_s``: the legs cannot all have slipped for
+        that long, the filter's velocity is what is wrong. Its velocity covariance is widened
+        to the disagreement and every stance foot is fused, ungated: the filter re-anchors on
+        the legs instead of locking itself out."""
+        f = self.filter
+        hx, hy, hz = (0.0, 0.0, 0.0) if past is None else past
+        feet = leg.feet
+        per_v, per_cov = leg.per_foot_v, leg.per_foot_cov
+        zs = np.array([per_v[ft] for ft in feet])
+        disagreement = float(np.linalg.norm(leg.base_v - (f.R.T @ f.v)))
+        P = f.P.copy()
+        P[3:6, 3:6] += np.eye(3) * max(disagreement, self.slip_speed) ** 2
+        f.P = P
+        status, _, p, v, R, b_a, b_g, P = _leg_update_kernel(
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, *lever,
+            zs, np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
+            self.leg_noise_scale, self.slip_speed, False, f.gate(3), False,
+        )
+        if status == UPDATE_ACCEPTED:
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P = p, v, R, b_a, b_g, P
+            self._last_leg_accept_s = leg.stamp_s
+            self.slipping_feet = frozenset()
+            self._counters["leg_re_anchors"] += 1
+            if self._counters["leg_re_anchors"] == 1:
+                log.warning("ekf: no leg update accepted for %.2f s at t=%.3f s (velocity %.2f m/s off the legs): re-anchored "
+                            "on the legs; further re-anchors are counted", self.recover_after_s, leg.stamp_s, disagreement)
 
     def _terrain(self, stance: dict[str, bool], leg: LegVelocity, base_p_feet: np.ndarray) -> None:
         """Flat ground: a foot's first leg update of a stance episode measures its height as the ground's."""

@@ -175,7 +175,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = _writable_dir(args.out)
     config = _load_config(args.config)
     names = pipeline.estimator_names(args.estimators, online_only=True)
+    if args.realtime:
+        return _realtime_and_report(args.log, config, names, out, args.speed)
     return _run_and_report(args.log, config, names, out, args.verbose)
+
+
+def _realtime_and_report(log: str, config: Any, names: list[str], out: Path, speed: float) -> int:
+    """``run --realtime``: each estimator alone, paced to the wall clock; a latency table and ``realtime.json``."""
+    from fgquad.config import write_resolved
+    from fgquad.online import replay_realtime
+
+    write_resolved(config, out)
+    print(f"replaying {Path(log).name} at {speed:g}x real time, each of {', '.join(names)} alone in turn ...")
+    reports = replay_realtime(log, config, names, speed)  # paced in memory: a signal interrupts it (exit 130)
+    head = ["estimator", "IMU samples", "outputs", "latency p50 [ms]", "p99 [ms]", "max [ms]", "late outputs", "fallbacks"]
+    rows = [[n, str(r.imu_samples), str(r.imu_outputs), f"{r.latency_ms_p50:.3f}", f"{r.latency_ms_p99:.3f}",
+             f"{r.latency_ms_max:.3f}", str(r.late_outputs), str(len(r.fallbacks))] for n, r in reports.items()]
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    for r in [head, *rows]:
+        print("  ".join([r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:])]).rstrip())
+    print("latency: from an IMU sample's arrival (its time in the log on the wall clock) to its output; "
+          "late: the output came after the next IMU sample was due")
+    path = out / "realtime.json"
+    path.write_text(json.dumps({"log": str(log), "speed": speed, "estimators": {n: r.as_dict() for n, r in reports.items()}}, indent=2))
+    print(f"wrote {path}")
+    return 0
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
@@ -334,6 +358,9 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="stream a log through the online estimators")
     p.add_argument("log")
     common(p, "out/run", True)
+    p.add_argument("--realtime", action="store_true",
+                   help="replay paced to the wall clock, each estimator alone, and report IMU-to-output latency and late outputs")
+    p.add_argument("--speed", type=float, default=1.0, help="with --realtime: replay speed factor (default 1: real time)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("batch", help="re-optimise a whole log offline (full-batch Levenberg-Marquardt over the graph's factors)")

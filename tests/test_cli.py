@@ -23,7 +23,8 @@ def fgquad(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[s
 def assert_one_line_error(proc: subprocess.CompletedProcess[str], needle: str) -> None:
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    # warnings about the input may come first (e.g. absent foot topics); the error itself is one line
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("WARNING ")]
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("fgquad: error:") and needle in lines[0], lines[0]
 

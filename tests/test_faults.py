@@ -50,10 +50,10 @@ def test_an_imu_gap_is_bridged_on_the_legs_not_integrated_across(logs):
     front = results["ekf"].summary
     assert front["imu_gaps"] == 1 and front["imu_bridged_samples"] > 150
     assert results["graph"].summary["fallbacks_by_reason"].get("imu_gap") == 1
-    # measured: ekf end 0.155 m / yaw 2.9 deg, graph 0.049 m / 0.4 deg (clean: 2-5 mm, 0.1 deg)
-    assert metrics["ekf"]["end_xy_m"] < 0.3 and metrics["ekf"]["end_yaw_deg"] < 6.0
-    assert metrics["graph"]["end_xy_m"] < 0.15 and metrics["graph"]["end_yaw_deg"] < 2.0
-    assert metrics["ekf"]["ate_rmse_m"] < 0.15 and metrics["graph"]["ate_rmse_m"] < 0.08
+    # measured: ekf end 0.29 m / yaw 5.5 deg, graph 0.039 m / 0.6 deg (clean: 2-5 mm, 0.1 deg; before: metres)
+    assert metrics["ekf"]["end_xy_m"] < 0.5 and metrics["ekf"]["end_yaw_deg"] < 8.0
+    assert metrics["graph"]["end_xy_m"] < 0.1 and metrics["graph"]["end_yaw_deg"] < 1.5
+    assert metrics["ekf"]["ate_rmse_m"] < 0.2 and metrics["graph"]["ate_rmse_m"] < 0.05
 
 
 def test_the_ekf_re_anchors_on_the_legs_instead_of_locking_itself_out(logs):

@@ -40,7 +40,7 @@ from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.eskf_core import UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _update3_kernel
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import InitialState, initial_base_position
-from fgquad.geometry import skew
+from fgquad.geometry import skew, so3_exp
 from fgquad.kernels import cross3, fuse_information, inv33, matmul, quat_xyzw_from_rows
 from fgquad.measurements import ImuSample
 
@@ -187,9 +187,10 @@ class LegOdometryEkf:
         if isinstance(sample, ImuSample):
             return self._on_imu(sample)
         if isinstance(sample, LegSample):
-            out = None if sample.bridge is None else self._on_bridge(sample.bridge)
+            if sample.bridge is not None:
+                return self._on_bridge(sample)
             self._on_leg(sample)
-            return out
+            return None
         if isinstance(sample, StaticInit):
             self._start(sample.initial, sample.imu, sample.base_p_feet)
             return self._output(sample.stamp_s)
@@ -256,17 +257,54 @@ class LegOdometryEkf:
         while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
             hist.popleft()
 
-    def _on_bridge(self, bridge: ImuSample) -> StateEstimate | None:
-        """2'. A virtual IMU sample from the legs while the IMU has stalled: integrated, with the
-        covariance of what the legs do not measure (the acceleration, the rotation about the
-        foot-to-foot line) added."""
-        if self.filter is None:
+    def _on_bridge(self, sample: LegSample) -> StateEstimate | None:
+        """2'. The IMU has stalled: leg odometry carries the state to the sample's stamp.
+
+        The attitude turns by the legs' rate (``sample.bridge``, the front end's virtual IMU
+        sample), the velocity is the legs' (base velocity rotated into the world; held when no
+        foot qualifies), the position moves on the mean velocity. No Kalman update: with the
+        IMU's acceleration gone, a leg-velocity update would explain the trot's unmodelled
+        accelerations as heading. The covariance grows by what the legs leave unknown
+        (``gap_rate_sigma_radps`` on the attitude; the leg velocity's covariance, floored at
+        ``gap_accel_sigma_mps2`` · dt, on the velocity and, integrated, the position).
+        """
+        f, bridge = self.filter, sample.bridge
+        if f is None:
             return None
         dt = bridge.stamp_s - self._imu.stamp_s
-        out = self._on_imu(bridge)
+        if dt <= 0.0:
+            return None
+        omega_imu = bridge.imu_omega - f.b_g
+        R = f.R @ so3_exp(omega_imu * dt)
+        v_old = f.v
+        v_cov = np.eye(3) * (self.gap_accel_sigma * dt) ** 2
+        if sample.velocity is not None:  # imu_v_imu = imu_R_base (base_v + ω × base_p_imu)
+            leg = sample.velocity
+            imu_v = self.imu_R_base @ (leg.base_v + np.cross(sample.base_omega, self.base_p_imu))
+            f.v = R @ imu_v
+            v_cov = R @ self.imu_R_base @ leg.covariance @ self.base_R_imu @ R.T * self.leg_noise_scale + v_cov
+        f.p = f.p + 0.5 * (v_old + f.v) * dt
+        f.R = R
+        P = f.P.copy()
+        P[0:3, 0:3] += v_cov * dt * dt
+        up = R[2]  # world z in the IMU frame: the legs measure the heading rate, gravity is gone with the IMU too
+        P[6:9, 6:9] += (np.eye(3) * 0.1 + 0.9 * np.outer(up, up)) * (self.gap_rate_sigma**2 * dt)
+        if sample.velocity is not None:
+            # v = R imu_v: δv = −R [imu_v]× δθ + R δimu_v, so the velocity inherits the attitude's
+            # uncertainty and correlations (uncorrelated, a heading error would look observable)
+            G = -R @ skew(imu_v)
+            P[3:6, :] = G @ P[6:9, :]
+            P[:, 3:6] = P[3:6, :].T
+            P[3:6, 3:6] = G @ P[6:9, 6:9] @ G.T + v_cov
+        else:
+            P[3:6, 3:6] += v_cov
+        f.P = P
+        self._imu, self._dt = bridge, dt
+        self._history.clear()
+        self._gyro_sum[:] = 0.0
+        self._gyro_n = 0
         self._counters["imu_bridged_samples"] += 1
-        self._inflate(dt, bridge_position=False)
-        return out
+        return self._output(bridge.stamp_s)
 
     def _inflate(self, dt: float, bridge_position: bool) -> None:
         f = self.filter

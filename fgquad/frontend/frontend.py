@@ -97,7 +97,7 @@ class FrontEnd:
         self.gravity = gravity_mps2
         self._bridging = False  # the IMU has stalled and the legs bridge it
         self._bridge_rate: np.ndarray | None = None  # the latest base rate the legs gave while bridging [rad/s]
-        self._prev_feet: tuple[np.ndarray, list[bool], float] | None = None  # (q, stance, stamp) of the previous joint sample
+        self._prev_feet: tuple[np.ndarray, list[bool], float] | None = None  # (foot anchors, stance, stamp) of the previous joint sample
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self.imu_R_base = self.base_R_imu.T
@@ -178,19 +178,20 @@ class FrontEnd:
             return None
         contacts = self.contact.contacts(js.stamp_s)
         stance = {foot: c.in_contact for foot, c in contacts.items()}
-        feet_now = (self._q, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
-        feet_before, self._prev_feet = self._prev_feet, feet_now
-        bridge = None
-        if self._bridging or js.stamp_s - self._imu.stamp_s > self._gap_limit_s():  # 6.
-            bridge = self._bridge(js.stamp_s, feet_before, feet_now)
+        bridging = self._bridging or js.stamp_s - self._imu.stamp_s > self._gap_limit_s()  # 6.
         world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
-        if bridge is not None:
-            omega_base, world_R_base = self.base_R_imu @ (bridge.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
+        if bridging:  # the legs' latest rate (the last gyro reading at first); this sample's comes from its feet below
+            rate = self._bridge_rate if self._bridging and self._bridge_rate is not None else None
+            omega_base = rate if rate is not None else self.base_R_imu @ (self._imu.imu_omega - gyro_bias)
+            world_R_base = world_R_imu @ self.imu_R_base
         elif self._B_is_identity:  # the products with the identity, exactly
             omega_base, world_R_base = self._imu.imu_omega - gyro_bias, world_R_imu
         else:
             omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
         leg = self.leg.update(js, omega_base, stance, world_R_base)
+        feet_now = (self.leg.base_p_feet, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
+        feet_before, self._prev_feet = self._prev_feet, feet_now
+        bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base) if bridging else None
         self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
         standstill = (
             leg is not None and len(leg.feet) == self.n_feet
@@ -202,8 +203,9 @@ class FrontEnd:
         return math.inf if self._imu_dt is None else self.max_imu_gap_samples * self._imu_dt
 
     def _bridge(self, stamp_s: float, before: tuple[np.ndarray, list[bool], float] | None,
-                now: tuple[np.ndarray, list[bool], float]) -> ImuSample:
-        """6. A virtual IMU sample at ``stamp_s`` from the legs: their base rotation rate, zero acceleration."""
+                now: tuple[np.ndarray, list[bool], float], held_omega: np.ndarray) -> ImuSample:
+        """6. A virtual IMU sample at ``stamp_s`` from the legs: the base rotation rate their world-fixed
+        points (the rolling feet's anchors) show since the previous joint sample, zero acceleration."""
         if not self._bridging:
             self._bridging, self._bridge_rate = True, None
             self._counters["imu_gaps"] += 1
@@ -211,14 +213,11 @@ class FrontEnd:
                 log.warning("IMU stalled at t=%.3f s (last sample %.3f s): bridged on the legs; further gaps are counted",
                             stamp_s, self._imu.stamp_s)
         self._counters["imu_bridged_samples"] += 1
-        dt = stamp_s - (before[2] if before is not None else stamp_s)
         base_omega = None
-        if before is not None and dt > 0.0:
-            base_omega = _feet_rotation_rate(
-                (self.robot.base_p_feet(before[0]), before[1]), (self.robot.base_p_feet(now[0]), now[1]), dt
-            )
-        if base_omega is None:  # no rigid stance pair: the last rate the legs gave (the gyro's at first)
-            base_omega = self._bridge_rate if self._bridge_rate is not None else self.base_R_imu @ (self._imu.imu_omega - self.feedback.imu_attitude_and_gyro_bias()[1])
+        if before is not None and stamp_s > before[2]:
+            base_omega = _feet_rotation_rate(before[:2], now[:2], stamp_s - before[2])
+        if base_omega is None:  # no rigid stance pair: the last rate (the legs', or the gyro's at first)
+            base_omega = held_omega
             self._counters["imu_bridge_rate_held"] += 1
         self._bridge_rate = base_omega
         world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()

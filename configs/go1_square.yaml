@@ -17,7 +17,6 @@ topics:
 init:
   static_window_s: 1.0    # the robot stands still from ~0.5 s to ~2 s
 leg_odometry:
-  rolling_feet: true          # the Go1 foot is a 2 cm sphere that rolls as the calf turns (+6 % distance)
   encoder_sigma_rad: 1.0e-4   # at rest: ~5e-5 rad from second differences, 4e-5 rad steps
   gyro_sigma_radps: 0.012     # gyro standard deviation at rest
   # Two well-loaded feet (readings > 250) disagree on the base velocity with a robust

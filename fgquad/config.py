@@ -247,8 +247,10 @@ class LegOdometryConfig(_Model):
     the log has no joint velocities; ``window`` = the paper's eq. 3 over
     ``window_samples`` (n = 15), ω × p as the window mean or the latest (the paper).
     ``rolling_feet`` models the rolling foot sphere (radius from the URDF unless
-    ``foot_radius_m``); off by default because the simulator's feet are points at the foot
-    frame (its stance feet keep the foot-frame origin fixed), on for the real Go1.
+    ``foot_radius_m``; a URDF without a foot sphere gives radius 0, point feet): on by
+    default, because legged robots' feet are spheres that roll as the leg turns (the real
+    Go1: library defaults ATE 0.143 -> 0.082 m with it; the simulator's feet roll too,
+    ``sim.rolling_feet``).
     Covariance: encoder noise through the Jacobian, gyro noise through the lever arm, plus
     ``velocity_floor_mps`` per axis. Frozen encoders: positions unchanged for ``frozen_s``
     while |gyro| exceeds ``frozen_gyro_radps``.
@@ -266,7 +268,7 @@ class LegOdometryConfig(_Model):
     window_omega: Literal["mean", "latest"] = "mean"
     skip_touchdown_samples: int = Field(0, ge=0)
     liftoff_guard_samples: int = Field(0, ge=0)  # a foot counts at k − G only if still in stance at k
-    rolling_feet: bool = False
+    rolling_feet: bool = True
     foot_radius_m: float | list[float] | None = None
     max_joint_gap_s: float = Field(0.05, gt=0.0)
     frozen_s: float = Field(0.03, gt=0.0)
@@ -337,6 +339,8 @@ class EkfConfig(_Model):
     delay_compensation: bool = True  # compare delayed leg velocities with the state of their time
     terrain: Literal["flat"] | None = None  # "flat": every stance episode's foot at the first one's height (as graph.terrain)
     terrain_sigma_m: float = Field(0.02, gt=0.0)  # standard deviation of that height, one χ²-gated update per episode [m]
+    adapt_leg_noise: bool = True  # raise the leg-velocity noise online when the innovations say it is too small
+    recover_after_s: float = Field(0.3, gt=0.0)  # no leg update accepted this long: re-anchor on the legs [s]
 
 
 class KinConfig(_Model):
@@ -523,6 +527,9 @@ class SimConfig(_Model):
     encoders: SimEncoderConfig = Field(default_factory=SimEncoderConfig)
     foot_sensors: SimFootSensorConfig = Field(default_factory=SimFootSensorConfig)
     slips: list[SlipConfig] = Field(default_factory=list)
+    # The feet are the URDF's collision spheres and roll without slipping in stance (the
+    # Go1's, A1's, ANYmal's and Solo12's feet are spheres); false: point feet at the foot frame.
+    rolling_feet: bool = True
     seed: int = 0
 
 

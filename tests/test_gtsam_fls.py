@@ -23,7 +23,9 @@ from conftest import CONFIGS
 from test_estimators import DT, G, _end_drift, _inject_nans, _run, _standing_stream, initializer, swaying_on_fixed_feet
 
 # one lap of the default square, quiet gyro: the errors come from the legs, not from yaw drift
-WALK = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise": 2.0e-4}}}
+# point feet: GTSAM's legged estimators take the foot frame as the contact point (on rolling feet, the
+# simulator's default, the same lap gives ATE 0.106 m instead of 0.069 m)
+WALK = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise": 2.0e-4}, "rolling_feet": False}}
 
 
 def _fls(robot, **kwargs) -> GtsamFls:

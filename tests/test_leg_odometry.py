@@ -86,9 +86,18 @@ def _read_truth_log(path: Path, config) -> TruthLog:
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory) -> TruthLog:
-    """Noise-free trot of 10 s along the default square (straight, then into the first corner)."""
-    config = load_config(overrides={"sim": {**NOISE_FREE, "duration_s": 10.0, "standing_s": 1.0}})
+    """Noise-free trot of 10 s along the default square (straight, then into the first corner), point feet."""
+    config = load_config(overrides={"sim": {**NOISE_FREE, "duration_s": 10.0, "standing_s": 1.0, "rolling_feet": False}})
     path = tmp_path_factory.mktemp("walk") / "walk.mcap"
+    simulate(config, path)
+    return _read_truth_log(path, config)
+
+
+@pytest.fixture(scope="module")
+def rolling_walk(tmp_path_factory) -> TruthLog:
+    """The same trot with the feet's collision spheres rolling (the simulator's default)."""
+    config = load_config(overrides={"sim": {**NOISE_FREE, "duration_s": 10.0, "standing_s": 1.0}})
+    path = tmp_path_factory.mktemp("rolling_walk") / "walk.mcap"
     simulate(config, path)
     return _read_truth_log(path, config)
 
@@ -228,6 +237,18 @@ def test_jacobian_velocity_matches_the_simulated_truth(go1_robot, walk: TruthLog
     assert np.all(rms < 3e-3), rms  # the differentiator's cubic term only
     assert np.max(np.abs(err)) < 1e-2
     np.testing.assert_allclose([v.delay_s for v in outs.values()], 0.02)  # centre of 5 samples at 100 Hz
+
+
+def test_rolling_model_matches_the_simulated_rolling_feet(go1_robot, rolling_walk: TruthLog) -> None:
+    # the simulator's rolling spheres and the estimator's rolling model agree as the point models do;
+    # the point model on rolling feet is biased by the rolling speed (~r times the calf's rate)
+    rms = {}
+    for rolling in (True, False):
+        outs = _run_velocity(LegOdometry(go1_robot, rolling_feet=rolling), rolling_walk)
+        err = np.array([v.base_v - rolling_walk.base_v[rolling_walk.index(t - v.delay_s)] for t, v in outs.items()])
+        rms[rolling] = np.sqrt(np.mean(err**2, axis=0))
+    assert np.all(rms[True] < 3e-3), rms
+    assert rms[False][0] > 3.0 * rms[True][0], rms
 
 
 def test_eq3_window_velocity_matches_the_truth_over_its_window(go1_robot, walk: TruthLog) -> None:
@@ -419,7 +440,7 @@ def test_make_leg_odometry_unpacks_the_config(go1_robot) -> None:
     lo = make_leg_odometry(config, go1_robot)
     assert lo.rolling and lo.guard == config.leg_odometry.liftoff_guard_samples > 0
     np.testing.assert_allclose(lo.radius, 0.02)
-    assert not make_leg_odometry(load_config(), go1_robot).rolling  # simulated feet are points
+    assert make_leg_odometry(load_config(), go1_robot).rolling  # feet are spheres that roll, in the simulator too
     with pytest.raises(ConfigError):
         load_config(overrides={"leg_odometry": {"method": "fourier"}})
 

@@ -13,6 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fgquad.config import FgquadConfig, load_config
+from fgquad.geometry import so3_log
 from fgquad.io.reader import LogReader
 from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
 from fgquad.robot import RobotModel
@@ -180,7 +181,7 @@ def test_imu_noise_and_bias_follow_the_config(tmp_path: Path) -> None:
 
 def test_stance_feet_stay_still_in_the_world(tmp_path: Path, go1_robot: RobotModel) -> None:
     robot = go1_robot
-    config = _config({"duration_s": 12.0, "standing_s": 1.0})
+    config = _config({"duration_s": 12.0, "standing_s": 1.0, "rolling_feet": False})  # point feet: the foot frame stays put
     _, log = _simulate(tmp_path, config)
     assert np.array_equal(log.contact_t, log.joint_t)
     world_p_feet = log.world_p_feet(robot)
@@ -292,7 +293,7 @@ def test_every_path_kind_walks(tmp_path: Path, kind: str) -> None:
 def test_a_slip_moves_one_stance_foot_by_its_distance(tmp_path: Path, go1_robot: RobotModel) -> None:
     robot = go1_robot
     slip = {"start_s": 4.0, "foot": "FL", "distance_m": 0.04, "duration_s": 0.1, "direction_xy": [0.0, 1.0]}
-    config = _config({"duration_s": 8.0, "standing_s": 1.0, "slips": [slip]})
+    config = _config({"duration_s": 8.0, "standing_s": 1.0, "slips": [slip], "rolling_feet": False})  # point feet
     summary, log = _simulate(tmp_path, config)
     (applied,) = summary.slips
     world_p_feet = log.world_p_feet(robot)
@@ -310,6 +311,30 @@ def test_a_slip_moves_one_stance_foot_by_its_distance(tmp_path: Path, go1_robot:
             if during[a:b].any():
                 p = world_p_feet[a:b, j]
                 assert np.max(np.linalg.norm(p - p[0], axis=1)) < 1e-3
+
+
+def test_rolling_feet_roll_the_sphere_centre_by_its_rotation(tmp_path: Path, go1_robot: RobotModel) -> None:
+    """A rolling foot sphere (the default) moves its centre, the foot frame, by r dφ × e_z in
+    stance: over a stance the centre's horizontal travel is r times the foot's rotation about
+    the horizontal axes, and it lands on its planned foothold again after the swing."""
+    robot = go1_robot
+    config = _config({"duration_s": 8.0, "standing_s": 1.0})
+    assert config.sim.rolling_feet
+    _, log = _simulate(tmp_path, config)
+    world_p_feet = log.world_p_feet(robot)
+    q = [robot.q_from_named(m.names, m.positions) for m in log.joints]
+    travels, predicted = [], []
+    for i, foot in enumerate(robot.feet):
+        for a, b in _episodes(log.contact[:, i])[1:-1]:
+            R = [log.gt_R[k] @ robot.base_R_feet(q[k])[i] for k in range(a, b)]
+            phi = np.zeros(3)
+            for k in range(1, len(R)):
+                phi += so3_log(R[k] @ R[k - 1].T)
+            travels.append(world_p_feet[b - 1, i, :2] - world_p_feet[a, i, :2])
+            predicted.append(foot.radius_m * np.array([phi[1], -phi[0]]))
+    travels, predicted = np.array(travels), np.array(predicted)
+    assert np.median(np.linalg.norm(predicted, axis=1)) > 3e-3  # the feet really roll (a few mm per stance)
+    np.testing.assert_allclose(travels, predicted, atol=5e-4)
 
 
 def test_a_slip_in_swing_waits_for_the_next_touchdown(tmp_path: Path) -> None:

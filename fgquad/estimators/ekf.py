@@ -99,6 +99,8 @@ class LegOdometryEkf:
         gap_rate_sigma_radps, gap_accel_sigma_mps2: what an IMU gap leaves unknown: the
             angular rate (σ per axis, as a random walk of the attitude over the gap) and the
             acceleration (σ, of the velocity) [rad/s], [m/s²].
+        adapt_leg_noise: estimate the leg-velocity noise online from the innovations (7''):
+            a factor ≥ 1 on the configured covariance.
         recover_after_s: when no leg update has been accepted for this long (every foot
             flagged slipping or the update gated out), re-anchor on the legs (7') [s]. A
             real slip lasts about a tenth of a second; a filter whose velocity has run
@@ -106,6 +108,9 @@ class LegOdometryEkf:
     """
 
     name = "ekf"
+    ADAPT_WINDOW_S = 2.0  # time constant of the innovation statistics [s]
+    ADAPT_NIS_CAP = 30.0  # one innovation counts at most this much (10x its mean)
+    ADAPT_NIS_HIGH = 9.0  # the mean NIS (3 when the noise is right) above which the leg noise is raised
 
     def __init__(
         self,
@@ -125,6 +130,7 @@ class LegOdometryEkf:
         gap_rate_sigma_radps: float = 0.05,
         gap_accel_sigma_mps2: float = 0.3,
         recover_after_s: float = 0.3,
+        adapt_leg_noise: bool = True,
     ) -> None:
         self.robot = robot
         self.foot_names = list(robot.foot_names)
@@ -142,6 +148,10 @@ class LegOdometryEkf:
         self.gap_rate_sigma = gap_rate_sigma_radps
         self.gap_accel_sigma = gap_accel_sigma_mps2
         self.recover_after_s = recover_after_s
+        self.adapt_leg_noise = adapt_leg_noise
+        self.adaptive_scale = 1.0  # the online factor on the leg-velocity covariance (7'')
+        self._mean_nis = 3.0
+        self._adapt_stamp: float | None = None
         self._last_leg_accept_s: float | None = None  # stamp of the latest accepted leg update
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
@@ -204,6 +214,8 @@ class LegOdometryEkf:
         if self.filter is not None:
             out["accel_bias_mps2"] = self.filter.b_a.tolist()
             out["gyro_bias_radps"] = self.filter.b_g.tolist()
+        if self.adapt_leg_noise:
+            out["leg_noise_adaptive_scale"] = self.adaptive_scale
         return out
 
     # ------------------------------------------------------------------ typed views for the front end and the graph
@@ -408,8 +420,10 @@ class LegOdometryEkf:
         status, slipping, p, v, R, b_a, b_g, P = _leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, lx, ly, lz,
             np.array([per_v[ft] for ft in feet]), np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
-            self.leg_noise_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
+            self.leg_noise_scale * self.adaptive_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
         )
+        if self.adapt_leg_noise:
+            self._adapt_leg_noise(leg, past, (lx, ly, lz))
         if status == UPDATE_ACCEPTED:
             f.p, f.v, f.R, f.b_a, f.b_g, f.P = p, v, R, b_a, b_g, P
         slipping = slipping.tolist()
@@ -426,6 +440,40 @@ class LegOdometryEkf:
             self._counters["leg_updates_all_slipping"] += 1
             return
         self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
+
+    def _adapt_leg_noise(self, leg: LegVelocity, past: list[float] | None, lever: tuple[float, float, float]) -> None:
+        """7''. The leg-velocity noise, estimated online from the innovations.
+
+        The normalised innovation squared ν = rᵀ S⁻¹ r of the fused leg velocity (prior, all
+        stance feet, capped at ``ADAPT_NIS_CAP`` so a slip counts once, not without bound)
+        has mean 3 when the assumed noise is right. When its running mean (time constant
+        ``ADAPT_WINDOW_S``) exceeds ``ADAPT_NIS_HIGH``, the factor on the leg covariance rises
+        towards the one that brings it there; below 3 it falls back; never below 1 (the
+        configured noise is a floor: the legs are never trusted more than the config says).
+        """
+        f = self.filter
+        h, H = f.body_velocity_model()
+        if past is not None:
+            h = np.asarray(past)
+        z = self.imu_R_base @ (leg.base_v + np.asarray(lever)) if not self._B_is_identity else leg.base_v + np.asarray(lever)
+        C = leg.covariance if self._B_is_identity else self.imu_R_base @ leg.covariance @ self.base_R_imu
+        r = z - h
+        S = H @ f.P @ H.T + C * (self.leg_noise_scale * self.adaptive_scale)
+        try:
+            nis = float(r @ np.linalg.solve(S, r))
+        except np.linalg.LinAlgError:
+            return
+        dt = leg.stamp_s - self._adapt_stamp if self._adapt_stamp is not None else 0.0
+        self._adapt_stamp = leg.stamp_s
+        if not 0.0 < dt < 1.0:
+            return
+        a = dt / self.ADAPT_WINDOW_S
+        self._mean_nis += a * (min(nis, self.ADAPT_NIS_CAP) - self._mean_nis)
+        # S ≈ scale · C when the legs dominate, so ν ∝ 1/scale. Dead band 3-9: a filter whose
+        # noise is about right (turns, gait phases raise ν̄ for a while) is left alone; above it
+        # the scale relaxes towards scale · ν̄/9, below it back towards 1.
+        ratio = self._mean_nis / self.ADAPT_NIS_HIGH if self._mean_nis > self.ADAPT_NIS_HIGH else min(self._mean_nis / 3.0, 1.0)
+        self.adaptive_scale = min(max(self.adaptive_scale * ratio**a, 1.0), 1.0e4)
 
     def _re_anchor(self, leg: LegVelocity, past: list[float] | None, lever: tuple[float, float, float]) -> None:
         """7'. No leg update got in for ``recover_after_s``: the legs cannot all have slipped for
@@ -444,7 +492,7 @@ class LegOdometryEkf:
         status, _, p, v, R, b_a, b_g, P = _leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, *lever,
             zs, np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
-            self.leg_noise_scale, self.slip_speed, False, f.gate(3), False,
+            self.leg_noise_scale * self.adaptive_scale, self.slip_speed, False, f.gate(3), False,
         )
         if status == UPDATE_ACCEPTED:
             f.p, f.v, f.R, f.b_a, f.b_g, f.P = p, v, R, b_a, b_g, P
@@ -690,6 +738,8 @@ def make_ekf_filter(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
         standstill_speed_mps=c.standstill_speed_mps,
         delay_compensation=c.delay_compensation,
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
+        adapt_leg_noise=c.adapt_leg_noise,
+        recover_after_s=c.recover_after_s,
     )
 
 

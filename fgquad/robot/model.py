@@ -249,6 +249,12 @@ class RobotModel:
             out[i] = pin.updateFramePlacement(self.model, self.data, foot.frame_id).translation
         return out
 
+    def base_R_feet(self, q: np.ndarray) -> list[np.ndarray]:
+        """Foot frame orientations in the base frame, in ``foot_names`` order."""
+        pin = self._pin
+        pin.forwardKinematics(self.model, self.data, q)
+        return [pin.updateFramePlacement(self.model, self.data, foot.frame_id).rotation.copy() for foot in self.feet]
+
     def foot_jacobians(self, q: np.ndarray) -> np.ndarray:
         """d(base_p_foot)/dq, shape (n_feet, 3, nv), columns in pinocchio velocity order."""
         pin = self._pin

@@ -21,11 +21,13 @@ from fgquad.errors import ConfigError, RobotError
 from fgquad.io.writer import LogWriter
 from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
 from fgquad.robot import RobotModel, load_robot
+from fgquad.geometry import so3_log
 from fgquad.sim import sensors
 from fgquad.sim.feet import AppliedSlip, FootTrajectories, plan_footholds, resolve_slips
 from fgquad.sim.gait import GaitSchedule, trot_pairs
 from fgquad.sim.motion import BaseTrajectory, Sway
 from fgquad.sim.path import TimeLaw, make_path
+from fgquad.sim.smooth import step
 
 log = logging.getLogger(__name__)
 
@@ -214,25 +216,65 @@ class Simulator:
     def joint_positions(self, sc: Scenario, t: np.ndarray) -> np.ndarray:
         """True joint positions (N, nq) in pinocchio order, by inverse kinematics of the feet.
 
+        With ``sim.rolling_feet`` the foot links are the URDF's collision spheres (radius r)
+        and roll without slipping in stance: the material contact point stays put, so the
+        sphere's centre (the foot frame, which the IK places) moves by dc = r dφ × e_z with
+        dφ the foot's world rotation between samples (from the previous sample's IK: a lag
+        of r ω dt, ~0.2 mm at 100 Hz). The rolled offset is blended out over the next swing
+        (smoothstep), so the foot lands on its planned foothold again.
+
         Raises:
             RobotError: the feet leave the legs' reach (too fast or too tight a turn).
         """
         motion = sc.base.evaluate(t)
         world_p_feet = sc.feet.world_p_feet(t)
-        base_p_feet = np.einsum("nji,nfj->nfi", motion.world_R_base, world_p_feet - motion.world_p_base[:, None, :])
+        rolling = self.cfg.rolling_feet and any(f.radius_m > 0.0 for f in self.robot.feet)
+        if not rolling:
+            base_p_feet = np.einsum("nji,nfj->nfi", motion.world_R_base, world_p_feet - motion.world_p_base[:, None, :])
+        n_feet = len(self.feet)
+        episodes = [sc.schedule.episodes(t, i) for i in range(n_feet)]
+        radius = np.array([f.radius_m for f in self.robot.feet])
+        rolled = np.zeros((n_feet, 3))  # the centre's rolling travel in the current stance (world)
+        at_liftoff = np.zeros((n_feet, 3))  # ... at the last lift-off, blended out over the swing
+        R_prev: list[np.ndarray] | None = None
         q = np.empty((len(t), self.robot.nq))
-        q_prev = self._initial_ik(base_p_feet[0])
+        start = base_p_feet[0] if not rolling else (world_p_feet[0] - motion.world_p_base[0]) @ motion.world_R_base[0]
+        q_prev = self._initial_ik(start)
         q_prev2 = q_prev
         for k in range(len(t)):
+            if rolling:
+                target = world_p_feet[k].copy()
+                for i, ep in enumerate(episodes):
+                    if ep.in_swing[k]:
+                        u = (t[k] - ep.start_s[k]) / (ep.end_s[k] - ep.start_s[k])
+                        target[i] += at_liftoff[i] * (1.0 - float(step(np.array([u]))[0]))
+                    else:
+                        target[i] += rolled[i]
+                base_target = (target - motion.world_p_base[k]) @ motion.world_R_base[k]
+            else:
+                base_target = base_p_feet[k]
             guess = 2.0 * q_prev - q_prev2  # linear extrapolation: fewer Gauss-Newton steps
             try:
-                q[k] = self.robot.inverse_kinematics(base_p_feet[k], guess)
+                q[k] = self.robot.inverse_kinematics(base_target, guess)
             except RobotError as exc:
                 raise RobotError(
                     f"sim: feet out of reach at t = {t[k]:.2f} s ({exc}); lower the speed or yaw rate, "
                     "widen the corners or shorten the gait"
                 ) from None
             q_prev2, q_prev = q_prev, q[k]
+            if rolling:
+                R_now = [motion.world_R_base[k] @ R for R in self.robot.base_R_feet(q[k])]
+                for i, ep in enumerate(episodes):
+                    stance_now = not ep.in_swing[k]
+                    stance_before = k > 0 and not episodes[i].in_swing[k - 1] and ep.swing[k - 1] == ep.swing[k]
+                    if stance_now and stance_before and R_prev is not None:
+                        dphi = so3_log(R_now[i] @ R_prev[i].T)
+                        rolled[i] += radius[i] * np.array([dphi[1], -dphi[0], 0.0])  # dφ × e_z
+                    elif not stance_now and k > 0 and not episodes[i].in_swing[k - 1]:
+                        at_liftoff[i], rolled[i] = rolled[i].copy(), 0.0
+                    elif stance_now and not stance_before:
+                        rolled[i] = 0.0
+                R_prev = R_now
         return q
 
     def _initial_ik(self, target: np.ndarray) -> np.ndarray:

@@ -92,9 +92,9 @@ def test_compiled_foot_kinematics_match_pinocchio(go1_robot, rng):
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from fgquad import kernels  # noqa: E402
-from fgquad.estimators import ekf as ekf_module  # noqa: E402
 from fgquad.estimators import eskf_core  # noqa: E402
-from fgquad.frontend import leg_velocity as lv  # noqa: E402
+from fgquad.estimators import ekf_kernels  # noqa: E402
+from fgquad.frontend import leg_kernels  # noqa: E402
 from fgquad.geometry import skew  # noqa: E402
 from fgquad.robot.kinematics import chain_kinematics  # noqa: E402
 
@@ -279,7 +279,7 @@ def test_output_kernel_matches_the_equations(rng, B):
         r_lever = rng.normal(scale=0.1, size=3)
         imu_omega = rng.normal(size=3)
         B_is_identity = bool(np.array_equal(B, np.eye(3)))
-        p_b, q_b, v_b, pose_cov, vel_cov = ekf_module._output_kernel(
+        p_b, q_b, v_b, pose_cov, vel_cov = ekf_kernels.output_kernel(
             f.p, f.v, f.R, f.b_g, imu_omega, B, B_is_identity, r_lever, skew(r_lever) @ B, f.P
         )
         W = f.R @ B.T  # world_R_base
@@ -312,7 +312,7 @@ def _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_h
             kept.append((z, C))
     state = (f.p, f.v, f.R, f.b_a, f.b_g, f.P)
     if not kept:
-        return ekf_module._ALL_SLIPPING, slipping, state
+        return ekf_kernels.ALL_SLIPPING, slipping, state
     infos = [np.linalg.inv(C) for _, C in kept]
     Rn = np.linalg.inv(sum(infos))
     z = Rn @ sum(I @ z for I, (z, _) in zip(infos, kept))
@@ -341,7 +341,7 @@ LEG_CASES = {
     "past-velocity": ((), True, 0.25, True, 0.01, True, eskf_core.UPDATE_ACCEPTED),
     "one-slips-left-out": ((2,), True, 0.25, True, 0.01, False, eskf_core.UPDATE_ACCEPTED),
     "one-slips-kept": ((2,), False, 0.25, False, 0.01, False, eskf_core.UPDATE_ACCEPTED),
-    "all-slipping": ((0, 1, 2, 3), True, 0.25, True, 0.01, False, ekf_module._ALL_SLIPPING),
+    "all-slipping": ((0, 1, 2, 3), True, 0.25, True, 0.01, False, ekf_kernels.ALL_SLIPPING),
     "gated-out": ((0, 1, 2, 3), True, 100.0, True, 0.01, False, eskf_core.UPDATE_REJECTED),
     "fast-but-consistent": ((), True, 0.0, True, 0.01, False, eskf_core.UPDATE_ACCEPTED),
 }
@@ -357,7 +357,7 @@ def test_leg_update_kernel_matches_the_equations(rng, B, case, scale):
     B_is_identity = bool(np.array_equal(B, np.eye(3)))
     gate = f.gate(3)
     want_status, want_slip, want_state = _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_handling, gate, gated)
-    status, slipping, *state = ekf_module._leg_update_kernel(
+    status, slipping, *state = ekf_kernels.leg_update_kernel(
         f.p, f.v, f.R, f.b_a, f.b_g, f.P, use_past, *h_past, *lever, zs, covs, B, B_is_identity, scale, slip_speed, slip_handling, gate, gated
     )
     assert status == want_status == expected
@@ -385,7 +385,7 @@ def test_fuse_kernel_matches_the_equations(rng, m):
     per_v = rng.normal(size=(m, 3))
     per_enc = np.array([_spd(rng, scale=1e-4)[np.triu_indices(3)] for _ in range(m)])
     levers = rng.normal(scale=0.2, size=(m, 3))
-    got = lv._fuse_kernel(per_v, per_enc, levers, 1e-4, 1e-6)
+    got = leg_kernels.fuse_kernel(per_v, per_enc, levers, 1e-4, 1e-6)
     for a, b in zip(got, _fuse_twin(per_v, per_enc, levers, 1e-4, 1e-6)):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-15)
 
@@ -402,7 +402,7 @@ def test_jacobian_velocity_kernel_matches_the_equations(rng, rolling):
     qd, omega = rng.normal(size=nq), rng.normal(size=3)
     feet = np.array([0, 2, 3])
     qd_var, floor, gyro_var = 1e-4, 1e-6, 1e-5
-    v, cov, per_v, per_cov = lv._jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd, omega, qd_var, floor, gyro_var)
+    v, cov, per_v, per_cov = leg_kernels.jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd, omega, qd_var, floor, gyro_var)
     want_v, enc = [], []
     for i in feet:
         Jp, Jw = jac[i, :, 0:3].T, jac[i, :, 3:6].T  # 3 x n
@@ -427,7 +427,7 @@ def test_roll_kernel_matches_the_equations(rng):
     rolled = rng.normal(scale=0.01, size=(F, 3))
     radius = rng.uniform(0.01, 0.03, size=F)
     dt = 0.01
-    anchors, s = lv._roll_kernel(stance1, stance0, contact, J1, J0, q1, q0, cols, w0, w1, u0, u1, rolled, radius, dt)
+    anchors, s = leg_kernels.roll_kernel(stance1, stance0, contact, J1, J0, q1, q0, cols, w0, w1, u0, u1, rolled, radius, dt)
     dtheta, u = 0.5 * (w0 + w1) * dt, 0.5 * (u0 + u1)
     for i in range(F):
         if stance1[i] and stance0[i]:

@@ -34,14 +34,18 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit
 
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.eskf_core import UPDATE_ACCEPTED, ErrorStateKalmanFilter, ImuNoise, _update3_kernel
+from fgquad.estimators.ekf_kernels import ALL_SLIPPING, leg_update_kernel, output_kernel
+from fgquad.estimators.eskf_core import (
+    UPDATE_ACCEPTED,
+    ErrorStateKalmanFilter,
+    ImuNoise,
+)
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import InitialState, initial_base_position
 from fgquad.geometry import skew, so3_exp
-from fgquad.kernels import cross3, fuse_information, inv33, matmul, quat_xyzw_from_rows
+from fgquad.kernels import cross3
 from fgquad.measurements import ImuSample
 
 if TYPE_CHECKING:
@@ -184,8 +188,8 @@ class LegOdometryEkf:
         f.is_finite()
         f.update(zero, f.gyro_bias_model()[1], np.eye(3))
         f.inject(np.zeros(15))
-        _output_kernel(f.p, f.v, f.R, f.b_g, zero, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P)
-        _leg_update_kernel(
+        output_kernel(f.p, f.v, f.R, f.b_g, zero, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P)
+        leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros((1, 3)), np.eye(3)[None], self.base_R_imu,
             self._B_is_identity, self.leg_noise_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
         )
@@ -378,7 +382,7 @@ class LegOdometryEkf:
 
     def _output(self, stamp_s: float) -> StateEstimate:
         f = self.filter
-        world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = _output_kernel(
+        world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = output_kernel(
             f.p, f.v, f.R, f.b_g, self._imu.imu_omega, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P
         )
         out = StateEstimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
@@ -417,7 +421,7 @@ class LegOdometryEkf:
             self._counters["leg_updates_all_slipping"] += 1
             return
         per_v, per_cov = leg.per_foot_v, leg.per_foot_cov
-        status, slipping, p, v, R, b_a, b_g, P = _leg_update_kernel(
+        status, slipping, p, v, R, b_a, b_g, P = leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, lx, ly, lz,
             np.array([per_v[ft] for ft in feet]), np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
             self.leg_noise_scale * self.adaptive_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
@@ -436,7 +440,7 @@ class LegOdometryEkf:
         elif self._last_leg_accept_s is not None and leg.stamp_s - self._last_leg_accept_s > self.recover_after_s:
             self._re_anchor(leg, past, (lx, ly, lz))
             return
-        if status == _ALL_SLIPPING:
+        if status == ALL_SLIPPING:
             self._counters["leg_updates_all_slipping"] += 1
             return
         self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
@@ -489,7 +493,7 @@ class LegOdometryEkf:
         P = f.P.copy()
         P[3:6, 3:6] += np.eye(3) * max(disagreement, self.slip_speed) ** 2
         f.P = P
-        status, _, p, v, R, b_a, b_g, P = _leg_update_kernel(
+        status, _, p, v, R, b_a, b_g, P = leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, *lever,
             zs, np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
             self.leg_noise_scale * self.adaptive_scale, self.slip_speed, False, f.gate(3), False,
@@ -565,152 +569,6 @@ def _all_finite(a: np.ndarray) -> bool:
 
 def _stamp(entry: tuple[float, np.ndarray]) -> float:
     return entry[0]
-
-
-@njit(cache=True)
-def _output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_skew_B, P):  # noqa: ANN001, ANN202
-    """Step 3: the base pose, velocity and covariances of the IMU state.
-
-    world_R_base = R B ᵀ, world_p_base = p − world_R_base base_p_imu, world_v_base = v −
-    world_R_base (ω × base_p_imu) with ω = B (imu_ω − b_g); the (δp, δθ) covariance moves
-    to the base by J = [[I, world_R_base [r]× B], [0, B]] (δθ_b = B δθ_i, δp_b = δp_i + R_wb [r]× δθ_b).
-
-    Returns:
-        world_p_base, world_q_base_xyzw, world_v_base, the 6x6 pose covariance, the 3x3 velocity covariance.
-    """
-    wx, wy, wz = imu_omega[0] - b_g[0], imu_omega[1] - b_g[1], imu_omega[2] - b_g[2]
-    ox = B[0, 0] * wx + B[0, 1] * wy + B[0, 2] * wz
-    oy = B[1, 0] * wx + B[1, 1] * wy + B[1, 2] * wz
-    oz = B[2, 0] * wx + B[2, 1] * wy + B[2, 2] * wz
-    if B_is_identity:
-        W = R
-    else:
-        W = np.empty((3, 3))
-        for i in range(3):
-            for j in range(3):
-                W[i, j] = R[i, 0] * B[j, 0] + R[i, 1] * B[j, 1] + R[i, 2] * B[j, 2]
-    rx, ry, rz = base_p_imu[0], base_p_imu[1], base_p_imu[2]
-    lx, ly, lz = cross3(ox, oy, oz, rx, ry, rz)
-    world_p, world_v = np.empty(3), np.empty(3)
-    for i in range(3):
-        world_p[i] = p[i] - (W[i, 0] * rx + W[i, 1] * ry + W[i, 2] * rz)
-        world_v[i] = v[i] - (W[i, 0] * lx + W[i, 1] * ly + W[i, 2] * lz)
-    J = np.zeros((6, 6))
-    for i in range(3):
-        J[i, i] = 1.0
-        for j in range(3):
-            J[i, 3 + j] = W[i, 0] * lever_skew_B[0, j] + W[i, 1] * lever_skew_B[1, j] + W[i, 2] * lever_skew_B[2, j]
-            J[3 + i, 3 + j] = B[i, j]
-    Pp = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            Pp[i, j] = P[i + 3 * (i // 3), j + 3 * (j // 3)]  # rows and columns 0-2, 6-8
-    JP = np.zeros((6, 6))
-    for i in range(6):
-        for k in range(6):
-            a = J[i, k]
-            for j in range(6):
-                JP[i, j] += a * Pp[k, j]
-    pose_cov = np.zeros((6, 6))
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += JP[i, k] * J[j, k]
-            pose_cov[i, j] = acc
-    vel_cov = P[3:6, 3:6].copy()
-    x, y, z, w = quat_xyzw_from_rows(W[0, 0], W[0, 1], W[0, 2], W[1, 0], W[1, 1], W[1, 2], W[2, 0], W[2, 1], W[2, 2])
-    q = np.empty(4)
-    q[0], q[1], q[2], q[3] = x, y, z, w
-    return world_p, q, world_v, pose_cov, vel_cov
-
-
-_ALL_SLIPPING = -1  # _leg_update_kernel's status when every foot was left out
-
-
-@njit(cache=True)
-def _leg_update_kernel(  # noqa: ANN202
-    p, v, R, b_a, b_g, P, use_past, hx, hy, hz, lx, ly, lz, zs, covs, B, B_is_identity,  # noqa: ANN001
-    scale, slip_speed, slip_handling, gate, gated,  # noqa: ANN001
-):
-    """Steps 6-7 of the module docstring for one leg velocity, on the IMU state of the filter.
-
-    Args:
-        p, v, R, b_a, b_g, P: the filter's state.
-        use_past, (hx, hy, hz): h(x) from the history (else the current R̂ᵀ v̂).
-        (lx, ly, lz): base ω × base_p_imu, added to every foot's base velocity.
-        zs, covs: (m, 3) per-foot base velocities (base frame) and (m, 3, 3) covariances.
-        B, B_is_identity: base_R_imu.
-        scale, slip_speed, slip_handling, gate, gated: as :class:`LegOdometryEkf` has them.
-
-    Returns:
-        (status: an eskf_core ``UPDATE_*`` outcome or ``_ALL_SLIPPING``, (m,) slipping flags,
-        p, v, R, b_a, b_g, P), the state unchanged unless accepted.
-    """
-    # h(x) = R̂ᵀ v̂ and H = [0, Rᵀ, [v_body]×, 0, 0] (ErrorStateKalmanFilter.body_velocity_model)
-    x = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
-    y = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
-    z = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
-    if not use_past:
-        hx, hy, hz = x, y, z
-    H = np.zeros((3, 15))
-    for k in range(3):
-        H[0, 3 + k], H[1, 3 + k], H[2, 3 + k] = R[k, 0], R[k, 1], R[k, 2]
-    H[0, 7], H[0, 8], H[1, 6], H[1, 8], H[2, 6], H[2, 7] = -z, y, z, -x, -y, x
-    HPHt = matmul(H, matmul(P, H.T.copy()))
-    p00, p01, p02, p10, p11, p12, p20, p21, p22 = (HPHt[0, 0], HPHt[0, 1], HPHt[0, 2], HPHt[1, 0], HPHt[1, 1], HPHt[1, 2],
-                                                   HPHt[2, 0], HPHt[2, 1], HPHt[2, 2])  # fmt: skip
-    m = zs.shape[0]
-    slipping = np.zeros(m, np.bool_)
-    kept_z = np.empty((m, 3))
-    kept_c = np.empty((m, 3, 3))
-    n_kept = 0
-    # 6. slip test per stance foot: world speed of the foot and its χ² consistency
-    for k in range(m):
-        zx, zy, zz = zs[k, 0] + lx, zs[k, 1] + ly, zs[k, 2] + lz
-        c00, c01, c02, c10, c11, c12, c20, c21, c22 = (covs[k, 0, 0], covs[k, 0, 1], covs[k, 0, 2], covs[k, 1, 0], covs[k, 1, 1],
-                                                       covs[k, 1, 2], covs[k, 2, 0], covs[k, 2, 1], covs[k, 2, 2])  # fmt: skip
-        if not B_is_identity:  # imu_R_base z and imu_R_base C base_R_imu
-            zx, zy, zz = (zx * B[0, 0] + zy * B[1, 0] + zz * B[2, 0], zx * B[0, 1] + zy * B[1, 1] + zz * B[2, 1],
-                          zx * B[0, 2] + zy * B[1, 2] + zz * B[2, 2])  # fmt: skip
-            C = np.empty((3, 3))
-            C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2] = c00, c01, c02, c10, c11, c12, c20, c21, c22
-            CB = np.empty((3, 3))
-            for i in range(3):
-                for j in range(3):
-                    CB[i, j] = C[i, 0] * B[0, j] + C[i, 1] * B[1, j] + C[i, 2] * B[2, j]
-            BtCB = np.empty((3, 3))
-            for i in range(3):
-                for j in range(3):
-                    BtCB[i, j] = B[0, i] * CB[0, j] + B[1, i] * CB[1, j] + B[2, i] * CB[2, j]
-            c00, c01, c02, c10, c11, c12 = BtCB[0, 0], BtCB[0, 1], BtCB[0, 2], BtCB[1, 0], BtCB[1, 1], BtCB[1, 2]
-            c20, c21, c22 = BtCB[2, 0], BtCB[2, 1], BtCB[2, 2]
-        if scale != 1.0:
-            c00, c01, c02, c10, c11, c12 = scale * c00, scale * c01, scale * c02, scale * c10, scale * c11, scale * c12
-            c20, c21, c22 = scale * c20, scale * c21, scale * c22
-        r0, r1, r2 = zx - hx, zy - hy, zz - hz
-        slip = False
-        if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > slip_speed:  # |R r| = |r|
-            a, b, c, d, e, g, kk, mm, n = inv33(p00 + c00, p01 + c01, p02 + c02, p10 + c10, p11 + c11, p12 + c12,
-                                                p20 + c20, p21 + c21, p22 + c22)  # (H P Hᵀ + R_i)⁻¹  # fmt: skip
-            slip = r0 * (a * r0 + b * r1 + c * r2) + r1 * (d * r0 + e * r1 + g * r2) + r2 * (kk * r0 + mm * r1 + n * r2) > gate
-        if slip:
-            slipping[k] = True
-            if slip_handling:
-                continue
-        kept_z[n_kept, 0], kept_z[n_kept, 1], kept_z[n_kept, 2] = zx, zy, zz
-        kc = kept_c[n_kept]
-        kc[0, 0], kc[0, 1], kc[0, 2], kc[1, 0], kc[1, 1], kc[1, 2], kc[2, 0], kc[2, 1], kc[2, 2] = c00, c01, c02, c10, c11, c12, c20, c21, c22
-        n_kept += 1
-    if n_kept == 0:
-        return _ALL_SLIPPING, slipping, p, v, R, b_a, b_g, P
-    # 7. information-weighted fusion of the remaining feet, then one gated update
-    (vx, vy, vz), (f00, f01, f02, f10, f11, f12, f20, f21, f22), _ = fuse_information(kept_z, kept_c, n_kept)
-    Rn = np.empty((3, 3))
-    Rn[0, 0], Rn[0, 1], Rn[0, 2], Rn[1, 0], Rn[1, 1], Rn[1, 2], Rn[2, 0], Rn[2, 1], Rn[2, 2] = f00, f01, f02, f10, f11, f12, f20, f21, f22
-    r0, r1, r2 = vx - hx, vy - hy, vz - hz
-    status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated)
-    return status, slipping, p1, v1, R1, ba1, bg1, P1
 
 
 def make_ekf_filter(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:

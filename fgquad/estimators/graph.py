@@ -41,15 +41,15 @@ import factors
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.graph_builder import (
     Keyframe,
-    base_estimate,
     KeyframeBuilder,
     NavGuess,
+    base_estimate,
     guess_from_ekf,
     is_finite_nav,
     prior_from_ekf,
 )
-from fgquad.geometry import quat_xyzw_from_matrix, skew
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
+from fgquad.geometry import skew
 from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:

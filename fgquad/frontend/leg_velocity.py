@@ -69,10 +69,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit
 
 from fgquad.frontend.differentiator import LeastSquaresDifferentiator
-from fgquad.kernels import cross3, fuse_information
+from fgquad.frontend.leg_kernels import (
+    fuse_kernel,
+    jacobian_velocity_kernel,
+    roll_kernel,
+)
 from fgquad.measurements import JointState
 from fgquad.robot.kinematics import chain_kinematics
 
@@ -285,13 +288,13 @@ class LegOdometry:
         stance = [True] * len(self.foot_names)
         a = self._kinematics(0.0, q, np.zeros(3), _UP.copy(), stance, None)
         b = self._kinematics(0.01, q, np.zeros(3), _UP.copy(), stance, None)
-        _roll_kernel(np.array(stance), np.array(stance), b.contact, b.jac, a.jac, q, q, self._cols_array, a.omega, b.omega, a.up, b.up,
+        roll_kernel(np.array(stance), np.array(stance), b.contact, b.jac, a.jac, q, q, self._cols_array, a.omega, b.omega, a.up, b.up,
                      self._no_roll, self.radius, 0.01)  # fmt: skip
         feet = np.zeros(1, dtype=np.int64)
         if self.method == "jacobian":
-            _jacobian_velocity_kernel(feet, b.jac, b.contact, b.up, self.radius, self.rolling, self._cols_array, q, b.omega, 1.0, 1.0, 1.0)
+            jacobian_velocity_kernel(feet, b.jac, b.contact, b.up, self.radius, self.rolling, self._cols_array, q, b.omega, 1.0, 1.0, 1.0)
         else:
-            _fuse_kernel(np.zeros((1, 3)), np.array([(1.0, 0.0, 0.0, 1.0, 0.0, 1.0)]), np.zeros((1, 3)), 1.0, 1.0)
+            fuse_kernel(np.zeros((1, 3)), np.array([(1.0, 0.0, 0.0, 1.0, 0.0, 1.0)]), np.zeros((1, 3)), 1.0, 1.0)
 
     # ------------------------------------------------------------------ interface
 
@@ -458,7 +461,7 @@ class LegOdometry:
             self._rolled = self._no_roll
             sample.anchors = sample.contact
             return
-        sample.anchors, self._rolled = _roll_kernel(
+        sample.anchors, self._rolled = roll_kernel(
             np.array(sample.stance), np.array(prev.stance), sample.contact, sample.jac, prev.jac, sample.q, prev.q, self._cols_array,
             prev.omega, sample.omega, prev.up, sample.up, self._rolled, self.radius, sample.stamp_s - prev.stamp_s,
         )
@@ -489,7 +492,7 @@ class LegOdometry:
         if not feet:
             self._counters["no_stance"] += 1
             return None
-        v, cov, per_v, per_cov = _jacobian_velocity_kernel(
+        v, cov, per_v, per_cov = jacobian_velocity_kernel(
             np.array(feet, dtype=np.int64), at.jac, at.contact, at.up, self.radius, self.rolling, self._cols_array,
             np.asarray(qd, float), at.omega, qd_var, self.floor_var, self.sigma_w**2,
         )
@@ -529,7 +532,7 @@ class LegOdometry:
             per_enc.append(tuple(var * (a + b) / dt2 for a, b in zip(gram1, gram0)))
         delay = hist[-1].stamp_s - 0.5 * (first.stamp_s + last.stamp_s)
         per_v = np.ascontiguousarray(per_v)
-        v, cov, per_cov = _fuse_kernel(per_v, np.array(per_enc), np.ascontiguousarray(levers), gyro_var, self.floor_var)
+        v, cov, per_cov = fuse_kernel(per_v, np.array(per_enc), np.ascontiguousarray(levers), gyro_var, self.floor_var)
         return self._leg_velocity(hist[-1].stamp_s, feet, v, cov, per_v, per_cov, delay, "window")
 
     # ------------------------------------------------------------------ 3. fusion
@@ -552,144 +555,6 @@ class LegOdometry:
 
 
 _UP = np.array([0.0, 0.0, 1.0])
-
-
-# ----------------------------------------------------------------------------- compiled kernels
-#
-# The per-joint-sample steps in numba (compiled on first use, cached on disk): the foot
-# kinematics, the rolling travel, the per-foot velocities and their fusion. The arithmetic
-# is written in the order the float code it replaced had it. Shared helpers (cross product,
-# 3x3 inverse, the information-weighted fusion) live in fgquad.kernels; the numpy twins the
-# tests hold these kernels to are in tests/test_compiled_kernels.py.
-
-
-@njit(cache=True)
-def _roll_kernel(stance1, stance0, contact, J1, J0, q1, q0, cols, w0, w1, u0, u1, rolled, radius, dt):  # noqa: ANN001, ANN202
-    """Rolling travel s of the feet in stance at both samples, and the anchors a = c − s: (anchors, s), both (F, 3).
-
-    Foot rotation dφ = dθ + ½ (J_ω(k−1) + J_ω(k)) Δq, with dθ the base rotation; s ← s − dθ × s + r (dφ × u).
-    """
-    tx, ty, tz = 0.5 * (w0[0] + w1[0]) * dt, 0.5 * (w0[1] + w1[1]) * dt, 0.5 * (w0[2] + w1[2]) * dt  # base rotation, base axes
-    ux, uy, uz = 0.5 * (u0[0] + u1[0]), 0.5 * (u0[1] + u1[1]), 0.5 * (u0[2] + u1[2])
-    F, n = cols.shape
-    anchors = contact.copy()
-    out = np.zeros((F, 3))
-    for i in range(F):
-        if not (stance1[i] and stance0[i]):
-            continue
-        fx = fy = fz = 0.0
-        for k in range(n):
-            j = cols[i, k]
-            dq = q1[j] - q0[j]
-            fx += (J0[i, k, 3] + J1[i, k, 3]) * dq
-            fy += (J0[i, k, 4] + J1[i, k, 4]) * dq
-            fz += (J0[i, k, 5] + J1[i, k, 5]) * dq
-        fx, fy, fz = tx + fx * 0.5, ty + fy * 0.5, tz + fz * 0.5
-        sx, sy, sz = rolled[i, 0], rolled[i, 1], rolled[i, 2]
-        r = radius[i]
-        dx, dy, dz = cross3(tx, ty, tz, sx, sy, sz)  # dθ × s
-        gx, gy, gz = cross3(fx, fy, fz, ux, uy, uz)  # dφ × u
-        sx, sy, sz = sx - dx + r * gx, sy - dy + r * gy, sz - dz + r * gz
-        out[i, 0], out[i, 1], out[i, 2] = sx, sy, sz
-        anchors[i, 0], anchors[i, 1], anchors[i, 2] = contact[i, 0] - sx, contact[i, 1] - sy, contact[i, 2] - sz
-    return anchors, out
-
-
-@njit(cache=True)
-def _jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd, omega, qd_var, floor, gyro_var):  # noqa: ANN001, ANN202
-    """−(J_c q̇ + ω × c) and σ² J_c J_cᵀ per stance foot, fused (:func:`_fuse_kernel`): (v, cov, per_v, per_cov)."""
-    m, n = feet.shape[0], cols.shape[1]
-    per_v = np.empty((m, 3))
-    per_enc = np.empty((m, 6))
-    wx, wy, wz = omega[0], omega[1], omega[2]
-    ux, uy, uz = up[0], up[1], up[2]
-    for k in range(m):
-        i = feet[k]
-        r = radius[i]
-        vx = vy = vz = s00 = s01 = s02 = s11 = s12 = s22 = 0.0
-        for kk in range(n):
-            c0, c1, c2, c3, c4, c5 = jac[i, kk, 0], jac[i, kk, 1], jac[i, kk, 2], jac[i, kk, 3], jac[i, kk, 4], jac[i, kk, 5]
-            if rolling:  # J_c = J_p + r [u]× J_ω
-                gx, gy, gz = cross3(ux, uy, uz, c3, c4, c5)
-                x, y, z = c0 + r * gx, c1 + r * gy, c2 + r * gz
-            else:
-                x, y, z = c0, c1, c2
-            qdj = qd[cols[i, kk]]
-            vx += x * qdj
-            vy += y * qdj
-            vz += z * qdj
-            s00 += x * x
-            s01 += x * y
-            s02 += x * z
-            s11 += y * y
-            s12 += y * z
-            s22 += z * z
-        lx, ly, lz = cross3(wx, wy, wz, contact[i, 0], contact[i, 1], contact[i, 2])  # ω × c
-        per_v[k, 0], per_v[k, 1], per_v[k, 2] = -(vx + lx), -(vy + ly), -(vz + lz)
-        e = per_enc[k]
-        e[0], e[1], e[2], e[3], e[4], e[5] = qd_var * s00, qd_var * s01, qd_var * s02, qd_var * s11, qd_var * s12, qd_var * s22
-    levers = np.empty((m, 3))
-    for k in range(m):
-        levers[k] = contact[feet[k]]
-    v, cov, per_cov = _fuse_kernel(per_v, per_enc, levers, gyro_var, floor)
-    return v, cov, per_v, per_cov
-
-
-@njit(cache=True)
-def _fuse_kernel(per_v, per_enc, levers, gyro_var, floor):  # noqa: ANN001, ANN202
-    """Information-weighted mean over the feet; the common gyro noise (lever c × δω) added once: (v, cov, per_cov).
-
-    With the per-foot covariances M_i (encoder terms and the floor), information I_i = M_i⁻¹
-    and Σ = (Σ_i I_i)⁻¹: v = Σ Σ_i I_i v_i, and the gyro error δω moves v by
-    −G δω with G = Σ Σ_i I_i [c_i]×, so Cov(v) = Σ + σ_ω² G Gᵀ. Each foot's own covariance
-    is M_i + σ_ω² [c_i]× [c_i]×ᵀ.
-
-    Args:
-        per_v: (m, 3) per-foot base velocities; per_enc: (m, 6) their encoder covariances, as the six
-        upper-triangle entries (00, 01, 02, 11, 12, 22); levers: (m, 3) the points the gyro
-        error δω is crossed with; gyro_var: σ_ω²; floor: the per-axis floor variance.
-    """
-    gv = gyro_var
-    m = per_v.shape[0]
-    M = np.empty((m, 3, 3))  # M_i: the encoder terms and the floor
-    per_cov = np.empty((m, 3, 3))
-    for k in range(m):
-        m00, m01, m02, m11, m12, m22 = per_enc[k, 0], per_enc[k, 1], per_enc[k, 2], per_enc[k, 3], per_enc[k, 4], per_enc[k, 5]
-        m00, m11, m22 = m00 + floor, m11 + floor, m22 + floor
-        Mk = M[k]
-        Mk[0, 0], Mk[0, 1], Mk[0, 2], Mk[1, 0], Mk[1, 1], Mk[1, 2], Mk[2, 0], Mk[2, 1], Mk[2, 2] = m00, m01, m02, m01, m11, m12, m02, m12, m22
-        # M + σ_ω² [c]× [c]×ᵀ
-        lx, ly, lz = levers[k, 0], levers[k, 1], levers[k, 2]
-        xy, xz, yz = m01 - gv * (ly * lx), m02 - gv * (lz * lx), m12 - gv * (lz * ly)
-        xx, yy, zz = m00 + gv * (lz * lz + ly * ly), m11 + gv * (lz * lz + lx * lx), m22 + gv * (ly * ly + lx * lx)
-        c = per_cov[k]
-        c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2] = xx, xy, xz, xy, yy, yz, xz, yz, zz
-    # I_i = M_i⁻¹ (M_i symmetric, so I_i and Σ are exactly symmetric), Σ = (Σ I_i)⁻¹, v = Σ Σ_i I_i v_i
-    (vx, vy, vz), (p00, p01, p02, _, p11, p12, _, _, p22), infos = fuse_information(per_v, M, m)
-    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # Σ I_i [c_i]×: row j is Σ_i (I_i)_j × c_i
-    for k in range(m):
-        lx, ly, lz = levers[k, 0], levers[k, 1], levers[k, 2]
-        info = infos[k]
-        x, y, z = cross3(info[0, 0], info[0, 1], info[0, 2], lx, ly, lz)
-        a00, a01, a02 = a00 + x, a01 + y, a02 + z
-        x, y, z = cross3(info[0, 1], info[1, 1], info[1, 2], lx, ly, lz)
-        a10, a11, a12 = a10 + x, a11 + y, a12 + z
-        x, y, z = cross3(info[0, 2], info[1, 2], info[2, 2], lx, ly, lz)
-        a20, a21, a22 = a20 + x, a21 + y, a22 + z
-    v = np.empty(3)
-    v[0], v[1], v[2] = vx, vy, vz
-    # G = Σ Σ_i I_i [c_i]×, Cov(v) = Σ + σ_ω² G Gᵀ (both symmetric as computed)
-    g00, g01, g02 = p00 * a00 + p01 * a10 + p02 * a20, p00 * a01 + p01 * a11 + p02 * a21, p00 * a02 + p01 * a12 + p02 * a22
-    g10, g11, g12 = p01 * a00 + p11 * a10 + p12 * a20, p01 * a01 + p11 * a11 + p12 * a21, p01 * a02 + p11 * a12 + p12 * a22
-    g20, g21, g22 = p02 * a00 + p12 * a10 + p22 * a20, p02 * a01 + p12 * a11 + p22 * a21, p02 * a02 + p12 * a12 + p22 * a22
-    q01 = p01 + gv * (g00 * g10 + g01 * g11 + g02 * g12)
-    q02 = p02 + gv * (g00 * g20 + g01 * g21 + g02 * g22)
-    q12 = p12 + gv * (g10 * g20 + g11 * g21 + g12 * g22)
-    cov = np.empty((3, 3))
-    cov[0, 0], cov[0, 1], cov[0, 2] = p00 + gv * (g00 * g00 + g01 * g01 + g02 * g02), q01, q02
-    cov[1, 0], cov[1, 1], cov[1, 2] = q01, p11 + gv * (g10 * g10 + g11 * g11 + g12 * g12), q12
-    cov[2, 0], cov[2, 1], cov[2, 2] = q02, q12, p22 + gv * (g20 * g20 + g21 * g21 + g22 * g22)
-    return v, cov, per_cov
 
 
 def _scaled_gram(columns: list[tuple[float, float, float]], scale: float) -> tuple[float, ...]:

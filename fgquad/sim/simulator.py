@@ -219,8 +219,9 @@ class Simulator:
         With ``sim.rolling_feet`` the foot links are the URDF's collision spheres (radius r)
         and roll without slipping in stance: the material contact point stays put, so the
         sphere's centre (the foot frame, which the IK places) moves by dc = r dφ × e_z with
-        dφ the foot's world rotation between samples (from the previous sample's IK: a lag
-        of r ω dt, ~0.2 mm at 100 Hz). The rolled offset is blended out over the next swing
+        dφ the foot's world rotation between samples. Each sample's IK is solved twice: with
+        the travel so far, then with this step's added (a one-step lag would be a slip of
+        r ω dt, ~0.2 mm, per stance). The rolled offset is blended out over the next swing
         (smoothstep), so the foot lands on its planned foothold again.
 
         Raises:
@@ -237,45 +238,61 @@ class Simulator:
         rolled = np.zeros((n_feet, 3))  # the centre's rolling travel in the current stance (world)
         at_liftoff = np.zeros((n_feet, 3))  # ... at the last lift-off, blended out over the swing
         R_prev: list[np.ndarray] | None = None
+        step_roll = np.zeros((n_feet, 3))  # this step's rolling travel (from the foot rotation since the previous step)
         q = np.empty((len(t), self.robot.nq))
         start = base_p_feet[0] if not rolling else (world_p_feet[0] - motion.world_p_base[0]) @ motion.world_R_base[0]
         q_prev = self._initial_ik(start)
         q_prev2 = q_prev
         for k in range(len(t)):
-            if rolling:
-                target = world_p_feet[k].copy()
-                for i, ep in enumerate(episodes):
-                    if ep.in_swing[k]:
-                        u = (t[k] - ep.start_s[k]) / (ep.end_s[k] - ep.start_s[k])
-                        target[i] += at_liftoff[i] * (1.0 - float(step(np.array([u]))[0]))
-                    else:
-                        target[i] += rolled[i]
-                base_target = (target - motion.world_p_base[k]) @ motion.world_R_base[k]
-            else:
-                base_target = base_p_feet[k]
             guess = 2.0 * q_prev - q_prev2  # linear extrapolation: fewer Gauss-Newton steps
-            try:
-                q[k] = self.robot.inverse_kinematics(base_target, guess)
-            except RobotError as exc:
-                raise RobotError(
-                    f"sim: feet out of reach at t = {t[k]:.2f} s ({exc}); lower the speed or yaw rate, "
-                    "widen the corners or shorten the gait"
-                ) from None
+            for _ in range(2 if rolling else 1):  # rolling: once with the travel so far, again with this step's
+                if rolling:
+                    target = world_p_feet[k].copy()
+                    for i, ep in enumerate(episodes):
+                        if ep.in_swing[k]:
+                            u = (t[k] - ep.start_s[k]) / (ep.end_s[k] - ep.start_s[k])
+                            target[i] += at_liftoff[i] * (1.0 - float(step(np.array([u]))[0]))
+                        else:
+                            target[i] += rolled[i] + step_roll[i]
+                    base_target = (target - motion.world_p_base[k]) @ motion.world_R_base[k]
+                else:
+                    base_target = base_p_feet[k]
+                try:
+                    q[k] = self.robot.inverse_kinematics(base_target, guess)
+                except RobotError as exc:
+                    raise RobotError(
+                        f"sim: feet out of reach at t = {t[k]:.2f} s ({exc}); lower the speed or yaw rate, "
+                        "widen the corners or shorten the gait"
+                    ) from None
+                guess = q[k]
+                if rolling:
+                    R_now = [motion.world_R_base[k] @ R for R in self.robot.base_R_feet(q[k])]
+                    step_roll = self._roll_step(episodes, k, R_now, R_prev, radius)
             q_prev2, q_prev = q_prev, q[k]
             if rolling:
-                R_now = [motion.world_R_base[k] @ R for R in self.robot.base_R_feet(q[k])]
                 for i, ep in enumerate(episodes):
                     stance_now = not ep.in_swing[k]
-                    stance_before = k > 0 and not episodes[i].in_swing[k - 1] and ep.swing[k - 1] == ep.swing[k]
-                    if stance_now and stance_before and R_prev is not None:
-                        dphi = so3_log(R_now[i] @ R_prev[i].T)
-                        rolled[i] += radius[i] * np.array([dphi[1], -dphi[0], 0.0])  # dφ × e_z
-                    elif not stance_now and k > 0 and not episodes[i].in_swing[k - 1]:
+                    if stance_now and k > 0 and not ep.in_swing[k - 1] and ep.swing[k - 1] == ep.swing[k]:
+                        rolled[i] += step_roll[i]
+                    elif not stance_now and k > 0 and not ep.in_swing[k - 1]:
                         at_liftoff[i], rolled[i] = rolled[i].copy(), 0.0
-                    elif stance_now and not stance_before:
-                        rolled[i] = 0.0
+                    elif stance_now:
+                        rolled[i] = 0.0  # touchdown
                 R_prev = R_now
+                step_roll = np.zeros((n_feet, 3))
         return q
+
+    @staticmethod
+    def _roll_step(episodes: list, k: int, R_now: list[np.ndarray], R_prev: list[np.ndarray] | None, radius: np.ndarray) -> np.ndarray:
+        """r dφ × e_z for each foot in the same stance at k − 1 and k (dφ: its world rotation between them)."""
+        out = np.zeros((len(R_now), 3))
+        if R_prev is None or k == 0:
+            return out
+        for i, ep in enumerate(episodes):
+            if not ep.in_swing[k] and not ep.in_swing[k - 1] and ep.swing[k - 1] == ep.swing[k]:
+                dphi = so3_log(R_now[i] @ R_prev[i].T)
+                out[i] = radius[i] * np.array([dphi[1], -dphi[0], 0.0])  # dφ × e_z
+        return out
 
     def _initial_ik(self, target: np.ndarray) -> np.ndarray:
         """IK of the first stance, approached in small steps from the neutral pose.

@@ -35,8 +35,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fgquad.errors import EstimatorError, LogError
-from fgquad.io import cdr, schemas
-from fgquad.measurements import GROUND_TRUTH_TYPES, FootForce, GroundTruthContact, ImuSample, Measurement
+from fgquad.io import schemas
+from fgquad.measurements import GROUND_TRUTH_TYPES, ImuSample, Measurement
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig, TopicsConfig
@@ -184,7 +184,7 @@ class CdrDecoder:
 
     The high-rate types go through :mod:`fgquad.io.cdr`, the rest through the mcap_ros2
     decoder with fgquad's message definitions (:mod:`fgquad.io.schemas`) and the
-    reader's converters. Mirrors ``LogReader._fast`` and ``LogReader._convert``.
+    reader's converters: the same :class:`fgquad.io.reader.MessageConverter` as ``LogReader``.
 
     Args:
         topics: topic names (``config.topics``).
@@ -192,12 +192,11 @@ class CdrDecoder:
     """
 
     def __init__(self, topics: TopicsConfig, feet: tuple[str, ...] | list[str]) -> None:
+        from fgquad.io.reader import MessageConverter
+
         self.topics = topics
-        self._foot_of_topic = {topics.foot_force.format(foot=f): f for f in feet}
-        t = topics
-        self._wanted = {t.imu, t.joint_states, t.gait_plan, t.points, t.image, t.camera_info,
-                        t.ground_truth_pose, t.ground_truth_twist, t.ground_truth_contact, *self._foot_of_topic}
-        self._names_cache: dict[bytes, tuple[str, ...]] = {}
+        self._convert = MessageConverter(topics, feet)
+        self._wanted = self._convert.wanted_topics(ground_truth=True)
         self._generic: dict[str, Callable[[bytes], Any]] = {}
 
     def decode(self, topic: str, ros_type: str, data: bytes, receive_time_s: float | None = None) -> Measurement | None:
@@ -209,9 +208,9 @@ class CdrDecoder:
         if topic not in self._wanted:
             return None
         try:
-            decoded = self._fast(topic, ros_type, data)
+            decoded = self._convert.fast(ros_type, topic, data)
             if decoded is None:
-                decoded = self._slow(topic, ros_type, data)
+                decoded = self._convert.generic(ros_type, topic, self._decoder(ros_type)(data))
         except (struct.error, IndexError, ValueError, TypeError, UnicodeDecodeError) as exc:
             raise LogError(f"cannot decode {ros_type} on {topic} ({exc.__class__.__name__})") from None
         if decoded is None:
@@ -224,31 +223,6 @@ class CdrDecoder:
         else:
             raise LogError(f"{ros_type} on {topic}: header stamp is zero and no receive time was given")
         return m
-
-    def _fast(self, topic: str, ros_type: str, data: bytes) -> tuple[int, Measurement] | None:
-        if topic in self._foot_of_topic and ros_type == schemas.WRENCH_STAMPED:
-            out = cdr.wrench_force_z(data)
-            return None if out is None else (out[0], FootForce(0.0, self._foot_of_topic[topic], out[1]))
-        if ros_type == schemas.JOINT_STATE:
-            return cdr.joint_state(data, self._names_cache)
-        if ros_type in (schemas.IMU, schemas.POSE_STAMPED):
-            return cdr.FAST_TYPES[ros_type](data)  # type: ignore[no-any-return]
-        return None
-
-    def _slow(self, topic: str, ros_type: str, data: bytes) -> tuple[int, Measurement] | None:
-        import numpy as np
-
-        from fgquad.io.reader import _DECODERS
-
-        msg = self._decoder(ros_type)(data)
-        header = getattr(msg, "header", None)
-        stamp_ns = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header is not None else 0
-        if topic in self._foot_of_topic:
-            return stamp_ns, FootForce(0.0, self._foot_of_topic[topic], float(msg.wrench.force.z))
-        if topic == self.topics.ground_truth_contact:
-            return stamp_ns, GroundTruthContact(0.0, tuple(msg.feet), np.asarray(msg.stance, bool))
-        convert = _DECODERS.get(ros_type)
-        return None if convert is None else (stamp_ns, convert(msg, topic))
 
     def _decoder(self, ros_type: str) -> Callable[[bytes], Any]:
         decoder = self._generic.get(ros_type)

@@ -316,21 +316,15 @@ class LogReader:
         self.stats = ReadStats()
         self._window_ns = int(reorder_window_s * 1e9)
         self._jump_ns = int(clock_jump_s * 1e9)
-        self._foot_of_topic = {self.topics.foot_force.format(foot=f): f for f in self.feet}
-        self._wanted = self._wanted_topics(ground_truth)
+        self.converter = MessageConverter(self.topics, self.feet)
+        self._foot_of_topic = self.converter.foot_of_topic
+        self._wanted = self.converter.wanted_topics(ground_truth) & set(self.summary.topics)
         self._check_required(required)
         self.absent_feet = tuple(f for tp, f in self._foot_of_topic.items() if tp not in self.summary.topics)
         if self.absent_feet:
             log.warning("%s: no foot-sensor topic for %s (%s): contact from the kinematics for %s",
                         self.path.name, ", ".join(self.absent_feet), self.topics.foot_force,
                         "them" if len(self.absent_feet) > 1 else "it")
-
-    def _wanted_topics(self, ground_truth: bool) -> set[str]:
-        t = self.topics
-        wanted = {t.imu, t.joint_states, t.gait_plan, t.points, t.image, t.camera_info, *self._foot_of_topic}
-        if ground_truth:
-            wanted |= {t.ground_truth_pose, t.ground_truth_twist, t.ground_truth_contact}
-        return {w for w in wanted if w in self.summary.topics}
 
     def _check_required(self, required: tuple[str, ...]) -> None:
         present = self.summary.topics
@@ -416,7 +410,7 @@ class LogReader:
         f, reader = _open_reader(self.path)
         generic: dict[int, Callable[[bytes], Any]] = {}
         factory = DecoderFactory()
-        names_cache: dict[bytes, tuple[str, ...]] = {}
+        convert = self.converter
         try:
             it = reader.iter_messages(topics=sorted(self._wanted), log_time_order=True)
             while True:
@@ -427,12 +421,12 @@ class LogReader:
                 except Exception as exc:  # noqa: BLE001 - mcap raises many types on bad data
                     raise LogError(f"{self.path.name}: corrupt or truncated MCAP data ({exc.__class__.__name__})") from None
                 try:
-                    decoded = self._fast(schema.name, channel.topic, message.data, names_cache)
+                    decoded = convert.fast(schema.name, channel.topic, message.data)
                     if decoded is None:
                         decoder = generic.get(schema.id)
                         if decoder is None:
                             decoder = generic[schema.id] = factory.decoder_for(channel.message_encoding, schema)
-                        decoded = self._generic(schema.name, channel.topic, decoder(message.data))
+                        decoded = convert.generic(schema.name, channel.topic, decoder(message.data))
                 except (struct.error, IndexError, ValueError, TypeError, UnicodeDecodeError) as exc:
                     raise LogError(f"{self.path.name}: cannot decode {schema.name} on {channel.topic} ({exc.__class__.__name__})") from None
                 if decoded is None:
@@ -450,25 +444,53 @@ class LogReader:
         finally:
             f.close()
 
-    def _fast(self, ros_type: str, topic: str, data: bytes, names_cache: dict[bytes, tuple[str, ...]]) -> tuple[int, Measurement] | None:
-        if topic in self._foot_of_topic and ros_type == schemas.WRENCH_STAMPED:
+
+class MessageConverter:
+    """ROS 2 messages on the configured topics to measurements, stamped in ns from their header.
+
+    Shared by :class:`LogReader` and :class:`fgquad.online.CdrDecoder`. The high-rate types
+    are read straight from their CDR bytes (:mod:`fgquad.io.cdr`, :meth:`fast`); the rest
+    are converted from messages the mcap_ros2 decoder made (:meth:`generic`).
+
+    Args:
+        topics: topic names (``config.topics``).
+        feet: foot names; their force topics come from ``topics.foot_force``.
+    """
+
+    def __init__(self, topics: TopicsConfig, feet: tuple[str, ...] | list[str]) -> None:
+        self.topics = topics
+        self.foot_of_topic = {topics.foot_force.format(foot=f): f for f in feet}
+        self._names_cache: dict[bytes, tuple[str, ...]] = {}
+
+    def wanted_topics(self, ground_truth: bool) -> set[str]:
+        """The topics that become measurements (ground truth too, if asked)."""
+        t = self.topics
+        wanted = {t.imu, t.joint_states, t.gait_plan, t.points, t.image, t.camera_info, *self.foot_of_topic}
+        if ground_truth:
+            wanted |= {t.ground_truth_pose, t.ground_truth_twist, t.ground_truth_contact}
+        return wanted
+
+    def fast(self, ros_type: str, topic: str, data: bytes) -> tuple[int, Measurement] | None:
+        """(stamp [ns], measurement) straight from the CDR bytes; None for the types that need a decoder."""
+        if topic in self.foot_of_topic and ros_type == schemas.WRENCH_STAMPED:
             out = cdr.wrench_force_z(data)
-            return None if out is None else (out[0], FootForce(0.0, self._foot_of_topic[topic], out[1]))
+            return None if out is None else (out[0], FootForce(0.0, self.foot_of_topic[topic], out[1]))
         if ros_type == schemas.JOINT_STATE:
-            return cdr.joint_state(data, names_cache)
+            return cdr.joint_state(data, self._names_cache)
         if ros_type in (schemas.IMU, schemas.POSE_STAMPED):
             return cdr.FAST_TYPES[ros_type](data)  # type: ignore[return-value]
         return None
 
-    def _generic(self, ros_type: str, topic: str, msg: Any) -> tuple[int, Measurement] | None:
+    def generic(self, ros_type: str, topic: str, msg: Any) -> tuple[int, Measurement] | None:
+        """(stamp [ns], measurement) from a decoded message; None for a type fgquad does not read."""
         header = getattr(msg, "header", None)
         stamp_ns = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header is not None else 0
         m = self._convert(ros_type, topic, msg)
         return None if m is None else (stamp_ns, m)
 
     def _convert(self, ros_type: str, topic: str, msg: Any) -> Measurement | None:
-        if topic in self._foot_of_topic:
-            return FootForce(0.0, self._foot_of_topic[topic], float(msg.wrench.force.z))
+        if topic in self.foot_of_topic:
+            return FootForce(0.0, self.foot_of_topic[topic], float(msg.wrench.force.z))
         if topic == self.topics.ground_truth_contact:
             return GroundTruthContact(0.0, tuple(msg.feet), np.asarray(msg.stance, bool))
         decoder = _DECODERS.get(ros_type)

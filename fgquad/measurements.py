@@ -6,9 +6,17 @@ frame their name or docstring gives.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array (a reading's vector)."""
+    if type(a) is np.ndarray and a.ndim == 1:
+        return all(map(math.isfinite, a.tolist()))
+    return bool(np.all(np.isfinite(a)))
 
 
 @dataclass(slots=True)

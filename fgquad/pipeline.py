@@ -138,6 +138,8 @@ class _StreamingOutputs:
 
 def write_summary(out: RunOutput, out_dir: Path, config: FgquadConfig) -> Path:
     """``summary.json`` (reader statistics, per-estimator timing and counters) and the resolved config."""
+    from fgquad.eval.report import json_default
+
     out_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(config, out_dir)
     summary = {
@@ -149,7 +151,7 @@ def write_summary(out: RunOutput, out_dir: Path, config: FgquadConfig) -> Path:
         },
     }
     path = out_dir / "summary.json"
-    path.write_text(json.dumps(summary, indent=2, default=_json_default))
+    path.write_text(json.dumps(summary, indent=2, default=json_default))
     return path
 
 
@@ -188,16 +190,6 @@ def _twist_cov(velocity_covariance: Any) -> Any:
     cov = np.zeros((6, 6))
     cov[:3, :3] = velocity_covariance
     return cov
-
-
-def _json_default(obj: Any) -> Any:
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
 
 
 def score(

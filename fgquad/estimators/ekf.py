@@ -27,7 +27,6 @@ imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
 from __future__ import annotations
 
 import logging
-import math
 from bisect import bisect_left
 from collections import Counter, deque
 from dataclasses import dataclass
@@ -93,7 +92,6 @@ class LegOdometryEkf:
         slip_handling: leave slipping feet out (else they are fused like the others).
         leg_noise_scale: factor on the leg-velocity covariance (model error, compliance).
         standstill_update: zero-rate update of the gyro bias at standstill.
-        standstill_speed_mps: fused leg speed below which the robot may be still.
         delay_compensation: compare a delayed leg velocity (``LegVelocity.delay_s``) with
             the filter's velocity of that time, kept for ``history_s``.
         terrain_sigma_m: flat, level ground (None: no assumption): once per stance
@@ -127,7 +125,6 @@ class LegOdometryEkf:
         slip_handling: bool = True,
         leg_noise_scale: float = 1.0,
         standstill_update: bool = True,
-        standstill_speed_mps: float = 0.02,
         delay_compensation: bool = True,
         history_s: float = 0.1,
         terrain_sigma_m: float | None = None,
@@ -146,7 +143,6 @@ class LegOdometryEkf:
         self.slip_handling = slip_handling
         self.leg_noise_scale = leg_noise_scale
         self.standstill_update = standstill_update
-        self.standstill_speed = standstill_speed_mps
         self.delay_compensation = delay_compensation
         self.terrain_sigma = terrain_sigma_m
         self.gap_rate_sigma = gap_rate_sigma_radps
@@ -315,35 +311,32 @@ class LegOdometryEkf:
         else:
             P[3:6, 3:6] += v_cov
         f.P = P
-        self._imu, self._dt = bridge, dt
-        self._history.clear()
-        self._gyro_sum[:] = 0.0
-        self._gyro_n = 0
+        self._restart_interval(bridge, dt)
         self._counters["imu_bridged_samples"] += 1
         return self._output(bridge.stamp_s)
 
-    def _inflate(self, dt: float, bridge_position: bool) -> None:
-        f = self.filter
-        P = f.P.copy()
-        if bridge_position:  # the position moved on the velocity over dt
-            P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
-        P[3:6, 3:6] += np.eye(3) * (self.gap_accel_sigma**2 * dt)
-        P[6:9, 6:9] += np.eye(3) * (self.gap_rate_sigma**2 * dt)
-        f.P = P
-
     def _on_gap(self, gap: ImuGap) -> StateEstimate | None:
-        """2'. No IMU for ``gap.gap_s``: bridge on the velocity the legs kept observing, inflate, restart the interval."""
+        """2''. No IMU (and no joints) for ``gap.gap_s``: the position moves on the velocity, the
+        covariance grows by the unknown acceleration and rate, the next interval starts at the gap's sample."""
         if self.filter is None:
             return None
         f, dt = self.filter, gap.gap_s
         self._counters["imu_gaps"] += 1
         f.p = f.p + f.v * dt
-        self._inflate(dt, bridge_position=True)
-        self._imu = gap.imu
+        P = f.P.copy()
+        P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
+        P[3:6, 3:6] += np.eye(3) * (self.gap_accel_sigma**2 * dt)
+        P[6:9, 6:9] += np.eye(3) * (self.gap_rate_sigma**2 * dt)
+        f.P = P
+        self._restart_interval(gap.imu, dt)
+        return self._output(gap.stamp_s)
+
+    def _restart_interval(self, imu: ImuSample, dt: float) -> None:
+        """The next prediction starts at ``imu``; what was collected over IMU intervals does not carry over."""
+        self._imu, self._dt = imu, dt
         self._history.clear()
         self._gyro_sum[:] = 0.0
         self._gyro_n = 0
-        return self._output(gap.stamp_s)
 
     def _start(self, init: InitialState, sample: ImuSample, base_p_feet: np.ndarray | None) -> None:
         self._initial = init
@@ -560,13 +553,6 @@ def _cross3(a: list[float], b: list[float]) -> tuple[float, float, float]:
     return cross3(a[0], a[1], a[2], b[0], b[1], b[2])
 
 
-def _all_finite(a: np.ndarray) -> bool:
-    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
-    if type(a) is np.ndarray and a.ndim == 1:
-        return all(map(math.isfinite, a.tolist()))
-    return bool(np.all(np.isfinite(a)))
-
-
 def _stamp(entry: tuple[float, np.ndarray]) -> float:
     return entry[0]
 
@@ -593,7 +579,6 @@ def make_ekf_filter(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
         slip_handling=c.slip_handling,
         leg_noise_scale=c.leg_noise_scale,
         standstill_update=c.standstill_update,
-        standstill_speed_mps=c.standstill_speed_mps,
         delay_compensation=c.delay_compensation,
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
         adapt_leg_noise=c.adapt_leg_noise,

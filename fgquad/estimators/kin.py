@@ -41,7 +41,7 @@ from fgquad.estimators.leg_position import FootholdLegPosition, IncrementalLegPo
 from fgquad.frontend.leg_velocity import LegOdometry, LegVelocity, cross, make_leg_odometry
 from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
 from fgquad.geometry import matmul33, quat_xyzw_from_matrix, skew, so3_exp_rows
-from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
+from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement, all_finite
 
 if TYPE_CHECKING:
     from fgquad.estimators.context import BuildContext
@@ -53,13 +53,6 @@ log = logging.getLogger(__name__)
 
 _E_Z = np.array([0.0, 0.0, 1.0])
 _EYE6 = np.eye(6)
-
-
-def _all_finite(a: np.ndarray) -> bool:
-    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
-    if type(a) is np.ndarray and a.ndim == 1:
-        return all(map(math.isfinite, a.tolist()))
-    return bool(np.all(np.isfinite(a)))
 
 
 # ----------------------------------------------------------------------------- contact sources
@@ -225,7 +218,7 @@ class KinematicOdometry:
 
     def _on_imu(self, sample: ImuSample) -> StateEstimate | None:
         omega, f = np.asarray(sample.imu_omega, float), np.asarray(sample.imu_f, float)
-        if not (_all_finite(omega) and _all_finite(f)):
+        if not (all_finite(omega) and all_finite(f)):
             self._counters["rejected_nonfinite_imu"] += 1
             return None
         if not self._initialised:
@@ -335,7 +328,7 @@ class KinematicOdometry:
     # ------------------------------------------------------------------ joints: 4.-7.
 
     def _on_joints(self, js: JointState) -> None:
-        if not _all_finite(js.positions):
+        if not all_finite(js.positions):
             self._counters["rejected_nonfinite_joints"] += 1
             return
         if not self._initialised:

@@ -218,7 +218,8 @@ def write_report(
 # ----------------------------------------------------------------------------- run sections
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """``json.dumps(..., default=json_default)``: numpy scalars and arrays as numbers and lists, the rest as str."""
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):
@@ -238,9 +239,9 @@ def run_sections(reader_stats: dict[str, Any], results: Mapping[str, RunCounts])
     graph = _graph_section(results)
     if graph:
         sections["Factor graph"] = graph
-    lines = [f"- reader: {json.dumps(reader_stats, default=_json_default)}"]
+    lines = [f"- reader: {json.dumps(reader_stats, default=json_default)}"]
     for name, res in results.items():
-        lines.append(f"- {name}: {res.n_outputs} outputs; {json.dumps(res.summary, default=_json_default)}")
+        lines.append(f"- {name}: {res.n_outputs} outputs; {json.dumps(res.summary, default=json_default)}")
     sections["Run summary"] = "\n".join(lines)
     return sections
 

@@ -40,7 +40,14 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from fgquad.frontend.samples import FrontendSample, ImuGap, LegSample, StaticInit
-from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement
+from fgquad.measurements import (
+    FootForce,
+    GaitPlan,
+    ImuSample,
+    JointState,
+    Measurement,
+    all_finite,
+)
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
@@ -135,7 +142,7 @@ class FrontEnd:
     # ------------------------------------------------------------------ IMU: 1.-2.
 
     def _on_imu(self, sample: ImuSample) -> FrontendSample | None:
-        if not (_all_finite(sample.imu_omega) and _all_finite(sample.imu_f)):
+        if not (all_finite(sample.imu_omega) and all_finite(sample.imu_f)):
             self._counters["rejected_nonfinite_imu"] += 1
             return None
         if not self.started:
@@ -150,26 +157,24 @@ class FrontEnd:
             self._counters["rejected_stamp"] += 1
             return None
         self._imu = sample
-        typical = self._imu_dt
-        if self._bridging:  # the IMU is back after the legs bridged it
-            self._bridging = False
+        bridged, self._bridging = self._bridging, False
+        if bridged:  # the IMU is back after the legs bridged it
             log.info("IMU back at t=%.3f s", sample.stamp_s)
-            if dt <= self._gap_limit_s():
-                return sample
-        if typical is not None and dt > self.max_imu_gap_samples * typical:
+        if dt > self._gap_limit_s():
             self._counters["imu_gaps"] += 1
             self._counters["imu_gap_s"] += dt
             if self._counters["imu_gaps"] == 1:
                 log.warning("IMU gap of %.3f s at t=%.3f s (%.0f samples): not integrated across; further gaps are counted",
-                            dt, sample.stamp_s, dt / typical)
+                            dt, sample.stamp_s, dt / self._imu_dt)
             return ImuGap(sample.stamp_s, dt, sample)
-        self._imu_dt = dt if typical is None else typical + 0.01 * (dt - typical)
+        if not bridged:  # the interval since the legs' last virtual sample is not an IMU interval
+            self._imu_dt = dt if self._imu_dt is None else self._imu_dt + 0.01 * (dt - self._imu_dt)
         return sample
 
     # ------------------------------------------------------------------ joints: 4.-5.
 
     def _on_joints(self, js: JointState) -> LegSample | None:
-        if not _all_finite(js.positions):
+        if not all_finite(js.positions):
             self._counters["rejected_nonfinite_joints"] += 1
             return None
         self._q = self.robot.q_from_named(js.names, js.positions)  # RobotError on unknown joints
@@ -181,8 +186,7 @@ class FrontEnd:
         bridging = self._bridging or js.stamp_s - self._imu.stamp_s > self._gap_limit_s()  # 6.
         world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
         if bridging:  # the legs' latest rate (the last gyro reading at first); this sample's comes from its feet below
-            rate = self._bridge_rate if self._bridging and self._bridge_rate is not None else None
-            omega_base = rate if rate is not None else self.base_R_imu @ (self._imu.imu_omega - gyro_bias)
+            omega_base = self._bridge_rate if self._bridging else self.base_R_imu @ (self._imu.imu_omega - gyro_bias)
             world_R_base = world_R_imu @ self.imu_R_base
         elif self._B_is_identity:  # the products with the identity, exactly
             omega_base, world_R_base = self._imu.imu_omega - gyro_bias, world_R_imu
@@ -191,7 +195,7 @@ class FrontEnd:
         leg = self.leg.update(js, omega_base, stance, world_R_base)
         feet_now = (self.leg.base_p_feet, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
         feet_before, self._prev_feet = self._prev_feet, feet_now
-        bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base) if bridging else None
+        bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base, world_R_imu, gyro_bias) if bridging else None
         self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
         standstill = (
             leg is not None and len(leg.feet) == self.n_feet
@@ -203,11 +207,12 @@ class FrontEnd:
         return math.inf if self._imu_dt is None else self.max_imu_gap_samples * self._imu_dt
 
     def _bridge(self, stamp_s: float, before: tuple[np.ndarray, list[bool], float] | None,
-                now: tuple[np.ndarray, list[bool], float], held_omega: np.ndarray) -> ImuSample:
+                now: tuple[np.ndarray, list[bool], float], held_omega: np.ndarray, world_R_imu: np.ndarray,
+                gyro_bias: np.ndarray) -> ImuSample:
         """6. A virtual IMU sample at ``stamp_s`` from the legs: the base rotation rate their world-fixed
         points (the rolling feet's anchors) show since the previous joint sample, zero acceleration."""
         if not self._bridging:
-            self._bridging, self._bridge_rate = True, None
+            self._bridging = True
             self._counters["imu_gaps"] += 1
             if self._counters["imu_gaps"] == 1:
                 log.warning("IMU stalled at t=%.3f s (last sample %.3f s): bridged on the legs; further gaps are counted",
@@ -220,7 +225,6 @@ class FrontEnd:
             base_omega = held_omega
             self._counters["imu_bridge_rate_held"] += 1
         self._bridge_rate = base_omega
-        world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
         imu_omega = self.imu_R_base @ base_omega + gyro_bias
         imu_f = world_R_imu.T @ np.array([0.0, 0.0, self.gravity]) + self.feedback.imu_accel_bias()
         self._imu = ImuSample(stamp_s, imu_omega, imu_f)
@@ -253,13 +257,6 @@ def _feet_rotation_rate(before: tuple[np.ndarray, list[bool]], now: tuple[np.nda
 
 
 _RIGID_TOL_M = 0.003  # a stance pair whose distance changes more between joint samples is not world-fixed [m]
-
-
-def _all_finite(a: np.ndarray) -> bool:
-    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
-    if type(a) is np.ndarray and a.ndim == 1:
-        return all(map(math.isfinite, a.tolist()))
-    return bool(np.all(np.isfinite(a)))
 
 
 def make_frontend(config: FgquadConfig, robot: RobotModel) -> FrontEnd:

@@ -76,7 +76,7 @@ from fgquad.frontend.leg_kernels import (
     jacobian_velocity_kernel,
     roll_kernel,
 )
-from fgquad.measurements import JointState
+from fgquad.measurements import JointState, all_finite
 from fgquad.robot.kinematics import chain_kinematics
 
 if TYPE_CHECKING:
@@ -97,13 +97,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
-
-
-def _all_finite(a: np.ndarray) -> bool:
-    """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array."""
-    if type(a) is np.ndarray and a.ndim == 1:
-        return all(map(math.isfinite, a.tolist()))
-    return bool(np.all(np.isfinite(a)))
 
 
 @dataclass(slots=True)
@@ -353,7 +346,7 @@ class LegOdometry:
         t = float(joints.stamp_s)
         positions = np.asarray(joints.positions, float)
         omega = np.asarray(base_omega, float)
-        if not (_all_finite(positions) and _all_finite(omega) and math.isfinite(t)):
+        if not (all_finite(positions) and all_finite(omega) and math.isfinite(t)):
             self._counters["rejected_nonfinite"] += 1
             return None
         if self._last_stamp is not None and t <= self._last_stamp:
@@ -370,7 +363,7 @@ class LegOdometry:
         self._last_stamp = t
         q = self.robot.q_from_named(joints.names, positions)
         qd = None
-        if joints.velocities is not None and _all_finite(joints.velocities):
+        if joints.velocities is not None and all_finite(joints.velocities):
             qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
         R = None if world_R_base is None else np.asarray(world_R_base, float)
         up = _UP if R is None else R[2].copy()  # = world_R_baseᵀ e_z

@@ -27,3 +27,7 @@ class EvalError(FgquadError):
 
 class OutputError(FgquadError):
     """An output folder or file that cannot be created or written."""
+
+
+class LidarError(FgquadError):
+    """A point cloud or map that is missing, empty, non-finite or too small to register."""

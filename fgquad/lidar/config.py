@@ -1,0 +1,138 @@
+"""LiDAR configuration: preprocessing, scan registration, gating and global registration.
+
+Defaults are the paper's where it gives a value (range 0.5-10 m, clusters of fewer than 30
+points removed) and otherwise what ``benchmarks/lidar_speed.py`` and the real scan pairs in
+``../shared/data/lidar`` were measured with.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from fgquad.config import _Model
+
+
+class DeskewConfig(_Model):
+    """Motion compensation; a scan without per-point times or without poses is used as it is."""
+
+    enabled: bool = True
+    time_field: str = "time"  # the per-point field holding seconds since the sweep start
+
+
+class RangeCropConfig(_Model):
+    enabled: bool = True
+    min_range_m: float = Field(0.5, ge=0.0)
+    max_range_m: float = Field(10.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RangeCropConfig:
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError("min_range_m must be below max_range_m")
+        return self
+
+
+class GroundConfig(_Model):
+    """Ground segmentation in the LiDAR frame (z up).
+
+    ``max_ground_z_m``: a point above this height in the LiDAR frame is never ground, whatever
+    the segmenter says (Patchwork++ labels patches of a ceiling ground when the floor near the
+    sensor is not seen).
+    """
+
+    enabled: bool = True
+    method: Literal["patchworkpp", "ransac"] = "patchworkpp"
+    sensor_height_m: float = Field(0.45, gt=0.0)  # LiDAR above the ground: Patchwork++'s prior
+    max_ground_z_m: float = 0.0
+    ransac_distance_m: float = Field(0.05, gt=0.0)
+    ransac_iterations: int = Field(200, ge=10)
+    max_tilt_deg: float = Field(20.0, gt=0.0, le=90.0)  # the RANSAC plane's normal from +z
+    seed: int = 0
+
+
+class ClusterConfig(_Model):
+    """Small-cluster removal by connected components of occupied voxels (26-neighbourhood)."""
+
+    enabled: bool = True
+    min_points: int = Field(30, ge=1)
+    voxel_m: float = Field(0.25, gt=0.0)
+
+
+class DownsampleConfig(_Model):
+    enabled: bool = True
+    voxel_m: float = Field(0.1, gt=0.0)
+
+
+class LidarPreprocessConfig(_Model):
+    """The preprocessing steps, run in this order: deskew, range crop, ground, clusters, downsample."""
+
+    deskew: DeskewConfig = Field(default_factory=DeskewConfig)
+    range_crop: RangeCropConfig = Field(default_factory=RangeCropConfig)
+    ground: GroundConfig = Field(default_factory=GroundConfig)
+    clusters: ClusterConfig = Field(default_factory=ClusterConfig)
+    downsample: DownsampleConfig = Field(default_factory=DownsampleConfig)
+
+
+class NdtConfig(_Model):
+    """open3d ``registration_ndt``; 1 m cells and 10 points per cell agree best with the reference
+    transforms of both real pairs (``tests/test_lidar_registration.py``)."""
+
+    voxel_m: float = Field(1.0, gt=0.0)
+    min_points_per_voxel: int = Field(10, ge=3)
+    max_iterations: int = Field(60, ge=1)
+    outlier_threshold: float = Field(9.0, gt=0.0)
+    transformation_epsilon: float = Field(1e-8, gt=0.0)
+
+
+class GicpConfig(_Model):
+    """GICP: small_gicp (the default, faster than open3d's on the same points:
+    ``benchmarks/lidar_speed.py``) or open3d's ``registration_generalized_icp``."""
+
+    backend: Literal["small_gicp", "open3d"] = "small_gicp"
+    max_correspondence_m: float = Field(1.0, gt=0.0)
+    max_iterations: int = Field(50, ge=1)
+    num_threads: int = Field(2, ge=1)
+
+
+class CovarianceConfig(_Model):
+    """The registration covariance from the point-to-plane Hessian at the converged pose."""
+
+    max_correspondence_m: float = Field(0.5, gt=0.0)  # an inlier for the Hessian and the fitness
+    sigma_floor_m: float = Field(0.005, gt=0.0)  # the noise floor under the inlier RMSE
+    regularisation: float = Field(1e-9, ge=0.0)  # added to H, relative to its largest eigenvalue
+
+
+class RegistrationConfig(_Model):
+    method: Literal["ndt", "gicp"] = "ndt"
+    min_source_points: int = Field(50, ge=6)
+    map_voxel_m: float = Field(0.1, gt=0.0)  # PointMap downsampling
+    normal_radius_m: float = Field(0.5, gt=0.0)
+    normal_max_nn: int = Field(20, ge=3)
+    ndt: NdtConfig = Field(default_factory=NdtConfig)
+    gicp: GicpConfig = Field(default_factory=GicpConfig)
+    covariance: CovarianceConfig = Field(default_factory=CovarianceConfig)
+
+
+class GateConfig(_Model):
+    """Acceptance of a registration: enough overlap and consistent with the prediction."""
+
+    min_fitness: float = Field(0.5, ge=0.0, le=1.0)
+    max_mahalanobis2: float = Field(22.46, gt=0.0)  # chi-square, 6 DoF, p = 0.001
+
+
+class GlobalRegistrationConfig(_Model):
+    """FPFH + RANSAC, repeated with different seeds; confident only when the runs agree."""
+
+    voxel_m: float = Field(0.25, gt=0.0)
+    normal_radius_factor: float = Field(2.0, gt=0.0)  # x voxel_m
+    feature_radius_factor: float = Field(5.0, gt=0.0)  # x voxel_m
+    distance_factor: float = Field(1.5, gt=0.0)  # RANSAC inlier distance, x voxel_m
+    ransac_max_iterations: int = Field(100_000, ge=100)
+    ransac_confidence: float = Field(0.999, gt=0.0, lt=1.0)
+    n_runs: int = Field(3, ge=2)
+    seed: int = 0
+    refine: Literal["ndt", "gicp"] = "gicp"
+    min_fitness: float = Field(0.6, ge=0.0, le=1.0)
+    agreement_translation_m: float = Field(0.2, gt=0.0)
+    agreement_rotation_deg: float = Field(3.0, gt=0.0)

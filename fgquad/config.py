@@ -3,13 +3,14 @@
 Defaults live in code and describe the Go1 of ``example-robot-data`` and the default
 simulation scenario. A YAML file only overrides them; unknown keys are an error
 (``extra="forbid"`` on every model). ``robot_file`` in a YAML loads a robot YAML
-(relative to the including file) before the file's own ``robot:`` overrides.
+(relative to the including file) before the file's own ``robot:`` overrides, and
+``world_file`` a world YAML as ``sim.world`` in the same way.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationError, model_validator
@@ -53,6 +54,22 @@ class ImuMountConfig(_Model):
     base_rpy_imu: list[float] | None = None
 
 
+class LidarMountConfig(_Model):
+    """LiDAR pose in the base frame: from a URDF frame, or given explicitly (overrides the frame).
+
+    Nothing given: the identity (the LiDAR at the base origin).
+    """
+
+    frame: str | None = None
+    base_p_lidar: list[float] | None = Field(None, min_length=3, max_length=3)  # [m]
+    base_rpy_lidar: list[float] | None = Field(None, min_length=3, max_length=3)  # [rad]
+
+
+def _go1_lidar() -> LidarMountConfig:
+    # a VLP-16 on the Go1's back (as configs/robots/go1.yaml), not in its URDF
+    return LidarMountConfig(base_p_lidar=[0.05, 0.0, 0.12], base_rpy_lidar=[0.0, 0.0, 0.0])
+
+
 def _go1_feet() -> list[FootConfig]:
     return [FootConfig(name=leg, frame=f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")]
 
@@ -71,6 +88,7 @@ class RobotConfig(_Model):
     feet: list[FootConfig] = Field(default_factory=_go1_feet)
     joint_map: dict[str, str] = Field(default_factory=dict)
     imu: ImuMountConfig = Field(default_factory=ImuMountConfig)
+    lidar: LidarMountConfig = Field(default_factory=_go1_lidar)
     standing_height_m: float = Field(0.30, gt=0.0)
 
 
@@ -455,13 +473,41 @@ class EvalConfig(_Model):
 # ----------------------------------------------------------------------------- simulation
 
 
+class PathSegmentConfig(_Model):
+    """One piece of a ``sequence`` path, started where (and heading as) the previous one ends.
+
+    ``straight``: ``size_m * laps`` metres; ``square`` / ``figure_eight``: as the path
+    kinds, ``laps`` laps; ``turn``: a smoothed arc of ``angle_rad`` (left positive) at peak
+    curvature 1/``corner_radius_m``.
+    """
+
+    kind: Literal["straight", "square", "figure_eight", "turn"] = "straight"
+    size_m: float = Field(3.0, gt=0.0)
+    laps: float = Field(1.0, gt=0.0)
+    corner_radius_m: float = Field(0.3, ge=0.0)
+    angle_rad: float = 1.5707963267948966
+
+
 class PathConfig(_Model):
-    kind: Literal["straight", "square", "figure_eight", "turn_in_place"] = "square"
+    """The base path; ``sequence`` chains ``segments``. The whole path is turned by
+    ``heading0_rad`` and moved to start at ``origin_xy`` [m] (placing it in a world)."""
+
+    kind: Literal["straight", "square", "figure_eight", "turn_in_place", "turn", "sequence"] = "square"
     size_m: float = Field(3.0, gt=0.0)
     speed_mps: float = Field(0.5, gt=0.0)
     yaw_rate_radps: float = Field(0.5, gt=0.0)
     laps: float = Field(2.0, gt=0.0)
     corner_radius_m: float = Field(0.3, ge=0.0)
+    angle_rad: float = 1.5707963267948966  # turn only
+    segments: list[PathSegmentConfig] = Field(default_factory=list)  # sequence only
+    origin_xy: list[float] = Field(default_factory=lambda: [0.0, 0.0], min_length=2, max_length=2)
+    heading0_rad: float = 0.0
+
+    @model_validator(mode="after")
+    def _segments(self) -> PathConfig:
+        if (self.kind == "sequence") != bool(self.segments):
+            raise ValueError("segments are given with kind 'sequence', and only then")
+        return self
 
 
 class GaitConfig(_Model):
@@ -515,6 +561,116 @@ class SlipConfig(_Model):
     direction_xy: list[float] = Field(default_factory=lambda: [1.0, 0.0])
 
 
+class WallConfig(_Model):
+    """A wall from ``start_xy`` to ``end_xy`` [m] (its centre line), standing on z = 0."""
+
+    kind: Literal["wall"]
+    start_xy: list[float] = Field(min_length=2, max_length=2)
+    end_xy: list[float] = Field(min_length=2, max_length=2)
+    height_m: float = Field(3.0, gt=0.0)
+    thickness_m: float = Field(0.2, gt=0.0)
+    reflectivity: float = Field(0.5, ge=0.0, le=1.0)
+
+
+class FloorConfig(_Model):
+    """A horizontal rectangle at height ``z_m`` (``ceiling``: the same, seen from below), ``size_xy`` about ``center_xy``."""
+
+    kind: Literal["floor", "ceiling"]
+    center_xy: list[float] = Field(default_factory=lambda: [0.0, 0.0], min_length=2, max_length=2)
+    size_xy: list[PositiveFloat] = Field(default_factory=lambda: [40.0, 40.0], min_length=2, max_length=2)
+    z_m: float = 0.0
+    reflectivity: float = Field(0.3, ge=0.0, le=1.0)
+
+
+class BoxConfig(_Model):
+    """A box: ``center`` [m] (x, y, z of its middle), ``size`` [m], turned by ``yaw_rad`` about z."""
+
+    kind: Literal["box"]
+    center: list[float] = Field(min_length=3, max_length=3)
+    size: list[PositiveFloat] = Field(min_length=3, max_length=3)
+    yaw_rad: float = 0.0
+    reflectivity: float = Field(0.5, ge=0.0, le=1.0)
+
+
+class CylinderConfig(_Model):
+    """A vertical cylinder (pillar) on z = ``z0_m``: ``center_xy``, ``radius_m``, ``height_m``."""
+
+    kind: Literal["cylinder"]
+    center_xy: list[float] = Field(min_length=2, max_length=2)
+    radius_m: float = Field(gt=0.0)
+    height_m: float = Field(3.0, gt=0.0)
+    z0_m: float = 0.0
+    reflectivity: float = Field(0.5, ge=0.0, le=1.0)
+
+
+class RampConfig(_Model):
+    """A wedge rising from z = 0 to ``rise_m`` along its length: ``center_xy`` of its footprint,
+    ``size_xy`` (length along the slope, width), uphill towards +x turned by ``yaw_rad``."""
+
+    kind: Literal["ramp"]
+    center_xy: list[float] = Field(min_length=2, max_length=2)
+    size_xy: list[PositiveFloat] = Field(min_length=2, max_length=2)
+    rise_m: float = Field(gt=0.0)
+    yaw_rad: float = 0.0
+    reflectivity: float = Field(0.5, ge=0.0, le=1.0)
+
+
+PrimitiveConfig = Annotated[WallConfig | FloorConfig | BoxConfig | CylinderConfig | RampConfig, Field(discriminator="kind")]
+
+
+class SimWorldConfig(_Model):
+    """The 3D world the simulated LiDAR sees: primitives, a triangle mesh, or both.
+
+    ``mesh`` is a PLY/OBJ/STL file (read with open3d), in world coordinates; a relative
+    path in a YAML is resolved against that YAML's folder when the config is loaded.
+    ``mesh_reflectivity`` applies to the whole mesh.
+    """
+
+    primitives: list[PrimitiveConfig] = Field(default_factory=list)
+    mesh: str | None = None
+    mesh_reflectivity: float = Field(0.5, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _not_empty(self) -> SimWorldConfig:
+        if not self.primitives and self.mesh is None:
+            raise ValueError("a world needs primitives or a mesh")
+        return self
+
+
+class SimLidarConfig(_Model):
+    """A spinning multi-beam LiDAR; the defaults are a Velodyne VLP-16 at 10 Hz.
+
+    ``rings`` beams evenly from ``elevation_min_deg`` to ``elevation_max_deg``, fired in
+    the VLP-16's interleaved order ``firing_interval_s`` apart; the head turns clockwise
+    (seen from above) by ``azimuth_step_deg`` per firing cycle, one turn per sweep, the
+    sweep starting at ``start_azimuth_deg`` (180: the seam behind the sensor). Angles in
+    degrees here because datasheets give them so. Each return: range + N(0,
+    ``range_noise_m``), dropped with ``dropout_probability`` or outside
+    [``min_range_m``, ``max_range_m``]; intensity 0-255 from the surface's reflectivity
+    and the incidence angle (Lambertian), plus N(0, ``intensity_noise``).
+    """
+
+    rate_hz: float = Field(10.0, gt=0.0)
+    rings: int = Field(16, ge=1)
+    elevation_min_deg: float = -15.0
+    elevation_max_deg: float = 15.0
+    azimuth_step_deg: float = Field(0.2, gt=0.0)
+    start_azimuth_deg: float = 180.0
+    firing_interval_s: float = Field(2.304e-6, ge=0.0)  # VLP-16: one laser every 2.304 us within a 55.3 us cycle
+    range_noise_m: float = Field(0.03, ge=0.0)
+    min_range_m: float = Field(0.3, ge=0.0)
+    max_range_m: float = Field(100.0, gt=0.0)
+    dropout_probability: float = Field(0.01, ge=0.0, lt=1.0)
+    intensity_noise: float = Field(2.0, ge=0.0)
+    frame_id: str = "lidar"
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SimLidarConfig:
+        if self.elevation_min_deg > self.elevation_max_deg or self.min_range_m >= self.max_range_m:
+            raise ValueError("elevation_min_deg <= elevation_max_deg and min_range_m < max_range_m are needed")
+        return self
+
+
 class SimConfig(_Model):
     """The default: a Go1 trotting two laps of a 3 m square at 0.5 m/s (~24 m, 55 s)."""
 
@@ -530,6 +686,8 @@ class SimConfig(_Model):
     # The feet are the URDF's collision spheres and roll without slipping in stance (the
     # Go1's, A1's, ANYmal's and Solo12's feet are spheres); false: point feet at the foot frame.
     rolling_feet: bool = True
+    world: SimWorldConfig | None = None  # what the LiDAR sees (``world_file`` at the top of a YAML includes one)
+    lidar: SimLidarConfig | None = None  # None: no /points
     seed: int = 0
 
 
@@ -583,9 +741,30 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
+def _resolve_mesh(world: Any, folder: Path) -> None:
+    """A world's relative ``mesh`` path made absolute against the folder of the YAML that names it."""
+    if isinstance(world, dict) and isinstance(world.get("mesh"), str):
+        world["mesh"] = str((folder / world["mesh"]).resolve())
+
+
 def _expand(path: Path) -> dict[str, Any]:
-    """Read a YAML and resolve its ``robot_file`` include (relative to the file)."""
+    """Read a YAML and resolve its ``robot_file`` and ``world_file`` includes (relative to the file).
+
+    ``world_file`` loads a world YAML (a ``SimWorldConfig``) as ``sim.world`` before the
+    file's own ``sim.world`` overrides; mesh paths resolve against the file naming them.
+    """
     data = _read_yaml(path)
+    sim = data.get("sim")
+    if isinstance(sim, dict):
+        _resolve_mesh(sim.get("world"), path.parent)
+    world_file = data.pop("world_file", None)
+    if world_file is not None:
+        world_path = (path.parent / str(world_file)).resolve()
+        world = _read_yaml(world_path)
+        _resolve_mesh(world, world_path.parent)
+        sim = data.get("sim") if isinstance(data.get("sim"), dict) else {}
+        sim["world"] = _deep_merge(world, sim.get("world") or {})
+        data["sim"] = sim
     robot_file = data.pop("robot_file", None)
     if robot_file is not None:
         robot_path = (path.parent / str(robot_file)).resolve()

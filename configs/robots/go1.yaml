@@ -10,4 +10,7 @@ feet:                     # name = what the log calls the foot (topic /feet/<nam
 joint_map: {}             # log joint name -> URDF joint name; the Go1 log uses the URDF names
 imu:
   frame: imu_link         # base_T_imu from the URDF: (-0.01592, -0.06659, -0.00617) m, identity rotation
+lidar:                    # a Velodyne VLP-16 on the trunk's back (not in the URDF)
+  base_p_lidar: [0.05, 0.0, 0.12]   # [m]
+  base_rpy_lidar: [0.0, 0.0, 0.0]   # [rad]
 standing_height_m: 0.30

@@ -29,6 +29,14 @@ _DEFS: dict[str, str] = {
         "geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist"
     ),
     "fgquad_msgs/GaitPlan": "std_msgs/Header header\nstring[] feet\nbool[] stance\nfloat64[] phase",
+    "sensor_msgs/PointField": (
+        "uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\nuint8 INT32=5\nuint8 UINT32=6\n"
+        "uint8 FLOAT32=7\nuint8 FLOAT64=8\nstring name\nuint32 offset\nuint8 datatype\nuint32 count"
+    ),
+    "sensor_msgs/PointCloud2": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\nbool is_bigendian\n"
+        "uint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense"
+    ),
 }
 
 _DEPS: dict[str, list[str]] = {
@@ -45,6 +53,7 @@ _DEPS: dict[str, list[str]] = {
     "geometry_msgs/TwistStamped": ["std_msgs/Header", "geometry_msgs/Twist"],
     "nav_msgs/Odometry": ["std_msgs/Header", "geometry_msgs/PoseWithCovariance", "geometry_msgs/TwistWithCovariance"],
     "fgquad_msgs/GaitPlan": ["std_msgs/Header"],
+    "sensor_msgs/PointCloud2": ["std_msgs/Header", "sensor_msgs/PointField"],
 }
 
 

@@ -13,9 +13,30 @@ from typing import Any
 import numpy as np
 
 from fgquad.io import schemas
-from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
+from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState, PointCloud
 
 _NO_COV = [0.0] * 9
+# sensor_msgs/PointField datatypes
+_PC2_DATATYPES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
+
+
+def pack_points(cloud: PointCloud) -> tuple[list[dict[str, Any]], int, bytes]:
+    """PointField list, point step and little-endian data of a cloud: x, y, z float32, then its fields packed in order.
+
+    No padding: with the simulator's intensity, ring and time this is the ROS 2 Velodyne
+    driver's XYZIRT layout (offsets 0, 4, 8, 12, 16, 18; 22 bytes a point).
+    """
+    columns = [("x", cloud.points_xyz[:, 0]), ("y", cloud.points_xyz[:, 1]), ("z", cloud.points_xyz[:, 2])]
+    columns += [(name, np.asarray(v)) for name, v in cloud.fields.items()]
+    kinds = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + [(n, "<" + v.dtype.str[1:]) for n, v in columns[3:]]
+    packed = np.empty(len(cloud.points_xyz), dtype=np.dtype(kinds))  # numpy packs a plain list of fields without padding
+    fields = []
+    for (name, values), (_, kind) in zip(columns, kinds):
+        if kind[1:] not in _PC2_DATATYPES:
+            raise ValueError(f"point field '{name}' has dtype {kind}, which PointCloud2 cannot hold")
+        packed[name] = values
+        fields.append({"name": name, "offset": packed.dtype.fields[name][1], "datatype": _PC2_DATATYPES[kind[1:]], "count": 1})
+    return fields, packed.dtype.itemsize, packed.tobytes()
 
 
 def _stamp(stamp_s: float) -> dict[str, int]:
@@ -135,6 +156,30 @@ class LogWriter:
             "twist": {"linear": _vec(m.linear), "angular": _vec(m.angular)},
         }
         self.write_raw(topic, schemas.TWIST_STAMPED, msg, m.stamp_s)
+
+    def write_point_cloud(self, topic: str, cloud: PointCloud, log_time_s: float | None = None) -> None:
+        """sensor_msgs/PointCloud2 (height 1, dense) of a cloud and its fields (:func:`pack_points`).
+
+        Args:
+            topic: the topic.
+            cloud: points and per-point fields; header stamp ``cloud.stamp_s``.
+            log_time_s: when the message was logged (a driver publishes a sweep at its end);
+                defaults to the stamp.
+        """
+        fields, step, data = pack_points(cloud)
+        n = len(cloud.points_xyz)
+        msg = {
+            "header": _header(cloud.stamp_s, cloud.frame_id),
+            "height": 1,
+            "width": n,
+            "fields": fields,
+            "is_bigendian": False,
+            "point_step": step,
+            "row_step": step * n,
+            "data": data,
+            "is_dense": True,
+        }
+        self.write_raw(topic, schemas.POINT_CLOUD2, msg, cloud.stamp_s if log_time_s is None else log_time_s)
 
     def write_odometry(
         self,

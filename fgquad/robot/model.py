@@ -129,6 +129,8 @@ class RobotModel:
         joint_map: log joint name -> URDF joint name where they differ.
         base_p_imu, base_R_imu: IMU mount; if None, taken from ``imu_frame``.
         imu_frame: URDF frame of the IMU (used when no explicit mount is given).
+        base_T_lidar: LiDAR mount (4x4); if None, taken from ``lidar_frame``, else the identity.
+        lidar_frame: URDF frame of the LiDAR (used when no explicit mount is given).
     """
 
     def __init__(
@@ -141,6 +143,8 @@ class RobotModel:
         base_p_imu: np.ndarray | None = None,
         base_R_imu: np.ndarray | None = None,
         imu_frame: str | None = None,
+        base_T_lidar: np.ndarray | None = None,
+        lidar_frame: str | None = None,
     ) -> None:
         import pinocchio as pin
 
@@ -177,6 +181,12 @@ class RobotModel:
             self.base_p_imu, self.base_R_imu = pose.translation.copy(), pose.rotation.copy()
         else:
             self.base_p_imu, self.base_R_imu = np.zeros(3), np.eye(3)
+        if base_T_lidar is not None:
+            self.base_T_lidar = np.asarray(base_T_lidar, float).copy()
+        elif lidar_frame is not None:
+            self.base_T_lidar = np.asarray(self.data.oMf[self._frame_id(lidar_frame)].homogeneous, float).copy()
+        else:
+            self.base_T_lidar = np.eye(4)
         self._name_cache: dict[tuple[str, ...], np.ndarray] = {}
         self._names_in_order: set[tuple[str, ...]] = set()
         self.q_neutral = pin.neutral(self.model)
@@ -360,6 +370,14 @@ def load_robot(config: RobotConfig) -> RobotModel:
     mount = config.imu
     base_p_imu = np.asarray(mount.base_p_imu, float) if mount.base_p_imu is not None else None
     base_R_imu = _rpy_to_matrix(np.asarray(mount.base_rpy_imu, float)) if mount.base_rpy_imu is not None else None
+    lidar = config.lidar
+    base_T_lidar = None
+    if lidar.base_p_lidar is not None or lidar.base_rpy_lidar is not None:
+        base_T_lidar = np.eye(4)
+        if lidar.base_p_lidar is not None:
+            base_T_lidar[:3, 3] = lidar.base_p_lidar
+        if lidar.base_rpy_lidar is not None:
+            base_T_lidar[:3, :3] = _rpy_to_matrix(np.asarray(lidar.base_rpy_lidar, float))
     return RobotModel(
         path,
         package_dirs,
@@ -369,4 +387,6 @@ def load_robot(config: RobotConfig) -> RobotModel:
         base_p_imu=base_p_imu,
         base_R_imu=base_R_imu,
         imu_frame=mount.frame,
+        base_T_lidar=base_T_lidar,
+        lidar_frame=lidar.frame,
     )

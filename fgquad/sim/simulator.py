@@ -25,9 +25,11 @@ from fgquad.geometry import so3_log
 from fgquad.sim import sensors
 from fgquad.sim.feet import AppliedSlip, FootTrajectories, plan_footholds, resolve_slips
 from fgquad.sim.gait import GaitSchedule, trot_pairs
+from fgquad.sim.lidar import make_lidar
 from fgquad.sim.motion import BaseTrajectory, Sway
 from fgquad.sim.path import TimeLaw, make_path
 from fgquad.sim.smooth import step
+from fgquad.sim.world import build_world
 
 log = logging.getLogger(__name__)
 
@@ -124,8 +126,12 @@ class Simulator:
         fs = self.cfg.foot_sensors
         if len(fs.offsets) != n or len(fs.gains) != n:
             raise ConfigError(f"sim.foot_sensors: offsets and gains need one value per foot ({n})")
-        names = ("gait", "imu", "encoders", "feet")
+        # Children are spawned in this order: a new stream goes at the end, so the existing
+        # streams keep their seeds (and logs without it their bytes).
+        names = ("gait", "imu", "encoders", "feet", "lidar")
         self._seeds = dict(zip(names, np.random.SeedSequence(self.seed).spawn(len(names))))
+        if self.cfg.lidar is not None and self.cfg.world is None:
+            raise ConfigError("sim.lidar needs a sim.world to see (or a world_file)")
 
     def _rng(self, stream: str) -> np.random.Generator:
         """A fresh generator for one random stream: the same draws however often it is asked for."""
@@ -180,6 +186,8 @@ class Simulator:
 
     def _sample(self, sc: Scenario) -> tuple[list[_Stream], np.ndarray]:
         streams = [self._imu(sc), self._joints(sc), *self._foot_sensors(sc), self._gait_plan(sc)]
+        if self.cfg.lidar is not None:
+            streams.append(self._lidar(sc))
         truth, gt_positions = self._ground_truth(sc)
         return streams + truth, gt_positions
 
@@ -341,6 +349,26 @@ class Simulator:
             w.write_gait_plan(topic, GaitPlan(float(t[k]), self.feet, stance[k], phase[k]))
 
         return _Stream(topic, t, write)
+
+    def _lidar(self, sc: Scenario) -> _Stream:
+        """Sweeps ray-cast into the world from the true pose at each ray's time.
+
+        The header stamp is the sweep start, the log time its end (when a driver publishes
+        it); scans are cast as the log is written, one at a time, so memory stays flat.
+        """
+        cfg = self.cfg.lidar
+        assert cfg is not None and self.cfg.world is not None
+        lidar = make_lidar(cfg, self.robot.base_T_lidar)
+        world = build_world(self.cfg.world)
+        starts = lidar.sweep_starts(self.cfg.duration_s)
+        ends = starts + 1.0 / lidar.rate_hz
+        rng = self._rng("lidar")
+        topic = self.config.topics.points
+
+        def write(w: LogWriter, k: int) -> None:
+            w.write_point_cloud(topic, lidar.scan(world, sc.base, float(starts[k]), rng, cfg.frame_id), log_time_s=float(ends[k]))
+
+        return _Stream(topic, ends, write)
 
     def _ground_truth(self, sc: Scenario) -> tuple[list[_Stream], np.ndarray]:
         t = _stamps(self.cfg.rates.ground_truth_hz, self.cfg.duration_s)

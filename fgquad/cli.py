@@ -313,6 +313,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_register(args: argparse.Namespace) -> int:
+    from fgquad.lidar.register_cli import register_command
+
+    return register_command(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from fgquad import pipeline
     from fgquad.sim import simulate
@@ -378,6 +384,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("estimates", nargs="+")
     common(p, "out/evaluate", False)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("register", help="register two point clouds (PCD/PLY) and print target_T_source")
+    p.add_argument("source")
+    p.add_argument("target")
+    p.add_argument("--init", help="initial target_T_source: a text file with a 4x4 matrix (default identity)")
+    p.add_argument("--method", choices=["ndt", "gicp"], default="ndt")
+    p.add_argument("--voxel", type=float, default=0.2, help="source downsampling voxel [m] (default 0.2)")
+    p.add_argument("--out", help="output directory for registration.json")
+    p.set_defaults(func=cmd_register)
 
     p = sub.add_parser("demo", help="simulate the default scenario and compare every estimator on it")
     common(p, "out/demo", True)

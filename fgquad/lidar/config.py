@@ -90,7 +90,7 @@ class GicpConfig(_Model):
     ``benchmarks/lidar_speed.py``) or open3d's ``registration_generalized_icp``."""
 
     backend: Literal["small_gicp", "open3d"] = "small_gicp"
-    max_correspondence_m: float = Field(1.0, gt=0.0)
+    max_correspondence_m: float = Field(0.5, gt=0.0)  # 1 m biases small_gicp on the outdoor pair by ~0.4 deg
     max_iterations: int = Field(50, ge=1)
     num_threads: int = Field(2, ge=1)
 
@@ -101,6 +101,7 @@ class CovarianceConfig(_Model):
     max_correspondence_m: float = Field(0.5, gt=0.0)  # an inlier for the Hessian and the fitness
     sigma_floor_m: float = Field(0.005, gt=0.0)  # the noise floor under the inlier RMSE
     regularisation: float = Field(1e-9, ge=0.0)  # added to H, relative to its largest eigenvalue
+    scale: float = Field(1.0, gt=0.0)  # multiplies H^-1: neighbouring residuals are correlated, H^-1 is optimistic
 
 
 class RegistrationConfig(_Model):
@@ -136,3 +137,4 @@ class GlobalRegistrationConfig(_Model):
     min_fitness: float = Field(0.6, ge=0.0, le=1.0)
     agreement_translation_m: float = Field(0.2, gt=0.0)
     agreement_rotation_deg: float = Field(3.0, gt=0.0)
+    min_eigenvalue_ratio: float = Field(1e-6, ge=0.0)  # smallest / largest Hessian eigenvalue

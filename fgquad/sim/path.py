@@ -7,19 +7,24 @@ smooth steps (so curvature, heading and position are all C3 or better in arc len
     world_p_xy(s) = integral (cos heading, sin heading) ds  (Gauss-Legendre, exact to ~1e-12 m).
 
 Derivatives with respect to s are analytic: d p/ds = (cos, sin), d^2 p/ds^2 = kappa (-sin, cos).
-``turn_in_place`` is a path whose progress is the yaw angle itself. The time law s(t)
+``turn_in_place`` is a path whose progress is the yaw angle itself. A ``sequence`` chains
+segments (straights, squares, figure eights, turns) into one curvature profile, so heading
+and position stay continuous and, as every segment starts and ends straight, so does the
+curvature with all its derivatives. Any path can be turned and moved to start at a point
+of the world (``heading0_rad``, ``origin_xy``). The time law s(t)
 stands still, ramps smoothly up to the cruise speed, cruises, and ramps down to a stop
 exactly at the end of the path.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from fgquad.config import PathConfig
+from fgquad.config import PathConfig, PathSegmentConfig
 from fgquad.errors import ConfigError
 from fgquad.sim.smooth import Jet, step, step_d1, step_d2, step_integral
 
@@ -180,12 +185,32 @@ def _turn_chord(angle_rad: float, radius_m: float, ramp_fraction: float) -> np.n
     return path.evaluate(np.array([span])).xy[0]
 
 
-def straight_path(cfg: PathConfig) -> PlanarPath:
+class PlacedPath:
+    """A path turned by ``heading0_rad`` about its start and moved to start at ``origin_xy``."""
+
+    def __init__(self, path: BasePath, origin_xy: np.ndarray, heading0_rad: float) -> None:
+        self.path = path
+        self.length = path.length
+        self.origin_xy = np.asarray(origin_xy, float)
+        self.heading0 = float(heading0_rad)
+        c, s = np.cos(self.heading0), np.sin(self.heading0)
+        self._R_T = np.array([[c, s], [-s, c]])  # row vectors times R^T
+
+    def evaluate(self, s: np.ndarray) -> PathSample:
+        p = self.path.evaluate(s)
+        R_T = self._R_T
+        return PathSample(self.origin_xy + p.xy @ R_T, p.xy_s @ R_T, p.xy_ss @ R_T, p.heading + self.heading0, p.heading_s, p.heading_ss)
+
+
+Segment = PathConfig | PathSegmentConfig
+
+
+def straight_path(cfg: Segment) -> PlanarPath:
     """Along +x for ``size_m * laps`` metres."""
     return PlanarPath(CurvatureProfile([], [], []), cfg.size_m * cfg.laps)
 
 
-def square_path(cfg: PathConfig) -> PlanarPath:
+def square_path(cfg: Segment) -> PlanarPath:
     """Counter-clockwise square of side ``size_m`` with smoothed corners, from the middle of a side."""
     ramp_fraction = 0.5
     chord = _turn_chord(np.pi / 2, cfg.corner_radius_m, ramp_fraction)
@@ -208,7 +233,7 @@ def square_path(cfg: PathConfig) -> PlanarPath:
     return PlanarPath(CurvatureProfile(starts, lengths, deltas), lap_m * cfg.laps)
 
 
-def figure_eight_path(cfg: PathConfig) -> PlanarPath:
+def figure_eight_path(cfg: Segment) -> PlanarPath:
     """Two lobes of about ``size_m`` overall width, crossing at the start at +-45 degrees.
 
     Each lobe turns 270 degrees (right, then left) at peak curvature 1/R with
@@ -245,17 +270,67 @@ def turn_in_place_path(cfg: PathConfig) -> SpinPath:
     return SpinPath(2.0 * np.pi * cfg.laps)
 
 
+def turn_path(cfg: Segment) -> PlanarPath:
+    """A smoothed arc of ``angle_rad`` (left positive) at peak curvature 1/``corner_radius_m``."""
+    if cfg.corner_radius_m <= 0.0 or cfg.angle_rad == 0.0:
+        raise ConfigError("sim.path: a turn needs corner_radius_m > 0 and a non-zero angle_rad")
+    starts, lengths, deltas, span = _turn(0.0, cfg.angle_rad, cfg.corner_radius_m, 0.5)
+    return PlanarPath(CurvatureProfile(starts, lengths, deltas), span)
+
+
+SEGMENTS: dict[str, Callable[[Segment], PlanarPath]] = {
+    "straight": straight_path,
+    "square": square_path,
+    "figure_eight": figure_eight_path,
+    "turn": turn_path,
+}
+
+
+def sequence_path(cfg: PathConfig) -> PlanarPath:
+    """``cfg.segments`` one after the other, each turned to start with the heading the last one ended with.
+
+    The first segment keeps its own start heading (a figure eight starts at 45 degrees).
+
+    Raises:
+        ConfigError: a segment that ends inside a turn (the next one would inherit its curvature).
+    """
+    starts: list[np.ndarray] = []
+    lengths: list[np.ndarray] = []
+    deltas: list[np.ndarray] = []
+    offset = 0.0
+    heading0 = 0.0
+    for i, seg in enumerate(cfg.segments):
+        part = SEGMENTS[seg.kind](seg)
+        prof, length = part.profile, part.length
+        inside = prof.c < length
+        if np.any(inside & (prof.c + prof.l > length)) or abs(float(prof.curvature(np.array([length]))[0])) > 1e-9:
+            raise ConfigError(f"sim.path.segments.{i}: the segment ends inside a turn (give whole laps)")
+        if i == 0:
+            heading0 = prof.heading0
+        starts.append(prof.c[inside] + offset)
+        lengths.append(prof.l[inside])
+        deltas.append(prof.dk[inside])
+        offset += length
+    profile = CurvatureProfile(list(np.concatenate(starts)), list(np.concatenate(lengths)), list(np.concatenate(deltas)), heading0)
+    return PlanarPath(profile, offset)
+
+
 PATHS: dict[str, Callable[[PathConfig], BasePath]] = {
     "straight": straight_path,
     "square": square_path,
     "figure_eight": figure_eight_path,
     "turn_in_place": turn_in_place_path,
+    "turn": turn_path,
+    "sequence": sequence_path,
 }
 
 
 def make_path(cfg: PathConfig) -> tuple[BasePath, float]:
-    """The path of ``cfg.kind`` and its cruise rate of progress ([m/s], or [rad/s] turning in place)."""
+    """The path of ``cfg.kind``, placed at ``origin_xy`` / ``heading0_rad``, and its cruise rate of
+    progress ([m/s], or [rad/s] turning in place)."""
     path = PATHS[cfg.kind](cfg)
+    if cfg.heading0_rad != 0.0 or any(v != 0.0 for v in cfg.origin_xy):
+        path = PlacedPath(path, np.asarray(cfg.origin_xy, float), cfg.heading0_rad)
     rate = cfg.yaw_rate_radps if cfg.kind == "turn_in_place" else cfg.speed_mps
     if rate <= 0.0:
         raise ConfigError("sim.path: speed_mps / yaw_rate_radps must be positive")

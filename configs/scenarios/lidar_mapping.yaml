@@ -4,7 +4,7 @@
 robot_file: ../robots/go1.yaml
 world_file: ../worlds/lab.yaml
 sim:
-  duration_s: 110.0
+  duration_s: 104.5
   standing_s: 3.0
   seed: 1
   path:

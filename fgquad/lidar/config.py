@@ -9,9 +9,14 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from fgquad.config import _Model
+
+class _Model(BaseModel):
+    """The same base as ``fgquad.config._Model`` (``extra="forbid"``), defined here because
+    ``fgquad.config`` imports this module: importing it back would make an import cycle."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
 class DeskewConfig(_Model):

@@ -1,0 +1,279 @@
+"""Scan registration: the real pairs against their references, the Hessian covariance (Jacobian vs
+numerical derivative, corridor degeneracy), gating, global registration, bad input and the CLI."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import gtsam
+import numpy as np
+import pytest
+from conftest import DATA
+from scipy.spatial.transform import Rotation
+
+from fgquad.errors import LidarError
+from fgquad.lidar.config import GlobalRegistrationConfig, RegistrationConfig
+from fgquad.lidar.preprocess import voxel_downsample
+from fgquad.lidar.registration import (
+    PointMap,
+    accept,
+    evaluate,
+    global_register,
+    load_map,
+    load_points,
+    mahalanobis,
+    point_to_plane_jacobian,
+    point_to_plane_residuals,
+    register,
+)
+
+LIDAR = DATA / "lidar"
+# the PCL NDT tutorial's initial guess (data README)
+ROOM_INIT = np.eye(4)
+ROOM_INIT[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.6931]).as_matrix()
+ROOM_INIT[:3, 3] = [1.79387, 0.720047, 0.0]
+# NDT is given a 0.2 m source, GICP the map's own 0.1 m (its covariances want equal densities)
+SOURCE_VOXEL = {"ndt": 0.2, "gicp": 0.1}
+
+
+def _pose(rotvec, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _error(T: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    delta = np.linalg.inv(reference) @ T
+    return float(np.linalg.norm(delta[:3, 3])), float(np.degrees(np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec())))
+
+
+@pytest.fixture(scope="module")
+def room():
+    if not (LIDAR / "pcl_room_scan1.pcd").is_file():
+        pytest.skip("real data absent")
+    return (load_points(LIDAR / "pcl_room_scan2.pcd"), load_map(LIDAR / "pcl_room_scan1.pcd"),
+            np.loadtxt(LIDAR / "pcl_room_T_target_source_gicp.txt"))
+
+
+@pytest.fixture(scope="module")
+def outdoor():
+    if not (LIDAR / "small_gicp_target.ply").is_file():
+        pytest.skip("real data absent")
+    return (load_points(LIDAR / "small_gicp_source.ply"), load_map(LIDAR / "small_gicp_target.ply"),
+            np.loadtxt(LIDAR / "small_gicp_T_target_source.txt"))
+
+
+def _corridor(rng: np.random.Generator, n: int = 12000) -> np.ndarray:
+    """Two parallel walls (y = +-1.5 m) and a floor (z = 0), 20 m along x."""
+    x = rng.uniform(-10, 10, n)
+    side = rng.integers(0, 3, n)
+    y = np.where(side == 0, -1.5, np.where(side == 1, 1.5, rng.uniform(-1.5, 1.5, n)))
+    z = np.where(side == 2, 0.0, rng.uniform(0, 2.5, n))
+    return np.stack([x, y, z], axis=1) + rng.normal(scale=0.002, size=(n, 3))
+
+
+# ----------------------------------------------------------------------------- real pairs
+
+
+@pytest.mark.parametrize("method", ["ndt", "gicp"])
+def test_pcl_room_pair_matches_the_reference(room, method):
+    source, target, reference = room
+    result = register(voxel_downsample(source, SOURCE_VOXEL[method]), target, ROOM_INIT, method)
+    dt, dr = _error(result.target_T_source, reference)
+    assert dt < 0.03 and dr < 0.5, (dt, dr)  # measured ndt 1.9 cm / 0.24 deg, gicp 1.4 cm / 0.24 deg
+    assert result.converged and result.fitness > 0.7
+    assert np.all(np.linalg.eigvalsh(result.covariance) > 0)
+
+
+@pytest.mark.parametrize("method", ["ndt", "gicp"])
+def test_small_gicp_pair_matches_the_reference_from_identity(outdoor, method):
+    """Identity converges: the pair is ~0.5 m and 0.7 deg apart."""
+    source, target, reference = outdoor
+    result = register(voxel_downsample(source, SOURCE_VOXEL[method]), target, np.eye(4), method)
+    dt, dr = _error(result.target_T_source, reference)
+    assert dt < 0.02 and dr < 0.3, (dt, dr)  # measured ndt 1.5 cm / 0.25 deg, gicp 0.4 cm / 0.27 deg
+    assert result.converged and result.fitness > 0.7
+
+
+def test_covariance_differs_between_scans(room, outdoor):
+    a = register(voxel_downsample(room[0], 0.2), room[1], room[2], "gicp")
+    b = register(voxel_downsample(outdoor[0], 0.2), outdoor[1], outdoor[2], "gicp")
+    ratio = np.diag(a.covariance) / np.diag(b.covariance)
+    assert ratio.max() / ratio.min() > 1.5  # not a constant, nor a constant times a scale
+
+
+# ----------------------------------------------------------------------------- the Hessian covariance
+
+
+def test_point_to_plane_jacobian_matches_numerical_derivative(rng):
+    T = _pose(rng.normal(size=3) * 0.5, rng.normal(size=3))
+    p = rng.normal(size=(20, 3)) * 3
+    n = rng.normal(size=(20, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    m = p @ T[:3, :3].T + T[:3, 3] + rng.normal(size=(20, 3)) * 0.1
+    pose = gtsam.Pose3(T)
+
+    def residual(xi: np.ndarray) -> np.ndarray:
+        return point_to_plane_residuals(pose.compose(gtsam.Pose3.Expmap(xi)).matrix(), p, m, n)
+
+    numerical = np.zeros((20, 6))
+    h = 1e-6
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        numerical[:, k] = (residual(e) - residual(-e)) / (2 * h)
+    np.testing.assert_allclose(point_to_plane_jacobian(T, p, n), numerical, atol=1e-7)
+
+
+def test_corridor_leaves_the_along_corridor_translation_free(rng):
+    cloud = _corridor(rng)
+    target = PointMap(cloud, voxel_m=None)
+    yaw = _pose([0.0, 0.0, 0.3], [0.0, 0.0, 0.0])  # the corridor along x, seen at an angle
+    target_T_source = _pose([0.0, 0.0, 0.02], [0.3, -0.05, 0.02])
+    source = (cloud[rng.choice(len(cloud), 3000, replace=False)] - target_T_source[:3, 3]) @ target_T_source[:3, :3]
+    result = evaluate(source, target, target_T_source)
+    cov_t = target_T_source[:3, :3] @ result.covariance[3:, 3:] @ target_T_source[:3, :3].T  # source axes -> target axes
+    # along x only the normals' noise constrains it (their x components, ~0.01): measured 200x and 340x
+    assert cov_t[0, 0] > 100 * cov_t[1, 1] and cov_t[0, 0] > 100 * cov_t[2, 2]
+    assert result.hessian_eigenvalues[0] < 1e-4 * result.hessian_eigenvalues[-1]
+    assert np.all(np.isfinite(result.covariance))
+    # the same corridor with a cross wall is fully constrained
+    wall = np.stack([np.full(1500, 9.0), rng.uniform(-1.5, 1.5, 1500), rng.uniform(0, 2.5, 1500)], axis=1)
+    closed = np.vstack([cloud, wall]) @ yaw[:3, :3].T
+    source = (closed - target_T_source[:3, 3]) @ target_T_source[:3, :3]
+    full = evaluate(source, PointMap(closed, voxel_m=None), target_T_source)
+    def conditioning(r):
+        return r.hessian_eigenvalues[0] / r.hessian_eigenvalues[-1]
+
+    assert conditioning(full) > 20 * conditioning(result)  # measured ~130x
+
+
+# ----------------------------------------------------------------------------- gating
+
+
+def test_gate_accepts_the_prediction_and_rejects_a_jump(room):
+    source, target, reference = room
+    result = register(voxel_downsample(source, 0.2), target, reference, "ndt")
+    predicted_cov = np.diag([0.02**2] * 3 + [0.05**2] * 3)
+    assert mahalanobis(result, reference, predicted_cov) < 1.0
+    assert accept(result, reference, predicted_cov)
+    jumped = reference @ _pose([0, 0, 0], [0.5, 0, 0])
+    assert mahalanobis(result, jumped, predicted_cov) > 50
+    assert not accept(result, jumped, predicted_cov)
+    result.fitness = 0.2
+    assert not accept(result, reference, predicted_cov)
+
+
+# ----------------------------------------------------------------------------- global registration
+
+
+@pytest.mark.slow
+def test_global_registration_finds_the_room_from_identity_deterministically(room):
+    source, target, reference = room
+    first = global_register(voxel_downsample(source, 0.2), target)
+    assert first.confident, first.reason
+    dt, dr = _error(first.registration.target_T_source, reference)
+    assert dt < 0.05 and dr < 1.0, (dt, dr)
+    again = global_register(voxel_downsample(source, 0.2), target)
+    np.testing.assert_allclose(first.registration.target_T_source, again.registration.target_T_source, atol=1e-9)  # threaded sums
+
+
+def test_global_registration_rejects_a_featureless_plane(rng):
+    floor = np.column_stack([rng.uniform(-8, 8, 20000), rng.uniform(-8, 8, 20000), rng.normal(scale=0.01, size=20000)])
+    source = (floor[:8000] - [0.5, 0.3, 0.0]) @ _pose([0, 0, 0.4], [0, 0, 0])[:3, :3]
+    result = global_register(source, floor, GlobalRegistrationConfig(ransac_max_iterations=20_000))
+    assert not result.confident
+
+
+def test_global_registration_rejects_an_unrelated_cloud(room, outdoor):
+    result = global_register(voxel_downsample(room[0], 0.2), outdoor[1], GlobalRegistrationConfig(ransac_max_iterations=20_000))
+    assert not result.confident, result.registration.fitness
+
+
+# ----------------------------------------------------------------------------- map and bad input
+
+
+def test_map_crop_is_a_ball_with_the_map_normals_and_cheap(rng):
+    small = PointMap(rng.uniform(-20, 20, size=(40_000, 3)) * [1, 1, 0.1], voxel_m=None)
+    crop = small.crop(np.array([1.0, 2.0, 0.0]), 5.0)
+    d = np.linalg.norm(small.points - [1.0, 2.0, 0.0], axis=1)
+    assert len(crop) == int((d <= 5.0).sum()) > 100
+    idx = np.flatnonzero(d <= 5.0)
+    np.testing.assert_array_equal(crop.points, small.points[idx])
+    np.testing.assert_array_equal(crop.normals, small.normals[idx])
+    big = PointMap(rng.uniform(-80, 80, size=(640_000, 3)) * [1, 1, 0.1 / 4], voxel_m=None)  # 16x the area, same density
+
+    def best(m: PointMap) -> float:
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            m.crop(np.array([1.0, 2.0, 0.0]), 5.0)
+            times.append(time.perf_counter() - t0)
+        return min(times)
+
+    assert best(big) < 4 * best(small) + 1e-3
+
+
+def test_bad_input(tmp_path, rng):
+    target = PointMap(rng.uniform(-5, 5, size=(2000, 3)), voxel_m=None)
+    assert not register(np.zeros((0, 3)), target, np.eye(4)).converged  # empty: not converged
+    assert not register(rng.normal(size=(10, 3)), target, np.eye(4)).converged  # too few points
+    with pytest.raises(LidarError, match="NaN"):
+        register(np.array([[np.nan, 0, 0]] * 100), target, np.eye(4))
+    with pytest.raises(LidarError, match="4x4"):
+        register(rng.normal(size=(100, 3)), target, np.eye(3))
+    with pytest.raises(LidarError, match="unknown registration method"):
+        register(rng.normal(size=(100, 3)), target, np.eye(4), "icp")
+    with pytest.raises(LidarError, match="no such"):
+        load_map(tmp_path / "missing.pcd")
+    (tmp_path / "empty.pcd").write_bytes(b"")
+    with pytest.raises(LidarError, match="no points"):
+        load_map(tmp_path / "empty.pcd")
+    (tmp_path / "notes.txt").write_text("hello")
+    with pytest.raises(LidarError, match="not a point-cloud file"):
+        load_map(tmp_path / "notes.txt")
+    (tmp_path / "garbage.ply").write_text("this is not a ply file\n")
+    with pytest.raises(LidarError):
+        load_map(tmp_path / "garbage.ply")
+
+
+def test_registration_config_rejects_unknown_keys_as_the_root_config_does():
+    from pydantic import ValidationError
+
+    from fgquad.config import _Model
+
+    with pytest.raises(ValidationError):
+        RegistrationConfig.model_validate({"ndt": {"voxel": 1.0}})
+    assert RegistrationConfig.model_config == _Model.model_config
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def test_register_cli_prints_the_matrix_and_writes_json(room, tmp_path, capsys):
+    from fgquad.cli import main
+
+    init = tmp_path / "init.txt"
+    np.savetxt(init, ROOM_INIT)
+    out = tmp_path / "out"
+    code = main(["register", str(LIDAR / "pcl_room_scan2.pcd"), str(LIDAR / "pcl_room_scan1.pcd"), "--init", str(init),
+                 "--out", str(out)])
+    assert code == 0
+    lines = capsys.readouterr().out.splitlines()
+    matrix = np.array([[float(v) for v in line.split()] for line in lines[1:5]])
+    assert "fitness" in lines[5] and "ms" in lines[5]
+    payload = json.loads((out / "registration.json").read_text())
+    np.testing.assert_allclose(matrix, payload["target_T_source"], atol=1e-8)
+    dt, dr = _error(matrix, room[2])
+    assert dt < 0.03 and dr < 0.5
+    assert np.array(payload["covariance"]).shape == (6, 6)
+
+
+def test_register_cli_bad_file_is_one_line(tmp_path, capsys):
+    from fgquad.cli import main
+
+    assert main(["register", str(tmp_path / "nope.pcd"), str(tmp_path / "nope2.pcd")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such point-cloud file" in err[0]

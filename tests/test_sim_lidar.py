@@ -53,6 +53,10 @@ def _turning_sweep(base) -> float:
     return float(t[np.argmax(np.abs(base.evaluate(t + 0.05).world_omega_base[:, 2]))])
 
 
+def _rms(d: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(d**2)))
+
+
 def _to_world(sim: Simulator, base, cloud: PointCloud, at_s: np.ndarray) -> np.ndarray:
     R, p = _world_T_lidar(sim, base, at_s)
     return np.einsum("nij,nj->ni", R, cloud.points_xyz.astype(float)) + p
@@ -115,9 +119,8 @@ def test_deskewing_with_the_true_motion_makes_a_turning_scan_consistent(room, rn
     end_p = (world_p - p_e[0]) @ R_e[0]  # deskewed: in the LiDAR frame at sweep end
     deskewed = world.distance(end_p @ R_e[0].T + p_e[0])
     raw = world.distance(cloud.points_xyz.astype(float) @ R_e[0].T + p_e[0])
-    rms = lambda d: float(np.sqrt(np.mean(d**2)))  # noqa: E731
-    assert rms(deskewed) < 1.1 * SIGMA
-    assert rms(raw) > 5 * rms(deskewed)
+    assert _rms(deskewed) < 1.1 * SIGMA
+    assert _rms(raw) > 5 * _rms(deskewed)
 
 
 # ----------------------------------------------------------------------------- 2. the log
@@ -183,8 +186,8 @@ def test_point_clouds_round_trip_through_the_log(tmp_path: Path, rng) -> None:
         for k, v in c.fields.items():
             assert m.fields[k].dtype == v.dtype
             np.testing.assert_array_equal(m.fields[k], v)
-    from mcap_ros2.decoder import DecoderFactory
     from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     with open(path, "rb") as f:
         (_, _, _, msg), *_ = make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
@@ -269,7 +272,7 @@ def test_the_go1_carries_its_lidar_on_its_back_and_nothing_given_is_the_identity
 def test_scenario_paths_keep_clear_of_obstacles_and_stand_at_both_ends(name: str) -> None:
     config = load_config(SCENARIOS / f"{name}.yaml")
     assert config.sim.world is not None and config.sim.lidar is not None
-    path, rate = make_path(config.sim.path)
+    path, _ = make_path(config.sim.path)
     e = path.evaluate(np.linspace(0.0, path.length, 20000))
     obstacles = [p for p in config.sim.world.primitives if p.kind not in ("floor", "ceiling")]
     world = build_world(SimWorldConfig(primitives=obstacles))

@@ -87,7 +87,7 @@ class PointMap:
     def _init(self, points: np.ndarray, normals: np.ndarray) -> None:
         self.points = points
         self.normals = normals
-        self.tree = cKDTree(points) if len(points) else None
+        self.tree = cKDTree(points, balanced_tree=False, compact_nodes=False) if len(points) else None  # ~2x faster to build
         self._small_gicp: tuple[Any, Any] | None = None
 
     @classmethod

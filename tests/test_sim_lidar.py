@@ -84,6 +84,23 @@ def test_every_point_lies_on_a_surface_seen_from_the_pose_of_its_own_time(room, 
     assert np.mean(wrong > 4 * SIGMA) > 0.1 and np.sqrt(np.mean(wrong**2)) > 2.5 * SIGMA
 
 
+def test_a_turned_mount_casts_from_the_turned_frame(room, rng) -> None:
+    """A LiDAR mounted rolled and yawed: its points fit the world through that mount, not the Go1's."""
+    sim, sc, world = room
+    from fgquad.robot.model import _rpy_to_matrix
+
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = _rpy_to_matrix(np.array([0.3, -0.2, 1.0])), [-0.1, 0.05, 0.2]
+    assert sim.cfg.lidar is not None
+    lidar = make_lidar(sim.cfg.lidar.model_copy(update={"range_noise_m": 0.0}), T)
+    cloud = lidar.scan(world, sc.base, 2.0, rng)
+    m = sc.base.evaluate(2.0 + cloud.fields["time"].astype(float))
+    xyz = cloud.points_xyz.astype(float)
+    for mount, fits in ((T, True), (sim.robot.base_T_lidar, False)):
+        world_p = np.einsum("nij,nj->ni", m.world_R_base @ mount[:3, :3], xyz) + m.world_p_base + m.world_R_base @ mount[:3, 3]
+        assert (world.distance(world_p).max() < 2e-3) == fits
+
+
 def test_rings_times_and_intensities_follow_the_vlp16_pattern(room, rng) -> None:
     sim, sc, world = room
     lidar = _lidar(sim)

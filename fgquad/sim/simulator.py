@@ -2,7 +2,8 @@
 
 ``simulate(config, out_path)`` builds the scenario (base path and time law, trot schedule
 with jittered contact timing, footholds, swing arcs and slips), samples every sensor at
-its rate and writes the log in the DESIGN schema. Same config and seed, same bytes:
+its rate (with ``sim.lidar``, LiDAR sweeps ray-cast into ``sim.world``) and writes the log
+in the DESIGN schema. Same config and seed, same bytes:
 all randomness comes from one numpy SeedSequence, one child stream per sensor.
 """
 

@@ -32,7 +32,13 @@ def _console() -> Any:
 @contextmanager
 def _progress(total_s: float, label: str) -> Iterator[Any]:
     """A rich progress bar over log time; yields a callback taking elapsed log time [s]."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.1f} s"),
                TimeElapsedColumn(), TimeRemainingColumn())
@@ -112,10 +118,16 @@ def _stopped(got: dict[str, int], out: Path) -> int:
     return 128 + got["signal"]
 
 
-def _load_config(path: str | None) -> Any:
+def _load_config(path: str | None, map_path: str | None = None) -> Any:
+    """The config; ``--map`` sets ``lidar.map`` (checked now: one line, before any work, if it is no file)."""
     from fgquad.config import load_config
 
-    return load_config(path)
+    config = load_config(path, {"lidar": {"map": map_path}} if map_path else None)
+    if config.lidar.map is not None and not Path(config.lidar.map).is_file():
+        from fgquad.errors import LidarError
+
+        raise LidarError(f"map {config.lidar.map}: no such file")
+    return config
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -173,8 +185,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fgquad import pipeline
 
     out = _writable_dir(args.out)
-    config = _load_config(args.config)
-    names = pipeline.estimator_names(args.estimators, online_only=True)
+    config = _load_config(args.config, args.map)
+    names = pipeline.estimator_names(args.estimators, online_only=True, config=config)
     if args.realtime:
         return _realtime_and_report(args.log, config, names, out, args.speed)
     return _run_and_report(args.log, config, names, out, args.verbose)
@@ -288,8 +300,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from fgquad import pipeline
 
     out = _writable_dir(args.out)
-    config = _load_config(args.config)
-    names = pipeline.estimator_names(args.estimators)
+    config = _load_config(args.config, getattr(args, "map", None))
+    names = pipeline.estimator_names(args.estimators, config=config)
     with _stop_on_signals() as got:
         metrics = pipeline.compare(args.log, config, names, out, _progress)
         _print_metrics(metrics)
@@ -329,7 +341,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     log_path = out / "demo.mcap"
     _console().print(f"simulating the default scenario into {log_path} ...")
     simulate(config, log_path)
-    names = pipeline.estimator_names(args.estimators)
+    names = pipeline.estimator_names(args.estimators, config=config)
     metrics = pipeline.compare(log_path, config, names, out, _progress)
     _print_metrics(metrics)
     print(f"wrote {out / 'report.md'}; demo took {time.perf_counter() - t0:.1f} s")
@@ -361,9 +373,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.set_defaults(func=cmd_simulate)
 
+    map_help = "prior LiDAR map (PLY/PCD, from fgquad map) to localise in; without it, LiDAR odometry only"
     p = sub.add_parser("run", help="stream a log through the online estimators")
     p.add_argument("log")
     common(p, "out/run", True)
+    p.add_argument("--map", help=map_help)
     p.add_argument("--realtime", action="store_true",
                    help="replay paced to the wall clock, each estimator alone, and report IMU-to-output latency and late outputs")
     p.add_argument("--speed", type=float, default=1.0, help="with --realtime: replay speed factor (default 1: real time)")
@@ -377,6 +391,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="run estimators on a log and score them against its ground truth")
     p.add_argument("log")
     common(p, "out/compare", True)
+    p.add_argument("--map", help=map_help)
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("evaluate", help="score TUM trajectories against a reference TUM file")

@@ -13,7 +13,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveFloat,
+    ValidationError,
+    model_validator,
+)
 
 from fgquad.errors import ConfigError
 
@@ -21,6 +28,13 @@ from fgquad.errors import ConfigError
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
+
+from fgquad.lidar.config import (
+    GateConfig,
+    GlobalRegistrationConfig,
+    LidarPreprocessConfig,
+    RegistrationConfig,
+)
 
 # ----------------------------------------------------------------------------- robot
 
@@ -691,6 +705,39 @@ class SimConfig(_Model):
     seed: int = 0
 
 
+class VariantConfig(_Model):
+    """A named variant of a registered estimator, run beside it in the same ``compare``."""
+
+    base: str  # the registered estimator (ekf, graph, batch, ...)
+    lidar: bool = True  # false: the variant's front end and ekf never see the LiDAR
+
+
+class LidarConfig(_Model):
+    """The LiDAR in the estimators (``frontend/lidar_stage.py``); unused when the log has no ``/points``.
+
+    ``map``: a prior map (PLY/PCD, built by ``fgquad map``) to localise in; None: LiDAR
+    odometry only (KISS-ICP scan-to-local-map increments between keyframes). The start
+    in the map: ``init_map_T_base`` [x, y, z (m), roll, pitch, yaw (rad)] when the robot
+    starts on a known spot, else global registration of the first scans.
+    """
+
+    enabled: bool = True
+    map: str | None = None
+    init_map_T_base: list[float] | None = Field(None, min_length=6, max_length=6)
+    preprocess: LidarPreprocessConfig = Field(default_factory=LidarPreprocessConfig)
+    registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
+    global_registration: GlobalRegistrationConfig = Field(default_factory=GlobalRegistrationConfig)
+    gate: GateConfig = Field(default_factory=GateConfig)
+    map_crop_radius_m: float = Field(12.0, gt=0.0)  # the map around the prediction that a scan is registered against
+    latency_s: float | None = Field(None, ge=0.0)  # None: each scan's measured processing time, in log time
+    min_points: int = Field(100, ge=6)  # after preprocessing
+    replay_history_s: float = Field(1.0, gt=0.0)  # how late a scan's pose may reach the ekf [s]
+    odometry: bool = True  # KISS-ICP increments when there is no map
+    odometry_voxel_m: float = Field(0.25, gt=0.0)
+    kernel: Literal["huber", "cauchy"] | None = "huber"  # of the graph's LiDAR factors
+    kernel_k: float = Field(1.345, gt=0.0)
+
+
 class FrontendConfig(_Model):
     """The front end's fault handling (``frontend/frontend.py``)."""
 
@@ -712,7 +759,9 @@ class FgquadConfig(_Model):
     contact: ContactConfig = Field(default_factory=ContactConfig)
     leg_odometry: LegOdometryConfig = Field(default_factory=LegOdometryConfig)
     frontend: FrontendConfig = Field(default_factory=FrontendConfig)
+    lidar: LidarConfig = Field(default_factory=LidarConfig)
     estimators: EstimatorsConfig = Field(default_factory=EstimatorsConfig)
+    variants: dict[str, VariantConfig] = Field(default_factory=dict)
     eval: EvalConfig = Field(default_factory=EvalConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
 

@@ -33,18 +33,20 @@ class RunOutput:
     log_duration_s: float
 
 
-def estimator_names(requested: str | None, online_only: bool = False) -> list[str]:
+def estimator_names(requested: str | None, online_only: bool = False, config: FgquadConfig | None = None) -> list[str]:
     """Parse ``--estimators a,b``; None means every registered estimator in the registry's
-    report order (``online_only``: all but the offline ones)."""
+    report order (``online_only``: all but the offline ones), then the config's variants."""
     from fgquad.estimators.base import load_all
 
     registry = load_all()
+    variants = config.variants if config is not None else {}
     if not requested:
-        return [n for n, info in registry.items() if info.online or not online_only]
+        names = [n for n, info in registry.items() if info.online or not online_only]
+        return names + [n for n, v in variants.items() if v.base in registry and (registry[v.base].online or not online_only)]
     names = [n.strip() for n in requested.split(",") if n.strip()]
-    unknown = [n for n in names if n not in registry]
+    unknown = [n for n in names if n not in registry and n not in variants]
     if unknown:
-        raise EstimatorError(f"unknown estimator '{unknown[0]}' (registered: {', '.join(registry)})")
+        raise EstimatorError(f"unknown estimator '{unknown[0]}' (registered: {', '.join([*registry, *variants])})")
     return names
 
 
@@ -80,6 +82,8 @@ def run(
     robot = load_robot(config.robot)
     required = ("imu", "joint_states") + (("ground_truth_pose",) if require_ground_truth else ())
     reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
+    if config.lidar.enabled and not reader.has("points"):  # no /points: every estimator exactly as without a LiDAR
+        config = config.model_copy(update={"lidar": config.lidar.model_copy(update={"enabled": False})})
     estimators, context = make_estimators(names, config, robot)  # one front end and one ekf for all of them
     summary = reader.summary
     start = summary.start_s
@@ -88,7 +92,7 @@ def run(
     try:
         with bar(summary.duration_s, f"running {', '.join(names)}") as tick:
             results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start), sink=sink,
-                                            front_end=context.shared, dependents=context.dependents)
+                                            front_ends=context.front_ends())
     finally:
         if sink is not None:
             sink.close()

@@ -92,8 +92,8 @@ def _nested(path: tuple[str, ...], value: object) -> dict:
     return out  # type: ignore[return-value]
 
 
-# raw sensor units, where a negative reading or threshold can be real; a seed; signed quantities
-UNCONSTRAINED = {"threshold_on", "threshold_off", "seed"}
+# raw sensor units, where a negative reading or threshold can be real; a seed; signed quantities (a height below the sensor)
+UNCONSTRAINED = {"threshold_on", "threshold_off", "seed", "max_ground_z_m"}  # max_ground_z_m: a height in the LiDAR frame
 POSITIVE_KINDS = re.compile(r"noise|sigma|_hz$|rate|_rw$|threshold|tol|scale|gain|_s$|_m$|_mps|_radps|_mps2|every|samples|window")
 
 

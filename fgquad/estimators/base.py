@@ -112,7 +112,8 @@ def load_all() -> dict[str, EstimatorInfo]:
 
 
 def make_estimator(name: str, config: FgquadConfig, robot: RobotModel, context: BuildContext | None = None) -> Estimator:
-    """Build the registered estimator ``name`` (in ``context``, else in a context of its own).
+    """Build the registered estimator ``name``, or the variant ``name`` of ``config.variants``
+    (in ``context``, else in a context of its own).
 
     Raises:
         EstimatorError: unknown name.
@@ -120,14 +121,22 @@ def make_estimator(name: str, config: FgquadConfig, robot: RobotModel, context: 
     from fgquad.estimators.context import BuildContext
 
     registry = load_all()
-    if name not in registry:
-        raise EstimatorError(f"unknown estimator '{name}' (registered: {', '.join(registry)})")
+    variant = config.variants.get(name)
+    base = variant.base if variant is not None else name
+    if base not in registry:
+        known = ", ".join([*registry, *config.variants])
+        raise EstimatorError(f"unknown estimator '{base}' (registered: {known})")
     context = context or BuildContext(config, robot)
     context.building = name
+    context.lidar = variant.lidar if variant is not None else True
     try:
-        return registry[name].factory(config, robot, context)
+        estimator = registry[base].factory(config, robot, context)
     finally:
         context.building = None
+        context.lidar = True
+    if variant is not None:
+        estimator.name = name
+    return estimator
 
 
 def make_estimators(names: list[str], config: FgquadConfig, robot: RobotModel) -> tuple[dict[str, Estimator], BuildContext]:

@@ -25,8 +25,14 @@ from gtsam.symbol_shorthand import B, V, X
 
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.graph import make_keyframe_builder, static_gyro_bias_sigma
-from fgquad.estimators.graph_builder import Keyframe, KeyframeBuilder, base_estimate, guess_from_ekf, prior_from_ekf
-from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
+from fgquad.estimators.graph_builder import (
+    Keyframe,
+    KeyframeBuilder,
+    base_estimate,
+    guess_from_ekf,
+    prior_from_ekf,
+)
+from fgquad.frontend.samples import ImuGap, LegSample, LidarScan, StaticInit
 from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:
@@ -78,13 +84,20 @@ class BatchGraph:
         self._imu: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, omega, f) from the first keyframe on
         self._info: dict[str, Any] = {}
         self._counters: Counter[str] = Counter()
+        self._late = gtsam.NonlinearFactorGraph()  # LiDAR factors of keyframes already collected
 
     # ------------------------------------------------------------------ 1.-2. the stream
 
     def process(self, m: Measurement) -> StateEstimate | None:
         step = self.shared.step(m)
         sample = step.sample
-        if isinstance(sample, (ImuSample, StaticInit, ImuGap)):
+        for result in step.lidar:
+            late = self.builder.lidar_factors(result)
+            if late is not None:
+                self._late.push_back(late)
+        if isinstance(sample, LidarScan):
+            self.builder.on_scan(sample.end_s)
+        elif isinstance(sample, (ImuSample, StaticInit, ImuGap)):
             if step.ekf_output is not None:
                 self._on_imu(sample)
         elif isinstance(sample, LegSample) and self._prev is not None:
@@ -129,6 +142,7 @@ class BatchGraph:
 
     def finish(self) -> dict[str, list[StateEstimate]]:
         self._collect(float("inf"))
+        self.graph.push_back(self._late)
         if not self.keyframes:
             return {}
         result = self._optimise()

@@ -26,13 +26,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
+from fgquad.frontend.static_init import (
+    InitialState,
+    StaticInitializer,
+    initial_base_position,
+    make_static_initializer,
+)
 from fgquad.geometry import quat_xyzw_from_matrix, skew, so3_exp
 from fgquad.measurements import ImuSample, JointState, Measurement
 
 if TYPE_CHECKING:
-    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig
+    from fgquad.estimators.context import BuildContext
     from fgquad.robot import RobotModel
 
 log = logging.getLogger(__name__)

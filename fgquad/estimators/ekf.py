@@ -18,6 +18,14 @@ the equations. This module feeds it the front end's typed samples
                    7. update with the fused velocity of the remaining feet, χ²-gated
                    8. standstill (all feet planted, joints still): zero-rate update of
                       the gyro bias
+    LidarPose      9. a scan-to-map pose (``apply_pose``), late by its processing time:
+                      applied at the scan's own time by retrodiction and re-propagation.
+                      The filter keeps, for ``replay_history_s``, its state before every
+                      sample and the sample; it goes back to the state at the scan time,
+                      makes the pose update there (χ²-gated) and processes the newer
+                      samples again (paper, Fig. 12). Exact, unlike a correction applied
+                      now with the past Jacobian; it costs the replay of ~0.1 s of samples
+                      per scan.
 
 (4.-5., contact and leg velocity, are the front end's.) The ESKF runs on the IMU frame;
 the leg velocity, measured for the base, is moved to the IMU point:
@@ -27,7 +35,7 @@ imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
 from __future__ import annotations
 
 import logging
-from bisect import bisect_left
+from bisect import bisect_left, bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -43,7 +51,7 @@ from fgquad.estimators.eskf_core import (
 )
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import InitialState, initial_base_position
-from fgquad.geometry import skew, so3_exp
+from fgquad.geometry import skew, so3_exp, so3_log
 from fgquad.kernels import cross3
 from fgquad.measurements import ImuSample
 
@@ -107,6 +115,8 @@ class LegOdometryEkf:
             flagged slipping or the update gated out), re-anchor on the legs (7') [s]. A
             real slip lasts about a tenth of a second; a filter whose velocity has run
             off would otherwise reject the legs forever.
+        replay_history_s: how far back a late pose (9.) may be applied [s]; 0: no history
+            is kept (without LiDAR the filter is exactly the paper's proprioceptive one).
     """
 
     name = "ekf"
@@ -132,6 +142,7 @@ class LegOdometryEkf:
         gap_accel_sigma_mps2: float = 0.3,
         recover_after_s: float = 0.3,
         adapt_leg_noise: bool = True,
+        replay_history_s: float = 0.0,
     ) -> None:
         self.robot = robot
         self.foot_names = list(robot.foot_names)
@@ -174,6 +185,9 @@ class LegOdometryEkf:
         self._initial: InitialState | None = None
         self._last_output: StateEstimate | None = None
         self.slipping_feet: frozenset[str] = frozenset()  # stance feet the slip test flagged on the latest leg sample
+        self.replay_history_s = replay_history_s
+        self._replay: deque[tuple[float, tuple, FrontendSample]] = deque()  # (stamp, state before, sample), 9.
+        self._replaying = False
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -194,6 +208,11 @@ class LegOdometryEkf:
 
     def process(self, sample: FrontendSample) -> StateEstimate | None:
         """Consume one front-end sample; an output on every IMU sample once started."""
+        if self.replay_history_s > 0.0 and self.filter is not None and not self._replaying:
+            self._remember(sample)
+        return self._dispatch(sample)
+
+    def _dispatch(self, sample: FrontendSample) -> StateEstimate | None:
         if isinstance(sample, ImuSample):
             return self._on_imu(sample)
         if isinstance(sample, LegSample):
@@ -548,6 +567,102 @@ class LegOdometryEkf:
             self._counters["standstill_updates"] += 1
 
 
+    # ------------------------------------------------------------------ late poses: 9.
+
+    def apply_pose(self, stamp_s: float, world_T_base: np.ndarray, covariance: np.ndarray) -> bool:
+        """9. A measured base pose of time ``stamp_s`` (older than the newest sample), applied there.
+
+        Args:
+            stamp_s: the pose's time [s].
+            world_T_base: (4, 4) the measured base pose.
+            covariance: (6, 6) of it, GTSAM Pose3 order [δθ, δt], right perturbation.
+
+        Returns:
+            Whether the χ² gate accepted it.
+        """
+        if self.filter is None:
+            return False
+        hist = self._replay
+        k = bisect_right(hist, stamp_s, key=_stamp_of_entry)  # the first sample after stamp_s: its 'state before' is the state then
+        if k == len(hist):  # nothing newer (or no history): the state now is the state then
+            return self._pose_update(world_T_base, covariance)
+        if k == 0:
+            self._counters["lidar_pose_too_old"] += 1
+            return False
+        later = list(hist)[k:]
+        self._restore(later[0][1])
+        while len(hist) > k:
+            hist.pop()
+        accepted = self._pose_update(world_T_base, covariance)
+        counters = self._counters.copy()
+        for _, _, sample in later:  # re-propagate: the same samples from the corrected state
+            self._remember(sample)
+            self._replaying = True
+            try:
+                self._dispatch(sample)
+            finally:
+                self._replaying = False
+        self._counters = counters
+        self._counters["lidar_replayed_samples"] += len(later)
+        return accepted
+
+    def _pose_update(self, world_T_base: np.ndarray, covariance: np.ndarray) -> bool:
+        """r = [Log(R̂ᵀ R_m), p_m − p̂] of the IMU pose ≈ [δθ, δp] + noise (δθ right, in the IMU frame)."""
+        f = self.filter
+        world_R_imu = world_T_base[:3, :3] @ self.base_R_imu
+        world_p_imu = world_T_base[:3, 3] + world_T_base[:3, :3] @ self.base_p_imu
+        # the base pose's right-perturbation covariance moved to the IMU frame: Ad(imu_T_base)
+        Ad = _adjoint(self.imu_R_base, -self.imu_R_base @ self.base_p_imu)
+        C_imu = Ad @ covariance @ Ad.T
+        G = np.zeros((6, 6))
+        G[0:3, 0:3] = np.eye(3)
+        G[3:6, 3:6] = f.R  # the translation noise is in the body frame of Exp(ξ)
+        C = G @ C_imu @ G.T
+        H = np.zeros((6, 15))
+        H[0:3, 6:9] = np.eye(3)
+        H[3:6, 0:3] = np.eye(3)
+        r = np.r_[so3_log(f.R.T @ world_R_imu), world_p_imu - f.p]
+        result = f.update(r, H, C, gated=self.gate_probability is not None)
+        self._counters["lidar_updates" if result.accepted else "lidar_updates_rejected"] += 1
+        return result.accepted
+
+    def _remember(self, sample: FrontendSample) -> None:
+        """The state before ``sample``, and the sample, for ``replay_history_s``."""
+        f = self.filter
+        snapshot = (
+            f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy(), self._imu, self._dt,
+            self._last_leg_accept_s, tuple(self._history), self._gyro_sum.copy(), self._gyro_n,
+            self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, frozenset(self._on_ground),
+        )
+        hist = self._replay
+        stamp = sample.stamp_s
+        hist.append((stamp, snapshot, sample))
+        while stamp - hist[0][0] > self.replay_history_s:
+            hist.popleft()
+
+    def _restore(self, snapshot: tuple) -> None:
+        f = self.filter
+        (f.p, f.v, f.R, f.b_a, f.b_g, f.P, self._imu, self._dt, self._last_leg_accept_s, history, gyro_sum, self._gyro_n,
+         self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, on_ground) = snapshot
+        f.p, f.v, f.R, f.b_a, f.b_g, f.P = f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy()
+        self._history = deque(history)
+        self._gyro_sum = gyro_sum.copy()
+        self._on_ground = set(on_ground)
+
+
+def _adjoint(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Ad of the pose (R, t) in GTSAM's [rotation, translation] tangent order."""
+    Ad = np.zeros((6, 6))
+    Ad[0:3, 0:3] = R
+    Ad[3:6, 3:6] = R
+    Ad[3:6, 0:3] = skew(t) @ R
+    return Ad
+
+
+def _stamp_of_entry(entry: tuple[float, tuple, Any]) -> float:
+    return entry[0]
+
+
 def _cross3(a: list[float], b: list[float]) -> tuple[float, float, float]:
     """a × b for two 3-vectors given as floats (:func:`fgquad.kernels.cross3`)."""
     return cross3(a[0], a[1], a[2], b[0], b[1], b[2])
@@ -557,8 +672,9 @@ def _stamp(entry: tuple[float, np.ndarray]) -> float:
     return entry[0]
 
 
-def make_ekf_filter(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
-    """Unpack the config into :class:`LegOdometryEkf` arguments (the filter alone, without a front end)."""
+def make_ekf_filter(config: FgquadConfig, robot: RobotModel, replay_history_s: float = 0.0) -> LegOdometryEkf:
+    """Unpack the config into :class:`LegOdometryEkf` arguments (the filter alone, without a front end);
+    ``replay_history_s`` > 0 when a LiDAR stage delivers late poses to it."""
     c = config.estimators.ekf
     n = config.imu_noise
     own = n.overridden(c.gyro_noise, c.accel_noise)
@@ -583,6 +699,7 @@ def make_ekf_filter(config: FgquadConfig, robot: RobotModel) -> LegOdometryEkf:
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
         adapt_leg_noise=c.adapt_leg_noise,
         recover_after_s=c.recover_after_s,
+        replay_history_s=replay_history_s,
     )
 
 

@@ -17,7 +17,7 @@ from fgquad.kernels import cross3, fuse_information, inv33, matmul, quat_xyzw_fr
 
 
 @njit(cache=True)
-def output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_skew_B, P):  # noqa: ANN001, ANN202
+def output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_skew_B, P):
     """Step 3: the base pose, velocity and covariances of the IMU state.
 
     world_R_base = R B ᵀ, world_p_base = p − world_R_base base_p_imu, world_v_base = v −
@@ -78,9 +78,9 @@ ALL_SLIPPING = -1  # leg_update_kernel's status when every foot was left out
 
 
 @njit(cache=True)
-def leg_update_kernel(  # noqa: ANN202
-    p, v, R, b_a, b_g, P, use_past, hx, hy, hz, lx, ly, lz, zs, covs, B, B_is_identity,  # noqa: ANN001
-    scale, slip_speed, slip_handling, gate, gated,  # noqa: ANN001
+def leg_update_kernel(
+    p, v, R, b_a, b_g, P, use_past, hx, hy, hz, lx, ly, lz, zs, covs, B, B_is_identity,
+    scale, slip_speed, slip_handling, gate, gated,
 ):
     """Steps 6-7 of the module docstring for one leg velocity, on the IMU state of the filter.
 

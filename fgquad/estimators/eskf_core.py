@@ -260,7 +260,7 @@ def _transition_entries(R: list[list[float]], E: list[list[float]], fx: float, f
 
 
 @njit(cache=True)
-def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt):  # noqa: ANN001, ANN202
+def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt):
     """Steps 1-5 of the module docstring; new (p, v, R, P)."""
     bgx, bgy, bgz = b_g[0], b_g[1], b_g[2]
     bax, bay, baz = b_a[0], b_a[1], b_a[2]
@@ -320,7 +320,7 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
 
 
 @njit(cache=True)
-def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
+def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):
     """Steps 6-7 for a 3-vector residual (H 3x15): (status, NIS, δx, the Joseph-form P)."""
     PHt = np.zeros((15, 3))  # P Hᵀ
     for i in range(15):
@@ -392,7 +392,7 @@ def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _inject_kernel(p, v, R, b_a, b_g, P, dx):  # noqa: ANN001, ANN202
+def _inject_kernel(p, v, R, b_a, b_g, P, dx):
     """Step 8: new (p, v, R, b_a, b_g, P) with δx injected and P ← G P Gᵀ."""
     p1, v1, ba1, bg1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for k in range(3):
@@ -424,7 +424,7 @@ def _inject_kernel(p, v, R, b_a, b_g, P, dx):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated):  # noqa: ANN001, ANN202
+def _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated):
     """Steps 6-8 for a 3-vector residual: (status, NIS, p, v, R, b_a, b_g, P), the state unchanged unless accepted."""
     status, nis, dx, P1 = _update3_core(P, H, Rn, r0, r1, r2, gate, gated)
     if status != UPDATE_ACCEPTED:
@@ -434,7 +434,7 @@ def _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated):  # no
 
 
 @njit(cache=True)
-def _all_finite_kernel(p, v, R, P):  # noqa: ANN001, ANN202
+def _all_finite_kernel(p, v, R, P):
     """Whether every entry of the nominal position, velocity, attitude and of P is finite."""
     for a in (p.ravel(), v.ravel()):
         for x in a:

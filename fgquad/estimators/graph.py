@@ -17,6 +17,10 @@ priors and as the fallback output. Per measurement:
                     an update, an update only moves the base of the next outputs
     leg sample   5. as above, once the front end has produced the sample's kinematics
     IMU gap      the smoother is rebuilt from the ekf after the gap (never integrated across)
+    LiDAR        a scan announced: a keyframe at its sweep end; a scan result (available
+                 after its processing time): its factor on that keyframe, with the keyframe's
+                 update if it is still waiting, else with the next update while the keyframe
+                 is in the window (counted and dropped once it has left)
 
 Fallback: an update that throws, yields a non-finite state, a body-frame velocity far
 from the ekf's or a keyframe far from its prediction (diverged), or takes longer than ``max_update_s``, switches the output to
@@ -48,7 +52,14 @@ from fgquad.estimators.graph_builder import (
     is_finite_nav,
     prior_from_ekf,
 )
-from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
+from fgquad.frontend.samples import (
+    ImuGap,
+    LegSample,
+    LidarDelta,
+    LidarResult,
+    LidarScan,
+    StaticInit,
+)
 from fgquad.geometry import skew
 from fgquad.measurements import ImuSample, Measurement
 
@@ -138,6 +149,7 @@ class FixedLagGraph:
         self.update_times_s = array("d")
         self._counters: Counter[str] = Counter()
         self._fallbacks: Counter[str] = Counter()
+        self._late = gtsam.NonlinearFactorGraph()  # LiDAR factors for keyframes already in the smoother
         self._bridging = False  # the IMU has stalled and the front end bridges it on the legs
 
     # ------------------------------------------------------------------ the stream
@@ -145,6 +157,11 @@ class FixedLagGraph:
     def process(self, m: Measurement) -> StateEstimate | None:
         step = self.shared.step(m)  # 1.
         sample = step.sample
+        for result in step.lidar:  # scan results that became available now, for keyframes at their scan times
+            self._on_lidar(result)
+        if isinstance(sample, LidarScan):
+            self.builder.on_scan(sample.end_s)
+            return None
         if isinstance(sample, ImuSample):
             return self._on_imu(sample, step.ekf_output)
         if isinstance(sample, LegSample):
@@ -167,6 +184,16 @@ class FixedLagGraph:
             return self._on_gap(sample, step.ekf_output)
         return None
 
+    def _on_lidar(self, result: LidarResult) -> None:
+        late = self.builder.lidar_factors(result)
+        if late is None:
+            return
+        k = self.builder.keyframe_index_of(result.stamp_s)
+        if k in self._window and (not isinstance(result, LidarDelta) or self.builder.keyframe_index_of(result.previous_s) in self._window):
+            self._late.push_back(late)
+        else:
+            self._counters["lidar_factors_outside_window"] += 1
+
     def summary(self) -> dict[str, Any]:
         times = np.asarray(self.update_times_s) * 1e3
         out: dict[str, Any] = dict(self._counters)
@@ -188,7 +215,7 @@ class FixedLagGraph:
         self._finalize(list(self._smoothed))
         rows = np.frombuffer(self._final, dtype=float).reshape(-1, 17)
         rows = rows[np.argsort(rows[:, 0], kind="stable")]
-        return {"graph_keyframes": [self._keyframe_estimate(row) for row in rows]}
+        return {f"{self.name}_keyframes": [self._keyframe_estimate(row) for row in rows]}
 
     # ------------------------------------------------------------------ IMU: 2.-6.
 
@@ -239,6 +266,7 @@ class FixedLagGraph:
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.isam_params)
         self._finalize(list(self._window))  # as last estimated by the smoother being replaced
         self._window.clear()
+        self._late = gtsam.NonlinearFactorGraph()
         self._smoothed_index = None
         self._anchor = None
         self._kf_cov = None
@@ -267,6 +295,9 @@ class FixedLagGraph:
         t0 = time.perf_counter()
         try:
             self._record_leaving(kf.stamp_s)
+            if self._late.size():  # results of scans whose keyframes are already in the smoother
+                kf.factors.push_back(self._late)
+                self._late = gtsam.NonlinearFactorGraph()
             self.smoother.update(kf.factors, kf.values, timestamps)
             k = kf.index
             pose = self.smoother.calculateEstimatePose3(X(k))

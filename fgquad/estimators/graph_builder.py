@@ -14,6 +14,14 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
                leg velocity on (X(k), V(k))
                standstill: X(k−1) → X(k) no motion, when the robot stood still in between
                priors on X, V, B at the first keyframe (or a rebuild), from the EKF
+               LiDAR: the scan-to-map pose as a robust prior on X(k) at the scan's time;
+               without a map, the scan-to-scan increment as a between on X(k') → X(k)
+
+With LiDAR, a keyframe is also closed at every announced sweep end (the first IMU sample
+at or after it, so the keyframe is the scan's up to one IMU interval), and the periodic
+keyframe waits for an announced scan that is due within half a period. A scan's result
+arrives after its processing time: it is added to its keyframe if that is still
+pending, else handed back for the smoother's next update (``lidar_factors``).
 
 The leg measurements of t_k arrive late: the kinematic sample is held back by the
 front end's lift-off guard, the leg velocity by its differentiator. A keyframe is
@@ -38,12 +46,13 @@ from gtsam.symbol_shorthand import B, L, V, X
 
 import factors
 from fgquad.estimators.base import StateEstimate
-from fgquad.geometry import quat_xyzw_from_matrix
 from fgquad.frontend.leg_velocity import KinematicSample, LegVelocity
+from fgquad.frontend.samples import LidarPose
+from fgquad.geometry import quat_xyzw_from_matrix
 
 if TYPE_CHECKING:
     from fgquad.estimators.ekf import ImuNavState
-    from fgquad.frontend.samples import LegSample
+    from fgquad.frontend.samples import LegSample, LidarResult
     from fgquad.robot import RobotModel
 
 
@@ -155,6 +164,7 @@ class KeyframeBuilder:
             the ekf's zero-rate update); None: off.
         terrain_sigma_m: flat ground: every new foothold's height tied to that of the first
             footholds by a robust prior of this standard deviation [m]; None: off.
+        lidar_kernel, lidar_kernel_k: robust kernel of the LiDAR pose factors.
     """
 
     MAX_GAP_S = 0.1  # the longest span of missing leg velocities the leg odometry interpolates over [s]
@@ -180,6 +190,8 @@ class KeyframeBuilder:
         leg_odometry_noise_scale: float = 10.0,
         leg_odometry_min_coverage: float = 0.8,
         terrain_sigma_m: float | None = None,
+        lidar_kernel: str | None = "huber",
+        lidar_kernel_k: float = 1.345,
     ) -> None:
         self.robot = robot
         self.pim_params = pim_params
@@ -226,11 +238,15 @@ class KeyframeBuilder:
         self._seen_fused: tuple[float, tuple[np.ndarray, np.ndarray] | None] | None = None
         self._last_stance: np.ndarray | None = None
         self._contact_event = False
+        self.lidar_kernel, self.lidar_kernel_k = lidar_kernel, lidar_kernel_k
+        self._scan_ends: deque[float] = deque()  # announced sweep ends without a keyframe yet
+        self._scan_keyframes: dict[float, int] = {}  # sweep end -> keyframe index
+        self._imu_T_base = gtsam.Pose3(gtsam.Rot3(self.imu_R_base), -self.imu_R_base @ self.base_p_imu)
         self.counters: dict[str, int] = {
             "keyframes": 0, "contact_factors": 0, "footholds": 0, "slip_splits": 0,
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
             "standstill_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
-            "terrain_factors": 0,
+            "terrain_factors": 0, "lidar_pose_factors": 0, "lidar_between_factors": 0, "lidar_results_without_keyframe": 0,
         }
 
     # ------------------------------------------------------------------ IMU
@@ -242,6 +258,7 @@ class KeyframeBuilder:
         self._broken = [True] * self.n_feet
         self._slipped = [False] * self.n_feet
         self._open_displacement = LegDisplacement()
+        self._scan_keyframes.clear()
         self._close(stamp_s, guess, imu_omega, pim=None, prior=prior)
 
     def integrate(self, stamp_s: float, omega_mean: np.ndarray, f_mean: np.ndarray, dt: float, omega: np.ndarray) -> None:
@@ -258,10 +275,55 @@ class KeyframeBuilder:
     def keyframe_due(self, stamp_s: float) -> bool:
         if self.last_stamp_s is None:
             return False
+        scans = self._scan_ends
+        while scans and scans[0] <= self.last_stamp_s + 1e-9:  # ended before the last keyframe: that keyframe is its
+            self._scan_keyframes[scans.popleft()] = self.next_index - 1
+        if scans and scans[0] <= stamp_s + 1e-9:
+            return True
         elapsed = stamp_s - self.last_stamp_s
         if elapsed >= self.period_s - 1e-9:
-            return True
+            return not (scans and scans[0] <= stamp_s + 0.5 * self.period_s)  # a scan's keyframe is due soon: wait for it
         return self._contact_event and elapsed >= 0.25 * self.period_s
+
+    # ------------------------------------------------------------------ LiDAR
+
+    def on_scan(self, end_s: float) -> None:
+        """A sweep ending at ``end_s`` was announced: a keyframe will be closed there."""
+        if not self._scan_ends or end_s > self._scan_ends[-1]:
+            self._scan_ends.append(end_s)
+
+    def lidar_factors(self, result: LidarResult) -> gtsam.NonlinearFactorGraph | None:
+        """The factors of a scan's result: added to its keyframe if still pending (returns None), else
+        returned for the caller to add to the graph with its next update."""
+        if isinstance(result, LidarPose):
+            k = self._scan_keyframes.get(result.stamp_s)
+            if k is None:
+                self.counters["lidar_results_without_keyframe"] += 1
+                return None
+            world_T_imu = gtsam.Pose3(result.world_T_base).compose(self._imu_T_base.inverse())
+            Ad = self._imu_T_base.AdjointMap()
+            factor = factors.make_pose_prior_factor(X(k), world_T_imu, Ad @ result.covariance @ Ad.T, self.lidar_kernel, self.lidar_kernel_k)
+            self.counters["lidar_pose_factors"] += 1
+        else:
+            k, k0 = self._scan_keyframes.get(result.stamp_s), self._scan_keyframes.get(result.previous_s)
+            if k is None or k0 is None or k0 >= k:
+                self.counters["lidar_results_without_keyframe"] += 1
+                return None
+            imu0_T_imu1 = self._imu_T_base.compose(gtsam.Pose3(result.delta)).compose(self._imu_T_base.inverse())
+            Ad = self._imu_T_base.AdjointMap()
+            factor = factors.make_pose_between_factor((X(k0), X(k)), imu0_T_imu1, Ad @ result.covariance @ Ad.T, self.lidar_kernel, self.lidar_kernel_k)
+            self.counters["lidar_between_factors"] += 1
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(factor)
+        for kf in self.pending:
+            if kf.index == k:
+                kf.factors.push_back(graph)
+                return None
+        return graph
+
+    def keyframe_index_of(self, stamp_s: float) -> int | None:
+        """The keyframe closed for the sweep ending at ``stamp_s``."""
+        return self._scan_keyframes.get(stamp_s)
 
     def close_keyframe(self, stamp_s: float, guess: NavGuess, imu_omega: np.ndarray) -> Keyframe:
         """End the open IMU interval at ``stamp_s``: a new keyframe, pending until its leg measurements arrive."""
@@ -272,6 +334,8 @@ class KeyframeBuilder:
         pim: gtsam.PreintegratedCombinedMeasurements | None, prior: NavPriorCovariance | None,
     ) -> Keyframe:
         kf = Keyframe(self.next_index, stamp_s, guess, pim, np.asarray(imu_omega, float), prior)
+        while self._scan_ends and self._scan_ends[0] <= stamp_s + 1e-9:
+            self._scan_keyframes[self._scan_ends.popleft()] = kf.index
         kf.prev_stamp_s, kf.gyro_R = self.last_stamp_s if pim is not None else None, self._gyro_R
         kf.start_gyro_R, self._last_closed_gyro_R = self._last_closed_gyro_R, self._gyro_R
         kf.displacement, self._open_displacement = self._open_displacement, LegDisplacement()

@@ -36,16 +36,33 @@ import numpy as np
 
 from fgquad.errors import ConfigError
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.frontend.contact_threshold import ThresholdContactDetector
 from fgquad.estimators.leg_position import FootholdLegPosition, IncrementalLegPosition
-from fgquad.frontend.leg_velocity import LegOdometry, LegVelocity, cross, make_leg_odometry
-from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
+from fgquad.frontend.contact_threshold import ThresholdContactDetector
+from fgquad.frontend.leg_velocity import (
+    LegOdometry,
+    LegVelocity,
+    cross,
+    make_leg_odometry,
+)
+from fgquad.frontend.static_init import (
+    InitialState,
+    StaticInitializer,
+    initial_base_position,
+    make_static_initializer,
+)
 from fgquad.geometry import matmul33, quat_xyzw_from_matrix, skew, so3_exp_rows
-from fgquad.measurements import FootForce, GaitPlan, ImuSample, JointState, Measurement, all_finite
+from fgquad.measurements import (
+    FootForce,
+    GaitPlan,
+    ImuSample,
+    JointState,
+    Measurement,
+    all_finite,
+)
 
 if TYPE_CHECKING:
-    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig, FootConfig
+    from fgquad.estimators.context import BuildContext
     from fgquad.frontend.contact import ContactDetector
     from fgquad.robot import RobotModel
 

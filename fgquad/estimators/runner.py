@@ -18,7 +18,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from fgquad.estimators.base import Estimator, FinishingEstimator, StateEstimate
-from fgquad.measurements import GROUND_TRUTH_TYPES, GroundTruthContact, GroundTruthPose, GroundTruthTwist, Measurement
+from fgquad.measurements import (
+    GROUND_TRUTH_TYPES,
+    GroundTruthContact,
+    GroundTruthPose,
+    GroundTruthTwist,
+    Measurement,
+)
 from fgquad.trajectory import Trajectory
 
 
@@ -145,6 +151,7 @@ def run_estimators(
     sink: OutputSink | None = None,
     front_end: Any | None = None,
     dependents: Iterable[str] = (),
+    front_ends: Iterable[tuple[Any, Iterable[str]]] = (),
 ) -> tuple[dict[str, RunResult], GroundTruth]:
     """Run every estimator over one pass of the stream.
 
@@ -156,6 +163,8 @@ def run_estimators(
         front_end: the estimators' shared front end (``process(m)``, ``summary()``), stepped
             first on every measurement; its time counts for each of ``dependents``.
         dependents: the estimators that read ``front_end``.
+        front_ends: several (front end, dependents), as ``front_end`` (variants of an
+            estimator with and without the LiDAR read different front ends).
 
     Returns:
         name -> RunResult, and the ground truth met in the stream (empty with a sink).
@@ -167,8 +176,11 @@ def run_estimators(
     first = last = None
     clock = time.perf_counter
     items = list(estimators.items())
-    charged = [name for name in estimators if name in set(dependents)] if front_end is not None else []
-    front_time = 0.0
+    stages = [(fe, [n for n in estimators if n in set(deps)]) for fe, deps in front_ends]
+    if front_end is not None:
+        stages.append((front_end, [n for n in estimators if n in set(dependents)]))
+    stages = [(fe, names) for fe, names in stages if names]
+    front_time = dict.fromkeys(estimators, 0.0)
     for m in stream:
         if first is None:
             first = m.stamp_s
@@ -181,12 +193,12 @@ def run_estimators(
             else:
                 sink.write_truth(m)
             continue
-        if charged:
+        for stage, charged in stages:
             t0 = clock()
-            front_end.process(m)
+            stage.process(m)
             dt = clock() - t0
-            front_time += dt
             for name in charged:
+                front_time[name] += dt
                 results[name].total_time_s += dt
                 pending[name] += dt
         for name, est in items:
@@ -207,8 +219,8 @@ def run_estimators(
             _finish(name, est, results, sink)
     for name, est in items:
         results[name].summary = dict(est.summary())
-        if name in charged:
-            results[name].summary["front_end_time_s"] = front_time
+        if any(name in charged for _, charged in stages):
+            results[name].summary["front_end_time_s"] = front_time[name]
     for res in results.values():
         res.log_duration_s = duration
     return results, truth

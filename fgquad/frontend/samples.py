@@ -82,4 +82,63 @@ class LegSample:
         return {foot: c.in_contact for foot, c in self.contacts.items()}
 
 
-FrontendSample = ImuSample | StaticInit | ImuGap | LegSample
+@dataclass(slots=True)
+class LidarScan:
+    """A LiDAR sweep arrived: emitted for the ``/points`` message, before it is processed.
+
+    Attributes:
+        stamp_s: the sweep's start (the message stamp) [s].
+        end_s: the sweep's end, the scan's reference time: its registration result will be
+            of the base pose at this time [s]. Lets the graph put a keyframe there.
+    """
+
+    stamp_s: float
+    end_s: float
+
+
+@dataclass(slots=True)
+class LidarPose:
+    """A scan registered against the prior map, delivered once its processing has finished in log time.
+
+    Attributes:
+        stamp_s: the scan's reference time (sweep end) [s].
+        available_s: when the result became available: ``stamp_s`` + processing latency [s].
+        world_T_base: (4, 4) the measured base pose in the estimators' world frame.
+        covariance: (6, 6) of world_T_base in GTSAM's Pose3 tangent order [δθ, δt], right
+            perturbation (world_T_base · Exp(ξ)), from the registration's Hessian.
+        predicted_world_T_base: (4, 4) the estimate it was registered from (the initial guess).
+        fitness, inlier_rmse_m: the registration's.
+        hessian_eigenvalues: (6,) the degeneracy measure (small: a weak direction).
+    """
+
+    stamp_s: float
+    available_s: float
+    world_T_base: np.ndarray
+    covariance: np.ndarray
+    predicted_world_T_base: np.ndarray
+    fitness: float
+    inlier_rmse_m: float
+    hessian_eigenvalues: np.ndarray
+
+
+@dataclass(slots=True)
+class LidarDelta:
+    """LiDAR odometry between two consecutive scans (no prior map), delivered like :class:`LidarPose`.
+
+    Attributes:
+        stamp_s: this scan's reference time [s].
+        previous_s: the previous scan's [s].
+        available_s: when the result became available [s].
+        delta: (4, 4) base(previous)_T_base(this).
+        covariance: (6, 6) of delta, [δθ, δt], right perturbation.
+    """
+
+    stamp_s: float
+    previous_s: float
+    available_s: float
+    delta: np.ndarray
+    covariance: np.ndarray
+
+
+LidarResult = LidarPose | LidarDelta
+FrontendSample = ImuSample | StaticInit | ImuGap | LegSample | LidarScan

@@ -106,11 +106,18 @@ class CovarianceConfig(_Model):
     max_correspondence_m: float = Field(0.5, gt=0.0)  # an inlier for the Hessian and the fitness
     sigma_floor_m: float = Field(0.005, gt=0.0)  # the noise floor under the inlier RMSE
     regularisation: float = Field(1e-9, ge=0.0)  # added to H, relative to its largest eigenvalue
-    scale: float = Field(1.0, gt=0.0)  # multiplies H^-1: neighbouring residuals are correlated, H^-1 is optimistic
+    # multiplies H^-1: neighbouring residuals are correlated, so H^-1 is optimistic. 10: the mean NEES of
+    # GICP scan-to-map poses on the simulated lidar_mapping log is 65 with scale 1 (6 if honest);
+    # checked on lidar_room, a log it was not chosen on: 97, i.e. ~10 with this scale
+    # (benchmarks/lidar_registration_accuracy.py)
+    scale: float = Field(10.0, gt=0.0)
 
 
 class RegistrationConfig(_Model):
-    method: Literal["ndt", "gicp"] = "ndt"
+    # GICP (small_gicp) by default: on the simulated logs it is 14x more accurate than open3d's NDT
+    # (0.44 cm vs 6.1 cm p50 on lidar_mapping) and faster against a cached map crop (14.5 vs 20 ms p50);
+    # NDT, the paper's method, stays selectable (benchmarks/lidar_registration_accuracy.py)
+    method: Literal["ndt", "gicp"] = "gicp"
     min_source_points: int = Field(50, ge=6)
     map_voxel_m: float = Field(0.1, gt=0.0)  # PointMap downsampling
     normal_radius_m: float = Field(0.5, gt=0.0)

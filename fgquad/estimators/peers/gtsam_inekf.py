@@ -24,8 +24,8 @@ from fgquad.frontend.contact_threshold import ThresholdContactDetector
 from fgquad.frontend.static_init import StaticInitializer
 
 if TYPE_CHECKING:
-    from fgquad.estimators.context import BuildContext
     from fgquad.config import FgquadConfig
+    from fgquad.estimators.context import BuildContext
     from fgquad.robot import RobotModel
 
 

@@ -37,8 +37,16 @@ import gtsam
 import numpy as np
 
 from fgquad.estimators.base import StateEstimate
-from fgquad.frontend.contact_threshold import ThresholdContactDetector, make_contact_detector
-from fgquad.frontend.static_init import InitialState, StaticInitializer, initial_base_position, make_static_initializer
+from fgquad.frontend.contact_threshold import (
+    ThresholdContactDetector,
+    make_contact_detector,
+)
+from fgquad.frontend.static_init import (
+    InitialState,
+    StaticInitializer,
+    initial_base_position,
+    make_static_initializer,
+)
 from fgquad.geometry import quat_xyzw_from_matrix, skew
 from fgquad.measurements import FootForce, ImuSample, JointState, Measurement
 

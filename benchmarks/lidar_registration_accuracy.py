@@ -1,0 +1,101 @@
+"""Scan-to-map registration error against the truth on a simulated log, and how honest its covariance is.
+
+For every k-th scan of a simulated LiDAR log: deskew with the true motion (to measure the
+registration alone), preprocess, register against a reference map sampled from the world's
+surfaces, from the true pose perturbed by (--offset-m, --offset-deg); report the error
+against the true pose (translation, rotation) per method, and the NEES of the Hessian
+covariance (mean 6 when it is honest).
+
+    python benchmarks/lidar_registration_accuracy.py L.mcap --scenario configs/scenarios/lidar_room.yaml
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("log")
+    ap.add_argument("--scenario", required=True)
+    ap.add_argument("--every", type=int, default=10)
+    ap.add_argument("--offset-m", type=float, default=0.05)
+    ap.add_argument("--offset-deg", type=float, default=1.0)
+    ap.add_argument("--methods", default="ndt,gicp")
+    ap.add_argument("--map", help="a prior map (PLY/PCD) in the log's world frame instead of the world's surfaces")
+    ap.add_argument("--map-offset", type=float, nargs=3, default=[0.0, 0.0, 0.0], help="world_p of the map's origin")
+    args = ap.parse_args()
+
+    import gtsam
+
+    from fgquad.config import load_config
+    from fgquad.io.reader import LogReader
+    from fgquad.lidar.preprocess import Preprocessor, SweepMotion
+    from fgquad.lidar.registration import PointMap, register
+    from fgquad.measurements import GroundTruthPose, PointCloud
+    from fgquad.robot import load_robot
+    from fgquad.sim.world import build_world
+
+    cfg = load_config(args.scenario)
+    robot = load_robot(cfg.robot)
+    world = build_world(cfg.sim.world)
+    pts, _ = world.sample_surface(2_000_000, np.random.default_rng(0))
+    ref = PointMap(pts, cfg.lidar.registration.map_voxel_m)
+    reader = LogReader(args.log, cfg.topics, robot.foot_names)
+    truth_t, truth_T, clouds = [], [], []
+    for m in reader:
+        if isinstance(m, GroundTruthPose):
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_quat(m.world_q_body_xyzw).as_matrix()
+            T[:3, 3] = m.world_p_body
+            truth_t.append(m.stamp_s)
+            truth_T.append(T)
+        elif isinstance(m, PointCloud):
+            clouds.append(m)
+    truth_t, truth_T = np.array(truth_t), np.array(truth_T)
+    slerp = Slerp(truth_t, Rotation.from_matrix(truth_T[:, :3, :3]))
+    base_T_lidar = np.asarray(robot.base_T_lidar, float)
+
+    def world_T_lidar(t: np.ndarray) -> np.ndarray:
+        out = np.tile(np.eye(4), (len(t), 1, 1))
+        out[:, :3, :3] = slerp(t).as_matrix()
+        out[:, :3, 3] = np.stack([np.interp(t, truth_t, truth_T[:, i, 3]) for i in range(3)], axis=1)
+        return out @ base_T_lidar
+
+    pre = Preprocessor(cfg.lidar.preprocess)
+    crop: list = []  # (centre, map) cropped again after a third of the radius, as the front end does
+    rng = np.random.default_rng(1)
+    rows: dict[str, list] = {m: [] for m in args.methods.split(",")}
+    for cloud in clouds[5 :: args.every]:
+        end = float(cloud.fields["time"].max())
+        ts = np.linspace(0.0, end, 21)
+        poses = world_T_lidar(cloud.stamp_s + ts)
+        scan = pre(cloud, SweepMotion(ts, poses, end))
+        true = poses[-1]
+        d = np.r_[rng.normal(size=3) * np.deg2rad(args.offset_deg) / np.sqrt(3), rng.normal(size=3) * args.offset_m / np.sqrt(3)]
+        guess = true @ gtsam.Pose3.Expmap(d).matrix()
+        radius = cfg.lidar.map_crop_radius_m
+        if not crop or np.linalg.norm(guess[:3, 3] - crop[0]) > radius / 3.0:
+            crop[:] = [guess[:3, 3].copy(), ref.crop(guess[:3, 3], radius)]
+        local = crop[1]
+        for method in rows:
+            t0 = time.perf_counter()
+            r = register(scan.points, local, guess, method, cfg.lidar.registration)
+            dt = time.perf_counter() - t0
+            xi = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(true) @ r.target_T_source)))
+            nees = float(xi @ np.linalg.solve(r.covariance, xi)) if r.converged else np.nan
+            rows[method].append((np.linalg.norm(xi[3:]), np.rad2deg(np.linalg.norm(xi[:3])), nees, r.fitness, dt, len(scan.points)))
+    for method, r in rows.items():
+        a = np.array(r)
+        print(f"{method}: {len(a)} scans, {a[:, 5].mean():.0f} points; translation error p50 {np.median(a[:, 0]) * 100:.2f} cm, "
+              f"max {a[:, 0].max() * 100:.2f} cm; rotation p50 {np.median(a[:, 1]):.3f} deg, max {a[:, 1].max():.3f} deg; "
+              f"NEES mean {np.nanmean(a[:, 2]):.1f} (6 if honest); fitness p50 {np.median(a[:, 3]):.2f}; "
+              f"time p50 {np.median(a[:, 4]) * 1e3:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -8,25 +8,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CONFIGS
 from scipy.spatial.transform import Rotation
 
 from fgquad.config import FgquadConfig, load_config
 from fgquad.estimators.context import BuildContext, SharedFrontEnd
 from fgquad.estimators.ekf import LegOdometryEkf, make_ekf_filter
 from fgquad.frontend.frontend import make_frontend
-from fgquad.frontend.samples import LidarPose, LidarScan
+from fgquad.frontend.samples import LidarScan
 from fgquad.io.reader import LogReader
 from fgquad.io.tum import read_tum
-from fgquad.measurements import GroundTruthPose, ImuSample, PointCloud
+from fgquad.measurements import GroundTruthPose, PointCloud
 from fgquad.robot import load_robot
 from fgquad.sim import simulate
 from fgquad.sim.world import build_world
 
-from conftest import CONFIGS
-
 ROOM = CONFIGS / "scenarios" / "lidar_room.yaml"
 ROOM_START_XY = np.array([0.0, -0.9])  # lidar_room's start in the sim world, heading +x: the estimators' world origin
-GROUND_TRUTH = (GroundTruthPose,)
 
 
 # ----------------------------------------------------------------------------- fabricators
@@ -156,9 +154,9 @@ def test_late_pose_gives_the_state_of_the_pose_applied_on_time(lap_samples, stam
     a = {k: v for k, v in on_time.summary().items() if k not in ignore}
     b = {k: v for k, v in late.summary().items() if k not in ignore}
     assert a.keys() == b.keys()
-    for k in a:
-        if isinstance(a[k], int | float) and not isinstance(a[k], bool):
-            assert b[k] == pytest.approx(a[k], rel=0.0, abs=1e-9), k
+    for k, value in a.items():
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            assert b[k] == pytest.approx(value, rel=0.0, abs=1e-9), k
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -288,3 +286,141 @@ def test_the_pose_covariance_is_of_the_base_in_gtsam_order(standing_ekfs, mount,
     M[3:6, 0:3] = np.eye(3)
     expected = M @ cov @ M.T
     assert np.abs(out - expected).max() < tolerance * np.abs(expected).max()
+
+
+# ----------------------------------------------------------------------------- a short LiDAR log and its map
+
+
+def _room_config(log_dir: Path, **lidar) -> FgquadConfig:
+    """lidar_room.yaml localising in ``map.xyz`` (the world's surfaces, in the sim world) from the true start."""
+    over = {"map": str(log_dir / "map.xyz"), "init_map_T_base": [*ROOM_START_XY, 0.30, 0.0, 0.0, 0.0], **lidar}
+    return load_config(ROOM, {"lidar": over})
+
+
+def _room_log(log_dir: Path, duration_s: float, standing_s: float = 1.0) -> Path:
+    """A lidar_room simulation and a map sampled from its world's surfaces (200k points, the sim world frame)."""
+    config = load_config(ROOM, {"sim": {"duration_s": duration_s, "standing_s": standing_s}})
+    log = log_dir / "room.mcap"
+    simulate(config, log)
+    points, _ = build_world(config.sim.world).sample_surface(200_000, np.random.default_rng(7))
+    np.savetxt(log_dir / "map.xyz", points, fmt="%.5f")
+    return log
+
+
+@pytest.fixture(scope="module")
+def room_log(tmp_path_factory) -> Path:
+    """4 s of lidar_room: 1 s standing, then trotting (~30 scans)."""
+    return _room_log(tmp_path_factory.mktemp("room"), 4.0)
+
+
+def _lidar_steps(config: FgquadConfig, log: Path, patch_registrar=None) -> tuple[list[tuple[float, tuple]], SharedFrontEnd]:
+    """(measurement stamp, LiDAR results delivered at it) for every step of the shared front end."""
+    robot = load_robot(config.robot)
+    shared = BuildContext(config, robot).shared_front_end()
+    assert shared.lidar is not None
+    if patch_registrar is not None:
+        patch_registrar(shared.lidar.registrar)
+    steps = []
+    for m in LogReader(log, config.topics, robot.foot_names, ground_truth=False):
+        steps.append((m.stamp_s, shared.step(m).lidar))
+    return steps, shared
+
+
+# ----------------------------------------------------------------------------- 3. causality and latency
+
+
+def test_no_lidar_result_before_its_configured_latency(room_log):
+    steps, shared = _lidar_steps(_room_config(room_log.parent, latency_s=0.3), room_log)
+    delivered = [(t, r) for t, results in steps for r in results]
+    assert len(delivered) >= 15, shared.lidar.summary()
+    stamps = np.array([t for t, _ in steps])
+    for t, r in delivered:
+        assert r.available_s == pytest.approx(r.stamp_s + 0.3, abs=1e-9)
+        assert t >= r.stamp_s + 0.3 - 1e-9
+        # delivered at the first measurement at or after it became available
+        assert stamps[np.searchsorted(stamps, r.available_s - 1e-9)] == t
+    assert shared.ekf.summary()["lidar_updates"] >= 10
+
+
+def test_the_measured_latency_is_the_processing_time(room_log):
+    import time
+
+    def slow_down(registrar) -> None:
+        localise = registrar.localise
+
+        def slow(*args, **kwargs):
+            time.sleep(0.05)
+            return localise(*args, **kwargs)
+
+        registrar.localise = slow
+
+    steps, shared = _lidar_steps(_room_config(room_log.parent, latency_s=None), room_log, slow_down)
+    delivered = [(t, r) for t, results in steps for r in results]
+    assert len(delivered) >= 15, shared.lidar.summary()
+    latencies = np.array(shared.lidar.latencies_s)
+    for t, r in delivered:
+        delay = r.available_s - r.stamp_s
+        assert np.min(np.abs(latencies - delay)) < 1e-9  # one scan's measured processing time
+        assert 0.05 <= delay < 1.0
+        assert t >= r.available_s - 1e-9
+
+
+# ----------------------------------------------------------------------------- 4. variants see no LiDAR
+
+
+def _trajectories(log: Path, config: FgquadConfig, names: list[str]):
+    from fgquad.pipeline import run
+
+    out = run(log, config, names)
+    return {n: r.trajectory() for n, r in out.results.items()}, {n: r.summary for n, r in out.results.items()}
+
+
+def _same(a, b) -> bool:
+    return (np.array_equal(a.timestamps_s, b.timestamps_s) and np.array_equal(a.positions_xyz, b.positions_xyz)
+            and np.array_equal(a.orientations_quat_xyzw, b.orientations_quat_xyzw))
+
+
+@pytest.fixture(scope="module")
+def room_run(room_log):
+    """ekf, its proprio variant and graph with the LiDAR in one run of the short room log."""
+    return _trajectories(room_log, _room_config(room_log.parent), ["ekf", "ekf_proprio", "graph"])
+
+
+def test_a_variant_without_lidar_is_the_estimator_without_lidar(room_log, room_run):
+    trajs, summaries = room_run
+    assert summaries["ekf"]["lidar_updates"] >= 10  # the LiDAR did reach the ekf
+    alone, _ = _trajectories(room_log, _room_config(room_log.parent, enabled=False), ["ekf"])
+    assert _same(trajs["ekf_proprio"], alone["ekf"])
+    assert not _same(trajs["ekf"], alone["ekf"])
+    assert "lidar" not in summaries["ekf_proprio"] and "lidar_updates" not in summaries["ekf_proprio"]
+
+
+def test_a_log_without_points_runs_as_without_lidar(lap_log):
+    plain = load_config(CONFIGS / "scenarios" / "default.yaml")
+    with_lidar = load_config(CONFIGS / "scenarios" / "default.yaml", {
+        "lidar": {"map": "/nonexistent/map.ply", "init_map_T_base": [0.0] * 6, "latency_s": 0.1},
+        "variants": {"ekf_proprio": {"base": "ekf", "lidar": False}},
+    })
+    a, _ = _trajectories(lap_log, plain, ["ekf", "graph"])
+    b, summaries = _trajectories(lap_log, with_lidar, ["ekf", "graph", "ekf_proprio"])
+    assert _same(a["ekf"], b["ekf"]) and _same(a["graph"], b["graph"]) and _same(a["ekf"], b["ekf_proprio"])
+    assert "lidar" not in summaries["ekf"] and summaries["graph"].get("lidar_pose_factors", 0) == 0
+
+
+# ----------------------------------------------------------------------------- 5. keyframes at sweep ends
+
+
+def test_the_graph_closes_a_keyframe_at_every_sweep_end(room_log, room_run):
+    trajs, summaries = room_run
+    assert summaries["graph"]["lidar_pose_factors"] > 0
+    keyframes = np.asarray(trajs["graph_keyframes"].timestamps_s)
+    ends = []
+    for m in LogReader(room_log, ground_truth=False):
+        if isinstance(m, PointCloud):
+            ends.append(m.stamp_s + float(m.fields["time"].max()))
+    imu_dt = 1.0 / 400.0
+    processed = [e for e in ends if keyframes[0] < e < keyframes[-1]]
+    assert len(processed) >= 0.8 * len(ends) - 12  # all but those before the start (1 s standing)
+    for e in processed:
+        after = keyframes[keyframes >= e - 1e-9]
+        assert after[0] - e <= imu_dt + 1e-6, f"no keyframe within one IMU interval after the sweep end {e:.4f} s"

@@ -15,7 +15,7 @@ from fgquad.config import FgquadConfig, load_config
 from fgquad.estimators.context import BuildContext, SharedFrontEnd
 from fgquad.estimators.ekf import LegOdometryEkf, make_ekf_filter
 from fgquad.frontend.frontend import make_frontend
-from fgquad.frontend.samples import LidarScan
+from fgquad.frontend.samples import LidarPose, LidarScan
 from fgquad.io.reader import LogReader
 from fgquad.io.tum import read_tum
 from fgquad.measurements import GroundTruthPose, PointCloud
@@ -424,3 +424,68 @@ def test_the_graph_closes_a_keyframe_at_every_sweep_end(room_log, room_run):
     for e in processed:
         after = keyframes[keyframes >= e - 1e-9]
         assert after[0] - e <= imu_dt + 1e-6, f"no keyframe within one IMU interval after the sweep end {e:.4f} s"
+
+
+# ----------------------------------------------------------------------------- 6. end to end (slow)
+
+
+@pytest.fixture(scope="module")
+def long_room_log(tmp_path_factory) -> Path:
+    """25 s of lidar_room: 1 s standing, most of the first lap of the square."""
+    return _room_log(tmp_path_factory.mktemp("long_room"), 25.0)
+
+
+@pytest.mark.slow
+def test_lidar_beats_proprioception_and_stays_near_the_truth(long_room_log, tmp_path):
+    from fgquad.pipeline import compare
+
+    config = _room_config(long_room_log.parent)
+    names = ["ekf", "ekf_proprio", "graph", "graph_proprio"]
+    metrics = compare(long_room_log, config, names, tmp_path)
+    assert not metrics["failed"]
+    truth = _truth(long_room_log)
+    shift = np.r_[ROOM_START_XY, 0.0]
+    err = {n: _errors(tmp_path / f"{n}.tum", truth, shift) for n in names}
+    print({n: (round(p * 100, 2), round(y, 3)) for n, (p, y) in err.items()}, "[cm, deg]")
+    for lidar, proprio in (("ekf", "ekf_proprio"), ("graph", "graph_proprio")):
+        assert err[lidar][0] < err[proprio][0] and err[lidar][1] < err[proprio][1]
+        assert err[lidar][0] < POS_BOUND_M[lidar] and err[lidar][1] < YAW_BOUND_DEG[lidar]
+
+
+# measured on this log: ekf 0.69 cm / 0.39°, graph 1.06 cm / 0.17° (proprio: 5.2 cm / 1.33°, 4.2 cm / 0.72°)
+POS_BOUND_M = {"ekf": 0.02, "graph": 0.025}
+YAW_BOUND_DEG = {"ekf": 0.6, "graph": 0.35}
+
+
+# ----------------------------------------------------------------------------- 7. a wrong start (slow)
+
+
+@pytest.mark.slow
+def test_a_wrong_start_in_the_map_is_never_accepted(long_room_log):
+    """init_map_T_base 0.5 m and 10° off: every accepted scan-to-map pose must be the true one (in the map),
+    and the ekf's poses must not be pulled off the truth (in the estimators' world)."""
+    x, y = ROOM_START_XY
+    wrong = [x + 0.4, y - 0.3, 0.30, 0.0, 0.0, np.radians(10.0)]
+    config = _room_config(long_room_log.parent, init_map_T_base=wrong)
+    steps, shared = _lidar_steps(config, long_room_log)
+    poses = [r for _, results in steps for r in results if isinstance(r, LidarPose)]
+    summary = shared.lidar.summary()
+    map_T_world = np.asarray(summary["map_T_world"])
+    t, p, rot = _truth(long_room_log)
+    worst = {"map": np.zeros(2), "world": np.zeros(2)}
+    for r in poses:
+        k = int(np.argmin(np.abs(t - r.stamp_s)))
+        true_sim = np.eye(4)
+        true_sim[:3, :3], true_sim[:3, 3] = rot[k].as_matrix(), p[k]
+        true_world = true_sim.copy()
+        true_world[:3, 3] -= np.r_[ROOM_START_XY, 0.0]
+        for frame, T_true, T_meas in (("map", true_sim, map_T_world @ r.world_T_base), ("world", true_world, r.world_T_base)):
+            d = np.linalg.inv(T_true) @ T_meas
+            e = [np.linalg.norm(d[:3, 3]), np.degrees(np.linalg.norm(Rotation.from_matrix(d[:3, :3]).as_rotvec()))]
+            worst[frame] = np.maximum(worst[frame], e)
+    print(f"accepted {len(poses)}; worst [m, deg] {worst}; {summary}")
+    # measured: none accepted, 241 of 249 scans rejected by the Mahalanobis gate (8 before the start)
+    assert summary["scans_rejected_gate"] + len(poses) > 0.9 * summary["scans"]
+    for frame in ("map", "world"):
+        assert worst[frame][0] < 0.10 and worst[frame][1] < 1.0, frame
+    assert shared.ekf.summary().get("lidar_updates", 0) <= len(poses)  # only accepted poses reach the ekf

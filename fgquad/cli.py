@@ -325,6 +325,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_map(args: argparse.Namespace) -> int:
+    from fgquad.lidar.mapping import build_map
+
+    out = _writable_file(args.out)
+    config = _load_config(args.config)
+    with _stop_on_signals() as got:
+        summary = build_map(args.log, config, out, voxel_m=args.voxel, max_range_m=args.max_range, progress=_progress)
+    lo, hi = summary.extent_min, summary.extent_max
+    print(f"wrote {summary.path}: {summary.n_points} points, extent x [{lo[0]:.2f}, {hi[0]:.2f}] y [{lo[1]:.2f}, {hi[1]:.2f}] "
+          f"z [{lo[2]:.2f}, {hi[2]:.2f}] m; {summary.n_registered} of {summary.n_scans} scans at {summary.scans_per_s:.1f} scans/s")
+    return 130 if got else 0
+
+
 def cmd_register(args: argparse.Namespace) -> int:
     from fgquad.lidar.register_cli import register_command
 
@@ -399,6 +412,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("estimates", nargs="+")
     common(p, "out/evaluate", False)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("map", help="build a prior LiDAR map (KISS-ICP odometry in the graph) from a log's /points")
+    p.add_argument("log")
+    common(p, None, False, out_help="output log (.ply or .pcd map)")
+    p.add_argument("--voxel", type=float, default=0.05, help="the map's voxel size [m] (default 0.05)")
+    p.add_argument("--max-range", type=float, default=30.0, help="points further from the sensor are left out [m] (default 30)")
+    p.set_defaults(func=cmd_map)
 
     p = sub.add_parser("register", help="register two point clouds (PCD/PLY) and print target_T_source")
     p.add_argument("source")

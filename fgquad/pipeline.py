@@ -84,6 +84,7 @@ def run(
     reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
     if config.lidar.enabled and not reader.has("points"):  # no /points: every estimator exactly as without a LiDAR
         config = config.model_copy(update={"lidar": config.lidar.model_copy(update={"enabled": False})})
+    names = _runnable(names, config, reader)
     estimators, context = make_estimators(names, config, robot)  # one front end and one ekf for all of them
     summary = reader.summary
     start = summary.start_s
@@ -98,6 +99,24 @@ def run(
             sink.close()
     results = {**{n: results[n] for n in names if n in results}, **results}  # the requested order first
     return RunOutput(Path(log_path), results, truth, reader.stats.as_dict(), summary.duration_s)
+
+
+def _runnable(names: list[str], config: FgquadConfig, reader: Any) -> list[str]:
+    """``names`` less the estimators whose streams the log lacks (``kiss_icp`` without ``/points``), said once."""
+    from fgquad.estimators.base import load_all
+
+    registry = load_all()
+    out = []
+    for name in names:
+        base = config.variants[name].base if name in config.variants else name
+        missing = [r for r in registry[base].requires if not reader.has(r)] if base in registry else []
+        if missing:
+            log.warning("%s not run: the log has no %s", name, ", ".join(missing))
+        else:
+            out.append(name)
+    if not out:
+        raise EstimatorError("no requested estimator can run on this log")
+    return out
 
 
 class _StreamingOutputs:

@@ -83,21 +83,25 @@ class EstimatorInfo:
         factory: builds the estimator.
         online: causal, one output per measurement as on the robot (else: outputs at the end).
         order: place in reports and default runs (lower first).
+        requires: logical streams the log must have (``LogReader.has``), else it is not run.
     """
 
     factory: EstimatorFactory
     online: bool = True
     order: int = 50
+    requires: tuple[str, ...] = ()
 
 
 ESTIMATORS: dict[str, EstimatorInfo] = {}
 
 
-def register(name: str, online: bool = True, order: int = 50) -> Callable[[EstimatorFactory], EstimatorFactory]:
+def register(
+    name: str, online: bool = True, order: int = 50, requires: tuple[str, ...] = ()
+) -> Callable[[EstimatorFactory], EstimatorFactory]:
     """Decorator: add a factory to :data:`ESTIMATORS` under ``name``."""
 
     def wrap(factory: EstimatorFactory) -> EstimatorFactory:
-        ESTIMATORS[name] = EstimatorInfo(factory, online, order)
+        ESTIMATORS[name] = EstimatorInfo(factory, online, order, requires)
         return factory
 
     return wrap
@@ -106,7 +110,7 @@ def register(name: str, online: bool = True, order: int = 50) -> Callable[[Estim
 def load_all() -> dict[str, EstimatorInfo]:
     """Import the estimator modules so that they register; return the registry in report order."""
     from fgquad.estimators import batch, dead_reckoning, ekf, graph, kin  # noqa: F401
-    from fgquad.estimators.peers import gtsam_fls, gtsam_inekf  # noqa: F401
+    from fgquad.estimators.peers import gtsam_fls, gtsam_inekf, kiss_icp_peer  # noqa: F401
 
     return dict(sorted(ESTIMATORS.items(), key=lambda item: item[1].order))
 

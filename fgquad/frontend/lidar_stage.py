@@ -126,6 +126,8 @@ class LidarStage:
         self._previous: tuple[float, np.ndarray] | None = None  # odometry: (stamp, world_T_lidar estimate of the previous scan)
         self.latencies_s: list[float] = []
         self.counters: Counter[str] = Counter()
+        self.keep_scans = False  # keep every preprocessed scan (points and ground), for map building
+        self.kept: list[tuple[float, np.ndarray]] = []  # (sweep end, points in the LiDAR frame then)
 
     # ------------------------------------------------------------------ 1. and 2.
 
@@ -197,6 +199,8 @@ class LidarStage:
         if len(processed.points) < self.min_points:
             self.counters["scans_too_few_points"] += 1
             return
+        if self.keep_scans:
+            self.kept.append((scan.end_s, np.concatenate([processed.points, processed.ground_points])))
         if self.registrar is not None:
             result = self._localise(processed.points, scan.end_s, world_T_base_end, cov_end)
         elif self.odometry is not None:

@@ -5,8 +5,11 @@ the log time. Messages are re-ordered by stamp within a bounded window of log ti
 (the reader streams; memory stays flat on long logs). Per stream, a stamp that does not
 increase is dropped and counted; a backward clock jump is warned about once and the
 messages behind it are dropped and counted (``LogReader``); IMU samples with NaN/Inf
-are dropped and counted. ``request_stop()`` ends every stream early, as if the log
-ended there (a graceful stop on a signal).
+are dropped and counted; a point cloud that cannot be read (no x, y, z fields, an unknown
+point datatype, data shorter than its layout, undecodable bytes, no finite point) is skipped,
+warned about once and counted, and its NaN/Inf points are dropped and counted.
+``request_stop()`` ends every stream early, as if the log ended there (a graceful stop on a
+signal).
 """
 
 from __future__ import annotations
@@ -95,6 +98,8 @@ class ReadStats:
             in stamp order by the reorder window).
         stopped_at_s: the stamp of the last message emitted when ``request_stop()``
             ended the stream early; None if the stream ran to the end of the log.
+        skipped_point_clouds: point clouds that could not be read, skipped, by reason.
+        dropped_nonfinite_points: NaN/Inf points dropped from the point clouds read.
     """
 
     messages: int = 0
@@ -106,6 +111,8 @@ class ReadStats:
     stamp_from_log_time: int = 0
     reordered: int = 0
     stopped_at_s: float | None = None
+    skipped_point_clouds: Counter[str] = field(default_factory=Counter)
+    dropped_nonfinite_points: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -118,6 +125,8 @@ class ReadStats:
             "stamp_from_log_time": self.stamp_from_log_time,
             "reordered": self.reordered,
             "stopped_at_s": self.stopped_at_s,
+            "skipped_point_clouds": dict(self.skipped_point_clouds),
+            "dropped_nonfinite_points": self.dropped_nonfinite_points,
         }
 
 
@@ -243,16 +252,51 @@ def _dec_twist(msg: Any, topic: str) -> GroundTruthTwist:
 _PC2_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
+class UnreadablePointCloud(ValueError):
+    """A PointCloud2 whose points cannot be read (the reader skips and counts it).
+
+    Attributes:
+        kind: the reason's counter key (``no_xyz_fields``, ``unknown_datatype``, ``empty``,
+            ``truncated_data``, ``bad_layout``, ``no_finite_points``).
+    """
+
+    def __init__(self, kind: str, detail: str) -> None:
+        super().__init__(detail)
+        self.kind = kind
+
+
 def _dec_points(msg: Any, topic: str) -> PointCloud:
+    """The finite points of a PointCloud2 (x, y, z as float32) and its other fields.
+
+    Raises:
+        UnreadablePointCloud: no x, y, z fields, an unknown datatype, a layout that does not
+            fit ``point_step`` or the data, no finite point.
+    """
     endian = ">" if msg.is_bigendian else "<"
+    n = msg.width * msg.height
+    if n == 0:
+        raise UnreadablePointCloud("empty", "no points")
     names = [f.name for f in msg.fields]
+    missing = [c for c in ("x", "y", "z") if c not in names]
+    if missing:
+        raise UnreadablePointCloud("no_xyz_fields", f"no {', '.join(missing)} field (fields: {', '.join(names) or 'none'})")
+    unknown = [f"{f.name}: {f.datatype}" for f in msg.fields if f.datatype not in _PC2_DTYPES]
+    if unknown:
+        raise UnreadablePointCloud("unknown_datatype", f"unknown point datatype ({', '.join(unknown)})")
+    if len(msg.data) < n * msg.point_step:
+        raise UnreadablePointCloud("truncated_data", f"{len(msg.data)} bytes of data for {n} points of {msg.point_step} bytes")
     formats = [endian + _PC2_DTYPES[f.datatype] for f in msg.fields]
     offsets = [f.offset for f in msg.fields]
-    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
-    arr = np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
+    try:
+        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
+    except (ValueError, TypeError) as exc:  # overlapping or duplicate fields, fields beyond point_step
+        raise UnreadablePointCloud("bad_layout", f"inconsistent point layout ({exc})") from None
+    arr = np.frombuffer(bytes(msg.data), dtype=dtype, count=n)
     xyz = np.stack([arr["x"], arr["y"], arr["z"]], axis=1).astype(np.float32)
     extra = {n: np.array(arr[n]) for n in names if n not in ("x", "y", "z")}
     keep = np.all(np.isfinite(xyz), axis=1)
+    if not keep.any():
+        raise UnreadablePointCloud("no_finite_points", f"no finite point (all {n} NaN/Inf)")
     return PointCloud(0.0, xyz[keep], msg.header.frame_id, {k: v[keep] for k, v in extra.items()})
 
 
@@ -316,7 +360,7 @@ class LogReader:
         self.stats = ReadStats()
         self._window_ns = int(reorder_window_s * 1e9)
         self._jump_ns = int(clock_jump_s * 1e9)
-        self.converter = MessageConverter(self.topics, self.feet)
+        self.converter = MessageConverter(self.topics, self.feet, self.stats)
         self._foot_of_topic = self.converter.foot_of_topic
         self._wanted = self.converter.wanted_topics(ground_truth) & set(self.summary.topics)
         self._check_required(required)
@@ -428,6 +472,9 @@ class LogReader:
                             decoder = generic[schema.id] = factory.decoder_for(channel.message_encoding, schema)
                         decoded = convert.generic(schema.name, channel.topic, decoder(message.data))
                 except (struct.error, IndexError, ValueError, TypeError, UnicodeDecodeError) as exc:
+                    if schema.name == schemas.POINT_CLOUD2:  # one bad scan does not end the run
+                        convert.skip_point_cloud(channel.topic, "undecodable", f"undecodable message ({exc.__class__.__name__})")
+                        continue
                     raise LogError(f"{self.path.name}: cannot decode {schema.name} on {channel.topic} ({exc.__class__.__name__})") from None
                 if decoded is None:
                     continue
@@ -452,15 +499,21 @@ class MessageConverter:
     are read straight from their CDR bytes (:mod:`fgquad.io.cdr`, :meth:`fast`); the rest
     are converted from messages the mcap_ros2 decoder made (:meth:`generic`).
 
+    A point cloud that cannot be read is skipped: the first is warned about, every one is
+    counted in ``stats.skipped_point_clouds`` by reason; NaN/Inf points are dropped and
+    counted in ``stats.dropped_nonfinite_points``.
+
     Args:
         topics: topic names (``config.topics``).
         feet: foot names; their force topics come from ``topics.foot_force``.
+        stats: where the skipped clouds and dropped points are counted (a new one if None).
     """
 
-    def __init__(self, topics: TopicsConfig, feet: tuple[str, ...] | list[str]) -> None:
+    def __init__(self, topics: TopicsConfig, feet: tuple[str, ...] | list[str], stats: ReadStats | None = None) -> None:
         self.topics = topics
         self.foot_of_topic = {topics.foot_force.format(foot=f): f for f in feet}
         self._names_cache: dict[bytes, tuple[str, ...]] = {}
+        self.stats = stats if stats is not None else ReadStats()
 
     def wanted_topics(self, ground_truth: bool) -> set[str]:
         """The topics that become measurements (ground truth too, if asked)."""
@@ -493,11 +546,30 @@ class MessageConverter:
             return FootForce(0.0, self.foot_of_topic[topic], float(msg.wrench.force.z))
         if topic == self.topics.ground_truth_contact:
             return GroundTruthContact(0.0, tuple(msg.feet), np.asarray(msg.stance, bool))
+        if ros_type == schemas.POINT_CLOUD2:
+            return self._points(msg, topic)
         decoder = _DECODERS.get(ros_type)
         if decoder is None:
             log.debug("no decoder for %s on %s", ros_type, topic)
             return None
         return decoder(msg, topic)
+
+    def _points(self, msg: Any, topic: str) -> PointCloud | None:
+        try:
+            cloud = _dec_points(msg, topic)
+        except UnreadablePointCloud as exc:
+            self.skip_point_cloud(topic, exc.kind, str(exc))
+            return None
+        self.stats.dropped_nonfinite_points += msg.width * msg.height - len(cloud.points_xyz)
+        return cloud
+
+    def skip_point_cloud(self, topic: str, kind: str, detail: str) -> None:
+        """Count a point cloud that cannot be read under ``kind`` (and warn about the first)."""
+        stats = self.stats.skipped_point_clouds
+        if not stats:
+            log.warning("point cloud on %s skipped: %s; further unreadable clouds are skipped and counted "
+                        "(reader stats: skipped_point_clouds)", topic, detail)
+        stats[kind] += 1
 
 
 @dataclass

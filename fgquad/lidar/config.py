@@ -97,7 +97,12 @@ class GicpConfig(_Model):
     backend: Literal["small_gicp", "open3d"] = "small_gicp"
     max_correspondence_m: float = Field(0.5, gt=0.0)  # 1 m biases small_gicp on the outdoor pair by ~0.4 deg
     max_iterations: int = Field(50, ge=1)
-    num_threads: int = Field(2, ge=1)
+    covariance_neighbors: int = Field(20, ge=5)  # small_gicp: the source points' covariances
+    rotation_epsilon_deg: float = Field(0.1, gt=0.0)  # small_gicp's convergence: an update below both
+    translation_epsilon_m: float = Field(1e-3, gt=0.0)
+    # 1: with the other core busy, OpenMP's 2 threads spin-wait and one registration takes 5x longer
+    # (benchmarks/lidar_speed.py)
+    num_threads: int = Field(1, ge=1)
 
 
 class CovarianceConfig(_Model):

@@ -1,13 +1,20 @@
 """``fgquad map``: a prior LiDAR map from a log, for scan-to-map localisation in other runs.
 
-    1. stream   the log through the proprioceptive front end and ekf (no LiDAR in them):
-                their IMU-rate poses deskew every scan and give KISS-ICP its motion prior
-    2. scans    each scan deskewed to its sweep end and range-cropped (no ground removal:
-                the floor belongs in the map), then KISS-ICP scan-to-local-map registration
-                from the ekf's motion since the previous scan
-    3. map      every registered scan in the log's world frame (the ekf's, in which the
-                first scan's KISS-ICP frame sits at the ekf's first LiDAR pose), voxel
-                downsampled; written as PLY or PCD (open3d)
+    1. smooth   the log through the ``graph`` with LiDAR odometry (no map): IMU preintegration,
+                legs, and KISS-ICP scan-to-local-map increments between keyframes at the
+                sweep ends, each deskewed with the ekf's IMU-rate poses and registered from
+                the ekf's motion since the previous scan
+    2. scans    every scan kept as the LiDAR stage preprocessed it (deskewed to its sweep
+                end, range-cropped, small clusters removed, downsampled), with its ground
+                points: the floor belongs in the map
+    3. map      each scan placed at its keyframe's smoothed pose (the fixed-lag smoother's
+                final estimate), in the log's world frame; voxel downsampled; written as PLY
+                or PCD (open3d)
+
+Why the graph and not KISS-ICP's own poses: over the 30 m loop of the simulated mapping log,
+KISS-ICP alone tilts the map by ~0.5° (roll, pitch) and shifts it by ~8 cm; the graph's
+keyframes keep roll and pitch to ~0.07° with gravity from the IMU (benchmarks and numbers
+in docs/lidar.md).
 
 The map's frame is this log's world frame: a localisation run states where it starts in
 it (``lidar.init_map_T_base``) or finds it by global registration.
@@ -16,6 +23,7 @@ it (``lidar.init_map_T_base``) or finds it by global registration.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +32,6 @@ from typing import Any
 import numpy as np
 
 from fgquad.errors import LidarError
-from fgquad.lidar.localiser import KissOdometry
 
 log = logging.getLogger(__name__)
 
@@ -37,8 +44,8 @@ class MapSummary:
         path: the map file.
         n_points: points in the map.
         extent_min, extent_max: the map's bounding box [m].
-        n_scans: scans in the log; n_registered: scans that made it into the map.
-        scans_per_s: registered scans per second of wall time.
+        n_scans: scans in the log; n_registered: scans placed in the map.
+        scans_per_s: scans placed per second of wall time (the whole run included).
     """
 
     path: Path
@@ -48,27 +55,6 @@ class MapSummary:
     n_scans: int
     n_registered: int
     scans_per_s: float
-
-
-class MapRecorder(KissOdometry):
-    """KISS-ICP odometry that also keeps every registered scan, in the world frame of the first scan's estimate."""
-
-    def __init__(self, voxel_size_m: float, map_voxel_m: float, **kwargs: Any) -> None:
-        super().__init__(voxel_size_m, **kwargs)
-        self.map_voxel_m = map_voxel_m
-        self.world_T_odom: np.ndarray | None = None
-        self.clouds: list[np.ndarray] = []
-
-    def register(self, points: np.ndarray, prior_delta: np.ndarray | None, world_T_lidar: np.ndarray | None = None) -> Any:
-        from fgquad.lidar.preprocess import voxel_downsample
-
-        out = super().register(points, prior_delta, world_T_lidar)
-        if self.world_T_odom is None:
-            self.world_T_odom = np.eye(4) if world_T_lidar is None else np.asarray(world_T_lidar, float)
-        T = self.world_T_odom @ self.kiss.last_pose
-        local = voxel_downsample(np.asarray(points, float), self.map_voxel_m)
-        self.clouds.append(local @ T[:3, :3].T + T[:3, 3])
-        return out
 
 
 def build_map(
@@ -90,17 +76,14 @@ def build_map(
         progress: context-manager factory ``(total_s, label) -> callback(stamp_s)``.
 
     Raises:
-        LidarError: the log has no point clouds, or none could be registered.
+        LidarError: the log has no point clouds, or none could be placed.
     """
-    import time
-
-    from fgquad.estimators.context import SharedFrontEnd
-    from fgquad.estimators.ekf import make_ekf_filter
-    from fgquad.frontend.frontend import make_frontend
-    from fgquad.frontend.lidar_stage import LidarStage
+    from fgquad.estimators.base import make_estimators
+    from fgquad.estimators.runner import run_estimators
+    from fgquad.geometry import matrix_from_quat_xyzw
     from fgquad.io.reader import LogReader
     from fgquad.lidar.open3d_loader import import_open3d
-    from fgquad.lidar.preprocess import Preprocessor, voxel_downsample
+    from fgquad.lidar.preprocess import voxel_downsample
     from fgquad.robot import load_robot
 
     out_path = Path(out_path)
@@ -110,33 +93,49 @@ def build_map(
     reader = LogReader(log_path, config.topics, robot.foot_names, required=("imu", "joint_states"))
     if not reader.has("points"):
         raise LidarError(f"{Path(log_path).name}: no point clouds on {config.topics.points}")
-    # 1.-2. the proprioceptive ekf's poses deskew; KISS-ICP registers; the recorder keeps the scans
-    pre = config.lidar.preprocess.model_copy(deep=True)
-    pre.range_crop.max_range_m = max(max_range_m, pre.range_crop.min_range_m + 1e-3)
-    pre.ground.enabled = pre.clusters.enabled = pre.downsample.enabled = False
-    recorder = MapRecorder(config.lidar.odometry_voxel_m, voxel_m, max_range_m=max_range_m, registration=config.lidar.registration,
-                           covariance=False)
-    stage = LidarStage(np.asarray(robot.base_T_lidar, float), Preprocessor(pre), odometry=recorder, latency_s=0.0)
-    shared = SharedFrontEnd(make_frontend(config, robot), make_ekf_filter(config, robot), stage)
+    # 1.-2. LiDAR odometry in the graph; the LiDAR stage keeps its scans
+    lidar = config.lidar.model_copy(deep=True)
+    lidar.enabled, lidar.map, lidar.odometry = True, None, True
+    lidar.latency_s = 0.0  # offline: the results arrive at once, so the same log gives the same map
+    lidar.preprocess.range_crop.max_range_m = max(max_range_m, lidar.preprocess.range_crop.min_range_m + 1e-3)
+    cfg = config.model_copy(update={"lidar": lidar})
+    estimators, context = make_estimators(["graph"], cfg, robot)
+    stage = context.shared.lidar
+    stage.keep_scans = True
     summary = reader.summary
-    t0 = time.perf_counter()
     bar = progress or _null_progress
+    t0 = time.perf_counter()
     with bar(summary.duration_s, f"mapping {Path(log_path).name}") as tick:
-        for m in reader:
-            shared.step(m)
-            tick(m.stamp_s - summary.start_s)
+        results, _ = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - summary.start_s),
+                                    front_ends=context.front_ends())
+    keyframes = results.get("graph_keyframes")
+    if keyframes is None or not keyframes.estimates or not stage.kept:
+        raise LidarError(f"{Path(log_path).name}: no scan could be placed ({dict(stage.counters)})")
+    # 3. each scan at its keyframe (the first IMU sample at or after its sweep end)
+    base_T_lidar = np.asarray(robot.base_T_lidar, float)
+    traj = keyframes.trajectory()
+    clouds = []
+    for end_s, points in stage.kept:
+        k = int(np.searchsorted(traj.timestamps_s, end_s - 1e-9))
+        if k >= len(traj.timestamps_s) or traj.timestamps_s[k] - end_s > 0.01:
+            continue
+        world_T_base = np.eye(4)
+        world_T_base[:3, :3] = matrix_from_quat_xyzw(traj.orientations_quat_xyzw[k])
+        world_T_base[:3, 3] = traj.positions_xyz[k]
+        world_T_lidar = world_T_base @ base_T_lidar
+        local = voxel_downsample(points, voxel_m)
+        clouds.append(local @ world_T_lidar[:3, :3].T + world_T_lidar[:3, 3])
     wall = time.perf_counter() - t0
-    if not recorder.clouds:
-        raise LidarError(f"{Path(log_path).name}: no scan could be registered ({dict(stage.counters)})")
-    # 3.
-    points = voxel_downsample(np.concatenate(recorder.clouds), voxel_m)
+    if not clouds:
+        raise LidarError(f"{Path(log_path).name}: no scan had a keyframe")
+    points = voxel_downsample(np.concatenate(clouds), voxel_m)
     o3d = import_open3d()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     out_path.parent.mkdir(parents=True, exist_ok=True)
     if not o3d.io.write_point_cloud(str(out_path), cloud):
         raise LidarError(f"{out_path}: could not be written")
-    return MapSummary(out_path, len(points), points.min(axis=0), points.max(axis=0), stage.counters["scans"], len(recorder.clouds),
-                      len(recorder.clouds) / max(wall, 1e-9))
+    return MapSummary(out_path, len(points), points.min(axis=0), points.max(axis=0), stage.counters["scans"], len(clouds),
+                      len(clouds) / max(wall, 1e-9))
 
 
 class _null_progress:

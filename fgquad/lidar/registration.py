@@ -65,7 +65,13 @@ def load_points(path: str | Path) -> np.ndarray:
 
 
 class PointMap:
-    """A target cloud: voxel-downsampled, normals estimated once, a KD-tree for crops and matches.
+    """A target cloud: voxel-downsampled, normals estimated once, and the structures registration needs.
+
+    A crop keeps its own points and normals (NDT's voxel Gaussians are built from them) but
+    shares the matching structures of the map it was cropped from: one KD-tree for the
+    correspondences of GICP and of the Hessian, and GICP's per-point covariances, each built
+    once per map on first use. Re-cropping is then one ball query, and a match outside the crop
+    (a source point within ``max_correspondence_m`` of it) is still found.
 
     Args:
         points_xyz: (N, 3) map points [m].
@@ -78,47 +84,86 @@ class PointMap:
         points = as_points(points_xyz, "map")
         if voxel_m is not None:
             points = voxel_downsample(points, voxel_m)
-        o3d = import_open3d()
-        self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        normals = np.zeros_like(points)
         if len(points) >= 3:
-            self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius_m, max_nn=normal_max_nn))
-        self._init(points, np.asarray(self.cloud.normals).reshape(-1, 3))
+            o3d = import_open3d()
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+            cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius_m, max_nn=normal_max_nn))
+            normals = np.asarray(cloud.normals).reshape(-1, 3)
+        self._init(points, normals, None)
 
-    def _init(self, points: np.ndarray, normals: np.ndarray) -> None:
+    def _init(self, points: np.ndarray, normals: np.ndarray, source_map: PointMap | None) -> None:
         self.points = points
         self.normals = normals
-        self.tree = cKDTree(points, balanced_tree=False, compact_nodes=False) if len(points) else None  # ~2x faster to build
-        self._small_gicp: tuple[Any, Any] | None = None
-
-    @classmethod
-    def _from_arrays(cls, points: np.ndarray, normals: np.ndarray) -> PointMap:
-        o3d = import_open3d()
-        self = cls.__new__(cls)
-        self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        self.cloud.normals = o3d.utility.Vector3dVector(normals)
-        self._init(points, normals)
-        return self
+        self._root = self if source_map is None else source_map._root  # owner of the matching structures
+        self._tree: cKDTree | None = None
+        self._cloud: Any = None
+        self._nn_tree: Any = None
+        self._gicp_cloud: Any = None
 
     def __len__(self) -> int:
         return len(self.points)
 
+    @property
+    def tree(self) -> cKDTree | None:
+        """scipy KD-tree of these points, for ball queries (built on first use; None when empty)."""
+        if self._tree is None and len(self.points):
+            self._tree = cKDTree(self.points)
+        return self._tree
+
+    @property
+    def cloud(self) -> Any:
+        """open3d point cloud with normals (NDT, open3d's GICP; built on first use)."""
+        if self._cloud is None:
+            o3d = import_open3d()
+            self._cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
+            self._cloud.normals = o3d.utility.Vector3dVector(self.normals)
+        return self._cloud
+
     def crop(self, center_xyz: np.ndarray, radius_m: float) -> PointMap:
-        """The map within ``radius_m`` of ``center_xyz`` (a ball query on the KD-tree; normals are kept)."""
+        """The map within ``radius_m`` of ``center_xyz`` (one ball query; normals and matching structures shared)."""
         if self.tree is None:
             return self
         idx = np.sort(np.asarray(self.tree.query_ball_point(np.asarray(center_xyz, dtype=np.float64)[:3], radius_m), dtype=np.int64))
-        return PointMap._from_arrays(self.points[idx], self.normals[idx])
+        out = PointMap.__new__(PointMap)
+        out._init(self.points[idx], self.normals[idx], self)
+        return out
+
+    def nearest(self, points_xyz: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(indices into ``matched_points``, distances [m]) of each point's nearest map point; -1 / inf beyond
+        ``max_distance_m``. Searches the whole map this one was cropped from (small_gicp's KD-tree,
+        ~2x faster than scipy's on a scan: ``benchmarks/lidar_speed.py``)."""
+        idx, sq = self._root._nearest_tree().batch_nearest_neighbor_search(points_xyz, num_threads=1)
+        idx, dist = np.asarray(idx, dtype=np.int64), np.sqrt(np.asarray(sq, dtype=np.float64))
+        far = (idx < 0) | (dist > max_distance_m)
+        idx[far], dist[far] = -1, np.inf
+        return idx, dist
+
+    @property
+    def matched_points(self) -> np.ndarray:
+        """The points ``nearest`` indexes (those of the whole map)."""
+        return self._root.points
+
+    @property
+    def matched_normals(self) -> np.ndarray:
+        return self._root.normals
 
     def small_gicp_target(self, num_threads: int) -> tuple[Any, Any]:
-        """small_gicp's point cloud (with covariances) and KD-tree of the map, built on first use."""
-        if self._small_gicp is None:
+        """small_gicp's point cloud (with covariances) and KD-tree of the whole map, built on first use."""
+        root = self._root
+        if root._gicp_cloud is None:
             import small_gicp
 
-            cloud = small_gicp.PointCloud(self.points)
-            tree = small_gicp.KdTree(cloud, num_threads=num_threads)
-            small_gicp.estimate_covariances(cloud, tree, num_threads=num_threads)
-            self._small_gicp = (cloud, tree)
-        return self._small_gicp
+            root._gicp_cloud = small_gicp.PointCloud(root.points)
+            small_gicp.estimate_covariances(root._gicp_cloud, root._nearest_tree(), num_threads=num_threads)
+        return root._gicp_cloud, root._nearest_tree()
+
+    def _nearest_tree(self) -> Any:
+        if self._nn_tree is None:
+            import small_gicp
+
+            self._nn_tree = small_gicp.KdTree(self.points, num_threads=1)
+        return self._nn_tree
 
 
 def load_map(path: str | Path, config: RegistrationConfig | None = None) -> PointMap:
@@ -200,10 +245,12 @@ def _gicp(source: np.ndarray, target: PointMap, init: np.ndarray, c: Registratio
 
         target_cloud, target_tree = target.small_gicp_target(g.num_threads)
         cloud = small_gicp.PointCloud(source)
-        small_gicp.estimate_covariances(cloud, small_gicp.KdTree(cloud, num_threads=g.num_threads), num_threads=g.num_threads)
+        small_gicp.estimate_covariances(cloud, small_gicp.KdTree(cloud, num_threads=g.num_threads),
+                                        num_neighbors=g.covariance_neighbors, num_threads=g.num_threads)
         result = small_gicp.align(target_cloud, cloud, target_tree, init, registration_type="GICP",
                                   max_correspondence_distance=g.max_correspondence_m, num_threads=g.num_threads,
-                                  max_iterations=g.max_iterations)
+                                  max_iterations=g.max_iterations, rotation_epsilon=np.radians(g.rotation_epsilon_deg),
+                                  translation_epsilon=g.translation_epsilon_m)
         return np.asarray(result.T_target_source), bool(result.converged)
     o3d = import_open3d()
     reg = o3d.pipelines.registration
@@ -246,15 +293,15 @@ def evaluate(source: np.ndarray, target: PointMap, target_T_source: np.ndarray,
     and ``method`` are left for the caller)."""
     c = (config or RegistrationConfig()).covariance
     min_points = (config or RegistrationConfig()).min_source_points
-    if not np.all(np.isfinite(target_T_source)) or target.tree is None:
+    if not np.all(np.isfinite(target_T_source)) or len(target) == 0:
         return _failed(target_T_source, len(source), "", 0.0, "non-finite result")
     moved = source @ target_T_source[:3, :3].T + target_T_source[:3, 3]
-    dist, idx = target.tree.query(moved, distance_upper_bound=c.max_correspondence_m)
-    inlier = np.isfinite(dist)
+    idx, dist = target.nearest(moved, c.max_correspondence_m)
+    inlier = idx >= 0
     n_in = int(inlier.sum())
     if n_in < max(6, min_points // 2):
         return _failed(target_T_source, len(source), "", 0.0, f"{n_in} inliers")
-    p, m, n = source[inlier], target.points[idx[inlier]], target.normals[idx[inlier]]
+    p, m, n = source[inlier], target.matched_points[idx[inlier]], target.matched_normals[idx[inlier]]
     residual = point_to_plane_residuals(target_T_source, p, m, n)
     sigma = max(float(np.sqrt(np.mean(residual**2))), c.sigma_floor_m)
     jac = point_to_plane_jacobian(target_T_source, p, n)

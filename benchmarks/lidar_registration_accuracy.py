@@ -6,6 +6,11 @@ surfaces, from the true pose perturbed by (--offset-m, --offset-deg); report the
 against the true pose (translation, rotation) per method, and the NEES of the Hessian
 covariance (mean 6 when it is honest).
 
+``--visible-map`` keeps only the surface samples within 5 cm of a scan point (every 5th scan,
+deskewed with the truth), as a map built from scans would: the world's surfaces also hold the
+hidden outer faces of its 0.2 m walls, which a 1 m NDT cell averages with the inner ones
+(docs/lidar_speed.md).
+
     python benchmarks/lidar_registration_accuracy.py L.mcap --scenario configs/scenarios/lidar_room.yaml
 """
 
@@ -27,14 +32,21 @@ def main() -> None:
     ap.add_argument("--offset-deg", type=float, default=1.0)
     ap.add_argument("--methods", default="ndt,gicp")
     ap.add_argument("--map", help="a prior map (PLY/PCD) in the log's world frame instead of the world's surfaces")
+    ap.add_argument("--visible-map", action="store_true", help="only the surfaces the scans see (module docstring)")
     ap.add_argument("--map-offset", type=float, nargs=3, default=[0.0, 0.0, 0.0], help="world_p of the map's origin")
     args = ap.parse_args()
 
     import gtsam
+    from scipy.spatial import cKDTree
 
     from fgquad.config import load_config
     from fgquad.io.reader import LogReader
-    from fgquad.lidar.preprocess import Preprocessor, SweepMotion
+    from fgquad.lidar.preprocess import (
+        Preprocessor,
+        SweepMotion,
+        deskew,
+        voxel_downsample,
+    )
     from fgquad.lidar.registration import PointMap, register
     from fgquad.measurements import GroundTruthPose, PointCloud
     from fgquad.robot import load_robot
@@ -44,7 +56,7 @@ def main() -> None:
     robot = load_robot(cfg.robot)
     world = build_world(cfg.sim.world)
     pts, _ = world.sample_surface(2_000_000, np.random.default_rng(0))
-    ref = PointMap(pts, cfg.lidar.registration.map_voxel_m)
+    ref = None if args.visible_map else PointMap(pts, cfg.lidar.registration.map_voxel_m)
     reader = LogReader(args.log, cfg.topics, robot.foot_names)
     truth_t, truth_T, clouds = [], [], []
     for m in reader:
@@ -66,6 +78,17 @@ def main() -> None:
         out[:, :3, 3] = np.stack([np.interp(t, truth_t, truth_T[:, i, 3]) for i in range(3)], axis=1)
         return out @ base_T_lidar
 
+    if args.visible_map:
+        seen = []
+        for cloud in clouds[::5]:
+            end = float(cloud.fields["time"].max())
+            ts = np.linspace(0.0, end, 21)
+            poses = world_T_lidar(cloud.stamp_s + ts)
+            local = deskew(cloud.points_xyz, cloud.fields["time"], ts, poses, end)
+            seen.append(voxel_downsample(local @ poses[-1][:3, :3].T + poses[-1][:3, 3], 0.05))
+        near, _ = cKDTree(np.vstack(seen)).query(pts, distance_upper_bound=0.05)
+        ref = PointMap(pts[np.isfinite(near)], cfg.lidar.registration.map_voxel_m)
+        print(f"visible map: {len(ref)} map points")
     pre = Preprocessor(cfg.lidar.preprocess)
     crop: list = []  # (centre, map) cropped again after a third of the radius, as the front end does
     rng = np.random.default_rng(1)
@@ -82,13 +105,13 @@ def main() -> None:
         if not crop or np.linalg.norm(guess[:3, 3] - crop[0]) > radius / 3.0:
             crop[:] = [guess[:3, 3].copy(), ref.crop(guess[:3, 3], radius)]
         local = crop[1]
-        for method in rows:
+        for method, out in rows.items():
             t0 = time.perf_counter()
             r = register(scan.points, local, guess, method, cfg.lidar.registration)
             dt = time.perf_counter() - t0
             xi = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(true) @ r.target_T_source)))
             nees = float(xi @ np.linalg.solve(r.covariance, xi)) if r.converged else np.nan
-            rows[method].append((np.linalg.norm(xi[3:]), np.rad2deg(np.linalg.norm(xi[:3])), nees, r.fitness, dt, len(scan.points)))
+            out.append((np.linalg.norm(xi[3:]), np.rad2deg(np.linalg.norm(xi[:3])), nees, r.fitness, dt, len(scan.points)))
     for method, r in rows.items():
         a = np.array(r)
         print(f"{method}: {len(a)} scans, {a[:, 5].mean():.0f} points; translation error p50 {np.median(a[:, 0]) * 100:.2f} cm, "

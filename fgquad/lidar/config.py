@@ -88,6 +88,11 @@ class NdtConfig(_Model):
     max_iterations: int = Field(60, ge=1)
     outlier_threshold: float = Field(9.0, gt=0.0)
     transformation_epsilon: float = Field(1e-8, gt=0.0)
+    # each cell's covariance eigenvalues floored at this fraction of its largest (open3d's default)
+    covariance_regularization: float = Field(1e-3, gt=0.0, lt=1.0)
+    # a first pass with this looser floor (None: one pass): from a 5 cm / 1 deg guess on lidar_mapping
+    # the max error drops from 12 to 1.4 cm (benchmarks/lidar_registration_accuracy.py --visible-map)
+    coarse_covariance_regularization: float | None = Field(1e-2, gt=0.0, lt=1.0)
 
 
 class GicpConfig(_Model):

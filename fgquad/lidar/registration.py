@@ -229,13 +229,20 @@ def register(source_points: np.ndarray, target: PointMap | np.ndarray, init_targ
 def _ndt(source: np.ndarray, target: PointMap, init: np.ndarray, c: RegistrationConfig) -> tuple[np.ndarray, bool]:
     o3d = import_open3d()
     n = c.ndt
-    option = o3d.pipelines.registration.NormalDistributionsTransformOption(
-        voxel_size=n.voxel_m, min_points_per_voxel=n.min_points_per_voxel, max_iteration=n.max_iterations,
-        outlier_threshold=n.outlier_threshold, transformation_epsilon=n.transformation_epsilon,
-        relative_objective=n.transformation_epsilon)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
-    result = o3d.pipelines.registration.registration_ndt(cloud, target.cloud, option, init)
-    return np.asarray(result.transformation), True  # open3d reports no convergence flag
+    target_T_source = init
+    # coarse to fine: the cells' covariance floor of the coarse pass widens the basin (a cell's plane
+    # ~3 cm thick instead of ~1 cm), the fine pass then removes its bias (docs/lidar_speed.md)
+    floors = [n.covariance_regularization] if n.coarse_covariance_regularization is None else \
+        [n.coarse_covariance_regularization, n.covariance_regularization]
+    for floor in floors:
+        option = o3d.pipelines.registration.NormalDistributionsTransformOption(
+            voxel_size=n.voxel_m, min_points_per_voxel=n.min_points_per_voxel, covariance_regularization=floor,
+            max_iteration=n.max_iterations, outlier_threshold=n.outlier_threshold,
+            transformation_epsilon=n.transformation_epsilon, relative_objective=n.transformation_epsilon)
+        result = o3d.pipelines.registration.registration_ndt(cloud, target.cloud, option, target_T_source)
+        target_T_source = np.asarray(result.transformation)
+    return target_T_source, True  # open3d reports no convergence flag
 
 
 def _gicp(source: np.ndarray, target: PointMap, init: np.ndarray, c: RegistrationConfig) -> tuple[np.ndarray, bool]:

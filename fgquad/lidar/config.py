@@ -90,8 +90,8 @@ class NdtConfig(_Model):
     transformation_epsilon: float = Field(1e-8, gt=0.0)
     # each cell's covariance eigenvalues floored at this fraction of its largest (open3d's default)
     covariance_regularization: float = Field(1e-3, gt=0.0, lt=1.0)
-    # a first pass with this looser floor (None: one pass): from a 5 cm / 1 deg guess on lidar_mapping
-    # the max error drops from 12 to 1.4 cm (benchmarks/lidar_registration_accuracy.py --visible-map)
+    # a first pass with this looser floor (None: one pass): from a 5 cm / 1 deg guess on lidar_mapping's
+    # visible surfaces, max error 15 -> 9 cm, NEES 67 -> 6 (benchmarks/lidar_registration_accuracy.py --visible-map)
     coarse_covariance_regularization: float | None = Field(1e-2, gt=0.0, lt=1.0)
 
 

@@ -123,10 +123,13 @@ def _load_config(path: str | None, map_path: str | None = None) -> Any:
     from fgquad.config import load_config
 
     config = load_config(path, {"lidar": {"map": map_path}} if map_path else None)
-    if config.lidar.map is not None and not Path(config.lidar.map).is_file():
+    if config.lidar.map is not None:  # a missing, empty or unreadable map: one line now, whatever the log holds
         from fgquad.errors import LidarError
+        from fgquad.lidar.registration import load_points
 
-        raise LidarError(f"map {config.lidar.map}: no such file")
+        if not Path(config.lidar.map).is_file():
+            raise LidarError(f"map {config.lidar.map}: no such file")
+        load_points(config.lidar.map)
     return config
 
 

@@ -729,6 +729,11 @@ class LidarConfig(_Model):
     global_registration: GlobalRegistrationConfig = Field(default_factory=GlobalRegistrationConfig)
     gate: GateConfig = Field(default_factory=GateConfig)
     map_crop_radius_m: float = Field(12.0, gt=0.0)  # the map around the prediction that a scan is registered against
+    # The map's own error, added to every scan-to-map covariance (the Hessian knows only the scan's
+    # noise). A map from fgquad map carries its run's drift: on lidar_mapping the graph's keyframes
+    # stay within ~±0.6 deg of the true yaw and ~3 cm (docs/lidar.md); lower both for a surveyed map.
+    map_sigma_m: float = Field(0.03, gt=0.0)
+    map_sigma_deg: float = Field(0.5, gt=0.0)
     latency_s: float | None = Field(None, ge=0.0)  # None: each scan's measured processing time, in log time
     min_points: int = Field(100, ge=6)  # after preprocessing
     replay_history_s: float = Field(1.0, gt=0.0)  # how late a scan's pose may reach the ekf [s]

@@ -23,9 +23,10 @@ the equations. This module feeds it the front end's typed samples
                       The filter keeps, for ``replay_history_s``, its state before every
                       sample and the sample; it goes back to the state at the scan time,
                       makes the pose update there (χ²-gated) and processes the newer
-                      samples again (paper, Fig. 12). Exact, unlike a correction applied
-                      now with the past Jacobian; it costs the replay of ~0.1 s of samples
-                      per scan.
+                      samples again (paper, Fig. 12). Exact given the front end's samples
+                      (their kinematics used the attitude of before the correction: ~1e-5 m
+                      on a 0.4 s replay), unlike a correction applied now with the past
+                      Jacobian; it costs the replay of ~0.1 s of samples per scan.
 
 (4.-5., contact and leg velocity, are the front end's.) The ESKF runs on the IMU frame;
 the leg velocity, measured for the base, is moved to the IMU point:
@@ -40,6 +41,7 @@ from collections import Counter, deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import gtsam
 import numpy as np
 
 from fgquad.estimators.base import StateEstimate, register
@@ -607,21 +609,27 @@ class LegOdometryEkf:
         return accepted
 
     def _pose_update(self, world_T_base: np.ndarray, covariance: np.ndarray) -> bool:
-        """r = [Log(R̂ᵀ R_m), p_m − p̂] of the IMU pose ≈ [δθ, δp] + noise (δθ right, in the IMU frame)."""
+        """r = [Log(R̂ᵀ R_m), p_m − p̂] of the IMU pose ≈ H [δθ, δp] + G n (δθ right, in the IMU frame).
+
+        With the truth R̂ Exp(δθ) and the measurement R_m = R Exp(n_θ), p_m = p + R_m n_t:
+        to first order Log(R̂ᵀ R_m) = r₀ ≈ J_l⁻¹(r₀) δθ + J_r⁻¹(r₀) n_θ, and
+        p_m − p̂ = δp + R_m n_t (the translation noise is in the measured pose's body frame).
+        """
         f = self.filter
         world_R_imu = world_T_base[:3, :3] @ self.base_R_imu
         world_p_imu = world_T_base[:3, 3] + world_T_base[:3, :3] @ self.base_p_imu
         # the base pose's right-perturbation covariance moved to the IMU frame: Ad(imu_T_base)
         Ad = _adjoint(self.imu_R_base, -self.imu_R_base @ self.base_p_imu)
         C_imu = Ad @ covariance @ Ad.T
+        r_rot = so3_log(f.R.T @ world_R_imu)
         G = np.zeros((6, 6))
-        G[0:3, 0:3] = np.eye(3)
-        G[3:6, 3:6] = f.R  # the translation noise is in the body frame of Exp(ξ)
+        G[0:3, 0:3] = gtsam.Rot3.LogmapDerivative(r_rot)  # J_r⁻¹(r₀)
+        G[3:6, 3:6] = world_R_imu
         C = G @ C_imu @ G.T
         H = np.zeros((6, 15))
-        H[0:3, 6:9] = np.eye(3)
+        H[0:3, 6:9] = gtsam.Rot3.LogmapDerivative(-r_rot)  # J_l⁻¹(r₀) = J_r⁻¹(−r₀)
         H[3:6, 0:3] = np.eye(3)
-        r = np.r_[so3_log(f.R.T @ world_R_imu), world_p_imu - f.p]
+        r = np.r_[r_rot, world_p_imu - f.p]
         result = f.update(r, H, C, gated=self.gate_probability is not None)
         self._counters["lidar_updates" if result.accepted else "lidar_updates_rejected"] += 1
         return result.accepted

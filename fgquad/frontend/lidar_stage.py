@@ -83,6 +83,9 @@ class _Pending:
 class LidarStage:
     """Deskew, preprocess, register and gate each scan, and deliver the results late.
 
+    Many scans in a row rejected by the gate (``WARN_REJECTED``) are warned about once: a
+    wrong start in the map is never accepted, but it should not be silent either.
+
     Args:
         base_T_lidar: (4, 4) the LiDAR mount.
         preprocessor: ``fgquad.lidar.preprocess.Preprocessor`` (range crop ... downsample).
@@ -91,10 +94,14 @@ class LidarStage:
         latency_s: fixed processing latency in log time [s]; None: the measured wall time.
         min_fitness: results with a lower fitness (inlier fraction) are rejected.
         gate_chi2: Mahalanobis gate of a result against the prediction (6 dof).
+        map_sigmas: (rotation [rad], translation [m]) standard deviations of the map's own
+            error, added to each registration's covariance.
         history_s: how long the state history for deskewing is [s].
         sweep_s: the sweep duration assumed when a cloud has no per-point time [s].
         min_points: a scan with fewer points after preprocessing is not registered.
     """
+
+    WARN_REJECTED = 50  # 5 s of scans at 10 Hz
 
     def __init__(
         self,
@@ -108,6 +115,7 @@ class LidarStage:
         history_s: float = 1.0,
         sweep_s: float = 0.1,
         min_points: int = 100,
+        map_sigmas: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.base_T_lidar = np.asarray(base_T_lidar, float)
         self.lidar_T_base = invert(self.base_T_lidar)
@@ -120,14 +128,16 @@ class LidarStage:
         self.history_s = history_s
         self.sweep_s = sweep_s
         self.min_points = min_points
+        self._map_cov = np.diag([map_sigmas[0] ** 2] * 3 + [map_sigmas[1] ** 2] * 3)
         self._states: deque[tuple[float, np.ndarray, np.ndarray | None]] = deque()  # (t, world_T_base, pose cov (δp, δθ))
         self._pending: deque[_Pending] = deque()
         self._ready: deque[LidarResult] = deque()
         self._previous: tuple[float, np.ndarray] | None = None  # odometry: (stamp, world_T_lidar estimate of the previous scan)
         self.latencies_s: list[float] = []
         self.counters: Counter[str] = Counter()
+        self._rejected_in_a_row = 0
         self.keep_scans = False  # keep every preprocessed scan (points and ground), for map building
-        self.kept: list[tuple[float, np.ndarray]] = []  # (sweep end, points in the LiDAR frame then)
+        self.kept: list[tuple[float, np.ndarray, np.ndarray]] = []  # (sweep end, all points, registration points), LiDAR frame then
 
     # ------------------------------------------------------------------ 1. and 2.
 
@@ -200,7 +210,7 @@ class LidarStage:
             self.counters["scans_too_few_points"] += 1
             return
         if self.keep_scans:
-            self.kept.append((scan.end_s, np.concatenate([processed.points, processed.ground_points])))
+            self.kept.append((scan.end_s, np.concatenate([processed.points, processed.ground_points]), processed.points))
         if self.registrar is not None:
             result = self._localise(processed.points, scan.end_s, world_T_base_end, cov_end)
         elif self.odometry is not None:
@@ -221,6 +231,7 @@ class LidarStage:
             self.counters["scans_not_registered"] += 1
             return None
         world_T_lidar, lidar_cov, fitness, rmse, eig = reg
+        lidar_cov = lidar_cov + self._map_cov
         if fitness < self.min_fitness:
             self.counters["scans_rejected_fitness"] += 1
             return None
@@ -229,7 +240,13 @@ class LidarStage:
         cov = Ad @ lidar_cov @ Ad.T
         if pose_cov is not None and not self._within_gate(world_T_base, pose_cov, measured, cov):
             self.counters["scans_rejected_gate"] += 1
+            self._rejected_in_a_row += 1
+            if self._rejected_in_a_row == self.WARN_REJECTED:
+                log.warning("lidar: %d scans in a row rejected by the gate up to t=%.2f s: the start in the map "
+                            "(lidar.init_map_T_base) or the map may be wrong; the estimators run on proprioception",
+                            self.WARN_REJECTED, stamp_s)
             return None
+        self._rejected_in_a_row = 0
         self.counters["lidar_poses"] += 1
         return LidarPose(stamp_s, stamp_s, measured, cov, world_T_base, fitness, rmse, eig)
 
@@ -298,4 +315,5 @@ def make_lidar_stage(config: FgquadConfig, robot: RobotModel) -> LidarStage:
     return LidarStage(
         base_T_lidar, Preprocessor(c.preprocess), registrar, odometry, latency_s=c.latency_s, min_fitness=c.gate.min_fitness,
         gate_chi2=c.gate.max_mahalanobis2, history_s=max(1.0, c.replay_history_s), min_points=c.min_points,
+        map_sigmas=(np.deg2rad(c.map_sigma_deg), c.map_sigma_m),
     )

@@ -7,14 +7,19 @@
     2. scans    every scan kept as the LiDAR stage preprocessed it (deskewed to its sweep
                 end, range-cropped, small clusters removed, downsampled), with its ground
                 points: the floor belongs in the map
-    3. map      each scan placed at its keyframe's smoothed pose (the fixed-lag smoother's
-                final estimate), in the log's world frame; voxel downsampled; written as PLY
-                or PCD (open3d)
+    3. place    each scan at its keyframe's smoothed pose (the fixed-lag smoother's final
+                estimate), in the log's world frame
+    4. anchor   each scan registered (GICP) to the map of the scans before it, from the
+                previous scan's pose moved by the smoothed motion: the map stays anchored to
+                the first scans instead of taking on the odometry's drift (lidar_mapping:
+                the 90th percentile of map points' distance to the true surfaces 9.0 -> 7.5 cm,
+                the 99th 15.7 -> 11.0 cm; docs/lidar.md)
+    5. write    voxel downsampled, as PLY or PCD (open3d)
 
 Why the graph and not KISS-ICP's own poses: over the 30 m loop of the simulated mapping log,
-KISS-ICP alone tilts the map by ~0.5° (roll, pitch) and shifts it by ~8 cm; the graph's
-keyframes keep roll and pitch to ~0.07° with gravity from the IMU (benchmarks and numbers
-in docs/lidar.md).
+KISS-ICP alone tilts the map by ~0.5° (roll, pitch); the graph's keyframes keep roll and
+pitch to ~0.07° with gravity from the IMU, but their yaw wanders by ±0.6°, which step 4
+takes out (docs/lidar.md).
 
 The map's frame is this log's world frame: a localisation run states where it starts in
 it (``lidar.init_map_T_base``) or finds it by global registration.
@@ -64,6 +69,7 @@ def build_map(
     voxel_m: float = 0.05,
     max_range_m: float = 30.0,
     progress: Callable[[float, str], Any] | None = None,
+    anchor: bool = True,
 ) -> MapSummary:
     """Build a prior map from the log's ``/points`` (see the module docstring).
 
@@ -74,6 +80,7 @@ def build_map(
         voxel_m: the map's voxel size [m].
         max_range_m: points further from the sensor are left out [m].
         progress: context-manager factory ``(total_s, label) -> callback(stamp_s)``.
+        anchor: step 4 (else every scan stays at its keyframe's pose).
 
     Raises:
         LidarError: the log has no point clouds, or none could be placed.
@@ -114,20 +121,22 @@ def build_map(
     # 3. each scan at its keyframe (the first IMU sample at or after its sweep end)
     base_T_lidar = np.asarray(robot.base_T_lidar, float)
     traj = keyframes.trajectory()
-    clouds = []
-    for end_s, points in stage.kept:
+    placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (world_T_lidar, points, registration points)
+    for end_s, points, registration_points in stage.kept:
         k = int(np.searchsorted(traj.timestamps_s, end_s - 1e-9))
         if k >= len(traj.timestamps_s) or traj.timestamps_s[k] - end_s > 0.01:
             continue
         world_T_base = np.eye(4)
         world_T_base[:3, :3] = matrix_from_quat_xyzw(traj.orientations_quat_xyzw[k])
         world_T_base[:3, 3] = traj.positions_xyz[k]
-        world_T_lidar = world_T_base @ base_T_lidar
-        local = voxel_downsample(points, voxel_m)
-        clouds.append(local @ world_T_lidar[:3, :3].T + world_T_lidar[:3, 3])
+        placed.append((world_T_base @ base_T_lidar, voxel_downsample(points, voxel_m), registration_points))
     wall = time.perf_counter() - t0
-    if not clouds:
+    if not placed:
         raise LidarError(f"{Path(log_path).name}: no scan had a keyframe")
+    # 4. anchored: each scan registered to the map of the scans before it, from the smoothed motion
+    clouds = _anchor(placed, config.lidar.registration, voxel_m) if anchor else [
+        pts @ T[:3, :3].T + T[:3, 3] for T, pts, _ in placed]
+    wall = time.perf_counter() - t0
     points = voxel_downsample(np.concatenate(clouds), voxel_m)
     o3d = import_open3d()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -136,6 +145,37 @@ def build_map(
         raise LidarError(f"{out_path}: could not be written")
     return MapSummary(out_path, len(points), points.min(axis=0), points.max(axis=0), stage.counters["scans"], len(clouds),
                       len(clouds) / max(wall, 1e-9))
+
+
+def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registration: Any, voxel_m: float) -> list[np.ndarray]:
+    """Step 4: scan k is registered (GICP) against the map of scans 0..k-1, from the previous
+    scan's registered pose moved by the smoothed motion between the two; the map is rebuilt
+    every ``rebuild_every`` scans. In a space the first scans already see (a room), the map
+    stays anchored to them instead of accumulating the odometry's drift. A scan whose
+    registration fails keeps the smoothed motion."""
+    from fgquad.lidar.preprocess import voxel_downsample
+    from fgquad.lidar.registration import PointMap, register
+
+    clouds: list[np.ndarray] = []
+    target: PointMap | None = None
+    previous: tuple[np.ndarray, np.ndarray] | None = None  # (smoothed pose, registered pose) of the previous scan
+    pending: list[np.ndarray] = []
+    for k, (smoothed, points, source) in enumerate(placed):
+        pose = smoothed if previous is None else previous[1] @ np.linalg.inv(previous[0]) @ smoothed
+        if target is not None:
+            result = register(voxel_downsample(points, registration.map_voxel_m), target, pose, "gicp", registration)
+            if result.converged and result.fitness > 0.5:
+                pose = result.target_T_source
+        previous = (smoothed, pose)
+        world = points @ pose[:3, :3].T + pose[:3, 3]
+        clouds.append(world)
+        pending.append(world)
+        if target is None or k < 5 or len(pending) >= (25 if k < 200 else 100):
+            base = [target.points] if target is not None else []
+            target = PointMap(voxel_downsample(np.concatenate([*base, *pending]), max(voxel_m, registration.map_voxel_m)),
+                              None, registration.normal_radius_m, registration.normal_max_nn)
+            pending = []
+    return clouds
 
 
 class _null_progress:

@@ -30,13 +30,14 @@ class KissIcpPeer:
 
     Args:
         base_T_lidar: (4, 4) the LiDAR mount.
-        max_range_m, min_range_m: KISS-ICP's range limits [m].
+        max_range_m, min_range_m: KISS-ICP's range limits [m]; 30 m indoors (its 100 m default
+            makes 1 m voxels, too coarse for a room: 41 cm ATE on lidar_room).
         deskew: KISS-ICP's constant-velocity deskew (needs per-point times).
     """
 
     name = "kiss_icp"
 
-    def __init__(self, base_T_lidar: np.ndarray, max_range_m: float = 100.0, min_range_m: float = 0.5, deskew: bool = True) -> None:
+    def __init__(self, base_T_lidar: np.ndarray, max_range_m: float = 30.0, min_range_m: float = 0.5, deskew: bool = True) -> None:
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
 

@@ -677,6 +677,7 @@ class SimLidarConfig(_Model):
     dropout_probability: float = Field(0.01, ge=0.0, lt=1.0)
     intensity_noise: float = Field(2.0, ge=0.0)
     frame_id: str = "lidar"
+    outages: list[tuple[float, float]] = Field(default_factory=list)  # (start [s], duration [s]): no scan then (a driver stall)
 
     @model_validator(mode="after")
     def _ranges(self) -> SimLidarConfig:

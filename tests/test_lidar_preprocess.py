@@ -178,9 +178,14 @@ def test_preprocessor_deskews_a_point_cloud_with_times(rng):
     times = rng.uniform(0, 0.1, 3000)
     poses = np.stack([np.eye(4), _pose(np.zeros(3), np.array([0.5, 0.0, 0.0]))])
     off = LidarPreprocessConfig.model_validate({"ground": {"enabled": False}, "clusters": {"enabled": False},
-                                                "downsample": {"enabled": False}, "range_crop": {"enabled": False}})
-    scan = Preprocessor(off)(PointCloud(0.0, points, fields={"time": times}), SweepMotion(np.array([0.0, 0.1]), poses, 0.1))
-    np.testing.assert_allclose(scan.points, points - np.array([0.5, 0, 0]) * (1 - times[:, None] / 0.1), atol=1e-12)
+                                                "downsample": {"enabled": False}, "range_crop": {"enabled": False},
+                                                "deskew": {"bin_s": 0.0}})
+    cloud, motion = PointCloud(0.0, points, fields={"time": times}), SweepMotion(np.array([0.0, 0.1]), poses, 0.1)
+    expected = points - np.array([0.5, 0, 0]) * (1 - times[:, None] / 0.1)
+    np.testing.assert_allclose(Preprocessor(off)(cloud, motion).points, expected, atol=1e-12)
+    binned = off.model_copy(update={"deskew": off.deskew.model_copy(update={"bin_s": 0.0005})})
+    err = np.abs(Preprocessor(binned)(cloud, motion).points - expected).max()  # 5 m/s over half a bin at most
+    assert 1e-6 < err <= 5.0 * 0.00025 + 1e-12
     unchanged = Preprocessor(off)(points)
     np.testing.assert_array_equal(unchanged.points, points)
 
@@ -188,3 +193,26 @@ def test_preprocessor_deskews_a_point_cloud_with_times(rng):
 def test_preprocessor_rejects_nan_points():
     with pytest.raises(LidarError, match="NaN"):
         Preprocessor()(np.array([[0.0, 1.0, np.nan], [1.0, 2.0, 3.0]]))
+
+
+def test_binned_deskew_is_within_the_motion_over_half_a_bin(rng):
+    """0.5 ms bins on a sensor turning at 2 rad/s and moving at 1 m/s: every point within
+    2 rad/s x 0.25 ms x its range (+ 1 m/s x 0.25 ms) of the exact per-point deskew, and
+    not equal to it (the bins are used)."""
+    from fgquad.lidar.preprocess import deskew
+
+    n = 28_800
+    times = np.sort(rng.uniform(0.0, 0.1, n))
+    points = rng.normal(size=(n, 3)) * 4.0
+    poses_t = np.linspace(-0.01, 0.11, 49)
+    poses = np.tile(np.eye(4), (len(poses_t), 1, 1))
+    for k, t in enumerate(poses_t):
+        c, s_ = np.cos(2.0 * t), np.sin(2.0 * t)
+        poses[k, :3, :3] = [[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]
+        poses[k, :3, 3] = [1.0 * t, 0.0, 0.0]
+    exact = deskew(points, times, poses_t, poses, 0.1)
+    binned = deskew(points, times, poses_t, poses, 0.1, bin_s=0.0005)
+    err = np.linalg.norm(binned - exact, axis=1)
+    bound = 2.0 * 0.00025 * np.linalg.norm(points, axis=1) + 1.0 * 0.00025 + 1e-9
+    assert np.all(err <= bound)
+    assert err.max() > 1e-5

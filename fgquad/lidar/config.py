@@ -24,6 +24,7 @@ class DeskewConfig(_Model):
 
     enabled: bool = True
     time_field: str = "time"  # the per-point field holding seconds since the sweep start
+    bin_s: float = Field(0.0005, ge=0.0)  # points grouped by time in bins this long share a pose (0: one per point)
 
 
 class RangeCropConfig(_Model):

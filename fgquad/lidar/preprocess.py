@@ -52,7 +52,7 @@ def as_points(points_xyz: Any, what: str = "cloud") -> np.ndarray:
 
 
 def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray, world_T_lidar: np.ndarray,
-           t_ref: float) -> np.ndarray:
+           t_ref: float, bin_s: float = 0.0) -> np.ndarray:
     """Move every point into the LiDAR frame at ``t_ref``.
 
     Each point's sensor pose is interpolated at its time (slerp for the rotation, linear for the
@@ -65,6 +65,10 @@ def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray
         poses_t: (K,) strictly increasing pose times [s], K >= 2, spanning every point time.
         world_T_lidar: (K, 4, 4) LiDAR poses at ``poses_t``.
         t_ref: the time [s] whose LiDAR frame the output is in (within ``poses_t``).
+        bin_s: 0: a pose per point (exact); else the points are grouped in bins of this length by
+            their time and each bin moved by the pose at its centre (a VLP-16 sweep in 0.5 ms bins:
+            200 poses instead of 28 800; the error is at most the motion over half a bin, 5 mm at
+            2 rad/s and 10 m range).
 
     Raises:
         LidarError: mismatched shapes, unordered pose times, or times outside the poses.
@@ -85,6 +89,14 @@ def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray
                          f"[{poses_t[0]:.4f}, {poses_t[-1]:.4f}] s")
     if not poses_t[0] - tol <= t_ref <= poses_t[-1] + tol:
         raise LidarError(f"deskew: t_ref {t_ref:.4f} s is outside the poses [{poses_t[0]:.4f}, {poses_t[-1]:.4f}] s")
+    if bin_s > 0.0 and len(times):
+        first = float(times.min())
+        which = np.floor((times - first) / bin_s).astype(np.int64)
+        n_bins = int(which.max()) + 1
+        centres = np.clip(first + (np.arange(n_bins) + 0.5) * bin_s, poses_t[0], poses_t[-1])
+        moved = deskew(np.zeros((n_bins, 3)), centres, poses_t, world_T_lidar, t_ref)  # each bin's origin, in the ref frame
+        R_bins = _ref_R_at(centres, poses_t, world_T_lidar, t_ref)
+        return np.einsum("nij,nj->ni", R_bins[which], points) + moved[which]
     rotations = Rotation.from_matrix(world_T_lidar[:, :3, :3])
     ref_R = Slerp(poses_t, rotations)([np.clip(t_ref, poses_t[0], poses_t[-1])]).as_matrix()[0]
     ref_t = np.array([np.interp(t_ref, poses_t, world_T_lidar[:, i, 3]) for i in range(3)])
@@ -97,6 +109,13 @@ def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray
     moved = Rotation.from_rotvec(alpha[:, None] * steps[k]).apply(points)
     trans = world_T_lidar[k, :3, 3] + alpha[:, None] * (world_T_lidar[k + 1, :3, 3] - world_T_lidar[k, :3, 3])
     return np.einsum("nij,nj->ni", seg_R[k], moved) + (trans - ref_t) @ ref_R
+
+
+def _ref_R_at(times: np.ndarray, poses_t: np.ndarray, world_T_lidar: np.ndarray, t_ref: float) -> np.ndarray:
+    """(N, 3, 3) lidar(t_ref)_R_lidar(t) at ``times`` (slerp)."""
+    slerp = Slerp(poses_t, Rotation.from_matrix(world_T_lidar[:, :3, :3]))
+    ref = slerp([np.clip(t_ref, poses_t[0], poses_t[-1])])
+    return (ref.inv() * slerp(times)).as_matrix()
 
 
 def deskew_constant_velocity(points_xyz: np.ndarray, point_time_s: np.ndarray, start_T_end: np.ndarray,
@@ -290,7 +309,7 @@ class Preprocessor:
     def _deskew(self, points: np.ndarray, times: Any, motion: SweepMotion | None) -> np.ndarray:
         if not self.config.deskew.enabled or motion is None or times is None:
             return points
-        return deskew(points, times, motion.poses_t, motion.world_T_lidar, motion.t_ref)
+        return deskew(points, times, motion.poses_t, motion.world_T_lidar, motion.t_ref, self.config.deskew.bin_s)
 
     def _crop(self, points: np.ndarray) -> np.ndarray:
         c = self.config.range_crop

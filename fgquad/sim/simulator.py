@@ -19,10 +19,18 @@ from scipy.spatial.transform import Rotation
 
 from fgquad.config import FgquadConfig
 from fgquad.errors import ConfigError, RobotError
-from fgquad.io.writer import LogWriter
-from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
-from fgquad.robot import RobotModel, load_robot
 from fgquad.geometry import so3_log
+from fgquad.io.writer import LogWriter
+from fgquad.measurements import (
+    FootForce,
+    GaitPlan,
+    GroundTruthContact,
+    GroundTruthPose,
+    GroundTruthTwist,
+    ImuSample,
+    JointState,
+)
+from fgquad.robot import RobotModel, load_robot
 from fgquad.sim import sensors
 from fgquad.sim.feet import AppliedSlip, FootTrajectories, plan_footholds, resolve_slips
 from fgquad.sim.gait import GaitSchedule, trot_pairs
@@ -365,11 +373,20 @@ class Simulator:
         ends = starts + 1.0 / lidar.rate_hz
         rng = self._rng("lidar")
         topic = self.config.topics.points
+        out = np.zeros(len(starts), bool)  # sweeps lost to an outage: cast all the same, so the others keep their bytes
+        for start_s, duration_s in cfg.outages:
+            out |= (starts >= start_s) & (starts < start_s + duration_s)
+        kept = np.flatnonzero(~out)
+        cast = {"next": 0}
 
-        def write(w: LogWriter, k: int) -> None:
+        def write(w: LogWriter, j: int) -> None:
+            k = int(kept[j])
+            for skipped in range(cast["next"], k):
+                lidar.scan(world, sc.base, float(starts[skipped]), rng, cfg.frame_id)
+            cast["next"] = k + 1
             w.write_point_cloud(topic, lidar.scan(world, sc.base, float(starts[k]), rng, cfg.frame_id), log_time_s=float(ends[k]))
 
-        return _Stream(topic, ends, write)
+        return _Stream(topic, ends[kept], write)
 
     def _ground_truth(self, sc: Scenario) -> tuple[list[_Stream], np.ndarray]:
         t = _stamps(self.cfg.rates.ground_truth_hz, self.cfg.duration_s)

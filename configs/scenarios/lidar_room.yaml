@@ -27,7 +27,8 @@ sim:
     dropout_probability: 0.01
 # Localisation in a prior map built from lidar_mapping.yaml (fgquad map M.mcap --out map.ply): that
 # run's world frame starts at its start pose, (0, -3) heading +x, so this run's start, (0, -0.9)
-# heading +x, is at (0, 2.1) in the map; base height 0.30 m above the floor. Remove
+# heading +x, is at (0, 2.1) in the map; base height 0.30 m above the floor (refined by the
+# first scan's registration). Remove
 # init_map_T_base to find the start by global registration instead.
 lidar:
   init_map_T_base: [0.0, 2.1, 0.30, 0.0, 0.0, 0.0]

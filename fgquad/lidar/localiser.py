@@ -31,6 +31,9 @@ def _invert(T: np.ndarray) -> np.ndarray:
 class MapLocaliser:
     """NDT/GICP of each scan against the prior map, around the predicted pose.
 
+    A given start (``init_map_T_lidar``) is refined by registering the first scan from it,
+    and kept as given if that moves it by more than ``REFINE_MAX_M`` / ``REFINE_MAX_RAD``.
+
     Args:
         point_map: the prior map (``registration.PointMap``), in the map frame.
         method: ``ndt`` or ``gicp``.
@@ -41,6 +44,9 @@ class MapLocaliser:
         max_global_attempts: scans tried for the global registration before giving up.
         global_config: ``fgquad.lidar.config.GlobalRegistrationConfig``.
     """
+
+    REFINE_MAX_M = 0.3
+    REFINE_MAX_RAD = 0.1
 
     def __init__(
         self,
@@ -96,9 +102,13 @@ class MapLocaliser:
 
     def _initialise(self, points: np.ndarray, world_T_lidar: np.ndarray, stamp_s: float) -> bool:
         """map_T_world from the given start pose, or from a confident global registration."""
-        if self.init_map_T_lidar is not None:
-            self.map_T_world = self.init_map_T_lidar @ _invert(world_T_lidar)
+        if self.init_map_T_lidar is not None:  # refined by a registration from it: a marked spot is good to a few cm
+            guess = self.init_map_T_lidar
+            result = reg.register(points, self._local_map(guess[:3, 3]), guess, method=self.method, config=self.config)
+            refined = result.converged and _close(result.target_T_source, guess, self.REFINE_MAX_M, self.REFINE_MAX_RAD)
+            self.map_T_world = (result.target_T_source if refined else guess) @ _invert(world_T_lidar)
             self.counters["map_init_given"] += 1
+            self.counters["map_init_refined"] += int(refined)
             return True
         if self.counters["global_attempts"] >= self.max_global_attempts:
             return False
@@ -114,6 +124,12 @@ class MapLocaliser:
         self.counters["map_init_global"] += 1
         log.info("lidar: located in the map by global registration at t=%.2f s (fitness %.2f)", stamp_s, result.fitness)
         return True
+
+
+def _close(a: np.ndarray, b: np.ndarray, max_m: float, max_rad: float) -> bool:
+    rel = _invert(a) @ b
+    angle = np.arccos(np.clip((np.trace(rel[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+    return bool(np.linalg.norm(rel[:3, 3]) <= max_m and angle <= max_rad)
 
 
 class KissOdometry:

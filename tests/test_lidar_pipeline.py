@@ -133,3 +133,20 @@ def test_kiss_icp_is_not_run_on_a_log_without_points(tmp_path, caplog):
     out = pipeline.run(log, config, ["ekf", "kiss_icp"])
     assert "kiss_icp" not in out.results and "ekf" in out.results
     assert any("kiss_icp not run" in r.message for r in caplog.records)
+
+
+@pytest.mark.slow
+def test_without_a_start_the_run_is_located_by_global_registration(room_with_map, tmp_path):
+    """No ``init_map_T_base``: the first scans are located by FPFH + RANSAC; the run then
+    localises as with a given start (the same bounds as the compare test above)."""
+    from fgquad import pipeline
+
+    log, map_path = room_with_map
+    config = load_config(_room_yaml(tmp_path, map=str(map_path)), {"lidar": {"init_map_T_base": None}})
+    assert config.lidar.init_map_T_base is None
+    out = tmp_path / "out"
+    metrics = pipeline.compare(log, config, ["ekf", "graph"], out)["estimators"]
+    lidar = json.loads((out / "summary.json").read_text())["estimators"]["ekf"]["summary"]["lidar"]
+    assert lidar.get("map_init_global") == 1 and lidar["lidar_poses"] > 50
+    for name in ("ekf", "graph"):
+        assert metrics[name]["ate_max_m"] < 0.03 and metrics[name]["rmse_rpy_deg"]["yaw"] < 0.3, name

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,6 +158,7 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
     from fgquad.lidar.registration import PointMap, register
 
     clouds: list[np.ndarray] = []
+    counters: Counter[str] = Counter()
     target: PointMap | None = None
     previous: tuple[np.ndarray, np.ndarray] | None = None  # (smoothed pose, registered pose) of the previous scan
     pending: list[np.ndarray] = []
@@ -164,8 +166,12 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
         pose = smoothed if previous is None else previous[1] @ np.linalg.inv(previous[0]) @ smoothed
         if target is not None:
             result = register(voxel_downsample(points, registration.map_voxel_m), target, pose, "gicp", registration)
-            if result.converged and result.fitness > 0.5:
+            eig = np.asarray(result.hessian_eigenvalues)
+            if (result.converged and result.fitness > 0.5 and eig[0] > ANCHOR_MIN_EIGEN_RATIO * eig[-1]
+                    and _small(np.linalg.inv(pose) @ result.target_T_source)):
                 pose = result.target_T_source
+            else:
+                counters["anchor_kept_smoothed"] += 1
         previous = (smoothed, pose)
         world = points @ pose[:3, :3].T + pose[:3, 3]
         clouds.append(world)
@@ -175,7 +181,21 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
             target = PointMap(voxel_downsample(np.concatenate([*base, *pending]), max(voxel_m, registration.map_voxel_m)),
                               None, registration.normal_radius_m, registration.normal_max_nn)
             pending = []
+    if counters:
+        log.info("map: %d of %d scans kept their smoothed pose (degenerate or too large a correction)",
+                 counters["anchor_kept_smoothed"], len(placed))
     return clouds
+
+
+# a registration whose weakest direction is weaker than this does not anchor: a lidar_room scan against its own
+# cloud has 5.6e-2, a corridor.yaml scan 9.8e-4 (along the corridor)
+ANCHOR_MIN_EIGEN_RATIO = 1e-2
+ANCHOR_MAX_M, ANCHOR_MAX_RAD = 0.1, np.deg2rad(1.0)  # nor one that moves a scan further from its smoothed motion
+
+
+def _small(T: np.ndarray) -> bool:
+    angle = np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+    return bool(np.linalg.norm(T[:3, 3]) <= ANCHOR_MAX_M and angle <= ANCHOR_MAX_RAD)
 
 
 class _null_progress:

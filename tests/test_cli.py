@@ -138,8 +138,9 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators", "failed"} and metrics["failed"] == {}
     from fgquad.estimators.base import load_all
 
-    # every registered estimator, plus the graph's keyframe-rate smoothed trajectory
-    assert set(metrics["estimators"]) == set(load_all()) | {"graph_keyframes"}
+    # every registered estimator the log has the streams for (kiss_icp needs /points), plus the graph's keyframes
+    assert set(metrics["estimators"]) == {n for n, info in load_all().items() if not info.requires} | {"graph_keyframes"}
+    assert "kiss_icp" in load_all() and "kiss_icp" not in metrics["estimators"]
     keys = {"ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps", "end_xy_m",
             "end_yaw_deg", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor"}
     for entry in metrics["estimators"].values():

@@ -139,7 +139,8 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
     from fgquad.estimators.base import load_all
 
     # every registered estimator the log has the streams for (kiss_icp needs /points), plus the graph's keyframes
-    assert set(metrics["estimators"]) == {n for n, info in load_all().items() if not info.requires} | {"graph_keyframes"}
+    runnable = [n for n, info in load_all().items() if not info.requires]
+    assert set(metrics["estimators"]) == {*runnable, "graph_keyframes"}
     assert "kiss_icp" in load_all() and "kiss_icp" not in metrics["estimators"]
     keys = {"ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps", "end_xy_m",
             "end_yaw_deg", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor"}
@@ -154,7 +155,7 @@ def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
         assert (out / name).stat().st_size > 0, name
     with AnyReader([out / "estimates.mcap"]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
-    assert topics == {f"/fgquad/{name}/odometry": "nav_msgs/msg/Odometry" for name in [*load_all(), "graph_keyframes"]}
+    assert topics == {f"/fgquad/{name}/odometry": "nav_msgs/msg/Odometry" for name in [*runnable, "graph_keyframes"]}
     assert "gtsam_inekf" in proc.stdout  # the table is printed
 
 

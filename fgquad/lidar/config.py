@@ -132,7 +132,9 @@ class RegistrationConfig(_Model):
     min_source_points: int = Field(50, ge=6)
     map_voxel_m: float = Field(0.1, gt=0.0)  # PointMap downsampling
     normal_radius_m: float = Field(0.5, gt=0.0)
-    normal_max_nn: int = Field(20, ge=3)
+    # 50 neighbours: with 20, the 3 cm range noise tilts the normals and gives a corridor scan spurious
+    # information along the corridor (sigma 13 mm there; 40 mm with 50, 1.4 mm across either way)
+    normal_max_nn: int = Field(50, ge=3)
     ndt: NdtConfig = Field(default_factory=NdtConfig)
     gicp: GicpConfig = Field(default_factory=GicpConfig)
     covariance: CovarianceConfig = Field(default_factory=CovarianceConfig)

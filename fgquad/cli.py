@@ -289,7 +289,9 @@ def _print_run(output: Any, verbose: bool) -> None:
     for r in [head, *rows]:
         print("  ".join([r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:])]).rstrip())
     print("warnings: the rejected or dropped inputs, errors, restarts and IMU gaps in each estimator's counters (summary.json)")
-    total = sum(r.total_time_s for r in output.results.values())
+    # each shared front end's time once, though it is in the time of every estimator that reads it
+    shared = {r.summary["front_end"]: r.summary["front_end_time_s"] for r in output.results.values() if "front_end" in r.summary}
+    total = sum(r.total_time_s - r.summary.get("front_end_time_s", 0.0) for r in output.results.values()) + sum(shared.values())
     if total > 0:
         print(f"all together: {output.log_duration_s / total:.1f}x real time ({total:.1f} s for {output.log_duration_s:.1f} s of log)")
     print(_reader_line(output.reader_stats))

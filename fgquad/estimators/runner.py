@@ -219,8 +219,10 @@ def run_estimators(
             _finish(name, est, results, sink)
     for name, est in items:
         results[name].summary = dict(est.summary())
-        if any(name in charged for _, charged in stages):
-            results[name].summary["front_end_time_s"] = front_time[name]
+        for k, (_, charged) in enumerate(stages):
+            if name in charged:  # the shared front end's time, charged to each estimator that reads it
+                results[name].summary["front_end_time_s"] = front_time[name]
+                results[name].summary["front_end"] = k
     for res in results.values():
         res.log_duration_s = duration
     return results, truth

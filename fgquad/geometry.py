@@ -143,6 +143,52 @@ def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
     )
 
 
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """The rotation of URDF roll-pitch-yaw angles [rad]: Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+# ----------------------------------------------------------------------------- poses as 4x4 matrices
+
+
+def pose_matrix(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The 4x4 pose of rotation ``R`` and translation ``p``."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """a_T_b -> b_T_a."""
+    R, t = T[:3, :3], T[:3, 3]
+    return pose_matrix(R.T, -R.T @ t)
+
+
+def pose_adjoint(T: np.ndarray) -> np.ndarray:
+    """Ad(T) in GTSAM's [rotation, translation] tangent order: T Exp(ξ) = Exp(Ad ξ) T."""
+    R, t = T[:3, :3], T[:3, 3]
+    Ad = np.zeros((6, 6))
+    Ad[0:3, 0:3] = R
+    Ad[3:6, 3:6] = R
+    Ad[3:6, 0:3] = skew(t) @ R
+    return Ad
+
+
+def pose_within(T: np.ndarray, max_m: float, max_rad: float) -> bool:
+    """The pose (a relative one) moves by at most ``max_m`` and turns by at most ``max_rad``."""
+    angle = np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+    return bool(np.linalg.norm(T[:3, 3]) <= max_m and angle <= max_rad)
+
+
 class DegenerateFitError(ValueError):
     """Points that do not determine a rotation (all on one point or one line)."""
 

@@ -51,7 +51,8 @@ def estimator_names(requested: str | None, online_only: bool = False, config: Fg
 
 
 @contextmanager
-def _null_progress(total_s: float, label: str) -> Iterator[Progress]:
+def null_progress(total_s: float, label: str) -> Iterator[Progress]:
+    """A progress factory that shows nothing (``run``, ``build_map`` without a bar)."""
     yield lambda _t: None
 
 
@@ -88,7 +89,7 @@ def run(
     estimators, context = make_estimators(names, config, robot)  # one front end and one ekf for all of them
     summary = reader.summary
     start = summary.start_s
-    bar = progress or _null_progress
+    bar = progress or null_progress
     sink = None if stream_to is None else _StreamingOutputs(stream_to)
     try:
         with bar(summary.duration_s, f"running {', '.join(names)}") as tick:

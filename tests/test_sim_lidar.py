@@ -87,10 +87,10 @@ def test_every_point_lies_on_a_surface_seen_from_the_pose_of_its_own_time(room, 
 def test_a_turned_mount_casts_from_the_turned_frame(room, rng) -> None:
     """A LiDAR mounted rolled and yawed: its points fit the world through that mount, not the Go1's."""
     sim, sc, world = room
-    from fgquad.robot.model import _rpy_to_matrix
+    from fgquad.geometry import rpy_matrix
 
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = _rpy_to_matrix(np.array([0.3, -0.2, 1.0])), [-0.1, 0.05, 0.2]
+    T[:3, :3], T[:3, 3] = rpy_matrix(np.array([0.3, -0.2, 1.0])), [-0.1, 0.05, 0.2]
     assert sim.cfg.lidar is not None
     lidar = make_lidar(sim.cfg.lidar.model_copy(update={"range_noise_m": 0.0}), T)
     cloud = lidar.scan(world, sc.base, 2.0, rng)

@@ -53,7 +53,7 @@ from fgquad.estimators.eskf_core import (
 )
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import InitialState, initial_base_position
-from fgquad.geometry import skew, so3_exp, so3_log
+from fgquad.geometry import pose_adjoint, pose_matrix, skew, so3_exp, so3_log
 from fgquad.kernels import cross3
 from fgquad.measurements import ImuSample
 
@@ -177,6 +177,8 @@ class LegOdometryEkf:
         self._p_imu = self.base_p_imu.tolist()
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self._lever_skew_B = skew(self.base_p_imu) @ self.base_R_imu
+        # a base pose's right-perturbation covariance moved to the IMU frame (9.): Ad(imu_T_base)
+        self._Ad_imu_base = pose_adjoint(pose_matrix(self.imu_R_base, -self.imu_R_base @ self.base_p_imu))
         self.filter: ErrorStateKalmanFilter | None = None
         self._imu: ImuSample | None = None  # the latest IMU sample (end of the last interval)
         self._dt = 0.0025  # the latest IMU interval [s] (set by every prediction; only the warm-up uses this value)
@@ -618,8 +620,7 @@ class LegOdometryEkf:
         f = self.filter
         world_R_imu = world_T_base[:3, :3] @ self.base_R_imu
         world_p_imu = world_T_base[:3, 3] + world_T_base[:3, :3] @ self.base_p_imu
-        # the base pose's right-perturbation covariance moved to the IMU frame: Ad(imu_T_base)
-        Ad = _adjoint(self.imu_R_base, -self.imu_R_base @ self.base_p_imu)
+        Ad = self._Ad_imu_base
         C_imu = Ad @ covariance @ Ad.T
         r_rot = so3_log(f.R.T @ world_R_imu)
         G = np.zeros((6, 6))
@@ -656,15 +657,6 @@ class LegOdometryEkf:
         self._history = deque(history)
         self._gyro_sum = gyro_sum.copy()
         self._on_ground = set(on_ground)
-
-
-def _adjoint(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Ad of the pose (R, t) in GTSAM's [rotation, translation] tangent order."""
-    Ad = np.zeros((6, 6))
-    Ad[0:3, 0:3] = R
-    Ad[3:6, 3:6] = R
-    Ad[3:6, 0:3] = skew(t) @ R
-    return Ad
 
 
 def _stamp_of_entry(entry: tuple[float, tuple, Any]) -> float:

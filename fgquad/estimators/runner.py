@@ -149,8 +149,6 @@ def run_estimators(
     estimators: dict[str, Estimator],
     on_measurement: Callable[[float], None] | None = None,
     sink: OutputSink | None = None,
-    front_end: Any | None = None,
-    dependents: Iterable[str] = (),
     front_ends: Iterable[tuple[Any, Iterable[str]]] = (),
 ) -> tuple[dict[str, RunResult], GroundTruth]:
     """Run every estimator over one pass of the stream.
@@ -160,11 +158,9 @@ def run_estimators(
         estimators: name -> estimator instance.
         on_measurement: called with each measurement's stamp (progress reporting).
         sink: stream outputs and ground truth there instead of keeping them (flat memory).
-        front_end: the estimators' shared front end (``process(m)``, ``summary()``), stepped
-            first on every measurement; its time counts for each of ``dependents``.
-        dependents: the estimators that read ``front_end``.
-        front_ends: several (front end, dependents), as ``front_end`` (variants of an
-            estimator with and without the LiDAR read different front ends).
+        front_ends: the estimators' shared front ends (``process(m)``), each with the
+            estimators that read it: stepped first on every measurement, its time counted
+            for each of them (variants with and without the LiDAR read different ones).
 
     Returns:
         name -> RunResult, and the ground truth met in the stream (empty with a sink).
@@ -177,8 +173,6 @@ def run_estimators(
     clock = time.perf_counter
     items = list(estimators.items())
     stages = [(fe, [n for n in estimators if n in set(deps)]) for fe, deps in front_ends]
-    if front_end is not None:
-        stages.append((front_end, [n for n in estimators if n in set(dependents)]))
     stages = [(fe, names) for fe, names in stages if names]
     front_time = dict.fromkeys(estimators, 0.0)
     for m in stream:

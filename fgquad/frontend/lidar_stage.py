@@ -35,7 +35,14 @@ import numpy as np
 
 from fgquad.errors import LidarError
 from fgquad.frontend.samples import LidarDelta, LidarPose, LidarResult, LidarScan
-from fgquad.geometry import matrix_from_quat_xyzw, so3_log
+from fgquad.geometry import (
+    invert_pose,
+    matrix_from_quat_xyzw,
+    pose_adjoint,
+    pose_matrix,
+    rpy_matrix,
+    so3_log,
+)
 from fgquad.lidar.preprocess import SweepMotion
 
 if TYPE_CHECKING:
@@ -49,28 +56,8 @@ log = logging.getLogger(__name__)
 CHI2_6_9999 = 27.856  # χ²(6) at probability 0.9999: the Mahalanobis gate of a pose against its prediction
 
 
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """Ad of a pose (4x4) in GTSAM's [rotation, translation] tangent order."""
-    R, t = T[:3, :3], T[:3, 3]
-    Ad = np.zeros((6, 6))
-    Ad[0:3, 0:3] = R
-    Ad[3:6, 3:6] = R
-    Ad[3:6, 0:3] = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]]) @ R
-    return Ad
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
-
 def pose_from_estimate(est: StateEstimate) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = matrix_from_quat_xyzw(est.world_q_base_xyzw)
-    T[:3, 3] = est.world_p_base
-    return T
+    return pose_matrix(matrix_from_quat_xyzw(est.world_q_base_xyzw), est.world_p_base)
 
 
 @dataclass
@@ -118,7 +105,8 @@ class LidarStage:
         map_sigmas: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.base_T_lidar = np.asarray(base_T_lidar, float)
-        self.lidar_T_base = invert(self.base_T_lidar)
+        self.lidar_T_base = invert_pose(self.base_T_lidar)
+        self._Ad_lidar_base = pose_adjoint(self.lidar_T_base)  # a right perturbation moved from the LiDAR to the base frame
         self.preprocessor = preprocessor
         self.registrar = registrar
         self.odometry = odometry
@@ -236,7 +224,7 @@ class LidarStage:
             self.counters["scans_rejected_fitness"] += 1
             return None
         measured = world_T_lidar @ self.lidar_T_base
-        Ad = adjoint(self.lidar_T_base)  # right perturbation moved from the LiDAR to the base frame
+        Ad = self._Ad_lidar_base
         cov = Ad @ lidar_cov @ Ad.T
         if pose_cov is not None and not self._within_gate(world_T_base, pose_cov, measured, cov):
             self.counters["scans_rejected_gate"] += 1
@@ -251,7 +239,7 @@ class LidarStage:
         return LidarPose(stamp_s, stamp_s, measured, cov, world_T_base, fitness, rmse, eig)
 
     def _within_gate(self, predicted: np.ndarray, pred_cov: np.ndarray, measured: np.ndarray, cov: np.ndarray) -> bool:
-        rel = invert(predicted) @ measured
+        rel = invert_pose(predicted) @ measured
         xi = np.r_[so3_log(rel[:3, :3]), rel[:3, 3]]  # [δθ, δt] in the base frame
         P = np.zeros((6, 6))  # the estimate's covariance is (δp world, δθ base): reorder and move δp to the base frame
         R = predicted[:3, :3]
@@ -268,25 +256,16 @@ class LidarStage:
     def _odometry(self, points: np.ndarray, stamp_s: float, world_T_base: np.ndarray) -> LidarDelta | None:
         """5. without a map: KISS-ICP scan to local map, with the estimate's motion as its prior."""
         world_T_lidar = world_T_base @ self.base_T_lidar
-        prior = None if self._previous is None else invert(self._previous[1]) @ world_T_lidar
-        out = self.odometry.register(points, prior, world_T_lidar)
+        prior = None if self._previous is None else invert_pose(self._previous[1]) @ world_T_lidar
+        out = self.odometry.register(points, prior)
         previous, self._previous = self._previous, (stamp_s, world_T_lidar)
         if out is None or previous is None:
             return None
         delta_lidar, cov_lidar = out
         delta = self.base_T_lidar @ delta_lidar @ self.lidar_T_base
-        Ad = adjoint(self.lidar_T_base)
+        Ad = self._Ad_lidar_base
         self.counters["lidar_deltas"] += 1
         return LidarDelta(stamp_s, previous[0], stamp_s, delta, Ad @ cov_lidar @ Ad.T)
-
-
-def _pose_from_xyz_rpy(values: list[float]) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", values[3:6]).as_matrix()
-    T[:3, 3] = values[:3]
-    return T
 
 
 def make_lidar_stage(config: FgquadConfig, robot: RobotModel) -> LidarStage:
@@ -305,7 +284,8 @@ def make_lidar_stage(config: FgquadConfig, robot: RobotModel) -> LidarStage:
     if c.map is not None:
         init = None
         if c.init_map_T_base is not None:
-            init = _pose_from_xyz_rpy(c.init_map_T_base) @ base_T_lidar
+            x, y, z, roll, pitch, yaw = c.init_map_T_base
+            init = pose_matrix(rpy_matrix(np.array([roll, pitch, yaw])), np.array([x, y, z])) @ base_T_lidar
         registrar = MapLocaliser(
             load_map(c.map, c.registration), c.registration.method, c.registration, c.map_crop_radius_m, init,
             global_config=c.global_registration,

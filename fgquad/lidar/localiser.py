@@ -16,16 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from fgquad.geometry import invert_pose, pose_within
 from fgquad.lidar import registration as reg
 
 log = logging.getLogger(__name__)
-
-
-def _invert(T: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
 
 
 class MapLocaliser:
@@ -80,7 +74,7 @@ class MapLocaliser:
         if not result.converged:
             self.counters["registration_not_converged"] += 1
             return None
-        world_T_lidar_measured = _invert(self.map_T_world) @ result.target_T_source
+        world_T_lidar_measured = invert_pose(self.map_T_world) @ result.target_T_source
         # a right perturbation of map_T_lidar is one of world_T_lidar too (map_T_world is fixed)
         return world_T_lidar_measured, result.covariance, result.fitness, result.inlier_rmse, np.asarray(result.hessian_eigenvalues)
 
@@ -105,8 +99,8 @@ class MapLocaliser:
         if self.init_map_T_lidar is not None:  # refined by a registration from it: a marked spot is good to a few cm
             guess = self.init_map_T_lidar
             result = reg.register(points, self._local_map(guess[:3, 3]), guess, method=self.method, config=self.config)
-            refined = result.converged and _close(result.target_T_source, guess, self.REFINE_MAX_M, self.REFINE_MAX_RAD)
-            self.map_T_world = (result.target_T_source if refined else guess) @ _invert(world_T_lidar)
+            refined = result.converged and pose_within(invert_pose(result.target_T_source) @ guess, self.REFINE_MAX_M, self.REFINE_MAX_RAD)
+            self.map_T_world = (result.target_T_source if refined else guess) @ invert_pose(world_T_lidar)
             self.counters["map_init_given"] += 1
             self.counters["map_init_refined"] += int(refined)
             return True
@@ -120,16 +114,10 @@ class MapLocaliser:
             if self.counters["global_attempts"] == self.max_global_attempts:
                 log.warning("lidar: no confident global registration against the map in %d scans; LiDAR unused", self.max_global_attempts)
             return False
-        self.map_T_world = result.target_T_source @ _invert(world_T_lidar)
+        self.map_T_world = result.target_T_source @ invert_pose(world_T_lidar)
         self.counters["map_init_global"] += 1
         log.info("lidar: located in the map by global registration at t=%.2f s (fitness %.2f)", stamp_s, result.fitness)
         return True
-
-
-def _close(a: np.ndarray, b: np.ndarray, max_m: float, max_rad: float) -> bool:
-    rel = _invert(a) @ b
-    angle = np.arccos(np.clip((np.trace(rel[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
-    return bool(np.linalg.norm(rel[:3, 3]) <= max_m and angle <= max_rad)
 
 
 class KissOdometry:
@@ -139,13 +127,9 @@ class KissOdometry:
         voxel_size_m: KISS-ICP's voxel size [m].
         max_range_m, min_range_m: KISS-ICP's range limits [m].
         registration: settings of the Hessian covariance (``RegistrationConfig``).
-        covariance: compute each increment's covariance (else an identity placeholder).
     """
 
-    def __init__(
-        self, voxel_size_m: float = 0.25, max_range_m: float = 30.0, min_range_m: float = 0.3, registration: Any = None,
-        covariance: bool = True,
-    ) -> None:
+    def __init__(self, voxel_size_m: float = 0.25, max_range_m: float = 30.0, min_range_m: float = 0.3, registration: Any = None) -> None:
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
 
@@ -157,14 +141,10 @@ class KissOdometry:
         self.kiss = KissICP(config)
         self.voxel_m = voxel_size_m
         self.registration = registration
-        self.covariance = covariance
         self._started = False
 
-    def register(
-        self, points: np.ndarray, prior_delta: np.ndarray | None, world_T_lidar: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Register one deskewed scan; (lidar(previous)_T_lidar(this), 6x6 covariance) from the second scan on.
-        ``world_T_lidar``: the estimate's pose of this scan (unused here; a recorder keeps it)."""
+    def register(self, points: np.ndarray, prior_delta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Register one deskewed scan; (lidar(previous)_T_lidar(this), 6x6 covariance) from the second scan on."""
         kiss = self.kiss
         if prior_delta is not None:
             kiss.last_delta = prior_delta  # the estimate's motion since the previous scan is the initial guess
@@ -173,14 +153,9 @@ class KissOdometry:
         if not self._started:
             self._started = True
             return None
-        delta = _invert(before) @ kiss.last_pose
-        if not self.covariance:
-            return delta, np.eye(6)
+        delta = invert_pose(before) @ kiss.last_pose
         local = reg.PointMap(np.asarray(kiss.local_map.point_cloud()), self.voxel_m)
         evaluated = reg.evaluate(points, local, kiss.last_pose, self.registration)
         if not evaluated.converged:
             return None
         return delta, evaluated.covariance
-
-    def world_T_lidar(self) -> np.ndarray:
-        return self.kiss.last_pose.copy()

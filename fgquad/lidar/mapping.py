@@ -88,10 +88,11 @@ def build_map(
     """
     from fgquad.estimators.base import make_estimators
     from fgquad.estimators.runner import run_estimators
-    from fgquad.geometry import matrix_from_quat_xyzw
+    from fgquad.geometry import matrix_from_quat_xyzw, pose_matrix
     from fgquad.io.reader import LogReader
     from fgquad.lidar.open3d_loader import import_open3d
     from fgquad.lidar.preprocess import voxel_downsample
+    from fgquad.pipeline import null_progress
     from fgquad.robot import load_robot
 
     out_path = Path(out_path)
@@ -111,7 +112,7 @@ def build_map(
     stage = context.shared.lidar
     stage.keep_scans = True
     summary = reader.summary
-    bar = progress or _null_progress
+    bar = progress or null_progress
     t0 = time.perf_counter()
     with bar(summary.duration_s, f"mapping {Path(log_path).name}") as tick:
         results, _ = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - summary.start_s),
@@ -127,9 +128,7 @@ def build_map(
         k = int(np.searchsorted(traj.timestamps_s, end_s - 1e-9))
         if k >= len(traj.timestamps_s) or traj.timestamps_s[k] - end_s > 0.01:
             continue
-        world_T_base = np.eye(4)
-        world_T_base[:3, :3] = matrix_from_quat_xyzw(traj.orientations_quat_xyzw[k])
-        world_T_base[:3, 3] = traj.positions_xyz[k]
+        world_T_base = pose_matrix(matrix_from_quat_xyzw(traj.orientations_quat_xyzw[k]), traj.positions_xyz[k])
         placed.append((world_T_base @ base_T_lidar, voxel_downsample(points, voxel_m), registration_points))
     wall = time.perf_counter() - t0
     if not placed:
@@ -154,6 +153,7 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
     every ``rebuild_every`` scans. In a space the first scans already see (a room), the map
     stays anchored to them instead of accumulating the odometry's drift. A scan whose
     registration fails keeps the smoothed motion."""
+    from fgquad.geometry import invert_pose, pose_within
     from fgquad.lidar.preprocess import voxel_downsample
     from fgquad.lidar.registration import PointMap, register
 
@@ -163,12 +163,12 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
     previous: tuple[np.ndarray, np.ndarray] | None = None  # (smoothed pose, registered pose) of the previous scan
     pending: list[np.ndarray] = []
     for k, (smoothed, points, source) in enumerate(placed):
-        pose = smoothed if previous is None else previous[1] @ np.linalg.inv(previous[0]) @ smoothed
+        pose = smoothed if previous is None else previous[1] @ invert_pose(previous[0]) @ smoothed
         if target is not None:
             result = register(voxel_downsample(points, registration.map_voxel_m), target, pose, "gicp", registration)
             eig = np.asarray(result.hessian_eigenvalues)
             if (result.converged and result.fitness > 0.5 and eig[0] > ANCHOR_MIN_EIGEN_RATIO * eig[-1]
-                    and _small(np.linalg.inv(pose) @ result.target_T_source)):
+                    and pose_within(invert_pose(pose) @ result.target_T_source, ANCHOR_MAX_M, ANCHOR_MAX_RAD)):
                 pose = result.target_T_source
             else:
                 counters["anchor_kept_smoothed"] += 1
@@ -191,19 +191,3 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
 # cloud has 5.6e-2, a corridor.yaml scan 9.8e-4 (along the corridor)
 ANCHOR_MIN_EIGEN_RATIO = 1e-2
 ANCHOR_MAX_M, ANCHOR_MAX_RAD = 0.1, np.deg2rad(1.0)  # nor one that moves a scan further from its smoothed motion
-
-
-def _small(T: np.ndarray) -> bool:
-    angle = np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
-    return bool(np.linalg.norm(T[:3, 3]) <= ANCHOR_MAX_M and angle <= ANCHOR_MAX_RAD)
-
-
-class _null_progress:
-    def __init__(self, total_s: float, label: str) -> None:
-        pass
-
-    def __enter__(self) -> Callable[[float], None]:
-        return lambda _t: None
-
-    def __exit__(self, *exc: object) -> None:
-        return None

@@ -19,6 +19,7 @@ import numpy as np
 
 from fgquad.config import RobotConfig
 from fgquad.errors import RobotError
+from fgquad.geometry import rpy_matrix
 
 log = logging.getLogger(__name__)
 
@@ -74,18 +75,6 @@ def resolve_urdf(urdf: str) -> tuple[Path, list[str]]:
     if not path.is_file():
         raise RobotError(f"URDF not found: {urdf}")
     return path, [str(path.parent), str(path.parent.parent)]
-
-
-def _rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 @dataclass(frozen=True)
@@ -369,7 +358,7 @@ def load_robot(config: RobotConfig) -> RobotModel:
     path, package_dirs = resolve_urdf(config.urdf)
     mount = config.imu
     base_p_imu = np.asarray(mount.base_p_imu, float) if mount.base_p_imu is not None else None
-    base_R_imu = _rpy_to_matrix(np.asarray(mount.base_rpy_imu, float)) if mount.base_rpy_imu is not None else None
+    base_R_imu = rpy_matrix(np.asarray(mount.base_rpy_imu, float)) if mount.base_rpy_imu is not None else None
     lidar = config.lidar
     base_T_lidar = None
     if lidar.base_p_lidar is not None or lidar.base_rpy_lidar is not None:
@@ -377,7 +366,7 @@ def load_robot(config: RobotConfig) -> RobotModel:
         if lidar.base_p_lidar is not None:
             base_T_lidar[:3, 3] = lidar.base_p_lidar
         if lidar.base_rpy_lidar is not None:
-            base_T_lidar[:3, :3] = _rpy_to_matrix(np.asarray(lidar.base_rpy_lidar, float))
+            base_T_lidar[:3, :3] = rpy_matrix(np.asarray(lidar.base_rpy_lidar, float))
     return RobotModel(
         path,
         package_dirs,

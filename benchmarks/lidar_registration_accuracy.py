@@ -20,7 +20,6 @@ import argparse
 import time
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 
 def main() -> None:
@@ -37,18 +36,15 @@ def main() -> None:
     args = ap.parse_args()
 
     import gtsam
+    from lidar_speed import (  # the same truth as the speed benchmark (this folder)
+        sweep_motion,
+        true_lidar_motion,
+    )
     from scipy.spatial import cKDTree
 
     from fgquad.config import load_config
-    from fgquad.io.reader import LogReader
-    from fgquad.lidar.preprocess import (
-        Preprocessor,
-        SweepMotion,
-        deskew,
-        voxel_downsample,
-    )
+    from fgquad.lidar.preprocess import Preprocessor, deskew, voxel_downsample
     from fgquad.lidar.registration import PointMap, register
-    from fgquad.measurements import GroundTruthPose, PointCloud
     from fgquad.robot import load_robot
     from fgquad.sim.world import build_world
 
@@ -57,34 +53,13 @@ def main() -> None:
     world = build_world(cfg.sim.world)
     pts, _ = world.sample_surface(2_000_000, np.random.default_rng(0))
     ref = None if args.visible_map else PointMap(pts, cfg.lidar.registration.map_voxel_m)
-    reader = LogReader(args.log, cfg.topics, robot.foot_names)
-    truth_t, truth_T, clouds = [], [], []
-    for m in reader:
-        if isinstance(m, GroundTruthPose):
-            T = np.eye(4)
-            T[:3, :3] = Rotation.from_quat(m.world_q_body_xyzw).as_matrix()
-            T[:3, 3] = m.world_p_body
-            truth_t.append(m.stamp_s)
-            truth_T.append(T)
-        elif isinstance(m, PointCloud):
-            clouds.append(m)
-    truth_t, truth_T = np.array(truth_t), np.array(truth_T)
-    slerp = Slerp(truth_t, Rotation.from_matrix(truth_T[:, :3, :3]))
-    base_T_lidar = np.asarray(robot.base_T_lidar, float)
-
-    def world_T_lidar(t: np.ndarray) -> np.ndarray:
-        out = np.tile(np.eye(4), (len(t), 1, 1))
-        out[:, :3, :3] = slerp(t).as_matrix()
-        out[:, :3, 3] = np.stack([np.interp(t, truth_t, truth_T[:, i, 3]) for i in range(3)], axis=1)
-        return out @ base_T_lidar
-
+    clouds, world_T_lidar = true_lidar_motion(args.log, cfg, robot)
     if args.visible_map:
         seen = []
         for cloud in clouds[::5]:
-            end = float(cloud.fields["time"].max())
-            ts = np.linspace(0.0, end, 21)
-            poses = world_T_lidar(cloud.stamp_s + ts)
-            local = deskew(cloud.points_xyz, cloud.fields["time"], ts, poses, end)
+            motion = sweep_motion(cloud, world_T_lidar)
+            poses = motion.world_T_lidar
+            local = deskew(cloud.points_xyz, cloud.fields["time"], motion.poses_t, poses, motion.t_ref)
             seen.append(voxel_downsample(local @ poses[-1][:3, :3].T + poses[-1][:3, 3], 0.05))
         near, _ = cKDTree(np.vstack(seen)).query(pts, distance_upper_bound=0.05)
         ref = PointMap(pts[np.isfinite(near)], cfg.lidar.registration.map_voxel_m)
@@ -94,11 +69,9 @@ def main() -> None:
     rng = np.random.default_rng(1)
     rows: dict[str, list] = {m: [] for m in args.methods.split(",")}
     for cloud in clouds[5 :: args.every]:
-        end = float(cloud.fields["time"].max())
-        ts = np.linspace(0.0, end, 21)
-        poses = world_T_lidar(cloud.stamp_s + ts)
-        scan = pre(cloud, SweepMotion(ts, poses, end))
-        true = poses[-1]
+        motion = sweep_motion(cloud, world_T_lidar)
+        scan = pre(cloud, motion)
+        true = motion.world_T_lidar[-1]
         d = np.r_[rng.normal(size=3) * np.deg2rad(args.offset_deg) / np.sqrt(3), rng.normal(size=3) * args.offset_m / np.sqrt(3)]
         guess = true @ gtsam.Pose3.Expmap(d).matrix()
         radius = cfg.lidar.map_crop_radius_m

@@ -21,36 +21,50 @@ from typing import Any
 import numpy as np
 
 
-def load_scans(log: str, cfg: Any, robot: Any, every: int) -> list[tuple[Any, Any, np.ndarray]]:
-    """(cloud, true SweepMotion, true world_T_lidar at the sweep end) of every ``every``-th scan."""
+def true_lidar_motion(log: str, cfg: Any, robot: Any) -> tuple[list[Any], Any]:
+    """The log's point clouds, and world_T_lidar(t) -> (N, 4, 4) from its ground truth (slerp, linear)."""
     from scipy.spatial.transform import Rotation, Slerp
 
+    from fgquad.geometry import pose_matrix
     from fgquad.io.reader import LogReader
-    from fgquad.lidar.preprocess import SweepMotion
     from fgquad.measurements import GroundTruthPose, PointCloud
 
     truth_t, truth_T, clouds = [], [], []
     for m in LogReader(log, cfg.topics, robot.foot_names):
         if isinstance(m, GroundTruthPose):
-            T = np.eye(4)
-            T[:3, :3] = Rotation.from_quat(m.world_q_body_xyzw).as_matrix()
-            T[:3, 3] = m.world_p_body
             truth_t.append(m.stamp_s)
-            truth_T.append(T)
+            truth_T.append(pose_matrix(Rotation.from_quat(m.world_q_body_xyzw).as_matrix(), m.world_p_body))
         elif isinstance(m, PointCloud):
             clouds.append(m)
     truth_t, truth_T = np.array(truth_t), np.array(truth_T)
     slerp = Slerp(truth_t, Rotation.from_matrix(truth_T[:, :3, :3]))
     base_T_lidar = np.asarray(robot.base_T_lidar, float)
+
+    def world_T_lidar(t: np.ndarray) -> np.ndarray:
+        out = np.tile(np.eye(4), (len(t), 1, 1))
+        out[:, :3, :3] = slerp(t).as_matrix()
+        out[:, :3, 3] = np.stack([np.interp(t, truth_t, truth_T[:, i, 3]) for i in range(3)], axis=1)
+        return out @ base_T_lidar
+
+    return clouds, world_T_lidar
+
+
+def sweep_motion(cloud: Any, world_T_lidar: Any) -> Any:
+    """The true SweepMotion of one cloud: 21 poses over its sweep, on its per-point clock."""
+    from fgquad.lidar.preprocess import SweepMotion
+
+    end = float(cloud.fields["time"].max())
+    ts = np.linspace(0.0, end, 21)
+    return SweepMotion(ts, world_T_lidar(cloud.stamp_s + ts), end)
+
+
+def load_scans(log: str, cfg: Any, robot: Any, every: int) -> list[tuple[Any, Any, np.ndarray]]:
+    """(cloud, true SweepMotion, true world_T_lidar at the sweep end) of every ``every``-th scan."""
+    clouds, world_T_lidar = true_lidar_motion(log, cfg, robot)
     out = []
     for cloud in clouds[5::every]:
-        end = float(cloud.fields["time"].max())
-        ts = np.linspace(0.0, end, 21)
-        poses = np.tile(np.eye(4), (len(ts), 1, 1))
-        poses[:, :3, :3] = slerp(cloud.stamp_s + ts).as_matrix()
-        poses[:, :3, 3] = np.stack([np.interp(cloud.stamp_s + ts, truth_t, truth_T[:, i, 3]) for i in range(3)], axis=1)
-        poses = poses @ base_T_lidar
-        out.append((cloud, SweepMotion(ts, poses, end), poses[-1]))
+        motion = sweep_motion(cloud, world_T_lidar)
+        out.append((cloud, motion, motion.world_T_lidar[-1]))
     return out
 
 

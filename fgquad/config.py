@@ -14,21 +14,14 @@ from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     PositiveFloat,
     ValidationError,
     model_validator,
 )
 
+from fgquad.config_base import ConfigModel as _Model
 from fgquad.errors import ConfigError
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
-
-
 from fgquad.lidar.config import (
     GateConfig,
     GlobalRegistrationConfig,

@@ -9,14 +9,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-
-class _Model(BaseModel):
-    """The same base as ``fgquad.config._Model`` (``extra="forbid"``), defined here because
-    ``fgquad.config`` imports this module: importing it back would make an import cycle."""
-
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+from fgquad.config_base import ConfigModel as _Model
 
 
 class DeskewConfig(_Model):

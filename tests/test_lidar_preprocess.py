@@ -216,3 +216,18 @@ def test_binned_deskew_is_within_the_motion_over_half_a_bin(rng):
     bound = 2.0 * 0.00025 * np.linalg.norm(points, axis=1) + 1.0 * 0.00025 + 1e-9
     assert np.all(err <= bound)
     assert err.max() > 1e-5
+
+
+def test_binned_pose_kernel_matches_its_numpy_twin(rng: np.random.Generator) -> None:
+    from fgquad.lidar.kernels import apply_binned_poses, apply_binned_poses_numpy
+
+    n_bins = 7
+    R_bins = Rotation.from_rotvec(rng.normal(size=(n_bins, 3))).as_matrix()
+    t_bins = rng.normal(size=(n_bins, 3))
+    points = rng.normal(size=(500, 3)) * 5.0
+    which = rng.integers(0, n_bins, size=500)
+    expected = apply_binned_poses_numpy(points, which, R_bins, t_bins)
+    np.testing.assert_allclose(apply_binned_poses(points, which, R_bins, t_bins), expected, atol=1e-12)
+    # a strided (N, 4) input's first three columns, as a PointCloud2 with padding gives them
+    padded = np.hstack([points, rng.normal(size=(500, 1))])
+    np.testing.assert_allclose(apply_binned_poses(padded[:, :3], which, R_bins, t_bins), expected, atol=1e-12)

@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from fgquad.errors import LidarError
 from fgquad.lidar.config import GroundConfig, LidarPreprocessConfig
+from fgquad.lidar.kernels import apply_binned_poses
 from fgquad.lidar.open3d_loader import import_open3d
 
 log = logging.getLogger(__name__)
@@ -94,9 +95,8 @@ def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray
         which = np.floor((times - first) / bin_s).astype(np.int64)
         n_bins = int(which.max()) + 1
         centres = np.clip(first + (np.arange(n_bins) + 0.5) * bin_s, poses_t[0], poses_t[-1])
-        moved = deskew(np.zeros((n_bins, 3)), centres, poses_t, world_T_lidar, t_ref)  # each bin's origin, in the ref frame
-        R_bins = _ref_R_at(centres, poses_t, world_T_lidar, t_ref)
-        return np.einsum("nij,nj->ni", R_bins[which], points) + moved[which]
+        R_bins, t_bins = _ref_T_at(centres, poses_t, world_T_lidar, t_ref)
+        return apply_binned_poses(points, which, R_bins, t_bins)
     rotations = Rotation.from_matrix(world_T_lidar[:, :3, :3])
     ref_R = Slerp(poses_t, rotations)([np.clip(t_ref, poses_t[0], poses_t[-1])]).as_matrix()[0]
     ref_t = np.array([np.interp(t_ref, poses_t, world_T_lidar[:, i, 3]) for i in range(3)])
@@ -111,11 +111,14 @@ def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray
     return np.einsum("nij,nj->ni", seg_R[k], moved) + (trans - ref_t) @ ref_R
 
 
-def _ref_R_at(times: np.ndarray, poses_t: np.ndarray, world_T_lidar: np.ndarray, t_ref: float) -> np.ndarray:
-    """(N, 3, 3) lidar(t_ref)_R_lidar(t) at ``times`` (slerp)."""
+def _ref_T_at(times: np.ndarray, poses_t: np.ndarray, world_T_lidar: np.ndarray,
+              t_ref: float) -> tuple[np.ndarray, np.ndarray]:
+    """lidar(t_ref)_T_lidar(t) at ``times`` as (N, 3, 3) rotations and (N, 3) translations (slerp, linear)."""
     slerp = Slerp(poses_t, Rotation.from_matrix(world_T_lidar[:, :3, :3]))
-    ref = slerp([np.clip(t_ref, poses_t[0], poses_t[-1])])
-    return (ref.inv() * slerp(times)).as_matrix()
+    R = slerp(np.r_[np.clip(t_ref, poses_t[0], poses_t[-1]), times]).as_matrix()
+    p = np.stack([np.interp(np.r_[t_ref, times], poses_t, world_T_lidar[:, i, 3]) for i in range(3)], axis=1)
+    ref_R_world = R[0].T
+    return np.einsum("ij,njk->nik", ref_R_world, R[1:]), (p[1:] - p[0]) @ ref_R_world.T
 
 
 def deskew_constant_velocity(points_xyz: np.ndarray, point_time_s: np.ndarray, start_T_end: np.ndarray,
@@ -167,12 +170,16 @@ class GroundSegmenter:
         ground = np.zeros(len(points_xyz), dtype=bool)
         if len(points_xyz) < 10:
             return ground
-        if self._patchwork is not None:
-            self._patchwork.estimateGround(np.hstack([points_xyz, np.zeros((len(points_xyz), 1))]))
-            ground[np.asarray(self._patchwork.getGroundIndices(), dtype=np.int64)] = True
-        else:
-            ground = self._ransac(points_xyz)
-        return ground & (points_xyz[:, 2] <= self.config.max_ground_z_m)
+        if self._patchwork is None:
+            return self._ransac(points_xyz)
+        # only the points that may be ground go in: the rest never are (module docstring), and
+        # Patchwork++'s time grows with its input (half a VLP-16 sweep is above the sensor)
+        below = np.flatnonzero(points_xyz[:, 2] <= self.config.max_ground_z_m)
+        if len(below) < 10:
+            return ground
+        self._patchwork.estimateGround(np.hstack([points_xyz[below], np.zeros((len(below), 1))]))
+        ground[below[np.asarray(self._patchwork.getGroundIndices(), dtype=np.int64)]] = True
+        return ground
 
     def _ransac(self, points_xyz: np.ndarray) -> np.ndarray:
         o3d = import_open3d()

@@ -349,6 +349,12 @@ def cmd_register(args: argparse.Namespace) -> int:
     return register_command(args)
 
 
+def cmd_tags(args: argparse.Namespace) -> int:
+    from fgquad.camera.tags_cli import tags_command
+
+    return tags_command(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from fgquad import pipeline
     from fgquad.sim import simulate
@@ -433,6 +439,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--voxel", type=float, default=0.2, help="source downsampling voxel [m] (default 0.2)")
     p.add_argument("--out", help="output directory for registration.json")
     p.set_defaults(func=cmd_register)
+
+    p = sub.add_parser("tags", help="detect AprilTag/ArUco markers in images and print each camera_T_tag with its covariance")
+    p.add_argument("images", nargs="+", metavar="IMAGE")
+    p.add_argument("--camera", required=True, help="calibration: a ROS camera_info YAML (camera_calibration's output)")
+    p.add_argument("--tag-size", type=float, required=True, help="edge of the tag's black square [m]")
+    p.add_argument("--family", default="tag36h11", help="AprilTag family (tag36h11, ...) or OpenCV dictionary (DICT_4X4_50, ...)")
+    p.add_argument("--sigma-px", type=float, default=1.0, help="corner noise per axis for the covariance [px] (default 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON document instead of text")
+    p.set_defaults(func=cmd_tags)
 
     p = sub.add_parser("demo", help="simulate the default scenario and compare every estimator on it")
     common(p, "out/demo", True)

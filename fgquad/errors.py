@@ -31,3 +31,7 @@ class OutputError(FgquadError):
 
 class LidarError(FgquadError):
     """A point cloud or map that is missing, empty, non-finite or too small to register."""
+
+
+class CameraError(FgquadError):
+    """An image, camera calibration or tag family that is missing, unreadable or malformed."""

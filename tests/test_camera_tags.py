@@ -157,9 +157,21 @@ def test_corners_and_tag_frame_on_a_render(camera_T_tag):
         T = solve_tag_pose(d.corners_px, 0.1, K_SYNTH, prior_camera_T_tag=camera_T_tag).camera_T_tag
         assert np.degrees(np.linalg.norm(so3_log(camera_T_tag[:3, :3].T @ T[:3, :3]))) < 1.5
         assert np.linalg.norm(T[:3, 3] - camera_T_tag[:3, 3]) < 2e-3
-    upright = solve_tag_pose(truth, 0.1, K_SYNTH).camera_T_tag if camera_T_tag[2, 3] == 0.45 else None
-    if upright is not None:  # facing the camera: tag z toward it, tag y up (image -y)
-        assert upright[:3, 2] @ [0, 0, 1] < -0.99 and upright[:3, 1] @ [0, -1, 0] > 0.99
+
+
+def test_tag_frame_and_distortion():
+    """An upright tag facing the camera: its corners run top-left, top-right, bottom-right, bottom-left in
+    the image and its frame is x right, y up (image -y), z toward the camera. Distorted corners give the
+    same pose when D is passed, and a wrong one when it is not."""
+    truth = pose_matrix(FACING, [0.02, -0.01, 0.5])
+    (u0, v0), (u1, v1), (u2, v2), (u3, v3) = project_corners(truth, 0.1, K_SYNTH)
+    assert u0 < u1 and v1 < v2 and u2 > u3 and v3 > v0
+    assert np.allclose(solve_tag_pose(project_corners(truth, 0.1, K_SYNTH), 0.1, K_SYNTH).camera_T_tag, truth, atol=1e-9)
+    D = np.array([-0.3, 0.1, 0.0, 0.0, 0.0])
+    oblique = pose_matrix(rot_y(0.6) @ FACING, [0.15, 0.1, 0.6])
+    distorted = project_corners(oblique, 0.1, K_SYNTH, D)
+    assert np.allclose(solve_tag_pose(distorted, 0.1, K_SYNTH, D, prior_camera_T_tag=oblique).camera_T_tag, oblique, atol=1e-7)
+    assert np.linalg.norm(solve_tag_pose(distorted, 0.1, K_SYNTH).camera_T_tag[:3, 3] - oblique[:3, 3]) > 5e-3
 
 
 def test_two_ippe_solutions_and_the_choice_by_prior(rng):

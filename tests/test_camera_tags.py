@@ -292,22 +292,26 @@ def test_tags_command_text_and_json(apriltag_dir, tmp_path, capsys):
     assert len(d["solutions"]) == 2 and 0.19 < np.linalg.norm(d["xyz_m"]) < 0.23 and d["detect_time_s"] > 0
 
 
-def test_tags_command_bad_input_is_one_line(apriltag_dir, tmp_path, capsys):
+def test_tags_command_bad_input_is_one_line(tmp_path, capsys):
     camera = tmp_path / "K.yaml"
-    camera.write_text(_ros_yaml(K_ROTATION, 1056, 792))
-    image = str(apriltag_dir / "test_image_rotation_0.png")
+    camera.write_text(_ros_yaml(K_SYNTH, 640, 480))
+    image = tmp_path / "tag.png"
+    cv2.imwrite(str(image), _render(pose_matrix(rot_y(0.4) @ FACING, [0.0, 0.0, 0.5]))[0])
+    assert main(["tags", str(image), "--camera", str(camera), "--tag-size", "0.1"]) == 0
+    assert "id 7 (tag36h11)" in capsys.readouterr().out
     not_an_image = tmp_path / "notes.png"
     not_an_image.write_text("not a png")
-    broken = tmp_path / "broken.yaml"
+    broken, other = tmp_path / "broken.yaml", tmp_path / "other.yaml"
     broken.write_text("camera_matrix: {data: [1, 2, 3]}\n")
+    other.write_text(_ros_yaml(K_ROTATION, 1056, 792))
     cases = {
         "no such file": [str(tmp_path / "missing.png"), "--camera", str(camera)],
         "not an image": [str(not_an_image), "--camera", str(camera)],
-        "camera_matrix must hold": [image, "--camera", str(broken)],
-        "calibration is for": [str(apriltag_dir / "test_image.png"), "--camera", str(camera)],
-        "unknown AprilTag family": [image, "--camera", str(camera), "--family", "tag99h1"],
+        "camera_matrix must hold": [str(image), "--camera", str(broken)],
+        "calibration is for": [str(image), "--camera", str(other)],
+        "unknown AprilTag family": [str(image), "--camera", str(camera), "--family", "tag99h1"],
     }
     for needle, argv in cases.items():
-        assert main(["tags", *argv, "--tag-size", "0.065"]) == 2, needle
+        assert main(["tags", *argv, "--tag-size", "0.1"]) == 2, needle
         captured = capsys.readouterr()
         assert captured.out == "" and captured.err.count("\n") == 1 and needle in captured.err, (needle, captured.err)

@@ -88,7 +88,7 @@ def _print_observation(d: dict[str, Any]) -> None:
     x, y, z = d["xyz_m"]
     r, p, w = d["rpy_deg"]
     margin = "-" if d["decision_margin"] is None else f"{d['decision_margin']:.1f}"
-    print(f"  id {d['id']}  margin {margin}  corners [px] {corners}")
+    print(f"  id {d['id']} ({d['family']})  margin {margin}  corners [px] {corners}")
     print(f"    camera_T_tag xyz [m] {x:.4f} {y:.4f} {z:.4f}  rpy [deg] {r:.2f} {p:.2f} {w:.2f}  "
           f"reprojection {d['reprojection_error_px']:.3f} px{'  (ambiguous)' if d['ambiguous'] else ''}")
     print(f"    1-sigma rotation [deg] {' '.join(f'{v:.2f}' for v in np.degrees(std[:3]))}  "

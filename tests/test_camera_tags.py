@@ -20,7 +20,7 @@ from fgquad.camera.pose import ippe_solutions, solve_tag_pose
 from fgquad.camera.projection import corner_jacobian, project_corners
 from fgquad.cli import main
 from fgquad.errors import CameraError
-from fgquad.geometry import pose_matrix, rot_x, rot_y, so3_log
+from fgquad.geometry import pose_matrix, rot_x, rot_y, rot_z, so3_log
 
 APRILTAG = DATA / "apriltag"
 TAG_M = 0.065
@@ -41,10 +41,10 @@ def _ros_yaml(K: np.ndarray, width: int, height: int, D: list[float] | None = No
             f"projection_matrix: {{rows: 3, cols: 4, data: {P.ravel().tolist()}}}\n")
 
 
-def _render(camera_T_tag: np.ndarray, size_m: float = 0.1, tag_id: int = 7, px_per_bit: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """A 640x480 image of a tag36h11 tag at ``camera_T_tag`` and its true corners in OpenCV's convention."""
-    n, pad = 8 * px_per_bit, 2 * px_per_bit
-    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), tag_id, n)
+def _render(camera_T_tag: np.ndarray, size_m: float = 0.1, tag_id: int = 7, dictionary: str = "DICT_APRILTAG_36h11") -> tuple[np.ndarray, np.ndarray]:
+    """A 640x480 image of a tag at ``camera_T_tag`` and its true corners in OpenCV's convention."""
+    n, pad = 160, 40  # the black square and the white margin [px]
+    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)), tag_id, n)
     source = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
     lo, hi = pad - 0.5, pad + n - 0.5  # the black square's outer edges, pixel centres at integers
     source_corners = np.array([[lo, lo], [hi, lo], [hi, hi], [lo, hi]], np.float32)
@@ -143,6 +143,8 @@ def test_pupil_pose_matches_ippe_only_with_the_shifted_centre(rotation_corners):
     pose_matrix(FACING, [0.0, 0.0, 0.45]),
     pose_matrix(rot_y(0.5) @ rot_x(0.2) @ FACING, [0.05, -0.03, 0.5]),
     pose_matrix(rot_x(-0.4) @ rot_y(0.9) @ FACING, [-0.02, 0.02, 0.6]),
+    pose_matrix(rot_y(0.3) @ FACING @ rot_z(2.0), [0.03, 0.0, 0.5]),  # turned in its plane
+    pose_matrix(FACING @ rot_z(np.pi), [0.0, 0.02, 0.4]),  # upside down
 ])
 def test_corners_and_tag_frame_on_a_render(camera_T_tag):
     """True corners in OpenCV's convention: both backends agree with them (pupil after its half pixel), in
@@ -157,6 +159,16 @@ def test_corners_and_tag_frame_on_a_render(camera_T_tag):
         T = solve_tag_pose(d.corners_px, 0.1, K_SYNTH, prior_camera_T_tag=camera_T_tag).camera_T_tag
         assert np.degrees(np.linalg.norm(so3_log(camera_T_tag[:3, :3].T @ T[:3, :3]))) < 1.5
         assert np.linalg.norm(T[:3, 3] - camera_T_tag[:3, 3]) < 2e-3
+
+
+def test_an_aruco_dictionary_goes_to_cv2_aruco():
+    camera_T_tag = pose_matrix(rot_y(0.4) @ FACING, [0.0, 0.01, 0.5])
+    image, truth = _render(camera_T_tag, tag_id=23, dictionary="DICT_4X4_50")
+    (d,) = make_detector("DICT_4X4_50").detect(image)
+    assert (d.tag_id, d.backend, d.hamming) == (23, "aruco", None) and np.abs(d.corners_px - truth).max() < 0.6
+    assert make_detector("tag36h11").detect(image) == []
+    with pytest.raises(CameraError, match="unknown ArUco dictionary"):
+        make_detector("DICT_9X9_1")
 
 
 def test_tag_frame_and_distortion():

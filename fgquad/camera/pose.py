@@ -98,10 +98,11 @@ def ippe_solutions(corners_px: np.ndarray, tag_size_m: float, K: np.ndarray, D: 
                                              flags=cv2.SOLVEPNP_IPPE_SQUARE)
     solutions = []
     for rvec, tvec in zip(rvecs[:n], tvecs[:n]):
-        camera_T_tag = pose_matrix(cv2.Rodrigues(rvec)[0], np.ravel(tvec))
-        if refine:
-            camera_T_tag = refine_pose(camera_T_tag, corners, tag_size_m, K, D)
-        solutions.append(PoseSolution(camera_T_tag, reprojection_rms_px(camera_T_tag, corners, tag_size_m, K, D)))
+        solution = _solution(pose_matrix(cv2.Rodrigues(rvec)[0], np.ravel(tvec)), corners, tag_size_m, K, D)
+        if refine:  # kept only where it lowers the error (Gauss-Newton is not guarded against a bad start)
+            solution = min(solution, _solution(refine_pose(solution.camera_T_tag, corners, tag_size_m, K, D), corners, tag_size_m, K, D),
+                           key=lambda s: s.reprojection_error_px)
+        solutions.append(solution)
     if not solutions:
         raise CameraError("IPPE found no pose for the tag's corners")
     return sorted(solutions, key=lambda s: s.reprojection_error_px)
@@ -137,7 +138,8 @@ def solve_tag_pose(corners_px: np.ndarray, tag_size_m: float, K: np.ndarray, D: 
 
 def refine_pose(camera_T_tag: np.ndarray, corners_px: np.ndarray, tag_size_m: float, K: np.ndarray,
                 D: np.ndarray | None = None, iterations: int = REFINE_ITERATIONS) -> np.ndarray:
-    """Gauss-Newton on the corners' reprojection error from ``camera_T_tag``, steps ``T * Exp(xi)``.
+    """Gauss-Newton on the corners' reprojection error from ``camera_T_tag``, steps ``T * Exp(xi)`` (to first
+    order in the translation).
 
     IPPE's closed form is only near the reprojection minimum (furthest from it when the tag faces the
     camera); the covariance of :mod:`fgquad.camera.covariance` is that of the minimum.
@@ -151,6 +153,10 @@ def refine_pose(camera_T_tag: np.ndarray, corners_px: np.ndarray, tag_size_m: fl
         if np.linalg.norm(step) < 1e-10:
             break
     return T
+
+
+def _solution(camera_T_tag: np.ndarray, corners: np.ndarray, tag_size_m: float, K: np.ndarray, D: np.ndarray | None) -> PoseSolution:
+    return PoseSolution(camera_T_tag, reprojection_rms_px(camera_T_tag, corners, tag_size_m, K, D))
 
 
 def _angle(a_T_b: np.ndarray, a_T_c: np.ndarray) -> float:

@@ -77,6 +77,33 @@ def _go1_lidar() -> LidarMountConfig:
     return LidarMountConfig(base_p_lidar=[0.05, 0.0, 0.12], base_rpy_lidar=[0.0, 0.0, 0.0])
 
 
+class CameraMountConfig(_Model):
+    """A pinhole camera with plumb_bob distortion and its pose in the base frame.
+
+    The camera frame is the ROS optical frame: z along the optical axis (forward), x right
+    and y down in the image. The pose comes from a URDF frame (which must be such an optical
+    frame) or is given explicitly (``base_p_camera`` [m], ``base_rpy_camera`` [rad], URDF
+    roll-pitch-yaw of the optical frame in the base frame; overrides the frame). Nothing
+    given: the identity. Intrinsics: ``width`` x ``height`` [px], ``K`` (3x3, row major
+    [px]) and ``D`` = (k1, k2, p1, p2, k3), OpenCV's 5-coefficient model (ROS plumb_bob),
+    for pixel centres at integer coordinates (OpenCV's convention).
+    """
+
+    frame: str | None = None
+    base_p_camera: list[float] | None = Field(None, min_length=3, max_length=3)  # [m]
+    base_rpy_camera: list[float] | None = Field(None, min_length=3, max_length=3)  # [rad]
+    width: int = Field(640, ge=1)
+    height: int = Field(480, ge=1)
+    K: list[float] = Field(default_factory=lambda: [460.0, 0.0, 319.5, 0.0, 460.0, 239.5, 0.0, 0.0, 1.0], min_length=9, max_length=9)
+    D: list[float] = Field(default_factory=lambda: [-0.05, 0.02, 0.0, 0.0, 0.0], min_length=5, max_length=5)
+
+
+def _go1_camera() -> CameraMountConfig:
+    # forward-looking on the front of the trunk (as configs/robots/go1.yaml); optical z = base x,
+    # x = -base y, y = -base z
+    return CameraMountConfig(base_p_camera=[0.28, 0.0, 0.05], base_rpy_camera=[-1.5707963267948966, 0.0, -1.5707963267948966])
+
+
 def _go1_feet() -> list[FootConfig]:
     return [FootConfig(name=leg, frame=f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")]
 
@@ -96,6 +123,7 @@ class RobotConfig(_Model):
     joint_map: dict[str, str] = Field(default_factory=dict)
     imu: ImuMountConfig = Field(default_factory=ImuMountConfig)
     lidar: LidarMountConfig = Field(default_factory=_go1_lidar)
+    camera: CameraMountConfig = Field(default_factory=_go1_camera)
     standing_height_m: float = Field(0.30, gt=0.0)
 
 
@@ -679,6 +707,43 @@ class SimLidarConfig(_Model):
         return self
 
 
+class TagConfig(_Model):
+    """An AprilTag in the world.
+
+    ``size_m``: edge of the black border square (AprilTag's tag size); a white quiet zone
+    one bit wide surrounds it. ``world_T_tag`` = [x, y, z [m], roll, pitch, yaw [rad]] (URDF
+    roll-pitch-yaw) of the tag frame: origin at the tag centre, x right and y up as a viewer
+    facing the tag sees it, z out of the face towards the viewer (OpenCV's
+    SOLVEPNP_IPPE_SQUARE / ArUco marker frame). ``mapped``: whether the tag is in the map an
+    estimator is given (unmapped tags are seen but unknown).
+    """
+
+    id: int = Field(ge=0, le=586)  # tag36h11 has 587 codes
+    family: Literal["tag36h11"] = "tag36h11"
+    size_m: float = Field(gt=0.0)
+    world_T_tag: list[float] = Field(min_length=6, max_length=6)
+    mapped: bool = True
+
+
+class SimCameraConfig(_Model):
+    """The simulated camera's imaging (its intrinsics and mount are ``robot.camera``).
+
+    Images are 8-bit grey, rendered at ``supersample`` x the resolution where tags are and
+    averaged down, scaled by ``exposure`` (1: the scene's nominal brightness), blurred by a
+    Gaussian of ``blur_px`` [px] and given white noise of ``noise_grey`` [grey levels], then
+    encoded as ``format`` (``jpeg`` at ``jpeg_quality``). First image at 1/rate.
+    """
+
+    rate_hz: float = Field(30.0, gt=0.0)
+    noise_grey: float = Field(2.0, ge=0.0)
+    blur_px: float = Field(0.6, ge=0.0)
+    exposure: float = Field(1.0, gt=0.0)
+    format: Literal["png", "jpeg"] = "png"
+    jpeg_quality: int = Field(90, ge=1, le=100)
+    supersample: int = Field(3, ge=1, le=8)
+    frame_id: str = "camera"
+
+
 class SimConfig(_Model):
     """The default: a Go1 trotting two laps of a 3 m square at 0.5 m/s (~24 m, 55 s)."""
 
@@ -696,6 +761,8 @@ class SimConfig(_Model):
     rolling_feet: bool = True
     world: SimWorldConfig | None = None  # what the LiDAR sees (``world_file`` at the top of a YAML includes one)
     lidar: SimLidarConfig | None = None  # None: no /points
+    camera: SimCameraConfig | None = None  # None: no camera streams
+    tags: list[TagConfig] = Field(default_factory=list)  # what the camera sees
     seed: int = 0
 
 
@@ -729,6 +796,10 @@ class LidarConfig(_Model):
     map_sigma_m: float = Field(0.03, gt=0.0)
     map_sigma_deg: float = Field(0.5, gt=0.0)
     latency_s: float | None = Field(None, ge=0.0)  # None: each scan's measured processing time, in log time
+    # With a map, process the scans in a worker process beside the estimators (fgquad/lidar/worker.py);
+    # a result is then due worker_latency_s (or latency_s) after its sweep end, or later if it took longer.
+    worker: bool = True
+    worker_latency_s: float = Field(0.1, gt=0.0)  # one sweep period: ~3x the measured processing (docs/lidar_speed.md)
     min_points: int = Field(100, ge=6)  # after preprocessing
     replay_history_s: float = Field(1.0, gt=0.0)  # how late a scan's pose may reach the ekf [s]
     odometry: bool = True  # KISS-ICP increments when there is no map

@@ -13,4 +13,12 @@ imu:
 lidar:                    # a Velodyne VLP-16 on the trunk's back (not in the URDF)
   base_p_lidar: [0.05, 0.0, 0.12]   # [m]
   base_rpy_lidar: [0.0, 0.0, 0.0]   # [rad]
+camera:                   # forward-looking on the front of the trunk (not the URDF's camera_optical_face,
+                          # which is turned upside down); ROS optical frame: z forward, x right, y down
+  base_p_camera: [0.28, 0.0, 0.05]                                 # [m]
+  base_rpy_camera: [-1.5707963267948966, 0.0, -1.5707963267948966] # [rad]: z = base x, x = -base y, y = -base z
+  width: 640              # [px]
+  height: 480
+  K: [460.0, 0.0, 319.5, 0.0, 460.0, 239.5, 0.0, 0.0, 1.0]         # [px], pixel centres at integers (OpenCV)
+  D: [-0.05, 0.02, 0.0, 0.0, 0.0]                                  # plumb_bob: k1, k2, p1, p2, k3
 standing_height_m: 0.30

@@ -37,6 +37,12 @@ _DEFS: dict[str, str] = {
         "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\nbool is_bigendian\n"
         "uint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense"
     ),
+    "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data",
+    "sensor_msgs/RegionOfInterest": "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify",
+    "sensor_msgs/CameraInfo": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\n"
+        "float64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nRegionOfInterest roi"
+    ),
 }
 
 _DEPS: dict[str, list[str]] = {
@@ -54,6 +60,8 @@ _DEPS: dict[str, list[str]] = {
     "nav_msgs/Odometry": ["std_msgs/Header", "geometry_msgs/PoseWithCovariance", "geometry_msgs/TwistWithCovariance"],
     "fgquad_msgs/GaitPlan": ["std_msgs/Header"],
     "sensor_msgs/PointCloud2": ["std_msgs/Header", "sensor_msgs/PointField"],
+    "sensor_msgs/CompressedImage": ["std_msgs/Header"],
+    "sensor_msgs/CameraInfo": ["std_msgs/Header", "sensor_msgs/RegionOfInterest"],
 }
 
 

@@ -13,7 +13,18 @@ from typing import Any
 import numpy as np
 
 from fgquad.io import schemas
-from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState, PointCloud
+from fgquad.measurements import (
+    CameraInfo,
+    FootForce,
+    GaitPlan,
+    GroundTruthContact,
+    GroundTruthPose,
+    GroundTruthTwist,
+    Image,
+    ImuSample,
+    JointState,
+    PointCloud,
+)
 
 _NO_COV = [0.0] * 9
 # sensor_msgs/PointField datatypes
@@ -180,6 +191,29 @@ class LogWriter:
             "is_dense": True,
         }
         self.write_raw(topic, schemas.POINT_CLOUD2, msg, cloud.stamp_s if log_time_s is None else log_time_s)
+
+    def write_image(self, topic: str, m: Image) -> None:
+        """sensor_msgs/CompressedImage: ``m.data`` encoded as ``m.format`` (``png`` or ``jpeg``)."""
+        msg = {"header": _header(m.stamp_s, m.frame_id), "format": m.format, "data": bytes(m.data)}
+        self.write_raw(topic, schemas.COMPRESSED_IMAGE, msg, m.stamp_s)
+
+    def write_camera_info(self, topic: str, m: CameraInfo, frame_id: str = "camera") -> None:
+        """sensor_msgs/CameraInfo of an unrectified camera: R the identity, P = [K | 0], no binning or ROI."""
+        K = np.asarray(m.K, float).reshape(3, 3)
+        msg = {
+            "header": _header(m.stamp_s, frame_id),
+            "height": int(m.height),
+            "width": int(m.width),
+            "distortion_model": m.distortion_model,
+            "d": [float(x) for x in m.D],
+            "k": K.reshape(9).tolist(),
+            "r": np.eye(3).reshape(9).tolist(),
+            "p": np.c_[K, np.zeros(3)].reshape(12).tolist(),
+            "binning_x": 0,
+            "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+        }
+        self.write_raw(topic, schemas.CAMERA_INFO, msg, m.stamp_s)
 
     def write_odometry(
         self,

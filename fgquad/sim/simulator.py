@@ -2,7 +2,8 @@
 
 ``simulate(config, out_path)`` builds the scenario (base path and time law, trot schedule
 with jittered contact timing, footholds, swing arcs and slips), samples every sensor at
-its rate (with ``sim.lidar``, LiDAR sweeps ray-cast into ``sim.world``) and writes the log
+its rate (with ``sim.lidar``, LiDAR sweeps ray-cast into ``sim.world``; with ``sim.camera``,
+images of ``sim.tags``) and writes the log
 in the DESIGN schema. Same config and seed, same bytes:
 all randomness comes from one numpy SeedSequence, one child stream per sensor.
 """
@@ -32,12 +33,14 @@ from fgquad.measurements import (
 )
 from fgquad.robot import RobotModel, load_robot
 from fgquad.sim import sensors
+from fgquad.sim.camera import make_pinhole_camera, make_sim_camera
 from fgquad.sim.feet import AppliedSlip, FootTrajectories, plan_footholds, resolve_slips
 from fgquad.sim.gait import GaitSchedule, trot_pairs
 from fgquad.sim.lidar import make_lidar
 from fgquad.sim.motion import BaseTrajectory, Sway
 from fgquad.sim.path import TimeLaw, make_path
 from fgquad.sim.smooth import step
+from fgquad.sim.tags import TagScene, make_tags
 from fgquad.sim.world import build_world
 
 log = logging.getLogger(__name__)
@@ -137,7 +140,7 @@ class Simulator:
             raise ConfigError(f"sim.foot_sensors: offsets and gains need one value per foot ({n})")
         # Children are spawned in this order: a new stream goes at the end, so the existing
         # streams keep their seeds (and logs without it their bytes).
-        names = ("gait", "imu", "encoders", "feet", "lidar")
+        names = ("gait", "imu", "encoders", "feet", "lidar", "camera")
         self._seeds = dict(zip(names, np.random.SeedSequence(self.seed).spawn(len(names))))
         if self.cfg.lidar is not None and self.cfg.world is None:
             raise ConfigError("sim.lidar needs a sim.world to see (or a world_file)")
@@ -197,6 +200,8 @@ class Simulator:
         streams = [self._imu(sc), self._joints(sc), *self._foot_sensors(sc), self._gait_plan(sc)]
         if self.cfg.lidar is not None:
             streams.append(self._lidar(sc))
+        if self.cfg.camera is not None:
+            streams += self._camera(sc)
         truth, gt_positions = self._ground_truth(sc)
         return streams + truth, gt_positions
 
@@ -387,6 +392,24 @@ class Simulator:
             w.write_point_cloud(topic, lidar.scan(world, sc.base, float(starts[k]), rng, cfg.frame_id), log_time_s=float(ends[k]))
 
         return _Stream(topic, ends[kept], write)
+
+    def _camera(self, sc: Scenario) -> list[_Stream]:
+        """Camera info and images of ``sim.tags`` from the true pose at each stamp, rendered as the log is written."""
+        assert self.cfg.camera is not None
+        pinhole = make_pinhole_camera(self.config.robot.camera, self.robot)
+        camera = make_sim_camera(self.cfg.camera, pinhole, TagScene(make_tags(self.cfg.tags)))
+        t = camera.stamps(self.cfg.duration_s)
+        world_T_camera = pinhole.world_T_camera(sc.base, t)
+        rng = self._rng("camera")
+        topics = self.config.topics
+
+        def info(w: LogWriter, k: int) -> None:
+            w.write_camera_info(topics.camera_info, pinhole.camera_info(float(t[k])), camera.frame_id)
+
+        def image(w: LogWriter, k: int) -> None:
+            w.write_image(topics.image, camera.image(float(t[k]), world_T_camera[k], rng))
+
+        return [_Stream(topics.camera_info, t, info), _Stream(topics.image, t, image)]
 
     def _ground_truth(self, sc: Scenario) -> tuple[list[_Stream], np.ndarray]:
         t = _stamps(self.cfg.rates.ground_truth_hz, self.cfg.duration_s)

@@ -730,14 +730,16 @@ class SimCameraConfig(_Model):
 
     Images are 8-bit grey, rendered at ``supersample`` x the resolution where tags are and
     averaged down, scaled by ``exposure`` (1: the scene's nominal brightness), blurred by a
-    Gaussian of ``blur_px`` [px] and given white noise of ``noise_grey`` [grey levels], then
-    encoded as ``format`` (``jpeg`` at ``jpeg_quality``). First image at 1/rate.
+    Gaussian of ``blur_px`` [px], given white noise of ``noise_grey`` [grey levels], amplified
+    by ``gain`` (signal and noise), clipped to 0-255 and encoded as ``format`` (``jpeg`` at
+    ``jpeg_quality``). First image at 1/rate.
     """
 
     rate_hz: float = Field(30.0, gt=0.0)
     noise_grey: float = Field(2.0, ge=0.0)
     blur_px: float = Field(0.6, ge=0.0)
     exposure: float = Field(1.0, gt=0.0)
+    gain: float = Field(1.0, gt=0.0)
     format: Literal["png", "jpeg"] = "png"
     jpeg_quality: int = Field(90, ge=1, le=100)
     supersample: int = Field(3, ge=1, le=8)

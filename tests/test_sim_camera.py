@@ -195,6 +195,27 @@ def test_the_nearer_tag_hides_the_farther_in_any_order() -> None:
     assert (a != alone).any()  # and the far one around it
 
 
+def test_exposure_scales_the_image_and_gain_the_image_and_its_noise(rng) -> None:
+    camera = _camera()
+    tags = [_tag(pose_matrix(rpy_matrix(np.array([np.pi, 0.0, 0.0])), np.array([0.0, 0.0, 1.0])))]
+    base = _grey(camera, tags, noise_grey=0.0).astype(float)
+    np.testing.assert_allclose(_grey(camera, tags, noise_grey=0.0, exposure=0.5), 0.5 * base, atol=1.0)
+    noisy = _grey(camera, tags, np.random.default_rng(1), noise_grey=3.0, blur_px=0.0).astype(float)
+    amplified = _grey(camera, tags, np.random.default_rng(1), noise_grey=3.0, blur_px=0.0, exposure=0.5, gain=2.0).astype(float)
+    flat = _grey(camera, tags, noise_grey=0.0, blur_px=0.0).astype(float)
+    assert np.std(noisy - flat) == pytest.approx(3.0, rel=0.05)
+    assert np.std(amplified - flat) == pytest.approx(6.0, rel=0.05)
+
+
+def test_two_tags_with_one_id_are_refused() -> None:
+    from fgquad.config import TagConfig
+    from fgquad.errors import ConfigError
+
+    tag = TagConfig(id=3, size_m=0.2, world_T_tag=[0.0] * 6)
+    with pytest.raises(ConfigError):
+        make_tags([tag, tag])
+
+
 # ----------------------------------------------------------------------------- 3. mount and log
 
 

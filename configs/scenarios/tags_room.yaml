@@ -19,7 +19,8 @@ sim:
     rate_hz: 30.0
     noise_grey: 2.0         # [grey levels]
     blur_px: 0.6            # [px]
-    exposure: 1.0
+    exposure: 1.0           # scales the scene's brightness
+    gain: 1.0               # amplifies signal and noise
     format: jpeg
     jpeg_quality: 85
   tags:                     # world_T_tag: [x, y, z (m), roll, pitch, yaw (rad)]; z out of the tag face

@@ -158,6 +158,7 @@ class SimCamera:
         noise_grey: white noise standard deviation [grey levels].
         blur_px: Gaussian blur standard deviation [px] (optics); 0: none.
         exposure: scale of the scene's brightness.
+        gain: amplification of the signal and its noise.
         image_format: ``png`` or ``jpeg``.
         jpeg_quality: 1-100.
         supersample: sub-pixels per pixel and axis where tags are.
@@ -172,6 +173,7 @@ class SimCamera:
         noise_grey: float = 2.0,
         blur_px: float = 0.6,
         exposure: float = 1.0,
+        gain: float = 1.0,
         image_format: str = "png",
         jpeg_quality: int = 90,
         supersample: int = 3,
@@ -179,7 +181,8 @@ class SimCamera:
     ) -> None:
         self.camera, self.scene = camera, scene
         self.rate_hz = float(rate_hz)
-        self.noise_grey, self.blur_px, self.exposure = float(noise_grey), float(blur_px), float(exposure)
+        self.noise_grey, self.blur_px = float(noise_grey), float(blur_px)
+        self.exposure, self.gain = float(exposure), float(gain)
         self.format, self.jpeg_quality = image_format, int(jpeg_quality)
         self.supersample = int(supersample)
         self.frame_id = frame_id
@@ -200,7 +203,7 @@ class SimCamera:
             grey = cv2.GaussianBlur(grey, (0, 0), self.blur_px, borderType=cv2.BORDER_REFLECT)
         if rng is not None:
             grey = grey + self.noise_grey * rng.standard_normal(grey.shape, dtype=np.float32)
-        return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+        return np.clip(np.rint(self.gain * grey), 0, 255).astype(np.uint8)
 
     def image(self, stamp_s: float, world_T_camera: np.ndarray, rng: np.random.Generator | None = None) -> Image:
         """The encoded image taken at ``stamp_s`` [s] from ``world_T_camera`` (4, 4)."""
@@ -223,6 +226,7 @@ def make_sim_camera(cfg: SimCameraConfig, camera: PinholeCamera, scene: TagScene
         noise_grey=cfg.noise_grey,
         blur_px=cfg.blur_px,
         exposure=cfg.exposure,
+        gain=cfg.gain,
         image_format=cfg.format,
         jpeg_quality=cfg.jpeg_quality,
         supersample=cfg.supersample,

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from fgquad.config import TagConfig
+from fgquad.errors import ConfigError
 from fgquad.geometry import invert_pose, rpy_matrix
 
 if TYPE_CHECKING:
@@ -84,7 +85,14 @@ def tag_cells(tag_id: int) -> np.ndarray:
 
 
 def make_tags(cfgs: list[TagConfig]) -> list[WorldTag]:
-    """The tags of ``sim.tags``."""
+    """The tags of ``sim.tags``.
+
+    Raises:
+        ConfigError: two tags with one id.
+    """
+    ids = [c.id for c in cfgs]
+    if len(set(ids)) < len(ids):
+        raise ConfigError(f"sim.tags: tag ids must differ (ids: {ids})")
     tags = []
     for c in cfgs:
         T = np.eye(4)

@@ -98,6 +98,7 @@ def run(
     finally:
         if sink is not None:
             sink.close()
+        context.close()
     results = {**{n: results[n] for n in names if n in results}, **results}  # the requested order first
     return RunOutput(Path(log_path), results, truth, reader.stats.as_dict(), summary.duration_s)
 

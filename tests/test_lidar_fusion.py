@@ -331,11 +331,21 @@ def test_no_lidar_result_before_its_configured_latency(room_log):
     delivered = [(t, r) for t, results in steps for r in results]
     assert len(delivered) >= 15, shared.lidar.summary()
     stamps = np.array([t for t, _ in steps])
+    latencies = np.array(shared.lidar.latencies_s)
+    on_time, previous = 0, -np.inf
     for t, r in delivered:
-        assert r.available_s == pytest.approx(r.stamp_s + 0.3, abs=1e-9)
-        assert t >= r.stamp_s + 0.3 - 1e-9
+        # the configured latency, or the processing time when that was longer (the first scan
+        # builds the map's structures): a result is never used before its processing ended
+        delay = r.available_s - r.stamp_s
+        assert delay >= 0.3 - 1e-9
+        on_time += abs(delay - 0.3) < 1e-9
+        assert abs(delay - 0.3) < 1e-9 or np.min(np.abs(latencies - delay)) < 1e-9 or r.available_s == previous
+        assert r.available_s >= previous  # in order: a scan is processed after the one before it
+        previous = r.available_s
+        assert t >= r.available_s - 1e-9
         # delivered at the first measurement at or after it became available
         assert stamps[np.searchsorted(stamps, r.available_s - 1e-9)] == t
+    assert on_time >= len(delivered) - 2
     assert shared.ekf.summary()["lidar_updates"] >= 10
 
 
@@ -351,15 +361,20 @@ def test_the_measured_latency_is_the_processing_time(room_log):
 
         registrar.localise = slow
 
-    steps, shared = _lidar_steps(_room_config(room_log.parent, latency_s=None), room_log, slow_down)
+    steps, shared = _lidar_steps(_room_config(room_log.parent, latency_s=None, worker=False), room_log, slow_down)
     delivered = [(t, r) for t, results in steps for r in results]
     assert len(delivered) >= 15, shared.lidar.summary()
     latencies = np.array(shared.lidar.latencies_s)
+    previous, own = -np.inf, 0
     for t, r in delivered:
         delay = r.available_s - r.stamp_s
-        assert np.min(np.abs(latencies - delay)) < 1e-9  # one scan's measured processing time
+        # one scan's measured processing time, or the end of the previous scan's when that was later
+        own += np.min(np.abs(latencies - delay)) < 1e-9
+        assert np.min(np.abs(latencies - delay)) < 1e-9 or r.available_s == previous
+        previous = r.available_s
         assert 0.05 <= delay < 1.0
         assert t >= r.available_s - 1e-9
+    assert own >= len(delivered) // 2
 
 
 # ----------------------------------------------------------------------------- 4. variants see no LiDAR
@@ -486,3 +501,15 @@ def test_a_wrong_start_in_the_map_is_never_accepted(long_room_log):
     for frame in ("map", "world"):
         assert worst[frame][0] < 0.10 and worst[frame][1] < 1.0, frame
     assert shared.ekf.summary().get("lidar_updates", 0) <= len(poses)  # only accepted poses reach the ekf
+
+
+def test_a_worker_process_gives_the_same_outputs_as_processing_in_line(room_log):
+    """With a fixed latency longer than the processing, where the scans are processed changes nothing."""
+    outputs = {}
+    for worker in (False, True):
+        config = _room_config(room_log.parent, latency_s=0.3, worker=worker)
+        outputs[worker] = _trajectories(room_log, config, ["ekf", "graph"])
+    (in_line, in_line_summary), (in_worker, worker_summary) = outputs[False], outputs[True]
+    for name in ("ekf", "graph"):
+        assert _same(in_line[name], in_worker[name]), name
+    assert worker_summary["ekf"]["lidar"]["lidar_poses"] == in_line_summary["ekf"]["lidar"]["lidar_poses"] >= 15

@@ -107,6 +107,11 @@ class SharedFrontEnd:
             out["lidar"] = self.lidar.summary()
         return out
 
+    def close(self) -> None:
+        """Stop the LiDAR stage's worker process, if any."""
+        if self.lidar is not None:
+            self.lidar.close()
+
 
 class BuildContext:
     """Builds the shared parts of one run on first request.
@@ -144,6 +149,11 @@ class BuildContext:
             ekf = make_ekf_filter(self.config, self.robot, replay_history_s=self.config.lidar.replay_history_s if stage else 0.0)
             self._shared[key] = SharedFrontEnd(make_frontend(self.config, self.robot), ekf, stage)
         return self._shared[key]
+
+    def close(self) -> None:
+        """Stop what the shared front ends started (the LiDAR worker processes)."""
+        for shared in self._shared.values():
+            shared.close()
 
     def front_ends(self) -> list[tuple[SharedFrontEnd, set[str]]]:
         """Every shared front end built, with the estimators that read it."""

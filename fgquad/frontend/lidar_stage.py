@@ -13,8 +13,10 @@ Per ``/points`` message (DESIGN, "Data flow"; the paper's LiDAR pipeline):
                   are counted and go nowhere
     7. deliver    the result (:class:`LidarPose` / :class:`LidarDelta`) becomes available
                   ``latency`` after the sweep end in log time: the measured wall time of
-                  steps 3-6, or a configured latency. ``poll(now)`` hands out what is
-                  available by ``now``; an output at t never uses a scan not finished by t.
+                  steps 3-6, or a configured latency if that is longer. ``poll(now)`` hands
+                  out what is available by ``now``; an output at t never uses a scan not
+                  finished by t. Steps 3-5 may run in a worker process
+                  (``fgquad.lidar.worker``); ``poll`` then waits for a result when it is due.
 
 Frames: the estimators' world ``w`` is the frame the ekf starts in; the map's frame ``m``
 is the mapping run's world. ``map_T_world`` is found once, from the first scan: from a
@@ -44,9 +46,10 @@ from fgquad.geometry import (
     so3_log,
 )
 from fgquad.lidar.preprocess import SweepMotion
+from fgquad.lidar.worker import ScanJob, ScanOutcome, ScanProcessor, ScanWorker
 
 if TYPE_CHECKING:
-    from fgquad.config import FgquadConfig
+    from fgquad.config import FgquadConfig, LidarConfig
     from fgquad.estimators.base import StateEstimate
     from fgquad.measurements import PointCloud
     from fgquad.robot import RobotModel
@@ -75,17 +78,18 @@ class LidarStage:
 
     Args:
         base_T_lidar: (4, 4) the LiDAR mount.
-        preprocessor: ``fgquad.lidar.preprocess.Preprocessor`` (range crop ... downsample).
-        registrar: scan-to-map registration (:class:`MapLocaliser`), or None for odometry.
-        odometry: scan-to-scan odometry (:class:`KissOdometry`) used when there is no map.
-        latency_s: fixed processing latency in log time [s]; None: the measured wall time.
+        processor: deskew, preprocessing and registration or odometry (``fgquad.lidar.worker.ScanProcessor``)
+            run in this process; None when ``worker`` runs them.
+        latency_s: the processing latency in log time [s], a floor under the measured wall time
+            (needed with a worker); None: the measured wall time.
         min_fitness: results with a lower fitness (inlier fraction) are rejected.
         gate_chi2: Mahalanobis gate of a result against the prediction (6 dof).
         map_sigmas: (rotation [rad], translation [m]) standard deviations of the map's own
             error, added to each registration's covariance.
         history_s: how long the state history for deskewing is [s].
         sweep_s: the sweep duration assumed when a cloud has no per-point time [s].
-        min_points: a scan with fewer points after preprocessing is not registered.
+        worker: a ``ScanWorker`` process running the processor: the estimators go on meanwhile,
+            and wait for a result only when it is due (``latency_s`` after its sweep end).
     """
 
     WARN_REJECTED = 50  # 5 s of scans at 10 Hz
@@ -93,39 +97,46 @@ class LidarStage:
     def __init__(
         self,
         base_T_lidar: np.ndarray,
-        preprocessor: Any,
-        registrar: Any | None = None,
-        odometry: Any | None = None,
+        processor: ScanProcessor | None,
         latency_s: float | None = None,
         min_fitness: float = 0.3,
         gate_chi2: float = CHI2_6_9999,
         history_s: float = 1.0,
         sweep_s: float = 0.1,
-        min_points: int = 100,
         map_sigmas: tuple[float, float] = (0.0, 0.0),
+        worker: ScanWorker | None = None,
     ) -> None:
         self.base_T_lidar = np.asarray(base_T_lidar, float)
         self.lidar_T_base = invert_pose(self.base_T_lidar)
         self._Ad_lidar_base = pose_adjoint(self.lidar_T_base)  # a right perturbation moved from the LiDAR to the base frame
-        self.preprocessor = preprocessor
-        self.registrar = registrar
-        self.odometry = odometry
+        self.processor = processor
+        self.worker = worker
+        if worker is not None and latency_s is None:
+            raise LidarError("a LiDAR worker process needs a fixed latency (lidar.latency_s): the estimators "
+                             "must know when a result is due without waiting for it")
         self.latency_s = latency_s
         self.min_fitness = min_fitness
         self.gate_chi2 = gate_chi2
         self.history_s = history_s
         self.sweep_s = sweep_s
-        self.min_points = min_points
         self._map_cov = np.diag([map_sigmas[0] ** 2] * 3 + [map_sigmas[1] ** 2] * 3)
         self._states: deque[tuple[float, np.ndarray, np.ndarray | None]] = deque()  # (t, world_T_base, pose cov (δp, δθ))
         self._pending: deque[_Pending] = deque()
+        self._in_flight: deque[tuple[ScanJob, np.ndarray | None]] = deque()  # jobs at the worker, with their pose covariance
         self._ready: deque[LidarResult] = deque()
+        self._last_available_s = -np.inf
         self._previous: tuple[float, np.ndarray] | None = None  # odometry: (stamp, world_T_lidar estimate of the previous scan)
         self.latencies_s: list[float] = []
         self.counters: Counter[str] = Counter()
         self._rejected_in_a_row = 0
         self.keep_scans = False  # keep every preprocessed scan (points and ground), for map building
+        self.offline = False  # results at latency_s exactly, however long they took (map building: deterministic)
         self.kept: list[tuple[float, np.ndarray, np.ndarray]] = []  # (sweep end, all points, registration points), LiDAR frame then
+
+    @property
+    def registrar(self) -> Any | None:
+        """The scan-to-map localiser when it runs in this process (None without a map or with a worker)."""
+        return self.processor.registrar if self.processor is not None else None
 
     # ------------------------------------------------------------------ 1. and 2.
 
@@ -157,29 +168,59 @@ class LidarStage:
 
     def poll(self, now_s: float) -> list[LidarResult]:
         """7. The results available by ``now_s``, in order."""
+        while self._in_flight and self._in_flight[0][0].end_s + self.latency_s <= now_s + 1e-9:
+            job, pose_cov = self._in_flight.popleft()  # due: wait for it (the worker is behind the estimators)
+            self._finish(job, pose_cov, self.worker.receive())
         out = []
         while self._ready and self._ready[0].available_s <= now_s + 1e-9:
             out.append(self._ready.popleft())
         return out
 
     def summary(self) -> dict[str, Any]:
+        extra = self._drain_summary()
         out: dict[str, Any] = dict(self.counters)
         if self.latencies_s:
             ms = np.asarray(self.latencies_s) * 1e3
             out["lidar_latency_ms_p50"] = float(np.percentile(ms, 50))
             out["lidar_latency_ms_p99"] = float(np.percentile(ms, 99))
-        if self.registrar is not None:
-            out.update(self.registrar.summary())
+        out.update(extra)
         return out
+
+    def _drain_summary(self) -> dict[str, Any]:
+        if self.worker is None:
+            return self.processor.summary()
+        while self._in_flight:  # finished after the log's end: counted, never delivered
+            job, pose_cov = self._in_flight.popleft()
+            self._finish(job, pose_cov, self.worker.receive())
+        return self.worker.summary()
+
+    def close(self) -> None:
+        """Stop the worker process, if any."""
+        if self.worker is not None:
+            self.worker.close()
 
     # ------------------------------------------------------------------ 3.-6.
 
     def _process(self, scan: _Pending) -> None:
+        """3.-6. for a scan whose sweep the state has reached: here, or at the worker."""
         t0 = time.perf_counter()
+        job, pose_cov = self._job(scan)
+        if job is None:
+            return
+        if self.worker is not None:
+            self.worker.submit(job)
+            self._in_flight.append((job, pose_cov))
+            return
+        outcome = self.processor(job)
+        outcome.elapsed_s = time.perf_counter() - t0  # the job's building too
+        self._finish(job, pose_cov, outcome)
+
+    def _job(self, scan: _Pending) -> tuple[ScanJob | None, np.ndarray | None]:
+        """The scan with the estimate's motion over its sweep and its predicted pose; None without a state there."""
         states = [s for s in self._states if s[0] >= scan.cloud.stamp_s - 0.05]
         if not states or states[0][0] > scan.cloud.stamp_s + self.sweep_s:
             self.counters["scans_without_state"] += 1
-            return
+            return None, None
         stamps = np.array([s[0] for s in states])
         world_T_lidar = np.array([s[1] @ self.base_T_lidar for s in states])
         k_end = int(np.argmin(np.abs(stamps - scan.end_s)))
@@ -187,37 +228,44 @@ class LidarStage:
         keep = np.r_[True, np.diff(stamps) > 1e-9]  # strictly increasing pose times
         stamps, world_T_lidar = stamps[keep], world_T_lidar[keep]
         motion = SweepMotion(stamps - scan.cloud.stamp_s, world_T_lidar, scan.end_s - scan.cloud.stamp_s) if len(stamps) >= 2 else None
-        try:
-            processed = self.preprocessor(scan.cloud, motion)  # 3.-4.
-        except LidarError as exc:
+        predicted = world_T_base_end @ self.base_T_lidar
+        prior = None if self._previous is None else invert_pose(self._previous[1]) @ predicted
+        return ScanJob(scan.cloud, motion, scan.end_s, predicted, prior, self.keep_scans), cov_end
+
+    def _finish(self, job: ScanJob, pose_cov: np.ndarray | None, outcome: ScanOutcome) -> None:
+        """6.-7. count, gate and schedule one processed scan."""
+        if outcome.status == "bad":
             self.counters["scans_bad"] += 1
             if self.counters["scans_bad"] == 1:
-                log.warning("lidar: scan at t=%.3f s skipped (%s); further bad scans are counted", scan.cloud.stamp_s, exc)
+                log.warning("lidar: scan at t=%.3f s skipped (%s); further bad scans are counted", job.cloud.stamp_s, outcome.message)
             return
-        if len(processed.points) < self.min_points:
+        if outcome.status == "too_few_points":
             self.counters["scans_too_few_points"] += 1
             return
-        if self.keep_scans:
-            self.kept.append((scan.end_s, np.concatenate([processed.points, processed.ground_points]), processed.points))
-        if self.registrar is not None:
-            result = self._localise(processed.points, scan.end_s, world_T_base_end, cov_end)
-        elif self.odometry is not None:
-            result = self._odometry(processed.points, scan.end_s, world_T_base_end)
-        else:
-            result = None
-        elapsed = time.perf_counter() - t0
-        self.latencies_s.append(elapsed)
+        if outcome.kept is not None:
+            self.kept.append((job.end_s, *outcome.kept))
+        world_T_base = job.world_T_lidar @ self.lidar_T_base
+        result: LidarResult | None = None
+        if outcome.status == "not_registered":
+            self.counters["scans_not_registered"] += 1
+        elif outcome.registration is not None:
+            result = self._localised(outcome.registration, job.end_s, world_T_base, pose_cov)
+        elif self.processor is not None and self.processor.odometry is not None:
+            result = self._odometry(outcome.odometry, job.end_s, job.world_T_lidar)
+        self.latencies_s.append(outcome.elapsed_s)
         if result is None:
             return
-        result.available_s = scan.end_s + (elapsed if self.latency_s is None else self.latency_s)
+        # a configured latency is a floor: a result is never used before its processing ended; and
+        # the scans are processed one after the other, so none is out before the one before it
+        delay = outcome.elapsed_s if self.latency_s is None else max(self.latency_s, outcome.elapsed_s)
+        if self.offline:
+            delay = self.latency_s or 0.0
+        result.available_s = max(job.end_s + delay, self._last_available_s)
+        self._last_available_s = result.available_s
         self._ready.append(result)
 
-    def _localise(self, points: np.ndarray, stamp_s: float, world_T_base: np.ndarray, pose_cov: np.ndarray | None) -> LidarPose | None:
-        """5.-6. against the map; None when it failed or the gate rejected it."""
-        reg = self.registrar.localise(points, world_T_base @ self.base_T_lidar, stamp_s)
-        if reg is None:
-            self.counters["scans_not_registered"] += 1
-            return None
+    def _localised(self, reg: tuple, stamp_s: float, world_T_base: np.ndarray, pose_cov: np.ndarray | None) -> LidarPose | None:
+        """6. a scan-to-map result; None when the gate rejected it."""
         world_T_lidar, lidar_cov, fitness, rmse, eig = reg
         lidar_cov = lidar_cov + self._map_cov
         if fitness < self.min_fitness:
@@ -253,11 +301,8 @@ class LidarStage:
             return False
         return d2 <= self.gate_chi2
 
-    def _odometry(self, points: np.ndarray, stamp_s: float, world_T_base: np.ndarray) -> LidarDelta | None:
-        """5. without a map: KISS-ICP scan to local map, with the estimate's motion as its prior."""
-        world_T_lidar = world_T_base @ self.base_T_lidar
-        prior = None if self._previous is None else invert_pose(self._previous[1]) @ world_T_lidar
-        out = self.odometry.register(points, prior)
+    def _odometry(self, out: tuple | None, stamp_s: float, world_T_lidar: np.ndarray) -> LidarDelta | None:
+        """An odometry increment since the previous scan (KISS-ICP with the estimate's motion as its prior)."""
         previous, self._previous = self._previous, (stamp_s, world_T_lidar)
         if out is None or previous is None:
             return None
@@ -268,32 +313,55 @@ class LidarStage:
         return LidarDelta(stamp_s, previous[0], stamp_s, delta, Ad @ cov_lidar @ Ad.T)
 
 
-def make_lidar_stage(config: FgquadConfig, robot: RobotModel) -> LidarStage:
-    """Unpack ``config.lidar`` into a :class:`LidarStage`: map localisation if a map is given, else KISS-ICP odometry.
-
-    Raises:
-        LidarError: a map that does not exist, is empty or is not a point cloud.
-    """
+def make_scan_processor(config: LidarConfig, base_T_lidar: np.ndarray, map_points: np.ndarray | None) -> ScanProcessor:
+    """The scan processor of ``config``: map localisation if ``map_points`` are given, else KISS-ICP odometry
+    (or nothing with ``odometry: false``). Module-level, so that a worker process can call it."""
     from fgquad.lidar.localiser import KissOdometry, MapLocaliser
     from fgquad.lidar.preprocess import Preprocessor
-    from fgquad.lidar.registration import load_map
+    from fgquad.lidar.registration import PointMap
 
-    c = config.lidar
-    base_T_lidar = np.asarray(robot.base_T_lidar, float)
+    c = config
     registrar = odometry = None
-    if c.map is not None:
+    if map_points is not None:
         init = None
         if c.init_map_T_base is not None:
             x, y, z, roll, pitch, yaw = c.init_map_T_base
             init = pose_matrix(rpy_matrix(np.array([roll, pitch, yaw])), np.array([x, y, z])) @ base_T_lidar
-        registrar = MapLocaliser(
-            load_map(c.map, c.registration), c.registration.method, c.registration, c.map_crop_radius_m, init,
-            global_config=c.global_registration,
-        )
+        r = c.registration
+        registrar = MapLocaliser(PointMap(map_points, r.map_voxel_m, r.normal_radius_m, r.normal_max_nn), r.method, r,
+                                 c.map_crop_radius_m, init, global_config=c.global_registration)
     elif c.odometry:
         odometry = KissOdometry(c.odometry_voxel_m, registration=c.registration)
+    return ScanProcessor(Preprocessor(c.preprocess), registrar, odometry, c.min_points)
+
+
+def make_lidar_stage(config: FgquadConfig, robot: RobotModel, worker: bool | None = None) -> LidarStage:
+    """Unpack ``config.lidar`` into a :class:`LidarStage`: map localisation if a map is given, else KISS-ICP odometry.
+
+    With a map and ``lidar.worker`` (or ``worker``), the scans are processed in a worker
+    process, and a result is due ``lidar.latency_s`` after its sweep end (the scan period
+    when unset). Odometry stays in this process: each increment's prior is the previous
+    scan's result.
+
+    Raises:
+        LidarError: a map that does not exist, is empty or is not a point cloud.
+    """
+    from fgquad.lidar.registration import load_points
+
+    c = config.lidar
+    base_T_lidar = np.asarray(robot.base_T_lidar, float)
+    map_points = load_points(c.map) if c.map is not None else None
+    use_worker = (c.worker if worker is None else worker) and map_points is not None
+    latency_s = c.latency_s
+    processor: ScanProcessor | None = None
+    scan_worker: ScanWorker | None = None
+    if use_worker:
+        latency_s = c.latency_s if c.latency_s is not None else c.worker_latency_s
+        scan_worker = ScanWorker(make_scan_processor, c, base_T_lidar, map_points)
+    else:
+        processor = make_scan_processor(c, base_T_lidar, map_points)
     return LidarStage(
-        base_T_lidar, Preprocessor(c.preprocess), registrar, odometry, latency_s=c.latency_s, min_fitness=c.gate.min_fitness,
-        gate_chi2=c.gate.max_mahalanobis2, history_s=max(1.0, c.replay_history_s), min_points=c.min_points,
-        map_sigmas=(np.deg2rad(c.map_sigma_deg), c.map_sigma_m),
+        base_T_lidar, processor, latency_s=latency_s, min_fitness=c.gate.min_fitness,
+        gate_chi2=c.gate.max_mahalanobis2, history_s=max(1.0, c.replay_history_s),
+        map_sigmas=(np.deg2rad(c.map_sigma_deg), c.map_sigma_m), worker=scan_worker,
     )

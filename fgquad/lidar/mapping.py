@@ -105,12 +105,13 @@ def build_map(
     # 1.-2. LiDAR odometry in the graph; the LiDAR stage keeps its scans
     lidar = config.lidar.model_copy(deep=True)
     lidar.enabled, lidar.map, lidar.odometry = True, None, True
-    lidar.latency_s = 0.0  # offline: the results arrive at once, so the same log gives the same map
+    lidar.latency_s = 0.0  # offline (stage.offline below): the results arrive at once, so the same log gives the same map
     lidar.preprocess.range_crop.max_range_m = max(max_range_m, lidar.preprocess.range_crop.min_range_m + 1e-3)
     cfg = config.model_copy(update={"lidar": lidar})
     estimators, context = make_estimators(["graph"], cfg, robot)
     stage = context.shared.lidar
     stage.keep_scans = True
+    stage.offline = True
     summary = reader.summary
     bar = progress or null_progress
     t0 = time.perf_counter()

@@ -36,8 +36,11 @@ SIZE = 0.16  # [m]
 # OpenCV and our renderer at integers: its corners are ours + 0.5, so its pose wants the principal
 # point + 0.5 and its corners less 0.5 go to cv2.solvePnP.
 APRILTAG_OFFSET_PX = 0.5
-# pupil's tag frame has y down and z into the tag; ours (OpenCV's IPPE_SQUARE) y up and z out
-PUPIL_R_OURS = np.diag([1.0, -1.0, -1.0])
+# OpenCV's AprilTag markers (ours) are turned by 180 deg from the AprilTag library's: pupil's tag
+# frame (y down, z into its upright tag) is ours (IPPE_SQUARE's: y up, z out) turned about y,
+# and its corners (counter-clockwise from its bottom left) are ours in this order
+PUPIL_R_OURS = np.diag([-1.0, 1.0, -1.0])
+PUPIL_ORDER = [1, 0, 3, 2]
 
 
 @pytest.fixture(scope="module")
@@ -88,10 +91,9 @@ def test_a_rendered_tag_is_detected_at_its_true_pose(detector: Detector, rng, rp
     assert det.tag_id == 5
     np.testing.assert_allclose(det.pose_t.ravel(), p, atol=5e-3)
     assert _angle_deg(det.pose_R.T @ camera_T_tag[:3, :3] @ PUPIL_R_OURS) < 1.0
-    # pupil's corners run counter-clockwise from the tag's bottom left: reversed, they are
-    # IPPE_SQUARE's (-s/2, s/2), (s/2, s/2), (s/2, -s/2), (-s/2, -s/2)
+    # reordered, pupil's corners are IPPE_SQUARE's (-s/2, s/2), (s/2, s/2), (s/2, -s/2), (-s/2, -s/2)
     (det,) = detector.detect(grey)
-    corners = det.corners[::-1] - APRILTAG_OFFSET_PX
+    corners = det.corners[PUPIL_ORDER] - APRILTAG_OFFSET_PX
     np.testing.assert_allclose(corners, _corners_px(camera, tag, camera_T_tag), atol=0.3)
     ok, rvec, tvec = cv2.solvePnP(tag.corners_tag(), corners, K, D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     assert ok
@@ -99,8 +101,9 @@ def test_a_rendered_tag_is_detected_at_its_true_pose(detector: Detector, rng, rp
     assert _angle_deg(cv2.Rodrigues(rvec)[0].T @ camera_T_tag[:3, :3]) < 1.0
 
 
-def test_opencv_draws_apriltags_turned_by_180_degrees_and_we_turn_them_back(detector: Detector) -> None:
-    """If an OpenCV upgrade draws them upright (OpenCV 5's fix), tag_cells must stop turning them."""
+def test_tags_are_opencvs_markers_which_pupil_reads_turned_by_180_degrees(detector: Detector) -> None:
+    """If an OpenCV upgrade draws them as the AprilTag images (OpenCV 5's fix for opencv-python
+    issue 1195), pupil's corner order and frame change here and in fgquad.camera."""
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     marker = cv2.aruco.generateImageMarker(dictionary, 3, 80, borderBits=1)
     image = np.full((200, 200), 255, np.uint8)
@@ -109,7 +112,27 @@ def test_opencv_draws_apriltags_turned_by_180_degrees_and_we_turn_them_back(dete
     assert det.tag_id == 3 and det.corners[0, 0] > 100 and det.corners[0, 1] < 100  # its first corner: top right
     cells = tag_cells(3)
     assert cells.shape == (10, 10) and np.all(cells[0] == cells.max()) and np.all(cells[1, 1:-1] == cells.min())
-    np.testing.assert_array_equal(cells[1:-1, 1:-1] > 0.5, (marker[5::10, 5::10] > 127)[::-1, ::-1])
+    np.testing.assert_array_equal(cells[1:-1, 1:-1] > 0.5, marker[5::10, 5::10] > 127)
+
+
+def test_fgquad_camera_finds_the_rendered_tags_at_their_true_pose(rng) -> None:
+    """The detector stage (fgquad.camera, pupil-apriltags behind it) on a rendered image with distortion."""
+    from fgquad.camera import make_detector, solve_tag_pose
+
+    camera = _camera()
+    poses = {
+        4: pose_matrix(rpy_matrix(np.array([np.pi - 0.3, 0.5, 0.2])), np.array([-0.3, 0.1, 1.5])),
+        9: pose_matrix(rpy_matrix(np.array([np.pi + 0.2, -0.4, -0.1])), np.array([0.35, -0.1, 1.8])),
+    }
+    grey = _grey(camera, [_tag(T, tag_id=i) for i, T in poses.items()], rng)
+    detections = make_detector("tag36h11").detect(grey)
+    assert sorted(d.tag_id for d in detections) == [4, 9]
+    for d in detections:
+        truth = poses[d.tag_id]
+        np.testing.assert_allclose(d.corners_px, _corners_px(camera, _tag(truth), truth), atol=0.3)
+        pose = solve_tag_pose(d.corners_px, SIZE, K, D)
+        np.testing.assert_allclose(pose.camera_T_tag[:3, 3], truth[:3, 3], atol=5e-3)
+        assert _angle_deg(pose.camera_T_tag[:3, :3].T @ truth[:3, :3]) < 1.0
 
 
 # ----------------------------------------------------------------------------- 2. distortion, clipping, occlusion
@@ -150,7 +173,7 @@ def test_detected_corners_follow_the_distortion(detector: Detector, rng) -> None
     camera_T_tag = pose_matrix(rpy_matrix(np.array([np.pi, 0.5, 0.0])), np.array([-0.75, -0.5, 1.3]))
     tag = _tag(camera_T_tag, size_m=0.12)
     (det,) = detector.detect(_grey(camera, [tag], rng))
-    corners = det.corners[::-1] - APRILTAG_OFFSET_PX
+    corners = det.corners[PUPIL_ORDER] - APRILTAG_OFFSET_PX
     true = _corners_px(camera, tag, camera_T_tag)
     undistorted = _corners_px(_camera(np.zeros(5)), tag, camera_T_tag)
     assert np.linalg.norm(true - undistorted, axis=1).min() > 20.0

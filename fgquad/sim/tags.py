@@ -1,15 +1,17 @@
 """AprilTags in the world and their rendering by ray casting through the camera's pixels.
 
-A tag is its tag36h11 bit pattern (from ``cv2.aruco``'s DICT_APRILTAG_36h11, turned upright
-as AprilTag has it): the black border square of edge ``size_m`` (the AprilTag tag size,
+A tag is its tag36h11 bit pattern as ``cv2.aruco`` draws it (DICT_APRILTAG_36h11,
+``generateImageMarker``): the black border square of edge ``size_m`` (the AprilTag tag size,
 8 bits: border and 6 x 6 data) inside a white quiet zone one bit wide. Tag frame (OpenCV's
-SOLVEPNP_IPPE_SQUARE and ArUco frame): origin at the centre, x right and y up as a viewer
-facing the tag sees it, z out of the face towards the viewer; the border's corners are
-(-s/2, s/2, 0), (s/2, s/2, 0), (s/2, -s/2, 0), (-s/2, -s/2, 0) (top left first, clockwise
-in the image). pupil-apriltags reports the same corners in the reverse order (counter-
-clockwise from the bottom left), 0.5 px further right and down (its pixel centres are at
-+0.5, OpenCV's and ours at integers), and its pose in a frame with y down and z into the
-tag: camera_R_tag = pose_R diag(1, -1, -1), camera_p_tag = pose_t.
+SOLVEPNP_IPPE_SQUARE and ArUco frame, and :mod:`fgquad.camera`'s): origin at the centre, x
+right and y up on OpenCV's marker image as a viewer facing the tag sees it, z out of the
+face towards the viewer; the border's corners are (-s/2, s/2, 0), (s/2, s/2, 0),
+(s/2, -s/2, 0), (-s/2, -s/2, 0) (top left first, clockwise in the image), cv2.aruco's
+order. OpenCV's AprilTag markers are turned by 180 deg from the AprilTag library's images
+(opencv-python issue 1195), so pupil-apriltags lists the same corners as its [1, 0, 3, 2],
+0.5 px further right and down (its pixel centres are at +0.5, OpenCV's and ours at
+integers), and gives its pose in a frame turned by 180 deg about our y:
+camera_R_tag = pose_R diag(-1, 1, -1), camera_p_tag = pose_t.
 
 Rendering: every sub-pixel ray (the pixel's undistorted direction, so the lens distortion
 is exact and computed once) is intersected with the plane of each tag in view; the hit
@@ -79,9 +81,7 @@ def tag_cells(tag_id: int) -> np.ndarray:
     marker = cv2.aruco.generateImageMarker(dictionary, int(tag_id), TAG_BITS * px, borderBits=1)
     white = np.ones((CELLS, CELLS), bool)
     white[1:-1, 1:-1] = marker[px // 2 :: px, px // 2 :: px] > 127
-    # OpenCV draws its AprilTag markers turned by 180 deg from the AprilTag images (opencv-python
-    # issue 1195): turned back, the tag is upright as apriltag decodes it (tests hold it so)
-    return np.where(white[::-1, ::-1], WHITE, BLACK).astype(np.float32)
+    return np.where(white, WHITE, BLACK).astype(np.float32)
 
 
 def make_tags(cfgs: list[TagConfig]) -> list[WorldTag]:

@@ -5,7 +5,7 @@ y down in the image); ``world_T_camera(t) = world_T_base(t) base_T_camera``. Pix
 OpenCV: the centre of pixel (u, v) is at (u, v), so ``cv2.projectPoints`` with K and D
 gives where a point is seen. Each image is taken at one instant (global shutter, no
 motion blur) from the true pose at its stamp, rendered by :class:`fgquad.sim.tags.TagScene`,
-then exposed, blurred, given noise and encoded as PNG or JPEG.
+then exposed, blurred, given noise, amplified and encoded as PNG or JPEG.
 """
 
 from __future__ import annotations

@@ -148,6 +148,15 @@ def test_corridor_leaves_the_along_corridor_translation_free(rng):
         return r.hessian_eigenvalues[0] / r.hessian_eigenvalues[-1]
 
     assert conditioning(full) > 20 * conditioning(result)  # measured ~130x
+    # the along-corridor direction is found degenerate and its information removed (the normals'
+    # noise no longer passes for a measurement); the closed corridor has none
+    (along,) = result.info["degenerate_directions"]
+    assert abs((target_T_source[:3, :3] @ along)[0]) > 0.99
+    assert cov_t[0, 0] > 1.0 and cov_t[1, 1] < 1e-4 and cov_t[2, 2] < 1e-4
+    assert len(full.info["degenerate_directions"]) == 0
+    kept = evaluate(source, PointMap(closed, voxel_m=None), target_T_source,
+                    RegistrationConfig(covariance={"degeneracy_ratio": 0.0}))
+    np.testing.assert_allclose(kept.covariance, full.covariance)
 
 
 # ----------------------------------------------------------------------------- gating

@@ -117,6 +117,12 @@ class CovarianceConfig(_Model):
     # checked on lidar_room, a log it was not chosen on: 97, i.e. ~10 with this scale
     # (benchmarks/lidar_registration_accuracy.py)
     scale: float = Field(10.0, gt=0.0)
+    # A translation direction whose information (rotation marginalised) is below this fraction of the
+    # strongest one is degenerate: its information is removed, so a plain corridor constrains nothing
+    # along itself (Zhang, Kaess & Singh, ICRA 2016). Chosen between the two scene kinds measured:
+    # corridor.yaml scans 0.0013-0.002 away from its end walls, lidar_room.yaml >= 0.13 (all scans);
+    # 0 disables (benchmarks/lidar_degeneracy.py)
+    degeneracy_ratio: float = Field(0.01, ge=0.0, lt=1.0)
 
 
 class RegistrationConfig(_Model):

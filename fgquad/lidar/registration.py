@@ -314,13 +314,43 @@ def evaluate(source: np.ndarray, target: PointMap, target_T_source: np.ndarray,
     jac = point_to_plane_jacobian(target_T_source, p, n)
     hessian = jac.T @ jac / sigma**2
     eigenvalues = np.linalg.eigvalsh(hessian)
+    hessian, degenerate = remove_degenerate_translation(hessian, c.degeneracy_ratio)
     regularised = hessian + np.eye(6) * (c.regularisation * max(eigenvalues[-1], 1e-12))
     covariance = np.linalg.inv(regularised) * c.scale
     covariance = 0.5 * (covariance + covariance.T)
     return Registration(target_T_source=target_T_source, covariance=covariance, fitness=n_in / len(source),
                         inlier_rmse=float(np.sqrt(np.mean(dist[inlier] ** 2))), hessian_eigenvalues=eigenvalues,
                         converged=True, n_source_points=len(source), time_s=0.0,
-                        info={"sigma_m": sigma, "n_inliers": n_in})
+                        info={"sigma_m": sigma, "n_inliers": n_in, "degenerate_directions": degenerate})
+
+
+def remove_degenerate_translation(hessian: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """``hessian`` without its information along degenerate translation directions, and those directions.
+
+    The translation information with the rotation marginalised (the Schur complement
+    H_tt - H_tr H_rr^-1 H_rt) is eigen-decomposed; a direction v whose eigenvalue is below
+    ``ratio`` times the largest is degenerate, and H is projected onto the complement of
+    u = [0, v]: (I - u u^T) H (I - u u^T). What the scan still says about the rotation and the
+    other directions is kept.
+
+    Returns:
+        (6x6 Hessian, (k, 3) unit degenerate directions in the source frame; k = 0 when none).
+    """
+    none = np.zeros((0, 3))
+    if ratio <= 0.0:
+        return hessian, none
+    try:
+        info_t = hessian[3:, 3:] - hessian[3:, :3] @ np.linalg.solve(hessian[:3, :3], hessian[:3, 3:])
+    except np.linalg.LinAlgError:
+        return hessian, none
+    values, vectors = np.linalg.eigh(0.5 * (info_t + info_t.T))
+    weak = values < ratio * max(values[-1], 1e-12)
+    if not np.any(weak):
+        return hessian, none
+    U = np.zeros((6, int(weak.sum())))
+    U[3:, :] = vectors[:, weak]
+    P = np.eye(6) - U @ U.T
+    return P @ hessian @ P, vectors[:, weak].T
 
 
 # ----------------------------------------------------------------------------- gating

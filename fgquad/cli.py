@@ -355,6 +355,12 @@ def cmd_tags(args: argparse.Namespace) -> int:
     return tags_command(args)
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from fgquad.camera.calibrate_cli import calibrate_command
+
+    return calibrate_command(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from fgquad import pipeline
     from fgquad.sim import simulate
@@ -448,6 +454,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sigma-px", type=float, default=1.0, help="corner noise per axis for the covariance [px] (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON document instead of text")
     p.set_defaults(func=cmd_tags)
+
+    p = sub.add_parser("calibrate", help="camera-to-base extrinsic base_T_camera: from a laser tracker session or hand-eye from a mocap log")
+    modes = p.add_subparsers(dest="mode", required=True)
+    q = modes.add_parser("tracker", help="from a tracker session YAML (docs/calibration.md)")
+    q.add_argument("session", metavar="SESSION.yaml")
+    q.add_argument("--out", help="output directory for camera.yaml and report.json")
+    q = modes.add_parser("handeye", help="from a log with images of a static tag and the ground-truth base pose")
+    q.add_argument("log", metavar="LOG.mcap")
+    q.add_argument("--config", help="YAML config (topics, robot.camera's intrinsics, sim.tags' sizes)")
+    q.add_argument("--tag-id", type=int, action="append", required=True, help="a static tag's id (repeat for several)")
+    q.add_argument("--tag-size", type=float, help="edge of the tag's black square [m] (default: the config's sim.tags)")
+    q.add_argument("--family", default="tag36h11", help="tag family (default tag36h11)")
+    q.add_argument("--sigma-px", type=float, default=1.0, help="corner noise per axis for the tag poses' covariance [px]")
+    q.add_argument("--out", help="output directory for camera.yaml and report.json")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("demo", help="simulate the default scenario and compare every estimator on it")
     common(p, "out/demo", True)

@@ -167,8 +167,8 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
         pose = smoothed if previous is None else previous[1] @ invert_pose(previous[0]) @ smoothed
         if target is not None:
             result = register(voxel_downsample(points, registration.map_voxel_m), target, pose, "gicp", registration)
-            eig = np.asarray(result.hessian_eigenvalues)
-            if (result.converged and result.fitness > 0.5 and eig[0] > ANCHOR_MIN_EIGEN_RATIO * eig[-1]
+            degenerate = len(result.info.get("degenerate_directions", ())) > 0
+            if (result.converged and result.fitness > 0.5 and not degenerate
                     and pose_within(invert_pose(pose) @ result.target_T_source, ANCHOR_MAX_M, ANCHOR_MAX_RAD)):
                 pose = result.target_T_source
             else:
@@ -188,7 +188,4 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
     return clouds
 
 
-# a registration whose weakest direction is weaker than this does not anchor: a lidar_room scan against its own
-# cloud has 5.6e-2, a corridor.yaml scan 9.8e-4 (along the corridor)
-ANCHOR_MIN_EIGEN_RATIO = 1e-2
 ANCHOR_MAX_M, ANCHOR_MAX_RAD = 0.1, np.deg2rad(1.0)  # nor one that moves a scan further from its smoothed motion

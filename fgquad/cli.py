@@ -339,7 +339,8 @@ def cmd_map(args: argparse.Namespace) -> int:
         summary = build_map(args.log, config, out, voxel_m=args.voxel, max_range_m=args.max_range, progress=_progress)
     lo, hi = summary.extent_min, summary.extent_max
     print(f"wrote {summary.path}: {summary.n_points} points, extent x [{lo[0]:.2f}, {hi[0]:.2f}] y [{lo[1]:.2f}, {hi[1]:.2f}] "
-          f"z [{lo[2]:.2f}, {hi[2]:.2f}] m; {summary.n_registered} of {summary.n_scans} scans at {summary.scans_per_s:.1f} scans/s")
+          f"z [{lo[2]:.2f}, {hi[2]:.2f}] m; {summary.n_registered} of {summary.n_scans} scans "
+          f"({summary.n_anchored} anchored to the map before them) at {summary.scans_per_s:.1f} scans/s")
     return 130 if got else 0
 
 

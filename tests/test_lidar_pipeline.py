@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,10 @@ def test_fgquad_map_builds_a_map_on_the_world_surfaces(mapping_log, tmp_path, ca
     assert main(["map", str(mapping_log), "--config", str(MAPPING), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "points, extent x" in printed and "scans/s" in printed
+    # in a room every scan but the first anchors to the map before it (none is degenerate; a test on
+    # the whole Hessian's eigenvalues once left half of them at their drifting smoothed pose)
+    placed, anchored = (int(x) for x in re.search(r"; (\d+) of \d+ scans \((\d+) anchored", printed).groups())
+    assert anchored >= 0.95 * placed - 1, printed
     from fgquad.lidar.registration import load_points
 
     points = load_points(out)

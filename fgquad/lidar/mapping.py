@@ -51,6 +51,8 @@ class MapSummary:
         n_points: points in the map.
         extent_min, extent_max: the map's bounding box [m].
         n_scans: scans in the log; n_registered: scans placed in the map.
+        n_anchored: placed scans registered to the map of the scans before them (step 4; the
+            others, degenerate or too far off, kept their smoothed pose).
         scans_per_s: scans placed per second of wall time (the whole run included).
     """
 
@@ -60,6 +62,7 @@ class MapSummary:
     extent_max: np.ndarray
     n_scans: int
     n_registered: int
+    n_anchored: int
     scans_per_s: float
 
 
@@ -135,8 +138,8 @@ def build_map(
     if not placed:
         raise LidarError(f"{Path(log_path).name}: no scan had a keyframe")
     # 4. anchored: each scan registered to the map of the scans before it, from the smoothed motion
-    clouds = _anchor(placed, config.lidar.registration, voxel_m) if anchor else [
-        pts @ T[:3, :3].T + T[:3, 3] for T, pts, _ in placed]
+    clouds, kept_smoothed = _anchor(placed, config.lidar.registration, voxel_m) if anchor else (
+        [pts @ T[:3, :3].T + T[:3, 3] for T, pts, _ in placed], len(placed))
     wall = time.perf_counter() - t0
     points = voxel_downsample(np.concatenate(clouds), voxel_m)
     o3d = import_open3d()
@@ -145,15 +148,17 @@ def build_map(
     if not o3d.io.write_point_cloud(str(out_path), cloud):
         raise LidarError(f"{out_path}: could not be written")
     return MapSummary(out_path, len(points), points.min(axis=0), points.max(axis=0), stage.counters["scans"], len(clouds),
-                      len(clouds) / max(wall, 1e-9))
+                      len(clouds) - kept_smoothed, len(clouds) / max(wall, 1e-9))
 
 
-def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registration: Any, voxel_m: float) -> list[np.ndarray]:
+def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registration: Any,
+            voxel_m: float) -> tuple[list[np.ndarray], int]:
     """Step 4: scan k is registered (GICP) against the map of scans 0..k-1, from the previous
     scan's registered pose moved by the smoothed motion between the two; the map is rebuilt
     every ``rebuild_every`` scans. In a space the first scans already see (a room), the map
     stays anchored to them instead of accumulating the odometry's drift. A scan whose
-    registration fails keeps the smoothed motion."""
+    registration fails keeps the smoothed motion. Returns the clouds and how many scans (the
+    first included) kept their smoothed pose."""
     from fgquad.geometry import invert_pose, pose_within
     from fgquad.lidar.preprocess import voxel_downsample
     from fgquad.lidar.registration import PointMap, register
@@ -185,7 +190,7 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registratio
     if counters:
         log.info("map: %d of %d scans kept their smoothed pose (degenerate or too large a correction)",
                  counters["anchor_kept_smoothed"], len(placed))
-    return clouds
+    return clouds, counters["anchor_kept_smoothed"] + 1
 
 
 ANCHOR_MAX_M, ANCHOR_MAX_RAD = 0.1, np.deg2rad(1.0)  # nor one that moves a scan further from its smoothed motion

@@ -132,6 +132,25 @@ def _numerical(f, args: list[gtsam.Pose3], which: int, h: float = 1e-6) -> np.nd
     return np.stack(columns, axis=1)
 
 
+def test_handeye_maps_opencv_conventions_on_well_conditioned_motion(rng: np.random.Generator) -> None:
+    """Rotations about every axis and exact tag poses: cv2 (gripper = base, target = tag) and the least
+    squares both give base_T_camera and world_T_tag exactly."""
+    from fgquad.camera.extrinsics import HandEyeSample
+
+    base_T_camera, world_T_tag = _random_pose(rng), _random_pose(rng)
+    samples = []
+    for k in range(10):
+        world_T_base = pose_matrix(rpy_matrix(rng.uniform(-0.6, 0.6, 3)), rng.uniform(-1.0, 1.0, 3))
+        camera_T_tag = invert_pose(world_T_base @ base_T_camera) @ world_T_tag
+        samples.append(HandEyeSample(0.1 * k, world_T_base, ((camera_T_tag, np.diag([1e-6] * 3 + [1e-8] * 3)),)))
+    opencv = handeye_opencv(samples)
+    assert max(_error(base_T_camera, opencv)) < 1e-4
+    start = base_T_camera @ pose_matrix(rpy_matrix(np.array([0.05, -0.04, 0.1])), np.array([0.03, 0.02, -0.05]))
+    solution = handeye_least_squares(samples, [start])
+    assert max(_error(base_T_camera, solution.base_T_camera)) < 1e-4
+    assert max(_error(world_T_tag, solution.world_T_tags[0])) < 1e-4
+
+
 @pytest.fixture(scope="module")
 def room_log(tmp_path_factory: pytest.TempPathFactory):
     config = load_config(ROOM, {"sim": {"duration_s": 12}})
@@ -153,8 +172,13 @@ def test_handeye_on_a_simulated_log_recovers_the_configured_mount(room_log) -> N
     # a planar trot: the base turns about its z (yaw) far more than about any other axis
     assert solution.rotation_span_deg[0] > 20 * solution.rotation_span_deg[2]
     one = [s for s in samples if s.tag_id == 2]
-    mm, deg = _error(truth, handeye_least_squares(one, [handeye_opencv(one)]).base_T_camera)
+    single = handeye_least_squares(one, [handeye_opencv(one)])
+    mm, deg = _error(truth, single.base_T_camera)
     assert mm < 5.0 and deg < 0.5
+    # the covariance knows the weak direction: the mount's height, along the yaw axis (base z)
+    for solved in (solution, single):
+        R = solved.base_T_camera[:3, :3]
+        assert int(np.argmax(np.diag(R @ solved.covariance[3:, 3:] @ R.T))) == 2
 
 
 # ----------------------------------------------------------------------------- CLI

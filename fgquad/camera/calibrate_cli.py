@@ -8,7 +8,9 @@ and with ``--out DIR`` writes it as ``camera.yaml`` beside ``report.json``.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +64,30 @@ class SessionSpec(ConfigModel):
         return self
 
 
+@cache
+def _detector(family: str) -> Any:
+    """One detector per family for the process, released at exit with :func:`_release`.
+
+    pupil-apriltags' ``Detector.__del__`` frees its tag families before the detector that still reads
+    them, a use after free that crashes now and then (pupil-labs/apriltags issue 46; the tests here hit
+    it), so no detector is deleted while we run.
+    """
+    from fgquad.camera.detect import make_detector
+
+    detector = make_detector(family)
+    atexit.register(_release, detector)
+    return detector
+
+
+def _release(detector: Any) -> None:
+    """Free a pupil-apriltags detector before its families (which are left to the process's end)."""
+    inner = getattr(detector, "_detector", None)
+    if getattr(inner, "tag_detector_ptr", None) is not None:
+        inner.libc.apriltag_detector_destroy.restype = None
+        inner.libc.apriltag_detector_destroy(inner.tag_detector_ptr)
+        inner.tag_detector_ptr = None  # its __del__ then does nothing
+
+
 def load_session(path: str | Path) -> SessionSpec:
     """The session YAML, validated. Raises CameraError (one line) on a missing or malformed file."""
     import yaml
@@ -82,7 +108,6 @@ def load_session(path: str | Path) -> SessionSpec:
 def tracker_postures(session: SessionSpec, root: Path) -> tuple[list[Any], list[str], Any]:
     """The postures that can be used, a note per skipped one, and the camera calibration."""
     from fgquad.camera.calibration import read_camera_info
-    from fgquad.camera.detect import make_detector
     from fgquad.camera.extrinsics import (
         Posture,
         TagBoard,
@@ -95,7 +120,7 @@ def tracker_postures(session: SessionSpec, root: Path) -> tuple[list[Any], list[
     spec = session.board or session.tag
     tags = session.board.tags if session.board else {session.tag.id: [0.0, 0.0, 0.0]}
     board = TagBoard(spec.family, spec.size_m, {int(i): np.asarray(p, float) for i, p in tags.items()})
-    detector = make_detector(spec.family)
+    detector = _detector(spec.family)
     postures, skipped = [], []
     for k, q in enumerate(session.postures):
         name = f"posture {k} ({q.image})"
@@ -124,9 +149,13 @@ def camera_block(base_T_camera: np.ndarray, camera: Any) -> dict[str, Any]:
             "K": [float(v) for v in np.ravel(camera.K)], "D": [float(v) for v in np.ravel(camera.D)]}
 
 
-def sigmas(covariance: np.ndarray) -> dict[str, list[float]]:
-    std = np.sqrt(np.diag(covariance))
-    return {"rotation_deg": np.degrees(std[:3]).tolist(), "translation_mm": (1000.0 * std[3:]).tolist()}
+def sigmas(covariance: np.ndarray, base_T_camera: np.ndarray) -> dict[str, list[float]]:
+    """1-sigma of ``base_T_camera``: rotation [deg] about the camera's axes, translation [mm] along the
+    camera's and along the base's axes (the covariance is a right perturbation, in the camera frame)."""
+    R = base_T_camera[:3, :3]
+    return {"rotation_deg_camera_xyz": np.degrees(np.sqrt(np.diag(covariance)[:3])).tolist(),
+            "translation_mm_camera_xyz": (1000.0 * np.sqrt(np.diag(covariance)[3:])).tolist(),
+            "translation_mm_base_xyz": (1000.0 * np.sqrt(np.diag(R @ covariance[3:, 3:] @ R.T))).tolist()}
 
 
 def read_handeye_samples(log: str | Path, config: Any, tag_sizes_m: dict[int, float], family: str = "tag36h11",
@@ -139,7 +168,6 @@ def read_handeye_samples(log: str | Path, config: Any, tag_sizes_m: dict[int, fl
     import cv2
 
     from fgquad.camera.covariance import tag_pose_covariance
-    from fgquad.camera.detect import make_detector
     from fgquad.camera.extrinsics import HandEyeSample, interpolate_poses
     from fgquad.camera.pose import solve_tag_pose
     from fgquad.geometry import matrix_from_quat_xyzw, pose_matrix
@@ -153,7 +181,7 @@ def read_handeye_samples(log: str | Path, config: Any, tag_sizes_m: dict[int, fl
         raise LogError(f"{log}: no ground-truth base pose ({config.topics.ground_truth_pose}) to pair the images with")
     if not images or not infos:
         raise CameraError(f"{log}: no {'images' if not images else 'camera_info'} ({config.topics.image})")
-    camera, detector = infos[0], make_detector(family)
+    camera, detector = infos[0], _detector(family)
     stamps = np.array([p.stamp_s for p in truth])
     world_T_base = np.array([pose_matrix(matrix_from_quat_xyzw(p.world_q_body_xyzw), p.world_p_body) for p in truth])
     at_images, inside = interpolate_poses(stamps, world_T_base, np.array([m.stamp_s for m in images]))
@@ -196,8 +224,8 @@ def _tracker(args: argparse.Namespace) -> int:
     for r in rows:
         print(f"  {r['posture']:<24} {r['translation_mm']:7.3f} mm  {r['rotation_deg']:7.4f} deg  chi2(6) {r['mahalanobis']:7.2f}")
     report = {"method": "tracker least squares on SE(3)", "base_T_camera": solution.base_T_camera.tolist(),
-              "covariance": solution.covariance.tolist(), "sigma": sigmas(solution.covariance), "postures": rows, "skipped": skipped}
-    return _finish(camera_block(solution.base_T_camera, camera), solution.covariance, report, out)
+              "covariance": solution.covariance.tolist(), "sigma": sigmas(solution.covariance, solution.base_T_camera), "postures": rows, "skipped": skipped}
+    return _finish(camera_block(solution.base_T_camera, camera), report, out)
 
 
 def _handeye(args: argparse.Namespace) -> int:
@@ -230,14 +258,14 @@ def _handeye(args: argparse.Namespace) -> int:
         mm, deg = _difference(T, solution.base_T_camera)
         print(f"cv2.calibrateHandEye (Park) on tag {i} differs from the least squares by {mm:.1f} mm, {deg:.3f} deg")
     report = {"method": "hand-eye least squares (base_T_camera and each world_T_tag)", "base_T_camera": solution.base_T_camera.tolist(),
-              "covariance": solution.covariance.tolist(), "sigma": sigmas(solution.covariance),
+              "covariance": solution.covariance.tolist(), "sigma": sigmas(solution.covariance, solution.base_T_camera),
               "variance_factor": solution.variance_factor, "opencv_park_base_T_camera": {i: T.tolist() for i, T in opencv.items()},
               "world_T_tags": {i: T.tolist() for i, T in solution.world_T_tags.items()},
               "rotation_span_deg": solution.rotation_span_deg.tolist(), "counts": counts, "rechosen": solution.rechosen,
               "residual_mm": solution.residual_mm.tolist(), "residual_deg": solution.residual_deg.tolist()}
     mount = config.robot.camera
     camera = CameraInfo(0.0, mount.width, mount.height, np.reshape(mount.K, (3, 3)), np.asarray(mount.D))
-    return _finish(camera_block(solution.base_T_camera, camera), solution.covariance, report, out)
+    return _finish(camera_block(solution.base_T_camera, camera), report, out)
 
 
 def _difference(a_T_b: np.ndarray, a_T_c: np.ndarray) -> tuple[float, float]:
@@ -256,12 +284,12 @@ def _out_dir(out: str | None) -> Path | None:
     return _writable_dir(out)
 
 
-def _finish(block: dict[str, Any], covariance: np.ndarray, report: dict[str, Any], out: Path | None) -> int:
+def _finish(block: dict[str, Any], report: dict[str, Any], out: Path | None) -> int:
     import yaml
 
-    s = sigmas(covariance)
-    print(f"1-sigma rotation [deg] {' '.join(f'{v:.4f}' for v in s['rotation_deg'])}  "
-          f"translation [mm] {' '.join(f'{v:.3f}' for v in s['translation_mm'])}")
+    s = report["sigma"]
+    print(f"1-sigma rotation [deg] about camera x y z {' '.join(f'{v:.4f}' for v in s['rotation_deg_camera_xyz'])}  "
+          f"translation [mm] along base x y z {' '.join(f'{v:.3f}' for v in s['translation_mm_base_xyz'])}")
     text = yaml.safe_dump({"camera": block}, sort_keys=False, default_flow_style=None)
     print(text, end="")
     if out is not None:

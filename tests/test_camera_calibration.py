@@ -210,6 +210,8 @@ def test_cli_handeye_prints_both_solutions(room_log, tmp_path: Path, capsys: pyt
     assert _error(truth, T)[0] < 5.0
     assert main(["calibrate", "handeye", str(path), "--config", str(ROOM), "--tag-id", "99"]) == 2
     assert "give --tag-size" in capsys.readouterr().err
+    assert main(["calibrate", "handeye", str(tmp_path / "none.mcap"), "--config", str(ROOM), "--tag-id", "2"]) == 2
+    assert "no such file" in capsys.readouterr().err
 
 
 def _rewrite(session_path: Path, out: Path, change) -> Path:

@@ -188,6 +188,10 @@ def read_handeye_samples(log: str | Path, config: Any, tag_sizes_m: dict[int, fl
     samples, counts = [], {"images": len(images), "without_tag": 0, "outside_ground_truth": 0}
     for image, W, ok in zip(images, at_images, inside):
         grey = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        if grey is None:
+            raise CameraError(f"{log}: the image at {image.stamp_s:.3f} s is not one OpenCV can decode ({image.format})")
+        if camera.width and camera.height and grey.shape != (camera.height, camera.width):
+            raise CameraError(f"{log}: images are {grey.shape[1]}x{grey.shape[0]} px, the camera_info {camera.width}x{camera.height}")
         found = [d for d in detector.detect(grey) if d.tag_id in tag_sizes_m]
         if not found:
             counts["without_tag"] += 1

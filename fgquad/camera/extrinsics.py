@@ -8,11 +8,12 @@ measurements (:func:`frame_from_points`). Each board posture k, seen by the came
 fuses them by least squares on SE(3): one ``gtsam.Pose3`` unknown, one ``PriorFactorPose3`` per posture
 with that posture's covariance propagated from the tracker noise and the PnP covariance.
 
-Hand-eye from a log with motion capture and a static tag (:func:`read_handeye_samples`): each image's
-``camera_T_tag`` is paired with ``world_T_base`` interpolated at its stamp; :func:`handeye_opencv` solves
-``cv2.calibrateHandEye`` (OpenCV's gripper is our base, its base our world, its target our tag), and
-:func:`handeye_least_squares` solves both ``base_T_camera`` and the tag's ``world_T_tag`` by least squares
-on the residual ``Log(camera_T_tag^-1 base_T_camera^-1 world_T_base^-1 world_T_tag)`` of every image.
+Hand-eye from a log with motion capture and static tags (read by
+:func:`fgquad.camera.calibrate_cli.read_handeye_samples`): each image's ``camera_T_tag`` is paired with
+``world_T_base`` interpolated at its stamp; :func:`handeye_opencv` solves ``cv2.calibrateHandEye``
+(OpenCV's gripper is our base, its base our world, its target our tag), and
+:func:`handeye_least_squares` solves ``base_T_camera`` and each tag's ``world_T_tag`` by least squares on
+the residual ``Log(camera_T_tag^-1 base_T_camera^-1 world_T_base^-1 world_T_tag)`` of every image.
 
 Conventions: 4x4 poses ``a_T_b`` map b coordinates into a; 6x6 covariances in GTSAM's Pose3 order
 [rotation, translation], a right perturbation ``T Exp(xi)``.

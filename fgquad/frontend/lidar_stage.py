@@ -125,7 +125,6 @@ class LidarStage:
         self._in_flight: deque[tuple[ScanJob, np.ndarray | None]] = deque()  # jobs at the worker, with their pose covariance
         self._ready: deque[LidarResult] = deque()
         self._last_available_s = -np.inf
-        self._previous: tuple[float, np.ndarray] | None = None  # odometry: (stamp, world_T_lidar estimate of the previous scan)
         self.latencies_s: list[float] = []
         self.counters: Counter[str] = Counter()
         self._rejected_in_a_row = 0
@@ -228,9 +227,7 @@ class LidarStage:
         keep = np.r_[True, np.diff(stamps) > 1e-9]  # strictly increasing pose times
         stamps, world_T_lidar = stamps[keep], world_T_lidar[keep]
         motion = SweepMotion(stamps - scan.cloud.stamp_s, world_T_lidar, scan.end_s - scan.cloud.stamp_s) if len(stamps) >= 2 else None
-        predicted = world_T_base_end @ self.base_T_lidar
-        prior = None if self._previous is None else invert_pose(self._previous[1]) @ predicted
-        return ScanJob(scan.cloud, motion, scan.end_s, predicted, prior, self.keep_scans), cov_end
+        return ScanJob(scan.cloud, motion, scan.end_s, world_T_base_end @ self.base_T_lidar, self.keep_scans), cov_end
 
     def _finish(self, job: ScanJob, pose_cov: np.ndarray | None, outcome: ScanOutcome) -> None:
         """6.-7. count, gate and schedule one processed scan."""
@@ -250,8 +247,8 @@ class LidarStage:
             self.counters["scans_not_registered"] += 1
         elif outcome.registration is not None:
             result = self._localised(outcome.registration, job.end_s, world_T_base, pose_cov)
-        elif self.processor is not None and self.processor.odometry is not None:
-            result = self._odometry(outcome.odometry, job.end_s, job.world_T_lidar)
+        elif outcome.odometry is not None:
+            result = self._odometry(outcome.odometry, job.end_s)
         self.latencies_s.append(outcome.elapsed_s)
         if result is None:
             return
@@ -301,16 +298,13 @@ class LidarStage:
             return False
         return d2 <= self.gate_chi2
 
-    def _odometry(self, out: tuple | None, stamp_s: float, world_T_lidar: np.ndarray) -> LidarDelta | None:
+    def _odometry(self, out: tuple, stamp_s: float) -> LidarDelta:
         """An odometry increment since the previous scan (KISS-ICP with the estimate's motion as its prior)."""
-        previous, self._previous = self._previous, (stamp_s, world_T_lidar)
-        if out is None or previous is None:
-            return None
-        delta_lidar, cov_lidar = out
+        delta_lidar, cov_lidar, previous_s = out
         delta = self.base_T_lidar @ delta_lidar @ self.lidar_T_base
         Ad = self._Ad_lidar_base
         self.counters["lidar_deltas"] += 1
-        return LidarDelta(stamp_s, previous[0], stamp_s, delta, Ad @ cov_lidar @ Ad.T)
+        return LidarDelta(stamp_s, previous_s, stamp_s, delta, Ad @ cov_lidar @ Ad.T)
 
 
 def make_scan_processor(config: LidarConfig, base_T_lidar: np.ndarray, map_points: np.ndarray | None) -> ScanProcessor:
@@ -338,10 +332,9 @@ def make_scan_processor(config: LidarConfig, base_T_lidar: np.ndarray, map_point
 def make_lidar_stage(config: FgquadConfig, robot: RobotModel, worker: bool | None = None) -> LidarStage:
     """Unpack ``config.lidar`` into a :class:`LidarStage`: map localisation if a map is given, else KISS-ICP odometry.
 
-    With a map and ``lidar.worker`` (or ``worker``), the scans are processed in a worker
-    process, and a result is due ``lidar.latency_s`` after its sweep end (the scan period
-    when unset). Odometry stays in this process: each increment's prior is the previous
-    scan's result.
+    With ``lidar.worker`` (or ``worker``), the scans are processed in a worker process, and
+    a result is due ``lidar.latency_s`` after its sweep end (``lidar.worker_latency_s`` when
+    unset).
 
     Raises:
         LidarError: a map that does not exist, is empty or is not a point cloud.
@@ -351,7 +344,7 @@ def make_lidar_stage(config: FgquadConfig, robot: RobotModel, worker: bool | Non
     c = config.lidar
     base_T_lidar = np.asarray(robot.base_T_lidar, float)
     map_points = load_points(c.map) if c.map is not None else None
-    use_worker = (c.worker if worker is None else worker) and map_points is not None
+    use_worker = c.worker if worker is None else worker
     latency_s = c.latency_s
     processor: ScanProcessor | None = None
     scan_worker: ScanWorker | None = None

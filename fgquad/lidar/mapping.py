@@ -108,7 +108,9 @@ def build_map(
     # 1.-2. LiDAR odometry in the graph; the LiDAR stage keeps its scans
     lidar = config.lidar.model_copy(deep=True)
     lidar.enabled, lidar.map, lidar.odometry = True, None, True
-    lidar.latency_s = 0.0  # offline (stage.offline below): the results arrive at once, so the same log gives the same map
+    # offline (stage.offline below): each result arrives one sweep period after its sweep end, however
+    # long it took, so the same log gives the same map; the scans are processed in a worker meanwhile
+    lidar.latency_s = lidar.worker_latency_s
     lidar.preprocess.range_crop.max_range_m = max(max_range_m, lidar.preprocess.range_crop.min_range_m + 1e-3)
     cfg = config.model_copy(update={"lidar": lidar})
     estimators, context = make_estimators(["graph"], cfg, robot)

@@ -11,16 +11,19 @@ processor from a picklable factory (the map is loaded there, once).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from fgquad.errors import LidarError
+from fgquad.geometry import invert_pose
 
 log = logging.getLogger(__name__)
 
@@ -30,14 +33,13 @@ class ScanJob:
     """One scan to process: its cloud, the estimator's motion over its sweep, and the prediction.
 
     ``world_T_lidar``: the predicted LiDAR pose at the sweep end (the registration's initial
-    guess); ``odometry_prior``: the predicted motion since the previous scan (odometry only).
+    guess; for odometry, with the previous scan's, the motion prior).
     """
 
     cloud: Any
     motion: Any
     end_s: float
     world_T_lidar: np.ndarray
-    odometry_prior: np.ndarray | None = None
     keep: bool = False  # return the preprocessed points (map building)
 
 
@@ -45,7 +47,8 @@ class ScanJob:
 class ScanOutcome:
     """What processing a job gave: ``status`` "ok", "bad" (``message`` says why), "too_few_points"
     or "not_registered"; ``registration`` is ``MapLocaliser.localise``'s tuple, ``odometry``
-    ``KissOdometry.register``'s; ``elapsed_s`` the wall time the processing took."""
+    (delta, covariance, the previous scan's sweep end) from ``KissOdometry.register`` in the
+    LiDAR frame; ``elapsed_s`` the wall time the processing took."""
 
     status: str
     elapsed_s: float
@@ -57,6 +60,10 @@ class ScanOutcome:
 
 class ScanProcessor:
     """Deskew, preprocess and register (or odometry) one job.
+
+    Odometry is sequential: each increment is from the previous scan that reached KISS-ICP,
+    with the estimate's motion since that scan as the prior (kept here, so that the
+    processor runs the same in a worker process).
 
     Args:
         preprocessor: ``fgquad.lidar.preprocess.Preprocessor``.
@@ -71,6 +78,7 @@ class ScanProcessor:
         self.registrar = registrar
         self.odometry = odometry
         self.min_points = min_points
+        self._previous: tuple[float, np.ndarray] | None = None  # (sweep end, predicted world_T_lidar) of the previous scan
 
     def __call__(self, job: ScanJob) -> ScanOutcome:
         t0 = time.perf_counter()
@@ -85,7 +93,11 @@ class ScanProcessor:
         if self.registrar is not None:
             registration = self.registrar.localise(processed.points, job.world_T_lidar, job.end_s)
         elif self.odometry is not None:
-            odometry = self.odometry.register(processed.points, job.odometry_prior)
+            previous, self._previous = self._previous, (job.end_s, job.world_T_lidar)
+            prior = None if previous is None else invert_pose(previous[1]) @ job.world_T_lidar
+            out = self.odometry.register(processed.points, prior)
+            if out is not None and previous is not None:
+                odometry = (*out, previous[0])
         status = "not_registered" if self.registrar is not None and registration is None else "ok"
         return ScanOutcome(status, time.perf_counter() - t0, registration, odometry, kept=kept)
 
@@ -105,7 +117,8 @@ class ScanWorker:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._process = ctx.Process(target=_serve, args=(child, factory, args), daemon=True, name="fgquad-lidar")
-        self._process.start()
+        with _main_module_hidden():
+            self._process.start()
         child.close()
         self.in_flight = 0
 
@@ -147,6 +160,29 @@ class ScanWorker:
         if kind == "error":
             raise LidarError(f"the LiDAR worker failed: {payload}")
         return payload
+
+
+@contextlib.contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """Start a spawned child without re-running the caller's script: "spawn" imports the parent's
+    ``__main__`` in the child (to unpickle what it defines), which re-runs a script that has no
+    ``if __name__ == "__main__"`` guard. The factory and its arguments live in fgquad, so the child
+    needs nothing from ``__main__``; multiprocessing reads its ``__spec__`` and ``__file__`` at
+    ``start()`` only."""
+    main = sys.modules.get("__main__")
+    missing = object()
+    saved = {k: main.__dict__.get(k, missing) for k in ("__spec__", "__file__")} if main is not None else {}
+    try:
+        if main is not None:
+            main.__spec__ = None
+            main.__dict__.pop("__file__", None)
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is missing:
+                main.__dict__.pop(k, None)
+            else:
+                main.__dict__[k] = v
 
 
 def _serve(conn: Any, factory: Callable[..., ScanProcessor], args: tuple) -> None:

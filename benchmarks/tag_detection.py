@@ -104,17 +104,19 @@ def measure(name: str, backend: str, options: dict, repeat: int, reference: dict
 
 def pupil_pose_shift() -> list[tuple[int, float, float]]:
     """Per angle: |t_pupil - t_ippe| in x, y [mm] with pupil's cx, cy as given and shifted by +0.5."""
-    from pupil_apriltags import Detector
+    from fgquad.camera.detect import pupil_detector
 
-    detector, ours = Detector(families="tag36h11"), make_detector("tag36h11")
+    ours = make_detector("tag36h11")
     fx, fy, cx, cy = K_ROTATION[0, 0], K_ROTATION[1, 1], K_ROTATION[0, 2], K_ROTATION[1, 2]
     out = []
-    for angle in ANGLES:
-        image = _read(f"test_image_rotation_{angle}.png")
-        t = solve_tag_pose(ours.detect(image)[0].corners_px, TAG_M, K_ROTATION).camera_T_tag[:3, 3]
-        plain = detector.detect(image, True, (fx, fy, cx, cy), TAG_M)[0].pose_t.ravel()
-        shifted = detector.detect(image, True, (fx, fy, cx + APRILTAG_PIXEL_OFFSET_PX, cy + APRILTAG_PIXEL_OFFSET_PX), TAG_M)[0].pose_t.ravel()
-        out.append((angle, 1000 * float(np.linalg.norm((plain - t)[:2])), 1000 * float(np.linalg.norm((shifted - t)[:2]))))
+    with pupil_detector(families="tag36h11") as detector:
+        for angle in ANGLES:
+            image = _read(f"test_image_rotation_{angle}.png")
+            t = solve_tag_pose(ours.detect(image)[0].corners_px, TAG_M, K_ROTATION).camera_T_tag[:3, 3]
+            plain = detector.detect(image, True, (fx, fy, cx, cy), TAG_M)[0].pose_t.ravel()
+            shifted = detector.detect(image, True, (fx, fy, cx + APRILTAG_PIXEL_OFFSET_PX, cy + APRILTAG_PIXEL_OFFSET_PX),
+                                      TAG_M)[0].pose_t.ravel()
+            out.append((angle, 1000 * float(np.linalg.norm((plain - t)[:2])), 1000 * float(np.linalg.norm((shifted - t)[:2]))))
     return out
 
 

@@ -124,16 +124,16 @@ def test_half_pixel_convention_on_real_images(rotation_corners):
 
 
 def test_pupil_pose_matches_ippe_only_with_the_shifted_centre(rotation_corners):
-    from pupil_apriltags import Detector
+    from fgquad.camera.detect import pupil_detector
 
-    detector = Detector(families="tag36h11")
     fx, fy, cx, cy = K_ROTATION[0, 0], K_ROTATION[1, 1], K_ROTATION[0, 2], K_ROTATION[1, 2]
-    for angle in (-70, -50, 50, 70):  # oblique: one clear solution, the same one for both solvers
-        image = _read(f"test_image_rotation_{angle}.png")
-        ours = solve_tag_pose(rotation_corners["apriltag"][angle], TAG_M, K_ROTATION).camera_T_tag[:3, 3]
-        plain = detector.detect(image, True, (fx, fy, cx, cy), TAG_M)[0].pose_t.ravel()
-        shifted = detector.detect(image, True, (fx, fy, cx + 0.5, cy + 0.5), TAG_M)[0].pose_t.ravel()
-        assert np.linalg.norm((shifted - ours)[:2]) < 0.15e-3 < np.linalg.norm((plain - ours)[:2]), angle
+    with pupil_detector(families="tag36h11") as detector:
+        for angle in (-70, -50, 50, 70):  # oblique: one clear solution, the same one for both solvers
+            image = _read(f"test_image_rotation_{angle}.png")
+            ours = solve_tag_pose(rotation_corners["apriltag"][angle], TAG_M, K_ROTATION).camera_T_tag[:3, 3]
+            plain = detector.detect(image, True, (fx, fy, cx, cy), TAG_M)[0].pose_t.ravel()
+            shifted = detector.detect(image, True, (fx, fy, cx + 0.5, cy + 0.5), TAG_M)[0].pose_t.ravel()
+            assert np.linalg.norm((shifted - ours)[:2]) < 0.15e-3 < np.linalg.norm((plain - ours)[:2]), angle
 
 
 # ----------------------------------------------------------------------------- synthetic renders

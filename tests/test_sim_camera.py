@@ -45,7 +45,10 @@ PUPIL_ORDER = [1, 0, 3, 2]
 
 @pytest.fixture(scope="module")
 def detector() -> Detector:
-    return Detector(families="tag36h11")
+    from fgquad.camera.detect import pupil_detector
+
+    with pupil_detector(families="tag36h11") as d:  # released in the safe order (its own __del__ crashes now and then)
+        yield d
 
 
 def _camera(d: np.ndarray = D) -> PinholeCamera:

@@ -14,11 +14,13 @@ cv2.aruco; ``backend="aruco"`` also runs the AprilTag families that OpenCV has (
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
-from collections.abc import Callable
+import weakref
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -118,6 +120,7 @@ class PupilAprilTagDetector:
         self.family = family
         self._detector = Detector(families=family, nthreads=nthreads, quad_decimate=quad_decimate,
                                   refine_edges=int(refine_edges), decode_sharpening=decode_sharpening)
+        weakref.finalize(self, release_pupil_detector, self._detector)
 
     def detect(self, image: np.ndarray) -> list[TagDetection]:
         gray = as_gray(image)
@@ -128,6 +131,41 @@ class PupilAprilTagDetector:
                              corners_px=apriltag_to_opencv_px(np.asarray(d.corners)[_PUPIL_ORDER]),
                              decision_margin=float(d.decision_margin), hamming=int(d.hamming),
                              detect_time_s=dt, backend=self.name) for d in found]
+
+
+def release_pupil_detector(detector: Any) -> None:
+    """Free a ``pupil_apriltags.Detector`` in the safe order: the detector, then its tag families.
+
+    pupil-apriltags' own ``__del__`` frees the families first while the detector still reads
+    them when it is destroyed: a use after free that segfaults now and then (pupil-labs/apriltags
+    issue 46; the fix upstream of its fork, duckietown/lib-dt-apriltags PR 26, is this order).
+    Afterwards its ``__del__`` does nothing. Safe to call twice.
+    """
+    ptr = getattr(detector, "tag_detector_ptr", None)
+    if ptr is None:
+        return
+    lib = detector.libc
+    lib.apriltag_detector_destroy.restype = None
+    lib.apriltag_detector_destroy(ptr)
+    detector.tag_detector_ptr = None
+    for family, tf in detector.tag_families.items():
+        destroy = getattr(lib, f"{family}_destroy", None)
+        if destroy is not None:
+            destroy.restype = None
+            destroy(tf)
+    detector.tag_families = {}
+
+
+@contextlib.contextmanager
+def pupil_detector(**kwargs: Any) -> Iterator[Any]:
+    """A raw ``pupil_apriltags.Detector(**kwargs)``, released in the safe order (``release_pupil_detector``)."""
+    from pupil_apriltags import Detector
+
+    detector = Detector(**kwargs)
+    try:
+        yield detector
+    finally:
+        release_pupil_detector(detector)
 
 
 class ArucoTagDetector:

@@ -8,7 +8,6 @@ and with ``--out DIR`` writes it as ``camera.yaml`` beside ``report.json``.
 from __future__ import annotations
 
 import argparse
-import atexit
 import json
 from functools import cache
 from pathlib import Path
@@ -66,26 +65,10 @@ class SessionSpec(ConfigModel):
 
 @cache
 def _detector(family: str) -> Any:
-    """One detector per family for the process, released at exit with :func:`_release`.
-
-    pupil-apriltags' ``Detector.__del__`` frees its tag families before the detector that still reads
-    them, a use after free that crashes now and then (pupil-labs/apriltags issue 46; the tests here hit
-    it), so no detector is deleted while we run.
-    """
+    """One detector per family for the process (each is freed safely: ``detect.release_pupil_detector``)."""
     from fgquad.camera.detect import make_detector
 
-    detector = make_detector(family)
-    atexit.register(_release, detector)
-    return detector
-
-
-def _release(detector: Any) -> None:
-    """Free a pupil-apriltags detector before its families (which are left to the process's end)."""
-    inner = getattr(detector, "_detector", None)
-    if getattr(inner, "tag_detector_ptr", None) is not None:
-        inner.libc.apriltag_detector_destroy.restype = None
-        inner.libc.apriltag_detector_destroy(inner.tag_detector_ptr)
-        inner.tag_detector_ptr = None  # its __del__ then does nothing
+    return make_detector(family)
 
 
 def load_session(path: str | Path) -> SessionSpec:

@@ -773,6 +773,7 @@ class VariantConfig(_Model):
 
     base: str  # the registered estimator (ekf, graph, batch, ...)
     lidar: bool = True  # false: the variant's front end and ekf never see the LiDAR
+    camera: bool = True  # false: ... nor the camera's tags
 
 
 class LidarConfig(_Model):
@@ -810,6 +811,65 @@ class LidarConfig(_Model):
     kernel_k: float = Field(1.345, gt=0.0)
 
 
+class MappedTagConfig(_Model):
+    """A tag of the tag map: ``world_T_tag`` in the map frame, [x, y, z [m], roll, pitch, yaw [rad]]
+    or a row-major 4x4 (16 numbers), of the tag frame of :class:`TagConfig`; ``family`` and
+    ``size_m`` default to the camera's."""
+
+    id: int = Field(ge=0)
+    family: str | None = None
+    size_m: float | None = Field(None, gt=0.0)
+    world_T_tag: list[float]
+
+    @model_validator(mode="after")
+    def _pose(self) -> MappedTagConfig:
+        import numpy as np
+
+        T = np.asarray(self.world_T_tag, float)
+        if T.size not in (6, 16) or not np.all(np.isfinite(T)):
+            raise ValueError(f"tag {self.id}: world_T_tag must be 6 finite numbers (x, y, z, roll, pitch, yaw) or a 4x4")
+        if T.size == 16:
+            R = T.reshape(4, 4)[:3, :3]
+            if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0 and np.allclose(T[12:], [0, 0, 0, 1])):
+                raise ValueError(f"tag {self.id}: world_T_tag is not a rigid transform (its 3x3 is not a rotation)")
+        return self
+
+
+class CameraConfig(_Model):
+    """The camera's AprilTags in the estimators (``frontend/tag_stage.py``); unused without camera streams.
+
+    ``tag_map``: the mapped tags (a list, or a YAML file holding one, relative paths against the
+    working directory); None: no tag stage at all. One image in ``1 / rate_hz`` s is used, and a
+    graph keyframe is put at its stamp. ``map_T_world`` is found from the first images that see
+    mapped tags, once its standard deviations are under ``init_sigma_m`` and ``init_sigma_deg``.
+    """
+
+    enabled: bool = True
+    tag_map: list[MappedTagConfig] | str | None = None
+    family: str = "tag36h11"
+    default_size_m: float = Field(0.16, gt=0.0)
+    sigma_px: float = Field(1.0, gt=0.0)  # corner noise per axis [px]
+    rate_hz: float = Field(10.0, gt=0.0)  # images used per second
+    latency_s: float | None = Field(None, ge=0.0)  # None: each image's measured processing time, in log time
+    gate_chi2: float = Field(27.856, gt=0.0)  # chi-square, 6 DoF, p = 0.9999
+    max_reprojection_px: float = Field(3.0, gt=0.0)  # a tag reprojecting worse in the image's joint fit is dropped
+    init_sigma_m: float = Field(0.005, gt=0.0)  # map_T_world is fixed once it is this certain
+    init_sigma_deg: float = Field(0.2, gt=0.0)
+    init_max_images: int = Field(30, ge=1)  # ... or after this many images with mapped tags
+    replay_history_s: float = Field(1.0, gt=0.0)  # how late an image's pose may reach the ekf [s]
+    kernel: Literal["huber", "cauchy"] | None = "huber"  # of the graph's tag factors
+    kernel_k: float = Field(1.345, gt=0.0)
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> CameraConfig:
+        if isinstance(self.tag_map, list):
+            ids = [t.id for t in self.tag_map]
+            twice = sorted({i for i in ids if ids.count(i) > 1})
+            if twice:
+                raise ValueError(f"tag id {twice[0]} is in the tag map twice")
+        return self
+
+
 class FrontendConfig(_Model):
     """The front end's fault handling (``frontend/frontend.py``)."""
 
@@ -832,6 +892,7 @@ class FgquadConfig(_Model):
     leg_odometry: LegOdometryConfig = Field(default_factory=LegOdometryConfig)
     frontend: FrontendConfig = Field(default_factory=FrontendConfig)
     lidar: LidarConfig = Field(default_factory=LidarConfig)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
     estimators: EstimatorsConfig = Field(default_factory=EstimatorsConfig)
     variants: dict[str, VariantConfig] = Field(default_factory=dict)
     eval: EvalConfig = Field(default_factory=EvalConfig)

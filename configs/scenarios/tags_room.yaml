@@ -36,3 +36,17 @@ sim:
     # south wall (y = -2), facing +y: seen along x = -1.5 heading -y
     - {id: 5, size_m: 0.24, world_T_tag: [-2.1, -2.0, 0.40, 1.5707963267948966, 0.0, 3.141592653589793], mapped: true}
     - {id: 7, size_m: 0.24, world_T_tag: [0.0, -2.0, 0.55, 1.5707963267948966, 0.0, 3.141592653589793], mapped: false}
+# The estimators' tag map: the mapped tags above (the sim world is the map frame), surveyed exactly.
+camera:
+  family: tag36h11
+  tag_map:
+    - {id: 0, size_m: 0.24, world_T_tag: [3.5, -0.6, 0.40, 1.5707963267948966, 0.0, -1.5707963267948966]}
+    - {id: 1, size_m: 0.24, world_T_tag: [3.5, 1.5, 0.55, 1.5707963267948966, 0.0, -1.5707963267948966]}
+    - {id: 2, size_m: 0.24, world_T_tag: [2.1, 5.0, 0.40, 1.5707963267948966, 0.0, 0.0]}
+    - {id: 3, size_m: 0.24, world_T_tag: [-3.5, 3.6, 0.40, 1.5707963267948966, 0.0, 1.5707963267948966]}
+    - {id: 4, size_m: 0.24, world_T_tag: [-3.5, 1.5, 0.55, 1.5707963267948966, 0.0, 1.5707963267948966]}
+    - {id: 5, size_m: 0.24, world_T_tag: [-2.1, -2.0, 0.40, 1.5707963267948966, 0.0, 3.141592653589793]}
+variants:
+  ekf_notags: {base: ekf, camera: false}
+  graph_notags: {base: graph, camera: false}
+  batch_notags: {base: batch, camera: false}

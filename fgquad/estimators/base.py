@@ -133,11 +133,13 @@ def make_estimator(name: str, config: FgquadConfig, robot: RobotModel, context: 
     context = context or BuildContext(config, robot)
     context.building = name
     context.lidar = variant.lidar if variant is not None else True
+    context.camera = variant.camera if variant is not None else True
     try:
         estimator = registry[base].factory(config, robot, context)
     finally:
         context.building = None
         context.lidar = True
+        context.camera = True
     if variant is not None:
         estimator.name = name
     return estimator

@@ -6,8 +6,8 @@ What users run to re-optimise a log after the fact. The stream is consumed exact
 the ekf's state at its time:
 
     stream    1. the front end's sample and the ekf's output for every measurement
-              2. keyframes and their factors are collected (IMU, contact, slip, leg velocity;
-                 priors from the ekf at the first keyframe)
+              2. keyframes and their factors are collected (IMU, contact, slip, leg velocity,
+                 LiDAR and tag poses; priors from the ekf at the first keyframe)
     finish    3. Levenberg–Marquardt over the whole graph
               4. output: the smoothed keyframes and, between them, the IMU propagation from
                  each smoothed keyframe (so the output rate is the IMU's)
@@ -32,7 +32,13 @@ from fgquad.estimators.graph_builder import (
     guess_from_ekf,
     prior_from_ekf,
 )
-from fgquad.frontend.samples import ImuGap, LegSample, LidarScan, StaticInit
+from fgquad.frontend.samples import (
+    ImageArrived,
+    ImuGap,
+    LegSample,
+    LidarScan,
+    StaticInit,
+)
 from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:
@@ -91,12 +97,14 @@ class BatchGraph:
     def process(self, m: Measurement) -> StateEstimate | None:
         step = self.shared.step(m)
         sample = step.sample
-        for result in step.lidar:
-            late = self.builder.lidar_factors(result)
+        for result in (*step.lidar, *step.tags):
+            late = self.builder.pose_factors(result)
             if late is not None:
                 self._late.push_back(late)
         if isinstance(sample, LidarScan):
             self.builder.on_scan(sample.end_s)
+        elif isinstance(sample, ImageArrived):
+            self.builder.request_keyframe(sample.stamp_s)
         elif isinstance(sample, (ImuSample, StaticInit, ImuGap)):
             if step.ekf_output is not None:
                 self._on_imu(sample)

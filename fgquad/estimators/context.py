@@ -15,12 +15,15 @@ from typing import TYPE_CHECKING, Any
 
 from fgquad.frontend.samples import (
     FrontendSample,
+    ImageArrived,
     LegSample,
     LidarPose,
     LidarResult,
     LidarScan,
+    TagPose,
+    TagResult,
 )
-from fgquad.measurements import Measurement, PointCloud
+from fgquad.measurements import CameraInfo, Image, Measurement, PointCloud
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
@@ -28,6 +31,7 @@ if TYPE_CHECKING:
     from fgquad.estimators.ekf import LegOdometryEkf
     from fgquad.frontend.frontend import FrontEnd
     from fgquad.frontend.lidar_stage import LidarStage
+    from fgquad.frontend.tag_stage import TagStage
     from fgquad.robot import RobotModel
 
 
@@ -42,6 +46,8 @@ class FrontEndStep:
         slipping_feet: for a leg sample, the stance feet the ekf's slip test left out.
         lidar: scan results that became available by this measurement's stamp (the ekf
             has applied the scan-to-map poses at their scan times before this sample).
+        tags: tag results that became available by this measurement's stamp (the ekf has
+            applied the tag poses at their image times before this sample).
     """
 
     measurement: Measurement
@@ -49,26 +55,31 @@ class FrontEndStep:
     ekf_output: StateEstimate | None
     slipping_feet: frozenset[str] = frozenset()
     lidar: tuple[LidarResult, ...] = ()
+    tags: tuple[TagResult, ...] = ()
 
 
 class SharedFrontEnd:
-    """The front end and its ekf (and the LiDAR stage), run once per measurement for every estimator of a run.
+    """The front end and its ekf (and the LiDAR and tag stages), run once per measurement for every estimator of a run.
 
-    Per measurement: 1. scan results available by its stamp go to the ekf (applied at
-    their scan times) and into the step; 2. the front end's sample (a point cloud goes to
-    the LiDAR stage, which announces it); 3. the ekf consumes the sample; 4. the ekf's
-    output is the LiDAR stage's state history (deskewing, the prediction to register
-    from), which may run the registration of a scan whose sweep has now ended.
+    Per measurement: 1. scan and tag results available by its stamp go to the ekf (applied
+    at their measurement times) and into the step; 2. the front end's sample (a point cloud
+    goes to the LiDAR stage, an image to the tag stage, which announce them; a camera_info
+    to the tag stage); 3. the ekf consumes the sample; 4. the ekf's output is the LiDAR and
+    tag stages' state history (deskewing, the prediction), which may run the registration
+    of a scan whose sweep has now ended or the tag detection of an image now reached.
     """
 
     name = "frontend"
 
-    def __init__(self, frontend: FrontEnd, ekf: LegOdometryEkf, lidar: LidarStage | None = None) -> None:
+    def __init__(self, frontend: FrontEnd, ekf: LegOdometryEkf, lidar: LidarStage | None = None,
+                 tags: TagStage | None = None) -> None:
         self.frontend = frontend
         self.ekf = ekf
         self.lidar = lidar
+        self.tags = tags
         frontend.attach(ekf)
         self._last: FrontEndStep | None = None
+        self._tag_updates = {"tag_updates": 0, "tag_updates_rejected": 0}
 
     def step(self, m: Measurement) -> FrontEndStep:
         """The results for ``m`` (computed now unless already computed for this very object)."""
@@ -76,25 +87,41 @@ class SharedFrontEnd:
         if last is not None and last.measurement is m:
             return last
         results: tuple[LidarResult, ...] = ()
-        lidar = self.lidar
+        lidar, tags = self.lidar, self.tags
         if lidar is not None:
             results = tuple(lidar.poll(m.stamp_s))  # 1.
             for r in results:
                 if isinstance(r, LidarPose):
                     self.ekf.apply_pose(r.stamp_s, r.world_T_base, r.covariance)
+        tag_results: tuple[TagResult, ...] = ()
+        if tags is not None:
+            tag_results = tuple(tags.poll(m.stamp_s))
+            for r in tag_results:
+                if isinstance(r, TagPose):
+                    accepted = self.ekf.apply_pose(r.stamp_s, r.world_T_base, r.covariance)
+                    self._tag_updates["tag_updates" if accepted else "tag_updates_rejected"] += 1
         if isinstance(m, PointCloud):  # 2.
             sample = lidar.on_cloud(m) if lidar is not None else None
+        elif isinstance(m, Image):
+            sample = tags.on_image(m) if tags is not None else None
+        elif isinstance(m, CameraInfo):
+            sample = None
+            if tags is not None:
+                tags.on_camera_info(m)
         else:
             sample = self.frontend.process(m)
         out = None
         slipping: frozenset[str] = frozenset()
-        if sample is not None and not isinstance(sample, LidarScan):
+        if sample is not None and not isinstance(sample, (LidarScan, ImageArrived)):
             out = self.ekf.process(sample)  # 3.
             if isinstance(sample, LegSample):
                 slipping = self.ekf.latest_slipping_feet()
-            if out is not None and lidar is not None:
-                lidar.on_state(out)  # 4.
-        self._last = FrontEndStep(m, sample, out, slipping, results)
+            if out is not None:  # 4.
+                if lidar is not None:
+                    lidar.on_state(out)
+                if tags is not None:
+                    tags.on_state(out)
+        self._last = FrontEndStep(m, sample, out, slipping, results, tag_results)
         return self._last
 
     def process(self, m: Measurement) -> None:
@@ -105,6 +132,8 @@ class SharedFrontEnd:
         out = {**self.ekf.summary(), **self.frontend.summary()}
         if self.lidar is not None:
             out["lidar"] = self.lidar.summary()
+        if self.tags is not None:
+            out["tags"] = {**self.tags.summary(), **self._tag_updates}
         return out
 
     def close(self) -> None:
@@ -116,9 +145,10 @@ class SharedFrontEnd:
 class BuildContext:
     """Builds the shared parts of one run on first request.
 
-    One shared front end per LiDAR setting: the estimators that use the LiDAR share one,
+    One shared front end per LiDAR and camera setting: the estimators that use the LiDAR share one,
     a variant without it (``variants: {graph_proprio: {base: graph, lidar: false}}``)
-    another, with its own ekf, so that nothing of the LiDAR reaches it.
+    another, with its own ekf, so that nothing of the LiDAR reaches it; the same for the
+    camera's tags (``variants: {ekf_notags: {base: ekf, camera: false}}``).
 
     Args:
         config: the resolved configuration.
@@ -128,26 +158,33 @@ class BuildContext:
     def __init__(self, config: FgquadConfig, robot: RobotModel) -> None:
         self.config = config
         self.robot = robot
-        self._shared: dict[bool, SharedFrontEnd] = {}
-        self._dependents: dict[bool, set[str]] = {}
+        self._shared: dict[tuple[bool, bool], SharedFrontEnd] = {}
+        self._dependents: dict[tuple[bool, bool], set[str]] = {}
         self.building: str | None = None  # the estimator whose factory is running
         self.lidar = True  # whether the estimator being built may use the LiDAR
+        self.camera = True  # ... and the camera
 
     def shared_front_end(self) -> SharedFrontEnd:
         from fgquad.estimators.ekf import make_ekf_filter
         from fgquad.frontend.frontend import make_frontend
 
-        key = self.lidar and self.config.lidar.enabled
+        c = self.config
+        key = (self.lidar and c.lidar.enabled, self.camera and c.camera.enabled and c.camera.tag_map is not None)
         if self.building is not None:
             self._dependents.setdefault(key, set()).add(self.building)
         if key not in self._shared:
-            stage = None
-            if key:
+            stage = tags = None
+            if key[0]:
                 from fgquad.frontend.lidar_stage import make_lidar_stage
 
-                stage = make_lidar_stage(self.config, self.robot)
-            ekf = make_ekf_filter(self.config, self.robot, replay_history_s=self.config.lidar.replay_history_s if stage else 0.0)
-            self._shared[key] = SharedFrontEnd(make_frontend(self.config, self.robot), ekf, stage)
+                stage = make_lidar_stage(c, self.robot)
+            if key[1]:
+                from fgquad.frontend.tag_stage import make_tag_stage
+
+                tags = make_tag_stage(c, self.robot)
+            replay_s = max(c.lidar.replay_history_s if stage else 0.0, c.camera.replay_history_s if tags else 0.0)
+            ekf = make_ekf_filter(c, self.robot, replay_history_s=replay_s)
+            self._shared[key] = SharedFrontEnd(make_frontend(c, self.robot), ekf, stage, tags)
         return self._shared[key]
 
     def close(self) -> None:

@@ -21,6 +21,8 @@ priors and as the fallback output. Per measurement:
                  after its processing time): its factor on that keyframe, with the keyframe's
                  update if it is still waiting, else with the next update while the keyframe
                  is in the window (counted and dropped once it has left)
+    camera       the same for an image the tag stage uses: a keyframe at its stamp, and its
+                 tag pose's factor on it
 
 Fallback: an update that throws, yields a non-finite state, a body-frame velocity far
 from the ekf's or a keyframe far from its prediction (diverged), or takes longer than ``max_update_s``, switches the output to
@@ -53,12 +55,14 @@ from fgquad.estimators.graph_builder import (
     prior_from_ekf,
 )
 from fgquad.frontend.samples import (
+    ImageArrived,
     ImuGap,
     LegSample,
     LidarDelta,
     LidarResult,
     LidarScan,
     StaticInit,
+    TagResult,
 )
 from fgquad.geometry import skew
 from fgquad.measurements import ImuSample, Measurement
@@ -158,9 +162,14 @@ class FixedLagGraph:
         step = self.shared.step(m)  # 1.
         sample = step.sample
         for result in step.lidar:  # scan results that became available now, for keyframes at their scan times
-            self._on_lidar(result)
+            self._on_result(result)
+        for result in step.tags:  # the same for images
+            self._on_result(result)
         if isinstance(sample, LidarScan):
             self.builder.on_scan(sample.end_s)
+            return None
+        if isinstance(sample, ImageArrived):
+            self.builder.request_keyframe(sample.stamp_s)
             return None
         if isinstance(sample, ImuSample):
             return self._on_imu(sample, step.ekf_output)
@@ -184,15 +193,15 @@ class FixedLagGraph:
             return self._on_gap(sample, step.ekf_output)
         return None
 
-    def _on_lidar(self, result: LidarResult) -> None:
-        late = self.builder.lidar_factors(result)
+    def _on_result(self, result: LidarResult | TagResult) -> None:
+        late = self.builder.pose_factors(result)
         if late is None:
             return
         k = self.builder.keyframe_index_of(result.stamp_s)
         if k in self._window and (not isinstance(result, LidarDelta) or self.builder.keyframe_index_of(result.previous_s) in self._window):
             self._late.push_back(late)
         else:
-            self._counters["lidar_factors_outside_window"] += 1
+            self._counters["lidar_factors_outside_window" if isinstance(result, LidarResult) else "tag_factors_outside_window"] += 1
 
     def summary(self) -> dict[str, Any]:
         times = np.asarray(self.update_times_s) * 1e3
@@ -480,6 +489,8 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBu
         leg_odometry=c.leg_odometry,
         leg_odometry_noise_scale=c.leg_odometry_noise_scale,
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
+        tag_kernel=config.camera.kernel,
+        tag_kernel_k=config.camera.kernel_k,
     )
 
 

@@ -16,12 +16,15 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
                priors on X, V, B at the first keyframe (or a rebuild), from the EKF
                LiDAR: the scan-to-map pose as a robust prior on X(k) at the scan's time;
                without a map, the scan-to-scan increment as a between on X(k') → X(k)
+               tags: the base pose from an image's mapped AprilTags, a robust prior on X(k)
+               at the image's stamp
 
 With LiDAR, a keyframe is also closed at every announced sweep end (the first IMU sample
 at or after it, so the keyframe is the scan's up to one IMU interval), and the periodic
-keyframe waits for an announced scan that is due within half a period. A scan's result
-arrives after its processing time: it is added to its keyframe if that is still
-pending, else handed back for the smoother's next update (``lidar_factors``).
+keyframe waits for an announced scan that is due within half a period; the same at every
+announced camera image (``request_keyframe``). A scan's or an image's result arrives after
+its processing time: it is added to its keyframe if that is still pending, else handed
+back for the smoother's next update (``pose_factors``).
 
 The leg measurements of t_k arrive late: the kinematic sample is held back by the
 front end's lift-off guard, the leg velocity by its differentiator. A keyframe is
@@ -47,12 +50,12 @@ from gtsam.symbol_shorthand import B, L, V, X
 import factors
 from fgquad.estimators.base import StateEstimate
 from fgquad.frontend.leg_velocity import KinematicSample, LegVelocity
-from fgquad.frontend.samples import LidarPose
+from fgquad.frontend.samples import LidarPose, TagPose, TagSighting
 from fgquad.geometry import quat_xyzw_from_matrix
 
 if TYPE_CHECKING:
     from fgquad.estimators.ekf import ImuNavState
-    from fgquad.frontend.samples import LegSample, LidarResult
+    from fgquad.frontend.samples import LegSample, LidarResult, TagResult
     from fgquad.robot import RobotModel
 
 
@@ -165,6 +168,7 @@ class KeyframeBuilder:
         terrain_sigma_m: flat ground: every new foothold's height tied to that of the first
             footholds by a robust prior of this standard deviation [m]; None: off.
         lidar_kernel, lidar_kernel_k: robust kernel of the LiDAR pose factors.
+        tag_kernel, tag_kernel_k: robust kernel of the tag pose factors.
     """
 
     MAX_GAP_S = 0.1  # the longest span of missing leg velocities the leg odometry interpolates over [s]
@@ -192,6 +196,8 @@ class KeyframeBuilder:
         terrain_sigma_m: float | None = None,
         lidar_kernel: str | None = "huber",
         lidar_kernel_k: float = 1.345,
+        tag_kernel: str | None = "huber",
+        tag_kernel_k: float = 1.345,
     ) -> None:
         self.robot = robot
         self.pim_params = pim_params
@@ -239,6 +245,7 @@ class KeyframeBuilder:
         self._last_stance: np.ndarray | None = None
         self._contact_event = False
         self.lidar_kernel, self.lidar_kernel_k = lidar_kernel, lidar_kernel_k
+        self.tag_kernel, self.tag_kernel_k = tag_kernel, tag_kernel_k
         self._scan_ends: deque[float] = deque()  # announced sweep ends without a keyframe yet
         self._scan_keyframes: dict[float, int] = {}  # sweep end -> keyframe index
         self._imu_T_base = gtsam.Pose3(gtsam.Rot3(self.imu_R_base), -self.imu_R_base @ self.base_p_imu)
@@ -247,7 +254,7 @@ class KeyframeBuilder:
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
             "standstill_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
             "terrain_factors": 0, "lidar_pose_factors": 0, "lidar_between_factors": 0, "lidar_results_without_keyframe": 0,
-        }
+        }  # and tag_pose_factors, tag_results_without_keyframe once there are tag results
 
     # ------------------------------------------------------------------ IMU
 
@@ -292,10 +299,33 @@ class KeyframeBuilder:
         if not self._scan_ends or end_s > self._scan_ends[-1]:
             self._scan_ends.append(end_s)
 
+    def request_keyframe(self, stamp_s: float) -> None:
+        """A camera image at ``stamp_s`` was announced: a keyframe will be closed there (in time order
+        with the announced sweep ends)."""
+        ends = self._scan_ends
+        i = bisect_left(ends, stamp_s)
+        if i == len(ends) or ends[i] != stamp_s:
+            ends.insert(i, stamp_s)
+
     def lidar_factors(self, result: LidarResult) -> gtsam.NonlinearFactorGraph | None:
-        """The factors of a scan's result: added to its keyframe if still pending (returns None), else
-        returned for the caller to add to the graph with its next update."""
-        if isinstance(result, LidarPose):
+        """The factors of a scan's result (:meth:`pose_factors`)."""
+        return self.pose_factors(result)
+
+    def pose_factors(self, result: LidarResult | TagResult) -> gtsam.NonlinearFactorGraph | None:
+        """The factors of a scan's or an image's result: added to its keyframe if still pending (returns
+        None), else returned for the caller to add to the graph with its next update."""
+        if isinstance(result, TagSighting):
+            return None  # tag landmarks: not in the graph yet
+        if isinstance(result, TagPose):
+            k = self._scan_keyframes.get(result.stamp_s)
+            if k is None:
+                self.counters["tag_results_without_keyframe"] = self.counters.get("tag_results_without_keyframe", 0) + 1
+                return None
+            world_T_imu = gtsam.Pose3(result.world_T_base).compose(self._imu_T_base.inverse())
+            Ad = self._imu_T_base.AdjointMap()
+            factor = factors.make_pose_prior_factor(X(k), world_T_imu, Ad @ result.covariance @ Ad.T, self.tag_kernel, self.tag_kernel_k)
+            self.counters["tag_pose_factors"] = self.counters.get("tag_pose_factors", 0) + 1
+        elif isinstance(result, LidarPose):
             k = self._scan_keyframes.get(result.stamp_s)
             if k is None:
                 self.counters["lidar_results_without_keyframe"] += 1
@@ -322,7 +352,7 @@ class KeyframeBuilder:
         return graph
 
     def keyframe_index_of(self, stamp_s: float) -> int | None:
-        """The keyframe closed for the sweep ending at ``stamp_s``."""
+        """The keyframe closed for the sweep ending (or the image taken) at ``stamp_s``."""
         return self._scan_keyframes.get(stamp_s)
 
     def close_keyframe(self, stamp_s: float, guess: NavGuess, imu_omega: np.ndarray) -> Keyframe:

@@ -140,5 +140,62 @@ class LidarDelta:
     covariance: np.ndarray
 
 
+@dataclass(slots=True)
+class ImageArrived:
+    """A camera image that the tag stage will use arrived: emitted for it, before it is processed.
+
+    Attributes:
+        stamp_s: the image's stamp, the reference time of its :class:`TagPose` [s]. Lets the
+            graph put a keyframe there (as :class:`LidarScan` does at a sweep end).
+    """
+
+    stamp_s: float
+
+
+@dataclass(slots=True)
+class TagPose:
+    """The base pose measured from the mapped AprilTags of one image, delivered like :class:`LidarPose`.
+
+    Attributes:
+        stamp_s: the image's stamp [s].
+        available_s: when the result became available: ``stamp_s`` + processing latency [s].
+        world_T_base: (4, 4) the measured base pose in the estimators' world frame (the tag
+            map's frame moved by the stage's ``map_T_world``).
+        covariance: (6, 6) of world_T_base, GTSAM's Pose3 order [δθ, δt], right perturbation,
+            from the corners' reprojection Jacobian of every tag used.
+        predicted_world_T_base: (4, 4) the estimate at the image's stamp (the gate's prediction).
+        tag_ids: the mapped tags the pose is fitted to.
+        reprojection_error_px: RMS corner reprojection error of the joint fit [px].
+    """
+
+    stamp_s: float
+    available_s: float
+    world_T_base: np.ndarray
+    covariance: np.ndarray
+    predicted_world_T_base: np.ndarray
+    tag_ids: tuple[int, ...]
+    reprojection_error_px: float
+
+
+@dataclass(slots=True)
+class TagSighting:
+    """A tag that is not in the tag map, seen in one image (for landmarks), delivered like :class:`TagPose`.
+
+    Attributes:
+        stamp_s: the image's stamp [s].
+        available_s: when it became available [s].
+        tag_id: the tag's id.
+        camera_T_tag: (4, 4) its pose in the camera (optical) frame [m].
+        covariance: (6, 6) of camera_T_tag, [δθ, δt], right perturbation (tag frame).
+    """
+
+    stamp_s: float
+    available_s: float
+    tag_id: int
+    camera_T_tag: np.ndarray
+    covariance: np.ndarray
+
+
 LidarResult = LidarPose | LidarDelta
-FrontendSample = ImuSample | StaticInit | ImuGap | LegSample | LidarScan
+TagResult = TagPose | TagSighting
+FrontendSample = ImuSample | StaticInit | ImuGap | LegSample | LidarScan | ImageArrived

@@ -120,6 +120,8 @@ class RobotModel:
         imu_frame: URDF frame of the IMU (used when no explicit mount is given).
         base_T_lidar: LiDAR mount (4x4); if None, taken from ``lidar_frame``, else the identity.
         lidar_frame: URDF frame of the LiDAR (used when no explicit mount is given).
+        base_T_camera: camera (optical frame) mount (4x4); if None, taken from ``camera_frame``, else the identity.
+        camera_frame: URDF frame of the camera's optical frame (used when no explicit mount is given).
     """
 
     def __init__(
@@ -134,6 +136,8 @@ class RobotModel:
         imu_frame: str | None = None,
         base_T_lidar: np.ndarray | None = None,
         lidar_frame: str | None = None,
+        base_T_camera: np.ndarray | None = None,
+        camera_frame: str | None = None,
     ) -> None:
         import pinocchio as pin
 
@@ -176,6 +180,12 @@ class RobotModel:
             self.base_T_lidar = np.asarray(self.data.oMf[self._frame_id(lidar_frame)].homogeneous, float).copy()
         else:
             self.base_T_lidar = np.eye(4)
+        if base_T_camera is not None:
+            self.base_T_camera = np.asarray(base_T_camera, float).copy()
+        elif camera_frame is not None:
+            self.base_T_camera = np.asarray(self.data.oMf[self._frame_id(camera_frame)].homogeneous, float).copy()
+        else:
+            self.base_T_camera = np.eye(4)
         self._name_cache: dict[tuple[str, ...], np.ndarray] = {}
         self._names_in_order: set[tuple[str, ...]] = set()
         self.q_neutral = pin.neutral(self.model)
@@ -367,6 +377,14 @@ def load_robot(config: RobotConfig) -> RobotModel:
             base_T_lidar[:3, 3] = lidar.base_p_lidar
         if lidar.base_rpy_lidar is not None:
             base_T_lidar[:3, :3] = rpy_matrix(np.asarray(lidar.base_rpy_lidar, float))
+    camera = config.camera
+    base_T_camera = None
+    if camera.base_p_camera is not None or camera.base_rpy_camera is not None:
+        base_T_camera = np.eye(4)
+        if camera.base_p_camera is not None:
+            base_T_camera[:3, 3] = camera.base_p_camera
+        if camera.base_rpy_camera is not None:
+            base_T_camera[:3, :3] = rpy_matrix(np.asarray(camera.base_rpy_camera, float))
     return RobotModel(
         path,
         package_dirs,
@@ -378,4 +396,6 @@ def load_robot(config: RobotConfig) -> RobotModel:
         imu_frame=mount.frame,
         base_T_lidar=base_T_lidar,
         lidar_frame=lidar.frame,
+        base_T_camera=base_T_camera,
+        camera_frame=camera.frame,
     )

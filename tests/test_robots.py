@@ -36,9 +36,12 @@ def _config(robot: str, duration_s: float) -> FgquadConfig:
 
 
 @pytest.mark.parametrize("name", ROBOTS)
-def test_the_robot_yaml_is_the_robot_of_its_scenario(name):
+def test_the_robot_yaml_over_the_go1_scenario_is_the_robot_of_its_own(name):
+    """``load_config(default.yaml, {"robot": <robot yaml>})`` deep-merges over the Go1: nothing of it may stay."""
     robot_yaml = yaml.safe_load((CONFIGS / "robots" / f"{name}.yaml").read_text())
-    assert load_config(overrides={"robot": robot_yaml}).robot == _config(name, 10.0).robot
+    merged = load_config(CONFIGS / "scenarios" / "default.yaml", {"robot": robot_yaml}).robot
+    assert merged == _config(name, 10.0).robot
+    assert merged.model_dump() == load_config(overrides={"robot": robot_yaml}).robot.model_dump()
 
 
 @pytest.mark.parametrize("name", ROBOTS)

@@ -13,10 +13,14 @@ feet:                     # the Go1's 50/25 scaled by weight: 52.1 kg / 13.1 kg 
 joint_map: {}             # log joint name -> URDF joint name; the log uses the URDF names (LF_HAA, ...)
 imu:
   frame: imu_link         # base_T_imu from the URDF: (0.2488, 0.0084, 0.0463) m, turned 90° about base z
-lidar:
+lidar:                    # the explicit poses null: merged over another robot's YAML, its explicit mount would win
   frame: lidar            # the URDF's Velodyne VLP-16 in its cage at the rear top: (-0.364, 0, 0.142) m, yaw -90°
+  base_p_lidar: null
+  base_rpy_lidar: null
 camera:                   # the URDF's forward wide-angle camera, (0.513, 0, 0.015) m: its frame is a ROS
   frame: wide_angle_camera_front_camera_parent   # optical frame (rpy -90°, 0, -90°: z = base x, x = -base y)
+  base_p_camera: null
+  base_rpy_camera: null
   width: 640              # [px]
   height: 480
   K: [460.0, 0.0, 319.5, 0.0, 460.0, 239.5, 0.0, 0.0, 1.0]         # [px], pixel centres at integers (OpenCV)

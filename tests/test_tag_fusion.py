@@ -4,6 +4,7 @@ log without camera streams running as before."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -111,6 +112,11 @@ def test_tags_beat_proprioception_and_stay_near_the_truth(room_log, tmp_path):
         assert abs(m[tags]["end_yaw_deg"]) < abs(m[proprio]["end_yaw_deg"])
         assert m[tags]["ate_rmse_m"] <= 0.02
     assert abs(m["graph"]["end_yaw_deg"]) <= 0.3
+    summary = json.loads((tmp_path / "summary.json").read_text())["estimators"]["graph"]["summary"]
+    poses = summary["ekf"]["tags"]["tag_poses"]
+    assert poses >= 100 and summary["ekf"]["tags"]["tag_updates"] == poses
+    # every image's pose on a keyframe of its own stamp, none too late for the smoother's window
+    assert summary["tag_pose_factors"] == poses and "tag_factors_outside_window" not in summary
 
 
 # ----------------------------------------------------------------------------- 4. bad input

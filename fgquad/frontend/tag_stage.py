@@ -26,7 +26,6 @@ Without a camera_info yet, images are counted and skipped.
 
 from __future__ import annotations
 
-import atexit
 import logging
 import time
 from collections import Counter, deque
@@ -285,21 +284,11 @@ def _check_camera_info(info: CameraInfo) -> None:
 
 @cache
 def _detector(family: str) -> TagDetector:
-    """One detector per family for the process, released at exit (pupil-apriltags' ``Detector.__del__``
-    frees the families before the detector: a use after free, pupil-labs/apriltags issue 46)."""
+    """One detector per family for the process, shared by the stages (each is freed safely:
+    ``fgquad.camera.detect.release_pupil_detector``)."""
     from fgquad.camera.detect import make_detector
 
-    detector = make_detector(family)
-    atexit.register(_release, detector)
-    return detector
-
-
-def _release(detector: Any) -> None:
-    inner = getattr(detector, "_detector", None)
-    if getattr(inner, "tag_detector_ptr", None) is not None:
-        inner.libc.apriltag_detector_destroy.restype = None
-        inner.libc.apriltag_detector_destroy(inner.tag_detector_ptr)
-        inner.tag_detector_ptr = None
+    return make_detector(family)
 
 
 def make_tag_stage(config: FgquadConfig, robot: RobotModel) -> TagStage | None:

@@ -1,6 +1,9 @@
 # default.yaml with an A1: the robot trotting two laps of a 3 m square at 0.5 m/s.
 # It stands still for 2 s, walks (~47 s incl. the smooth start and stop), finishes its
 # last steps and stands still again for ~5 s at the end, back where it started.
+# 0.5 m/s as the Go1; the simulator's IK follows the A1 up to ~0.7 m/s on this square: at 0.75 m/s
+# (peak yaw rate v / corner radius = 2.5 rad/s) the front-right hip abduction hits its 0.80 rad limit in the
+# first corner. Straight: 0.9 m/s (1.0: a rear knee at its -0.92 rad limit, the foot 0.24 m ahead of its hip).
 robot_file: ../robots/a1.yaml
 sim:
   duration_s: 55.0

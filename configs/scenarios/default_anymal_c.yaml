@@ -1,6 +1,8 @@
 # default.yaml with an ANYmal C: the robot trotting two laps of a 3 m square at 0.5 m/s.
 # It stands still for 2 s, walks (~47 s incl. the smooth start and stop), finishes its
 # last steps and stands still again for ~5 s at the end, back where it started.
+# 0.5 m/s as the Go1; the simulator's IK follows the ANYmal C up to ~0.6 m/s on this square: at 0.65-0.7 m/s
+# the right front HAA hits its 0.72 rad limit in a corner. Straight: 1.5 m/s.
 robot_file: ../robots/anymal_c.yaml
 sim:
   duration_s: 55.0

@@ -1,6 +1,9 @@
 # default.yaml with a Solo12: the robot trotting two laps of a 3 m square at 0.5 m/s.
 # It stands still for 2 s, walks (~47 s incl. the smooth start and stop), finishes its
 # last steps and stands still again for ~5 s at the end, back where it started.
+# 0.5 m/s as the Go1; the simulator's IK follows the Solo12 up to ~0.75 m/s on this square: at 0.85 m/s the
+# front-right foot, swung under the body in the first corner, is beyond the 0.32 m leg. Straight: 0.9 m/s
+# (1.0: a rear foot 0.24 m ahead of its hip, beyond the leg).
 robot_file: ../robots/solo12.yaml
 sim:
   duration_s: 55.0

@@ -859,6 +859,7 @@ class CameraConfig(_Model):
     replay_history_s: float = Field(1.0, gt=0.0)  # how late an image's pose may reach the ekf [s]
     kernel: Literal["huber", "cauchy"] | None = "huber"  # of the graph's tag factors
     kernel_k: float = Field(1.345, gt=0.0)
+    landmarks: bool = False  # the unmapped tags as landmark variables of graph and batch
 
     @model_validator(mode="after")
     def _unique_ids(self) -> CameraConfig:

@@ -181,3 +181,21 @@ def test_a_log_without_camera_streams_runs_as_without_tags(tmp_path):
         assert _same(a[name].trajectory(), b[name].trajectory())
     assert _same(a["ekf"].trajectory(), b["ekf_notags"].trajectory())
     assert b["ekf"].summary["tags"].get("images", 0) == 0 and "tags" not in b["ekf_notags"].summary
+
+
+# ----------------------------------------------------------------------------- 6. landmarks
+
+
+def test_unmapped_tags_become_landmarks_of_graph_and_batch(room_log, tmp_path):
+    from fgquad.pipeline import compare
+
+    metrics = compare(room_log, _config(landmarks=True), ["graph", "batch"], tmp_path)
+    assert not metrics["failed"]
+    summary = json.loads((tmp_path / "summary.json").read_text())["estimators"]
+    for name in ("graph", "batch"):
+        counters = summary[name]["summary"]
+        assert counters["tag_landmarks"] == 2  # tags 6 and 7, each seen on one side of the square
+        assert counters["tag_landmark_factors"] > 20
+        assert metrics["estimators"][name]["ate_rmse_m"] <= 0.02
+    graph = summary["graph"]["summary"]
+    assert graph["fallbacks"] == 0 and graph["tag_landmark_factors"] >= 0.8 * graph["ekf"]["tags"]["tags_unmapped"]

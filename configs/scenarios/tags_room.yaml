@@ -39,6 +39,8 @@ sim:
 # The estimators' tag map: the mapped tags above (the sim world is the map frame), surveyed exactly.
 camera:
   family: tag36h11
+  default_size_m: 0.24    # the unmapped tags are printed at the same size
+  landmarks: true         # tags 6 and 7 as landmarks of graph and batch
   tag_map:
     - {id: 0, size_m: 0.24, world_T_tag: [3.5, -0.6, 0.40, 1.5707963267948966, 0.0, -1.5707963267948966]}
     - {id: 1, size_m: 0.24, world_T_tag: [3.5, 1.5, 0.55, 1.5707963267948966, 0.0, -1.5707963267948966]}

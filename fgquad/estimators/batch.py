@@ -248,8 +248,8 @@ class BatchGraph:
 
 
 def _dim(values: gtsam.Values, key: int) -> int:
-    """Tangent dimension of a variable: Pose3 6, bias 6, velocity and foothold points 3."""
-    return {ord("x"): 6, ord("b"): 6, ord("v"): 3, ord("l"): 3}[gtsam.Symbol(key).chr()]
+    """Tangent dimension of a variable: Pose3 (keyframes, tag landmarks) 6, bias 6, velocity and foothold points 3."""
+    return {ord("x"): 6, ord("b"): 6, ord("v"): 3, ord("l"): 3, ord("t"): 6}[gtsam.Symbol(key).chr()]
 
 
 @register("batch", online=False, order=20)

@@ -491,6 +491,8 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBu
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
         tag_kernel=config.camera.kernel,
         tag_kernel_k=config.camera.kernel_k,
+        tag_landmarks=config.camera.landmarks,
+        base_T_camera=robot.base_T_camera,
     )
 
 

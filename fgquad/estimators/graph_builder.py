@@ -17,7 +17,9 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
                LiDAR: the scan-to-map pose as a robust prior on X(k) at the scan's time;
                without a map, the scan-to-scan increment as a between on X(k') → X(k)
                tags: the base pose from an image's mapped AprilTags, a robust prior on X(k)
-               at the image's stamp
+               at the image's stamp; with ``tag_landmarks``, a Pose3 T(i) per unmapped tag
+               i and a robust between X(k) → T(i) for each image that sees it (the
+               landmark kept in the smoother's window for the smoother's life)
 
 With LiDAR, a keyframe is also closed at every announced sweep end (the first IMU sample
 at or after it, so the keyframe is the scan's up to one IMU interval), and the periodic
@@ -169,6 +171,7 @@ class KeyframeBuilder:
             footholds by a robust prior of this standard deviation [m]; None: off.
         lidar_kernel, lidar_kernel_k: robust kernel of the LiDAR pose factors.
         tag_kernel, tag_kernel_k: robust kernel of the tag pose factors.
+        tag_landmarks: the unmapped tags' sightings as landmarks (with ``base_T_camera``, the camera mount).
     """
 
     MAX_GAP_S = 0.1  # the longest span of missing leg velocities the leg odometry interpolates over [s]
@@ -198,6 +201,8 @@ class KeyframeBuilder:
         lidar_kernel_k: float = 1.345,
         tag_kernel: str | None = "huber",
         tag_kernel_k: float = 1.345,
+        tag_landmarks: bool = False,
+        base_T_camera: np.ndarray | None = None,
     ) -> None:
         self.robot = robot
         self.pim_params = pim_params
@@ -246,9 +251,13 @@ class KeyframeBuilder:
         self._contact_event = False
         self.lidar_kernel, self.lidar_kernel_k = lidar_kernel, lidar_kernel_k
         self.tag_kernel, self.tag_kernel_k = tag_kernel, tag_kernel_k
+        self.tag_landmarks = tag_landmarks
+        self._landmarks: set[int] = set()  # tag ids with a landmark variable in the current segment
+        self._landmark_segment = 0  # a new segment (restart) gets new landmark keys: batch keeps the old ones
         self._scan_ends: deque[float] = deque()  # announced sweep ends without a keyframe yet
         self._scan_keyframes: dict[float, int] = {}  # sweep end -> keyframe index
         self._imu_T_base = gtsam.Pose3(gtsam.Rot3(self.imu_R_base), -self.imu_R_base @ self.base_p_imu)
+        self._imu_T_camera = self._imu_T_base.compose(gtsam.Pose3(np.eye(4) if base_T_camera is None else np.asarray(base_T_camera, float)))
         self.counters: dict[str, int] = {
             "keyframes": 0, "contact_factors": 0, "footholds": 0, "slip_splits": 0,
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
@@ -266,6 +275,8 @@ class KeyframeBuilder:
         self._slipped = [False] * self.n_feet
         self._open_displacement = LegDisplacement()
         self._scan_keyframes.clear()
+        self._landmarks.clear()
+        self._landmark_segment += 1
         self._close(stamp_s, guess, imu_omega, pim=None, prior=prior)
 
     def integrate(self, stamp_s: float, omega_mean: np.ndarray, f_mean: np.ndarray, dt: float, omega: np.ndarray) -> None:
@@ -315,7 +326,7 @@ class KeyframeBuilder:
         """The factors of a scan's or an image's result: added to its keyframe if still pending (returns
         None), else returned for the caller to add to the graph with its next update."""
         if isinstance(result, TagSighting):
-            return None  # tag landmarks: not in the graph yet
+            return self._landmark_factor(result) if self.tag_landmarks else None
         if isinstance(result, TagPose):
             k = self._scan_keyframes.get(result.stamp_s)
             if k is None:
@@ -349,6 +360,31 @@ class KeyframeBuilder:
             if kf.index == k:
                 kf.factors.push_back(graph)
                 return None
+        return graph
+
+    def landmark_key(self, tag_id: int) -> int:
+        """The key of tag ``tag_id``'s landmark in the current segment."""
+        return gtsam.symbol("t", self._landmark_segment * 100_000 + tag_id)
+
+    def _landmark_factor(self, sighting: TagSighting) -> gtsam.NonlinearFactorGraph | None:
+        """X(k) → T(i) for an unmapped tag seen at keyframe k; a new landmark is started only on a pending keyframe."""
+        k = self._scan_keyframes.get(sighting.stamp_s)
+        pending = next((kf for kf in self.pending if kf.index == k), None)
+        if k is None or (sighting.tag_id not in self._landmarks and pending is None):
+            self.counters["tag_sightings_unused"] = self.counters.get("tag_sightings_unused", 0) + 1
+            return None
+        key = self.landmark_key(sighting.tag_id)
+        imu_T_tag = self._imu_T_camera.compose(gtsam.Pose3(sighting.camera_T_tag))
+        if sighting.tag_id not in self._landmarks:
+            pending.values.insert(key, pending.guess.pose.compose(imu_T_tag))
+            self._landmarks.add(sighting.tag_id)
+            self.counters["tag_landmarks"] = self.counters.get("tag_landmarks", 0) + 1
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(factors.make_pose_between_factor((X(k), key), imu_T_tag, sighting.covariance, self.tag_kernel, self.tag_kernel_k))
+        self.counters["tag_landmark_factors"] = self.counters.get("tag_landmark_factors", 0) + 1
+        if pending is not None:
+            pending.factors.push_back(graph)
+            return None
         return graph
 
     def keyframe_index_of(self, stamp_s: float) -> int | None:
@@ -505,6 +541,8 @@ class KeyframeBuilder:
         kf.values.insert(V(k), g.velocity)
         kf.values.insert(B(k), g.bias)
         kf.timestamps.update({X(k): t, V(k): t, B(k): t})
+        for tag_id in self._landmarks:  # the landmarks stay in the window
+            kf.timestamps[self.landmark_key(tag_id)] = t
         if kf.prior is not None:
             kf.factors.add(gtsam.PriorFactorPose3(X(k), g.pose, factors.gaussian(kf.prior.pose)))
             kf.factors.add(gtsam.PriorFactorVector(V(k), g.velocity, factors.gaussian(kf.prior.velocity)))

@@ -85,6 +85,8 @@ def run(
     reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
     if config.lidar.enabled and not reader.has("points"):  # no /points: every estimator exactly as without a LiDAR
         config = config.model_copy(update={"lidar": config.lidar.model_copy(update={"enabled": False})})
+    if config.camera.enabled and not reader.has("image"):  # no images: every estimator exactly as without a camera
+        config = config.model_copy(update={"camera": config.camera.model_copy(update={"enabled": False})})
     names = _runnable(names, config, reader)
     estimators, context = make_estimators(names, config, robot)  # one front end and one ekf for all of them
     summary = reader.summary

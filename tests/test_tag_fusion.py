@@ -180,7 +180,8 @@ def test_a_log_without_camera_streams_runs_as_without_tags(tmp_path):
     for name in ("ekf", "graph"):
         assert _same(a[name].trajectory(), b[name].trajectory())
     assert _same(a["ekf"].trajectory(), b["ekf_notags"].trajectory())
-    assert b["ekf"].summary["tags"].get("images", 0) == 0 and "tags" not in b["ekf_notags"].summary
+    # no images in the log: the camera is off for the run, as the LiDAR is without /points
+    assert "tags" not in b["ekf"].summary and "tags" not in b["ekf_notags"].summary
 
 
 # ----------------------------------------------------------------------------- 6. landmarks
@@ -199,3 +200,21 @@ def test_unmapped_tags_become_landmarks_of_graph_and_batch(room_log, tmp_path):
         assert metrics["estimators"][name]["ate_rmse_m"] <= 0.02
     graph = summary["graph"]["summary"]
     assert graph["fallbacks"] == 0 and graph["tag_landmark_factors"] >= 0.8 * graph["ekf"]["tags"]["tags_unmapped"]
+
+
+@pytest.mark.slow
+def test_landmarks_alone_without_a_tag_map_hold_the_heading(room_log, tmp_path):
+    """No tag map: every tag seen is a landmark; re-seeing one corrects the heading the legs and IMU lose."""
+    from fgquad.pipeline import compare
+
+    config = load_config(TAGS_ROOM, {"camera": {"tag_map": None, "landmarks": True}})
+    names = ["graph", "graph_notags", "batch"]
+    metrics = compare(room_log, config, names, tmp_path)
+    assert not metrics["failed"]
+    m = metrics["estimators"]
+    print({n: (round(m[n]["ate_rmse_m"] * 100, 2), round(m[n]["end_yaw_deg"], 3)) for n in names}, "[cm, deg]")
+    summary = json.loads((tmp_path / "summary.json").read_text())["estimators"]["graph"]["summary"]
+    assert summary["tag_landmarks"] == 8 and "tag_poses" not in summary["ekf"]["tags"]  # no map: no pose, no map frame
+    assert abs(m["graph"]["end_yaw_deg"]) <= 0.5  # the issue's target (on the full log: 0.03 deg, without tags 1.16)
+    assert abs(m["graph"]["end_yaw_deg"]) < abs(m["graph_notags"]["end_yaw_deg"])
+    assert abs(m["batch"]["end_yaw_deg"]) <= 0.5

@@ -169,7 +169,7 @@ class BuildContext:
         from fgquad.frontend.frontend import make_frontend
 
         c = self.config
-        key = (self.lidar and c.lidar.enabled, self.camera and c.camera.enabled and c.camera.tag_map is not None)
+        key = (self.lidar and c.lidar.enabled, self.camera and c.camera.enabled and (c.camera.tag_map is not None or c.camera.landmarks))
         if self.building is not None:
             self._dependents.setdefault(key, set()).add(self.building)
         if key not in self._shared:

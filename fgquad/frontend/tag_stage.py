@@ -292,16 +292,17 @@ def _detector(family: str) -> TagDetector:
 
 
 def make_tag_stage(config: FgquadConfig, robot: RobotModel) -> TagStage | None:
-    """Unpack ``config.camera`` into a :class:`TagStage`; None when it is disabled or has no tag map.
+    """Unpack ``config.camera`` into a :class:`TagStage`; None when it is disabled, or has neither a tag
+    map nor ``landmarks`` (without a map, every tag seen is a landmark: no pose, no map frame).
 
     Raises:
         ConfigError: a tag map file that is missing or malformed, a tag id in it twice, a non-rotation.
         CameraError: an unknown tag family.
     """
     c = config.camera
-    if not c.enabled or c.tag_map is None:
+    if not c.enabled or (c.tag_map is None and not c.landmarks):
         return None
-    tag_map = load_tag_map(c.tag_map, c.family, c.default_size_m)
+    tag_map = load_tag_map(c.tag_map, c.family, c.default_size_m) if c.tag_map is not None else {}
     return TagStage(
         robot.base_T_camera, tag_map, _detector(c.family), default_size_m=c.default_size_m, sigma_px=c.sigma_px,
         rate_hz=c.rate_hz, latency_s=c.latency_s, gate_chi2=c.gate_chi2, max_reprojection_px=c.max_reprojection_px,

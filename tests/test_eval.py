@@ -354,7 +354,8 @@ def test_go1_ground_truth_path_length_is_the_documented_lap():
 
 ESTIMATOR_KEYS = {
     "ate_rmse_m", "ate_max_m", "rpe_trans_pct", "ddt_pct", "rmse_rpy_deg", "rmse_velocity_mps",
-    "end_xy_m", "end_yaw_deg", "end_xy_pct", "end_xy_heading_corrected_m", "output_rate_hz", "update_ms_p50", "update_ms_p99", "realtime_factor",
+    "end_xy_m", "end_yaw_deg", "end_xy_pct", "end_xy_heading_corrected_m", "nees", "output_rate_hz", "update_ms_p50", "update_ms_p99",
+    "realtime_factor",
 }  # fmt: skip
 
 
@@ -385,6 +386,38 @@ def test_evaluate_returns_exactly_the_metrics_schema(scored):
     assert ekf["rmse_velocity_mps"] is None  # the noisy estimate has no velocity output
     assert exact["ate_rmse_m"] < 1e-9 and exact["end_xy_m"] < 1e-9 and exact["rmse_velocity_mps"] < 0.01
     assert ekf["end_xy_pct"] == pytest.approx(100.0 * ekf["end_xy_m"] / out["path_length_m"], rel=0.05)
+
+
+@pytest.mark.parametrize("scale", [1.0, 4.0])
+def test_nees_is_3_for_an_honest_covariance_and_shows_a_too_wide_one(rng, scale):
+    """Errors drawn from a known covariance (position in the world frame, orientation in the body
+    frame, R_true = R_est Exp(dθ)), the estimate in another frame (the first-pose alignment takes it
+    out): NEES ~3 each; the same errors under a covariance 4x too wide: ~3/4."""
+    t = np.arange(0.0, 60.0, 0.05)
+    truth = lissajous(t, with_velocity=False)
+    n = len(t)
+    L = np.array([[0.02, 0, 0, 0, 0, 0], [0.005, 0.01, 0, 0, 0, 0], [0, 0, 0.03, 0, 0, 0],
+                  [0, 0, 0, 0.004, 0, 0], [0, 0, 0, 0.001, 0.002, 0], [0, 0, 0, 0, 0, 0.006]])
+    C = L @ L.T
+    err = rng.normal(size=(n, 6)) @ L.T
+    err[0] = 0.0  # the first pose is where the alignment is made
+    p_est = truth.positions_xyz - err[:, :3]
+    q_est = (Rotation.from_quat(truth.orientations_quat_xyzw) * Rotation.from_rotvec(err[:, 3:]).inv()).as_quat()
+    covs = np.repeat((C * scale)[None], n, axis=0)
+    covs[0] = C * scale
+    est = Trajectory(t, p_est, q_est, None, covs)
+    yaw = Rotation.from_euler("z", 0.7)
+    moved = rigidly_moved(est, yaw, np.array([3.0, -1.0, 0.5]))
+    moved = Trajectory(moved.timestamps_s, moved.positions_xyz, moved.orientations_quat_xyzw, None,
+                       np.einsum("ij,njk,lk->nil", np.block([[yaw.as_matrix(), np.zeros((3, 3))], [np.zeros((3, 3)), np.eye(3)]]),
+                                 covs, np.block([[yaw.as_matrix(), np.zeros((3, 3))], [np.zeros((3, 3)), np.eye(3)]])))
+    out = metrics.evaluate(truth, {"est": moved}, None, EvalConfig(), "nees.mcap")["estimators"]["est"]["nees"]
+    for key in ("position", "orientation"):
+        assert out[key] == pytest.approx(3.0 / scale, rel=0.12), (key, out)
+
+
+def test_nees_is_none_without_covariances(scored):
+    assert scored[2]["estimators"]["exact"]["nees"] is None
 
 
 def test_plots_and_report_are_written(tmp_path, scored):

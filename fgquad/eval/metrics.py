@@ -304,6 +304,33 @@ def _rpy(a: Association, al: Alignment) -> dict[str, Result]:
     return {axis: Result(axis, "deg", diff[:, k], t, al, len(a), a.n_dropped_nonfinite) for k, axis in enumerate(RPY)}
 
 
+def _nees(a: Association, al: Alignment) -> dict[str, float] | None:
+    """Mean NEES of position and of orientation (3 dof each; 3 when the covariance is honest), after the
+    first-pose alignment (translation and yaw: the directions no proprioceptive estimator observes start
+    at zero error, as its covariance does). The covariance is (δp world [m], δθ body [rad]), the
+    reference pose R = R_est Exp(δθ); the aligned position error is compared with R_al P_pp R_al^T.
+    None without covariances; poses whose blocks are not positive definite are left out."""
+    est, ref = a.estimate, a.reference
+    if est.pose_covariances is None or len(est) == 0:
+        return None
+    P = np.asarray(est.pose_covariances, float)
+    e_p = est.positions_xyz @ al.rotation.T + al.translation - ref.positions_xyz
+    R_est = Rotation.from_matrix(al.rotation) * Rotation.from_quat(est.orientations_quat_xyzw)
+    e_th = (R_est.inv() * Rotation.from_quat(ref.orientations_quat_xyzw)).as_rotvec()
+    P_pp = np.einsum("ij,njk,lk->nil", al.rotation, P[:, :3, :3], al.rotation)
+    out = {}
+    for key, e, C in (("position", e_p, P_pp), ("orientation", e_th, P[:, 3:, 3:])):
+        finite = np.all(np.isfinite(C), axis=(1, 2))
+        w, V = np.linalg.eigh(np.where(finite[:, None, None], 0.5 * (C + np.swapaxes(C, 1, 2)), np.eye(3)))
+        ok = finite & (w[:, 0] > 1e-12 * np.maximum(w[:, -1], 1e-300))
+        if not np.any(ok):
+            out[key] = None
+            continue
+        z = np.einsum("nji,nj->ni", V[ok], e[ok])  # the error in each covariance's eigenbasis
+        out[key] = _num(float(np.mean(np.sum(z**2 / w[ok], axis=1))))
+    return out
+
+
 def _first_pose(a: Association) -> Alignment:
     ref, est = a.reference, a.estimate
     return first_pose_yaw_alignment(ref.positions_xyz[0], ref.orientations_quat_xyzw[0], est.positions_xyz[0], est.orientations_quat_xyzw[0])
@@ -522,6 +549,7 @@ def _score(
     al4 = _first_pose(a)
     vel_res = _optional(lambda: _velocity(a, al4, ref_velocity, name), "velocity RMSE", name)
     rpy = _rpy(a, al4)
+    nees = _nees(a, al4)
     drift = _end_drift(a, cum_distance)
     timing = timing or {}
     return {
@@ -535,6 +563,7 @@ def _score(
         "end_yaw_deg": _num(abs(drift.yaw_error_deg)),
         "end_xy_pct": _num(drift.xy_pct),
         "end_xy_heading_corrected_m": _num(drift.xy_heading_corrected_m),
+        "nees": nees,  # {"position", "orientation"}: mean, 3 when honest; None without covariances
         **{k: _num(timing.get(k)) for k in TIMING_KEYS},
     }
 

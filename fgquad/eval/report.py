@@ -42,6 +42,7 @@ ACCURACY_COLUMNS: list[tuple[str, Callable[[Entry], str]]] = [
     ("end xy [%]", lambda e: _fmt(e.get("end_xy_pct"), 2)),
     ("end yaw [deg]", lambda e: _fmt(e["end_yaw_deg"], 2)),
     ("end xy, true heading [m]", lambda e: _fmt(e.get("end_xy_heading_corrected_m"), 3)),
+    ("NEES pos / rot (3 if honest)", lambda e: " / ".join(_fmt((e.get("nees") or {}).get(k), 2) for k in ("position", "orientation"))),
 ]
 RUNTIME_COLUMNS: list[tuple[str, Callable[[Entry], str]]] = [
     ("rate [Hz]", lambda e: _fmt(e["output_rate_hz"], 1)),
@@ -70,6 +71,11 @@ LEGEND = """\
   at every step (each step of its path turned by its yaw error there): the part of the
   end error the translation made (leg speed, side slip). The rest is the heading's: gyro
   bias and scale, which no proprioceptive sensor observes.
+- **NEES pos / rot** — normalised estimation error squared of the position and of the
+  orientation (3 dof each) under the estimator's own covariance, averaged over the matched
+  poses, after the first-pose alignment (translation + yaw, which start at zero error as the
+  covariance does): 3 when the covariance is honest, below 3 when it is too wide, above when
+  it is too narrow. `–` when the estimator gives no covariance.
 - **distance travelled** — horizontal length of the reference path smoothed over 0.1 s.
 - **rate, update p50/p99, real-time factor** — estimator output rate, wall time spent per
   output (median, 99th percentile), and log duration / total processing time (> 1 is

@@ -36,14 +36,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fgquad.errors import LidarError
+from fgquad.frontend.late import available_at, pose_from_estimate, pose_mahalanobis2
 from fgquad.frontend.samples import LidarDelta, LidarPose, LidarResult, LidarScan
 from fgquad.geometry import (
     invert_pose,
-    matrix_from_quat_xyzw,
     pose_adjoint,
     pose_matrix,
     rpy_matrix,
-    so3_log,
 )
 from fgquad.lidar.preprocess import SweepMotion
 from fgquad.lidar.worker import ScanJob, ScanOutcome, ScanProcessor, ScanWorker
@@ -57,10 +56,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 CHI2_6_9999 = 27.856  # χ²(6) at probability 0.9999: the Mahalanobis gate of a pose against its prediction
-
-
-def pose_from_estimate(est: StateEstimate) -> np.ndarray:
-    return pose_matrix(matrix_from_quat_xyzw(est.world_q_base_xyzw), est.world_p_base)
 
 
 @dataclass
@@ -252,12 +247,10 @@ class LidarStage:
         self.latencies_s.append(outcome.elapsed_s)
         if result is None:
             return
-        # a configured latency is a floor: a result is never used before its processing ended; and
-        # the scans are processed one after the other, so none is out before the one before it
-        delay = outcome.elapsed_s if self.latency_s is None else max(self.latency_s, outcome.elapsed_s)
-        if self.offline:
-            delay = self.latency_s or 0.0
-        result.available_s = max(job.end_s + delay, self._last_available_s)
+        if self.offline:  # exactly the configured latency, however long it took
+            result.available_s = available_at(job.end_s, 0.0, self.latency_s or 0.0, self._last_available_s)
+        else:
+            result.available_s = available_at(job.end_s, outcome.elapsed_s, self.latency_s, self._last_available_s)
         self._last_available_s = result.available_s
         self._ready.append(result)
 
@@ -271,7 +264,7 @@ class LidarStage:
         measured = world_T_lidar @ self.lidar_T_base
         Ad = self._Ad_lidar_base
         cov = Ad @ lidar_cov @ Ad.T
-        if pose_cov is not None and not self._within_gate(world_T_base, pose_cov, measured, cov):
+        if pose_cov is not None and pose_mahalanobis2(world_T_base, pose_cov, measured, cov) > self.gate_chi2:
             self.counters["scans_rejected_gate"] += 1
             self._rejected_in_a_row += 1
             if self._rejected_in_a_row == self.WARN_REJECTED:
@@ -282,21 +275,6 @@ class LidarStage:
         self._rejected_in_a_row = 0
         self.counters["lidar_poses"] += 1
         return LidarPose(stamp_s, stamp_s, measured, cov, world_T_base, fitness, rmse, eig)
-
-    def _within_gate(self, predicted: np.ndarray, pred_cov: np.ndarray, measured: np.ndarray, cov: np.ndarray) -> bool:
-        rel = invert_pose(predicted) @ measured
-        xi = np.r_[so3_log(rel[:3, :3]), rel[:3, 3]]  # [δθ, δt] in the base frame
-        P = np.zeros((6, 6))  # the estimate's covariance is (δp world, δθ base): reorder and move δp to the base frame
-        R = predicted[:3, :3]
-        P[0:3, 0:3] = pred_cov[3:6, 3:6]
-        P[3:6, 3:6] = R.T @ pred_cov[0:3, 0:3] @ R
-        P[0:3, 3:6] = pred_cov[3:6, 0:3] @ R
-        P[3:6, 0:3] = P[0:3, 3:6].T
-        try:
-            d2 = float(xi @ np.linalg.solve(P + cov, xi))
-        except np.linalg.LinAlgError:
-            return False
-        return d2 <= self.gate_chi2
 
     def _odometry(self, out: tuple, stamp_s: float) -> LidarDelta:
         """An odometry increment since the previous scan (KISS-ICP with the estimate's motion as its prior)."""

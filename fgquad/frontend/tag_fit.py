@@ -188,27 +188,3 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, a: float) -> np.ndarray:
     """The pose a fraction ``a`` of the way from T0 to T1 (position linear, rotation along the geodesic)."""
     R = T0[:3, :3] @ so3_exp(a * so3_log(T0[:3, :3].T @ T1[:3, :3]))
     return pose_matrix(R, (1.0 - a) * T0[:3, 3] + a * T1[:3, 3])
-
-
-def estimate_covariance(world_T_base: np.ndarray, pose_cov: np.ndarray) -> np.ndarray:
-    """An estimate's pose covariance, (δp world, δθ base), in the measurements' order [δθ, δt] (base frame)."""
-    R = world_T_base[:3, :3]
-    P = np.zeros((6, 6))
-    P[0:3, 0:3] = pose_cov[3:6, 3:6]
-    P[3:6, 3:6] = R.T @ pose_cov[0:3, 0:3] @ R
-    P[0:3, 3:6] = pose_cov[3:6, 0:3] @ R
-    P[3:6, 0:3] = P[0:3, 3:6].T
-    return P
-
-
-def pose_mahalanobis2(predicted: np.ndarray, pred_cov: np.ndarray, measured: np.ndarray, cov: np.ndarray) -> float:
-    """Squared Mahalanobis distance of a measured base pose from the prediction (as the LiDAR stage's gate).
-
-    ``pred_cov`` is the estimate's (δp world, δθ base); ``cov`` the measurement's [δθ, δt] (base frame).
-    """
-    rel = invert_pose(predicted) @ measured
-    xi = np.r_[so3_log(rel[:3, :3]), rel[:3, 3]]
-    try:
-        return float(xi @ np.linalg.solve(estimate_covariance(predicted, pred_cov) + cov, xi))
-    except np.linalg.LinAlgError:
-        return float("inf")

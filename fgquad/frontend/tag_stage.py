@@ -35,16 +35,19 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fgquad.errors import CameraError
-from fgquad.frontend.lidar_stage import pose_from_estimate
+from fgquad.frontend.late import (
+    available_at,
+    estimate_covariance,
+    pose_from_estimate,
+    pose_mahalanobis2,
+)
 from fgquad.frontend.samples import ImageArrived, TagPose, TagResult, TagSighting
 from fgquad.frontend.tag_fit import (
     MappedTag,
-    estimate_covariance,
     fit_camera_T_map,
     fit_map_T_world,
     interpolate_pose,
     load_tag_map,
-    pose_mahalanobis2,
 )
 from fgquad.geometry import invert_pose, pose_adjoint
 
@@ -178,9 +181,7 @@ class TagStage:
                 results.append(pose)
         elapsed = time.perf_counter() - t0
         self.latencies_s.append(elapsed)
-        delay = elapsed if self.latency_s is None else max(self.latency_s, elapsed)
-        available_s = max(image.stamp_s + delay, self._last_available_s)  # images are processed one after the other
-        self._last_available_s = available_s
+        available_s = self._last_available_s = available_at(image.stamp_s, elapsed, self.latency_s, self._last_available_s)
         for r in results:
             r.available_s = available_s
             self._ready.append(r)

@@ -363,28 +363,27 @@ def _foot_sphere_radius(urdf_path: Path, link: str) -> float:
     return max(radii, default=0.0)
 
 
+def _explicit_mount(base_p: list[float] | None, base_rpy: list[float] | None) -> np.ndarray | None:
+    """(4, 4) base_T_sensor from a config's explicit position [m] and roll-pitch-yaw [rad] (a missing
+    one is zero); None when neither is given (the URDF frame or the identity then)."""
+    if base_p is None and base_rpy is None:
+        return None
+    base_T_sensor = np.eye(4)
+    if base_p is not None:
+        base_T_sensor[:3, 3] = base_p
+    if base_rpy is not None:
+        base_T_sensor[:3, :3] = rpy_matrix(np.asarray(base_rpy, float))
+    return base_T_sensor
+
+
 def load_robot(config: RobotConfig) -> RobotModel:
     """Build a :class:`RobotModel` from the robot section of the config."""
     path, package_dirs = resolve_urdf(config.urdf)
     mount = config.imu
     base_p_imu = np.asarray(mount.base_p_imu, float) if mount.base_p_imu is not None else None
     base_R_imu = rpy_matrix(np.asarray(mount.base_rpy_imu, float)) if mount.base_rpy_imu is not None else None
-    lidar = config.lidar
-    base_T_lidar = None
-    if lidar.base_p_lidar is not None or lidar.base_rpy_lidar is not None:
-        base_T_lidar = np.eye(4)
-        if lidar.base_p_lidar is not None:
-            base_T_lidar[:3, 3] = lidar.base_p_lidar
-        if lidar.base_rpy_lidar is not None:
-            base_T_lidar[:3, :3] = rpy_matrix(np.asarray(lidar.base_rpy_lidar, float))
-    camera = config.camera
-    base_T_camera = None
-    if camera.base_p_camera is not None or camera.base_rpy_camera is not None:
-        base_T_camera = np.eye(4)
-        if camera.base_p_camera is not None:
-            base_T_camera[:3, 3] = camera.base_p_camera
-        if camera.base_rpy_camera is not None:
-            base_T_camera[:3, :3] = rpy_matrix(np.asarray(camera.base_rpy_camera, float))
+    base_T_lidar = _explicit_mount(config.lidar.base_p_lidar, config.lidar.base_rpy_lidar)
+    base_T_camera = _explicit_mount(config.camera.base_p_camera, config.camera.base_rpy_camera)
     return RobotModel(
         path,
         package_dirs,
@@ -395,7 +394,7 @@ def load_robot(config: RobotConfig) -> RobotModel:
         base_R_imu=base_R_imu,
         imu_frame=mount.frame,
         base_T_lidar=base_T_lidar,
-        lidar_frame=lidar.frame,
+        lidar_frame=config.lidar.frame,
         base_T_camera=base_T_camera,
-        camera_frame=camera.frame,
+        camera_frame=config.camera.frame,
     )

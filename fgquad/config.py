@@ -546,9 +546,26 @@ class PathConfig(_Model):
 
 
 class GaitConfig(_Model):
+    """The simulated gait: its footfall pattern and planned swing and stance per foot [s].
+
+    ``pattern``: ``trot`` (diagonal pairs), ``pace`` (lateral pairs), ``bound`` (front and
+    rear pairs), each pair half a cycle apart, or ``walk`` (one foot at a time, a quarter
+    cycle apart, which needs ``stance_s >= 3 swing_s``). See :mod:`fgquad.sim.gait`.
+    """
+
+    pattern: Literal["trot", "walk", "pace", "bound"] = "trot"
     swing_s: float = Field(0.3, gt=0.0)
     stance_s: float = Field(0.3, gt=0.0)
     step_height_m: float = Field(0.08, ge=0.0)
+
+    @model_validator(mode="after")
+    def _one_foot_in_swing(self) -> GaitConfig:
+        if self.pattern == "walk" and self.stance_s < 3.0 * self.swing_s - 1e-9:
+            raise ValueError(
+                f"a walk swings one foot at a time, so stance_s must be at least 3 * swing_s "
+                f"(got swing_s {self.swing_s:g} s, stance_s {self.stance_s:g} s: need stance_s >= {3.0 * self.swing_s:g} s)"
+            )
+        return self
 
 
 class SimRatesConfig(_Model):

@@ -77,6 +77,22 @@ def resolve_urdf(urdf: str) -> tuple[Path, list[str]]:
     return path, [str(path.parent), str(path.parent.parent)]
 
 
+IK_TOLERANCE_M = 1e-3  # the largest foot position error inverse_kinematics accepts [m]
+
+
+class ReachError(RobotError):
+    """Inverse kinematics that leaves a foot off its target.
+
+    Attributes:
+        limits: (foot, joint, "lower" | "upper", limit [rad]) of every joint of the feet
+            off target that sits at a limit.
+    """
+
+    def __init__(self, message: str, limits: list[tuple[str, str, str, float]]) -> None:
+        super().__init__(message)
+        self.limits = limits
+
+
 @dataclass(frozen=True)
 class FootInfo:
     name: str
@@ -317,7 +333,8 @@ class RobotModel:
         """Joint positions that put every foot at its target (base frame), damped Gauss-Newton.
 
         Raises:
-            RobotError: the targets are out of reach (residual above 1 mm).
+            ReachError: a foot ends more than ``IK_TOLERANCE_M`` off its target; the message
+                names the foot, the joints at a limit and the leg's reach.
         """
         q = np.array(self.q_neutral if q0 is None else q0, dtype=float)
         lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
@@ -331,10 +348,38 @@ class RobotModel:
                 dq = J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(3), err[i])
                 q[foot.v_indices] += dq
             q = np.clip(q, lo, hi) if np.all(np.isfinite(lo)) else q
-        residual = float(np.max(np.abs(base_p_feet_target - self.base_p_feet(q))))
-        if residual > 1e-3:
-            raise RobotError(f"inverse kinematics did not converge (residual {residual * 1e3:.1f} mm)")
+        residual = np.max(np.abs(base_p_feet_target - self.base_p_feet(q)), axis=1)
+        if np.max(residual) > IK_TOLERANCE_M:
+            raise self._reach_error(base_p_feet_target, q, residual)
         return q
+
+    def _reach_error(self, base_p_feet_target: np.ndarray, q: np.ndarray, residual: np.ndarray) -> ReachError:
+        """What stopped the IK, per foot off its target (worst first): the joints at a limit,
+        and how far the target is from the leg's first joint against the neutral (stretched) leg."""
+        lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
+        neutral = self.base_p_feet(self.q_neutral)  # also places every joint (self.data.oMi)
+        causes, limits = [], []
+        for i in np.argsort(-residual):
+            if residual[i] <= IK_TOLERANCE_M:
+                break
+            foot = self.feet[i]
+            at_limit = []
+            for name in foot.joint_names:
+                k = self.model.joints[self.model.getJointId(name)].idx_q
+                for bound, side in ((lo[k], "lower"), (hi[k], "upper")):
+                    if np.isfinite(bound) and abs(q[k] - bound) < 1e-9:
+                        at_limit.append(f"{name} at its {bound:.3f} rad {side} limit")
+                        limits.append((foot.name, name, side, float(bound)))
+            hip = self.data.oMi[self.model.getJointId(foot.joint_names[0])].translation
+            reach = (
+                f"target {np.linalg.norm(base_p_feet_target[i] - hip):.3f} m from {foot.joint_names[0]}, "
+                f"{np.linalg.norm(neutral[i] - hip):.3f} m at the neutral pose"
+            )
+            causes.append(
+                f"{foot.name} off its target by {residual[i] * 1e3:.1f} mm > {IK_TOLERANCE_M * 1e3:g} mm: "
+                f"{', '.join(at_limit) or 'no joint at a limit'}; {reach}"
+            )
+        return ReachError("inverse kinematics: " + "; ".join(causes), limits)
 
     def describe(self) -> dict[str, object]:
         return {

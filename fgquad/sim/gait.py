@@ -1,11 +1,18 @@
-"""Trot schedule: planned and true (jittered) lift-off and touchdown times per foot.
+"""Gait schedules: planned and true (jittered) lift-off and touchdown times per foot.
 
-Diagonal pairs come from the signs of the nominal foot positions (x * y > 0 is one pair),
-so no foot names are assumed. Pair 0 swings at ``start + k T``, pair 1 half a cycle
-later (T = swing + stance). The true lift-off and touchdown of every step are the
-planned ones plus offsets drawn from N(0, jitter), clipped to keep every swing and
-stance positive; the kinematics and the foot sensors follow the true timing, the gait
-plan the planned one.
+A periodic gait is one cycle T = swing + stance per foot, each foot lifting off at
+``start + (offset + k) T`` with its phase offset in cycles. The offsets of each pattern
+come from the signs of the nominal foot positions, so no foot names are assumed:
+
+- trot: diagonal pairs (sign of x * y), half a cycle apart;
+- pace: lateral pairs (sign of y), left first, half a cycle apart;
+- bound: front and rear pairs (sign of x), front first, half a cycle apart;
+- walk: one foot at a time in the lateral sequence left hind, left front, right hind,
+  right front at 0, 1/4, 1/2, 3/4 of a cycle (one foot per quadrant; swing <= T / 4).
+
+The true lift-off and touchdown of every step are the planned ones plus offsets drawn
+from N(0, jitter), clipped to keep every swing and stance positive; the kinematics and
+the foot sensors follow the true timing, the gait plan the planned one.
 """
 
 from __future__ import annotations
@@ -18,6 +25,23 @@ from fgquad.errors import RobotError
 
 _EPS_S = 1e-9  # planned events sit on sensor stamps; compare with a tolerance
 
+PATTERNS = ("trot", "walk", "pace", "bound")
+# walk: (is left, is hind) -> phase offset, lateral sequence LH, LF, RH, RF
+_WALK_OFFSETS = {(True, True): 0.0, (True, False): 0.25, (False, True): 0.5, (False, False): 0.75}
+
+
+def _planar(base_p_feet_nominal: np.ndarray, pattern: str) -> np.ndarray:
+    xy = np.asarray(base_p_feet_nominal, dtype=float)[:, :2]
+    if np.any(np.abs(xy) < 1e-6):
+        raise RobotError(f"{pattern} needs every nominal foot off the body axes (nonzero x and y)")
+    return xy
+
+
+def _two_groups(groups: np.ndarray, pattern: str, what: str) -> np.ndarray:
+    if groups.min() == groups.max():
+        raise RobotError(f"{pattern} needs feet on both {what}")
+    return groups
+
 
 def trot_pairs(base_p_feet_nominal: np.ndarray) -> np.ndarray:
     """Pair index (0 or 1) per foot: diagonal feet share the sign of x * y.
@@ -25,13 +49,31 @@ def trot_pairs(base_p_feet_nominal: np.ndarray) -> np.ndarray:
     Raises:
         RobotError: a foot on a body axis, or a pair left empty.
     """
-    xy = np.asarray(base_p_feet_nominal, dtype=float)[:, :2]
-    if np.any(np.abs(xy) < 1e-6):
-        raise RobotError("trot needs every nominal foot off the body axes (nonzero x and y)")
-    pairs = (xy[:, 0] * xy[:, 1] < 0.0).astype(int)
-    if pairs.min() == pairs.max():
-        raise RobotError("trot needs feet on both diagonals")
-    return pairs
+    xy = _planar(base_p_feet_nominal, "trot")
+    return _two_groups((xy[:, 0] * xy[:, 1] < 0.0).astype(int), "trot", "diagonals")
+
+
+def phase_offsets(pattern: str, base_p_feet_nominal: np.ndarray) -> np.ndarray:
+    """Each foot's lift-off phase in cycles, in [0, 1), for one of :data:`PATTERNS`.
+
+    Raises:
+        RobotError: an unknown pattern, a foot on a body axis, a pair left empty, or
+            (walk) not exactly one foot per quadrant.
+    """
+    if pattern == "trot":
+        return 0.5 * trot_pairs(base_p_feet_nominal)
+    if pattern not in PATTERNS:
+        raise RobotError(f"unknown gait pattern '{pattern}' (known: {', '.join(PATTERNS)})")
+    xy = _planar(base_p_feet_nominal, pattern)
+    left, hind = xy[:, 1] > 0.0, xy[:, 0] < 0.0
+    if pattern == "pace":
+        return 0.5 * _two_groups((~left).astype(int), pattern, "sides")
+    if pattern == "bound":
+        return 0.5 * _two_groups(hind.astype(int), pattern, "ends (front and rear)")
+    quadrants = list(zip(left.tolist(), hind.tolist()))
+    if len(set(quadrants)) != len(quadrants) or len(quadrants) != 4:
+        raise RobotError("walk needs four feet, one in each quadrant of the base (front/rear x left/right)")
+    return np.array([_WALK_OFFSETS[q] for q in quadrants])
 
 
 @dataclass(frozen=True)
@@ -81,10 +123,10 @@ class GaitSchedule:
         self.duration_s = float(duration_s)
 
     @classmethod
-    def trot(
+    def periodic(
         cls,
         feet: tuple[str, ...],
-        pairs: np.ndarray,
+        offsets: np.ndarray,
         start_s: float,
         stop_s: float,
         swing_s: float,
@@ -94,18 +136,27 @@ class GaitSchedule:
         duration_s: float,
         rng: np.random.Generator,
     ) -> GaitSchedule:
-        """A trot from ``start_s`` until every foot has landed once more after ``stop_s``.
+        """A periodic gait from ``start_s`` until every foot has landed once more after ``stop_s``.
 
-        The number of cycles is chosen so that each foot's last stance has its middle
-        after the base stops (``stop_s``), i.e. the robot ends on its nominal stance.
+        Foot i lifts off at ``start_s + (offsets[i] + k) T``, T = swing + stance, for
+        k = 0 .. n - 1. Every foot makes the same number n of steps, chosen so that each
+        foot's last stance has its middle after the base stops (``stop_s``), i.e. the
+        robot ends on its nominal stance. The jitter is drawn foot by foot, lift-offs then
+        touchdowns.
+
+        Args:
+            offsets: per foot, the lift-off phase in cycles (see :func:`phase_offsets`).
         """
+        offsets = np.asarray(offsets, dtype=float)
+        if np.any(offsets < 0.0) or np.any(offsets >= 1.0):
+            raise RobotError("gait phase offsets must lie in [0, 1) cycles")
         cycle = swing_s + stance_s
-        first_mid_stance = start_s + swing_s + stance_s / 2
+        first_mid_stance = start_s + float(offsets.min()) * cycle + swing_s + stance_s / 2
         n = max(1, int(np.ceil((stop_s - first_mid_stance) / cycle)) + 1)
         limit = 0.4 * min(swing_s, stance_s)
         schedules = []
-        for pair in pairs:
-            lo = start_s + pair * cycle / 2 + cycle * np.arange(n)
+        for offset in offsets:
+            lo = start_s + offset * cycle + cycle * np.arange(n)
             td = lo + swing_s
             d_lo = np.clip(rng.normal(0.0, 1.0, n) * liftoff_jitter_s, -limit, limit)
             d_td = np.clip(rng.normal(0.0, 1.0, n) * touchdown_jitter_s, -limit, limit)

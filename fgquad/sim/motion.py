@@ -1,4 +1,4 @@
-"""The base's 6-DoF motion: a path, its time law, a standing height and trot sway.
+"""The base's 6-DoF motion: a path, its time law, a standing height and the gait's sway.
 
 Everything is evaluated as jets of time (value, first and second derivative), so the
 velocity, acceleration, angular velocity and angular acceleration are exact. The
@@ -8,6 +8,7 @@ orientation is world_R_base = Rz(yaw) Ry(pitch) Rx(roll), with yaw the path head
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,21 +18,26 @@ from fgquad.sim.smooth import Jet
 
 
 @dataclass(frozen=True)
-class Sway:
-    """Trot sway: lateral/vertical oscillation and roll/pitch at gait frequency.
+class SwayOffsets:
+    """The sway at N times, in the heading frame: lateral (left +) and downward offsets [m],
+    roll and pitch [rad], as jets."""
 
-    Lateral offset and roll follow the gait cycle (one side per half cycle), the height
-    and pitch follow the steps (twice per cycle). An envelope ramps the sway in over one
-    cycle from ``on_s`` and out over one cycle before ``off_s``.
+    lateral: Jet
+    down: Jet
+    roll: Jet
+    pitch: Jet
+
+
+@dataclass(frozen=True)
+class Sway:
+    """Sway at gait frequency, ramped in over one cycle from ``on_s`` and out over one
+    cycle before ``off_s``. The phase angle is 0 at ``on_s``, when the feet with phase
+    offset 0 lift off (see :mod:`fgquad.sim.gait`).
     """
 
     cycle_s: float
     on_s: float
     off_s: float
-    lateral_m: float = 0.01
-    vertical_m: float = 0.005
-    roll_rad: float = 0.02
-    pitch_rad: float = 0.01
 
     def envelope(self, t: np.ndarray) -> Jet:
         rise = Jet.smoothstep(t, self.on_s, self.cycle_s)
@@ -42,6 +48,77 @@ class Sway:
         """Gait phase angle 2 pi (t - on) / cycle [rad]."""
         w = 2.0 * np.pi / self.cycle_s
         return (Jet.time(t) - self.on_s) * w
+
+    def offsets(self, t: np.ndarray) -> SwayOffsets:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class TrotSway(Sway):
+    """Trot: lateral offset and roll follow the gait cycle (one side per half cycle), the
+    height and pitch follow the steps (twice per cycle)."""
+
+    lateral_m: float = 0.01
+    vertical_m: float = 0.005
+    roll_rad: float = 0.02
+    pitch_rad: float = 0.01
+
+    def offsets(self, t: np.ndarray) -> SwayOffsets:
+        env, phase = self.envelope(t), self.phase(t)
+        return SwayOffsets(
+            lateral=env * phase.sin() * self.lateral_m,
+            down=env * (phase * 2.0).cos() * self.vertical_m,
+            roll=env * phase.sin() * self.roll_rad,
+            pitch=env * (phase * 2.0).sin() * self.pitch_rad,
+        )
+
+
+@dataclass(frozen=True)
+class SideSway(Sway):
+    """Pace and walk: while the left feet swing (the first half cycle) the body shifts to
+    the right, over its support, and rolls left side down; height and pitch follow the
+    steps (twice per cycle). The pace's defaults rock it; :data:`SWAYS` gives the walk a
+    smaller shift."""
+
+    lateral_m: float = 0.02
+    vertical_m: float = 0.005
+    roll_rad: float = 0.06
+    pitch_rad: float = 0.005
+
+    def offsets(self, t: np.ndarray) -> SwayOffsets:
+        env, phase = self.envelope(t), self.phase(t)
+        return SwayOffsets(
+            lateral=env * phase.sin() * -self.lateral_m,
+            down=env * (phase * 2.0).cos() * self.vertical_m,
+            roll=env * phase.sin() * -self.roll_rad,
+            pitch=env * (phase * 2.0).sin() * self.pitch_rad,
+        )
+
+
+@dataclass(frozen=True)
+class BoundSway(Sway):
+    """Bound: the body pitches nose up while the front pair swings (the first half
+    cycle) and nose down while the rear pair does; it rises and falls with each pair."""
+
+    vertical_m: float = 0.008
+    pitch_rad: float = 0.05
+
+    def offsets(self, t: np.ndarray) -> SwayOffsets:
+        env, phase = self.envelope(t), self.phase(t)
+        zero = Jet.constant(0.0, np.asarray(t, dtype=float))
+        return SwayOffsets(
+            lateral=zero,
+            down=env * (phase * 2.0).cos() * self.vertical_m,
+            roll=zero,
+            pitch=env * phase.sin() * -self.pitch_rad,  # Ry(pitch) > 0 is nose down
+        )
+
+
+def _walk_sway(cycle_s: float, on_s: float, off_s: float) -> SideSway:
+    return SideSway(cycle_s, on_s, off_s, lateral_m=0.015, vertical_m=0.003, roll_rad=0.01, pitch_rad=0.005)
+
+
+SWAYS: dict[str, Callable[[float, float, float], Sway]] = {"trot": TrotSway, "pace": SideSway, "bound": BoundSway, "walk": _walk_sway}
 
 
 @dataclass
@@ -104,7 +181,7 @@ class BaseTrajectory:
         path: the ground path (progress in m, or rad turning in place).
         time_law: progress over time.
         height_m: base height above the stance feet [m].
-        sway: trot sway, or None for none.
+        sway: the gait's sway, or None for none.
     """
 
     def __init__(self, path: BasePath, time_law: TimeLaw, height_m: float, sway: Sway | None) -> None:
@@ -125,16 +202,13 @@ class BaseTrajectory:
         z = Jet.constant(self.height_m, t)
         roll = Jet.constant(0.0, t)
         pitch = Jet.constant(0.0, t)
-        # 2. trot sway in the heading frame
+        # 2. gait sway in the heading frame
         if self.sway is not None:
-            sw = self.sway
-            env, phase = sw.envelope(t), sw.phase(t)
-            lateral = env * phase.sin() * sw.lateral_m
-            x = x - lateral * yaw.sin()
-            y = y + lateral * yaw.cos()
-            z = z - env * (phase * 2.0).cos() * sw.vertical_m
-            roll = env * phase.sin() * sw.roll_rad
-            pitch = env * (phase * 2.0).sin() * sw.pitch_rad
+            sway = self.sway.offsets(t)
+            x = x - sway.lateral * yaw.sin()
+            y = y + sway.lateral * yaw.cos()
+            z = z - sway.down
+            roll, pitch = sway.roll, sway.pitch
         # 3. orientation and its rates
         omega, alpha = _angular_rates(yaw, pitch, roll)
         return BaseMotion(

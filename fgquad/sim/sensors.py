@@ -69,8 +69,9 @@ def foot_loads(schedule: GaitSchedule, t: np.ndarray, full_scale: float, ramp_s:
 
     Each foot's contact weight w rises over ``ramp_s`` after its true touchdown and falls
     over ``ramp_s`` before its true lift-off. The body weight is shared by the loaded
-    feet: load = full_scale * w * (F / 2) / smax(sum w, F / 2), so two feet in trot
-    stance read ~full_scale each and four standing feet half of it.
+    feet: load = full_scale * w * (F / 2) / smax(sum w, F / 2), so two feet in stance (a
+    trot, pace or bound) read ~full_scale each, a walk's three 2/3 of it and four
+    standing feet half of it: the weight over the feet in stance.
     """
     t = np.asarray(t, dtype=float)
     w = np.zeros((len(t), len(schedule.feet)))

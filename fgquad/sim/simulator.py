@@ -1,6 +1,6 @@
-"""The simulator: a kinematic trotting legged robot written to an MCAP log with ground truth.
+"""The simulator: a kinematic legged robot (trot, walk, pace or bound) written to an MCAP log with ground truth.
 
-``simulate(config, out_path)`` builds the scenario (base path and time law, trot schedule
+``simulate(config, out_path)`` builds the scenario (base path and time law, gait schedule
 with jittered contact timing, footholds, swing arcs and slips), samples every sensor at
 its rate (with ``sim.lidar``, LiDAR sweeps ray-cast into ``sim.world``; with ``sim.camera``,
 images of ``sim.tags``) and writes the log
@@ -31,13 +31,13 @@ from fgquad.measurements import (
     ImuSample,
     JointState,
 )
-from fgquad.robot import RobotModel, load_robot
+from fgquad.robot import ReachError, RobotModel, load_robot
 from fgquad.sim import sensors
 from fgquad.sim.camera import make_pinhole_camera, make_sim_camera
 from fgquad.sim.feet import AppliedSlip, FootTrajectories, plan_footholds, resolve_slips
-from fgquad.sim.gait import GaitSchedule, trot_pairs
+from fgquad.sim.gait import GaitSchedule, phase_offsets
 from fgquad.sim.lidar import make_lidar
-from fgquad.sim.motion import BaseTrajectory, Sway
+from fgquad.sim.motion import SWAYS, BaseTrajectory
 from fgquad.sim.path import TimeLaw, make_path
 from fgquad.sim.smooth import step
 from fgquad.sim.tags import TagScene, make_tags
@@ -169,11 +169,11 @@ class Simulator:
         # 1. base path and when the base moves along it
         path, rate = make_path(cfg.path)
         time_law = TimeLaw(cfg.standing_s, path.length, rate, RAMP_S)
-        # 2. trot schedule from standing_s until all feet have landed after the stop
+        # 2. gait schedule from standing_s until all feet have landed after the stop
         nominal = self.nominal_base_p_feet()
-        schedule = GaitSchedule.trot(
+        schedule = GaitSchedule.periodic(
             self.feet,
-            trot_pairs(nominal),
+            phase_offsets(gait.pattern, nominal),
             start_s=cfg.standing_s,
             stop_s=time_law.end_s,
             swing_s=gait.swing_s,
@@ -184,7 +184,7 @@ class Simulator:
             rng=self._rng("gait"),
         )
         planned_end = max(float(s.planned_touchdown_s[-1]) for s in schedule.schedules)
-        sway = Sway(cycle_s=gait.swing_s + gait.stance_s, on_s=cfg.standing_s, off_s=planned_end)
+        sway = SWAYS[gait.pattern](gait.swing_s + gait.stance_s, cfg.standing_s, planned_end)
         base = BaseTrajectory(path, time_law, self.config.robot.standing_height_m, sway)
         # 3. footholds, slips and foot trajectories
         footholds = plan_footholds(schedule, base, nominal)
@@ -247,7 +247,8 @@ class Simulator:
         (smoothstep), so the foot lands on its planned foothold again.
 
         Raises:
-            RobotError: the feet leave the legs' reach (too fast or too tight a turn).
+            ReachError: a foot the legs cannot follow (too fast or too tight a turn); the
+                message names the time, the foot, the joints at a limit and the leg's reach.
         """
         motion = sc.base.evaluate(t)
         world_p_feet = sc.feet.world_p_feet(t)
@@ -281,10 +282,11 @@ class Simulator:
                     base_target = base_p_feet[k]
                 try:
                     q[k] = self.robot.inverse_kinematics(base_target, guess)
-                except RobotError as exc:
-                    raise RobotError(
-                        f"sim: feet out of reach at t = {t[k]:.2f} s ({exc}); lower the speed or yaw rate, "
-                        "widen the corners or shorten the gait"
+                except ReachError as exc:
+                    raise ReachError(
+                        f"sim: the legs cannot follow the feet at t = {t[k]:.2f} s ({exc}); lower the speed or yaw rate, "
+                        "widen the corners or shorten the gait",
+                        exc.limits,
                     ) from None
                 guess = q[k]
                 if rolling:

@@ -1,0 +1,20 @@
+# A Go1 walking (one foot at a time: left hind, left front, right hind, right front) one
+# lap of the 3 m square at 0.3 m/s: 2 s standing, ~39 s walking incl. the smooth start and
+# stop, its last steps, and ~4 s standing at the end, back where it started.
+# A walk needs stance_s >= 3 swing_s; at 0.5 m/s this one leaves the Go1's reach (its
+# knees stretch to their limit): shorten the cycle to swing 0.15 / stance 0.45 there.
+robot_file: ../robots/go1.yaml
+sim:
+  duration_s: 46.0
+  standing_s: 2.0
+  path:
+    kind: square
+    size_m: 3.0
+    speed_mps: 0.3
+    laps: 1.0
+    corner_radius_m: 0.3
+  gait:
+    pattern: walk
+    swing_s: 0.25
+    stance_s: 0.75
+    step_height_m: 0.06

@@ -379,6 +379,66 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from fgquad.sweep import run_sweep
+
+    out = _writable_dir(args.out)
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()] if args.estimators else None
+    with _sweep_progress() as on_result:
+        result = run_sweep(args.grid, out, names, address=args.address, workers=args.workers,
+                           keep_logs=True if args.keep_logs else None, on_result=on_result)
+    _print_sweep(result, out)
+    return 1 if result.failed else 0  # every output is written all the same
+
+
+@contextmanager
+def _sweep_progress() -> Iterator[Any]:
+    """A rich bar over the cells; each failed cell is printed above it as it comes."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = _console()
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("sweep", total=None)
+        state = {"failed": 0}
+
+        def on_result(res: Any, done: int, total: int) -> None:
+            if res.status != "ok":
+                state["failed"] += 1
+                bar.console.print(f"[red]failed[/red] {res.name}: {res.error}", highlight=False)
+            bar.update(task, total=total, completed=done,
+                       description=f"sweep: {res.name} ({res.wall_s:.0f} s)" + (f", {state['failed']} failed" if state["failed"] else ""))
+
+        yield on_result
+
+
+def _print_sweep(result: Any, out: Path) -> None:
+    """The mean ATE and end yaw per estimator over the cells that scored it, graph <= ekf, the failed cells."""
+    import statistics
+
+    ok = [r for r in result.table if r["status"] == "ok" and r["ate_rmse_m"] is not None]
+    print(f"{len(result.results)} cells, {len(result.failed)} failed, in {result.wall_s:.0f} s")
+    for name in dict.fromkeys(r["estimator"] for r in ok):
+        mine = [r for r in ok if r["estimator"] == name]
+        ate = statistics.mean(r["ate_rmse_m"] for r in mine)
+        yaw = statistics.mean(abs(r["end_yaw_deg"]) for r in mine)
+        print(f"  {name:<16} mean ATE {100 * ate:6.2f} cm   mean end yaw {yaw:5.2f} deg   ({len(mine)} cells)")
+    graph = [r for r in ok if r["estimator"] == "graph" and r["le_ekf"] is not None]
+    if graph:
+        print(f"  graph <= ekf in {sum(r['le_ekf'] for r in graph)} of {len(graph)} cells")
+    for res in result.failed:
+        print(f"failed: {res.name}: {res.error}")
+    print(f"wrote {out / 'summary.csv'}, {out / 'summary.md'}, the heatmaps and {out / 'cells'}/<cell>/metrics.json")
+
+
 # ----------------------------------------------------------------------------- parser
 
 
@@ -470,6 +530,15 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("--sigma-px", type=float, default=1.0, help="corner noise per axis for the tag poses' covariance [px]")
     q.add_argument("--out", help="output directory for camera.yaml and report.json")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("sweep", help="simulate, run and score a grid of scenarios (and real logs) on Dask; one table and plots")
+    p.add_argument("grid", metavar="GRID.yaml", help="the grid (docs/sweep.md)")
+    p.add_argument("--out", default="out/sweep", help="output directory (default out/sweep)")
+    p.add_argument("--estimators", help="comma-separated estimator names (default: the grid's)")
+    p.add_argument("--address", help="a Dask scheduler to run on (tcp://host:8786); default: a local cluster")
+    p.add_argument("--workers", type=int, help="local worker processes (default: the cores)")
+    p.add_argument("--keep-logs", action="store_true", help="keep each simulated log.mcap in its cell's folder")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("demo", help="simulate the default scenario and compare every estimator on it")
     common(p, "out/demo", True)

@@ -1,0 +1,114 @@
+"""The distributed engine under a sweep: Dask distributed (docs/sweep.md says why not Ray).
+
+``cluster(address, workers)`` gives a client: a local cluster of one single-threaded worker
+process per core by default (closed, its processes with it, when the block ends), or the
+scheduler at ``address``. ``map_cells`` submits the cells longest first and yields each
+result as it completes; a cell whose worker died comes back failed, by name.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from fgquad.sweep.cell import CellResult, failed, run_cell
+
+log = logging.getLogger(__name__)
+
+
+@contextmanager
+def cluster(address: str | None = None, workers: int | None = None) -> Iterator[Any]:
+    """A Dask client on a fresh local cluster, or on the scheduler at ``address`` (``tcp://host:8786``).
+
+    Args:
+        address: a running Dask scheduler; None: start a local cluster.
+        workers: local worker processes (default: the cores); ignored with ``address``.
+    """
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    if address is not None:
+        with Client(address) as client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    settings = {
+        "distributed.worker.daemon": False,  # a cell may start a process of its own (the LiDAR worker)
+        "distributed.scheduler.allowed-failures": 0,  # a cell that kills its worker fails; it is not retried
+        "distributed.worker.memory.target": False,  # cells hold little; no spilling to disk
+        "distributed.worker.memory.spill": False,
+    }
+    with (dask.config.set(settings), _main_hidden(), _quiet(),
+          tempfile.TemporaryDirectory(prefix="fgquad-dask-") as scratch):
+        local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                             silence_logs=logging.ERROR, local_directory=scratch, scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+        try:
+            with Client(local) as client:
+                yield client
+        finally:
+            local.close()
+
+
+def map_cells(client: Any, jobs: list[tuple[str, dict[str, Any], str | None, float]], estimators: list[str],
+              keep_logs: bool) -> Iterator[CellResult]:
+    """Run every job ``(name, config dict, log or None, expected log length [s])``, longest first;
+    yield each cell's result as it completes."""
+    from dask.distributed import as_completed
+
+    futures = {}
+    for name, config, log_path, length_s in jobs:
+        future = client.submit(run_cell, name, config, log_path, estimators, keep_logs, key=f"cell-{name}",
+                               priority=int(length_s * 10), pure=False)
+        futures[future] = name
+    try:
+        for future in as_completed(futures):
+            name = futures[future]
+            try:
+                yield future.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died under the cell (a crash, out of memory) or was lost
+                yield failed(name, exc)
+    finally:
+        client.cancel(list(futures))
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """The local scheduler's and nannies' INFO lines (start, stop, each cancelled key) held back: errors only."""
+    loggers = [logging.getLogger(name) for name in ("distributed", "distributed.scheduler", "distributed.nanny",
+                                                    "distributed.core", "distributed.http.proxy")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+@contextmanager
+def _main_hidden() -> Iterator[None]:
+    """Workers start by "spawn", which re-runs the parent's ``__main__`` unless it has no ``__spec__``
+    and no ``__file__``: ``python -m fgquad`` (no ``if __name__`` guard) would run the sweep again in
+    every worker. Each worker needs nothing from ``__main__`` (the cells' job lives in fgquad), so the
+    two are hidden while the cluster lives (a restarted worker spawns then too)."""
+    main = sys.modules.get("__main__")
+    missing = object()
+    saved = {k: main.__dict__.get(k, missing) for k in ("__spec__", "__file__")} if main is not None else {}
+    try:
+        for key in saved:
+            main.__dict__.pop(key, None)
+        if "__spec__" in saved:
+            main.__dict__["__spec__"] = None
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is missing:
+                main.__dict__.pop(key, None)
+            else:
+                main.__dict__[key] = value

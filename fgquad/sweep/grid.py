@@ -1,0 +1,231 @@
+"""A sweep grid file: its schema and its expansion into named cells.
+
+A grid is a base scenario, named axes whose values are config overrides (deep-merged
+dicts, in axis order), a ``seed`` axis, rules that patch the cells they match, and real
+logs with their configs. ``expand`` turns it into :class:`CellSpec` s, the product of the
+axes then the logs, each named by its labels (``go1-trot-0.2-seed0``). Paths in the file
+are relative to it; ``{data}`` in a log path is the shared data folder. See docs/sweep.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import Field, ValidationError, field_validator
+
+from fgquad.config_base import ConfigModel
+from fgquad.errors import ConfigError
+
+SEED_AXIS = "seed"
+_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+]*$")
+
+
+class GridError(ConfigError):
+    """A grid file that cannot be read or expanded (unknown key, clashing names, bad rule)."""
+
+
+class RuleConfig(ConfigModel):
+    """``set`` deep-merged into every cell whose labels match ``when`` (a label or a list of labels per axis)."""
+
+    when: dict[str, str | list[str]]
+    set: dict[str, Any]
+
+
+class LogCellConfig(ConfigModel):
+    """A real log scored as one cell: its config (a scenario or log YAML) and optional overrides."""
+
+    name: str
+    log: str
+    config: str | None = None
+    overrides: dict[str, Any] = Field(default_factory=dict)
+
+
+class DurationConfig(ConfigModel):
+    """How a simulated cell's ``sim.duration_s`` is found when the cell does not set it."""
+
+    auto: bool = True
+    tail_s: float = Field(2.0, ge=0.0)  # standing still after the last steps [s]
+
+
+class GridConfig(ConfigModel):
+    """The grid file (docs/sweep.md)."""
+
+    base: str | None = None  # scenario YAML under every simulated cell; None: the code defaults
+    estimators: list[str] = Field(default_factory=lambda: ["ekf", "graph"])
+    overrides: dict[str, Any] = Field(default_factory=dict)  # under every cell, before the axes
+    axes: dict[str, dict[str, dict[str, Any]]] = Field(default_factory=dict)
+    seed: list[int] = Field(default_factory=list)  # empty: the scenario's own seed
+    rules: list[RuleConfig] = Field(default_factory=list)
+    logs: list[LogCellConfig] = Field(default_factory=list)
+    duration: DurationConfig = Field(default_factory=DurationConfig)
+    keep_logs: bool = False
+
+    @field_validator("axes")
+    @classmethod
+    def _axes(cls, axes: dict[str, dict[str, dict[str, Any]]]) -> dict[str, dict[str, dict[str, Any]]]:
+        for axis, values in axes.items():
+            if axis == SEED_AXIS:
+                raise ValueError("the seed axis is the top-level 'seed: [0, 1, ...]'")
+            if not values:
+                raise ValueError(f"axis '{axis}' has no values")
+            for label in values:
+                if not _LABEL.match(label):
+                    raise ValueError(f"axis '{axis}': label '{label}' (letters, digits, '.', '_', '+' only)")
+        return axes
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """One cell: where its config comes from and what it overrides; picklable, no config built yet.
+
+    Attributes:
+        name: unique, folder-safe (``go1-trot-0.2-seed0``, or a log's name).
+        labels: axis -> label (``seed`` included); empty for a log cell.
+        scenario: the YAML under the overrides (absolute), or None for the code defaults.
+        overrides: nested dict deep-merged over it, ``robot_file`` already read into ``robot``.
+        log: a real log to score (absolute); None: simulate.
+        auto_duration: find ``sim.duration_s`` from the path (the cell does not set it).
+    """
+
+    name: str
+    labels: dict[str, str] = field(default_factory=dict)
+    scenario: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    log: str | None = None
+    auto_duration: bool = False
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A loaded grid: its settings, the axis names (table columns) and the cells."""
+
+    path: Path
+    config: GridConfig
+    axis_names: list[str]
+    cells: list[CellSpec]
+
+
+def load_grid(path: str | Path) -> Grid:
+    """Read and expand a grid file.
+
+    Raises:
+        GridError: unreadable file, unknown key, clashing cell names, a rule naming an unknown axis.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise GridError(f"grid file not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise GridError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+    if not isinstance(data, dict):
+        raise GridError(f"{path}: top level must be a mapping")
+    if isinstance(data.get("seed"), int):
+        data["seed"] = [data["seed"]]
+    try:
+        config = GridConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or "<root>"
+        what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+        raise GridError(f"{path}: {where}: {what}") from None
+    axis_names = [*config.axes, *([SEED_AXIS] if config.seed else [])]
+    cells = expand(config, path.parent)
+    return Grid(path, config, axis_names, cells)
+
+
+def expand(grid: GridConfig, folder: Path) -> list[CellSpec]:
+    """The product of the axes (in their order, then the seeds), then the logs, as named cells.
+
+    Args:
+        grid: the grid's settings.
+        folder: what the grid's relative paths are relative to.
+    """
+    axes = {name: dict(values) for name, values in grid.axes.items()}
+    for rule in grid.rules:
+        for axis, labels in rule.when.items():
+            known = set(axes.get(axis, {})) | ({str(s) for s in grid.seed} if axis == SEED_AXIS else set())
+            wanted = [labels] if isinstance(labels, str) else labels
+            unknown = [w for w in wanted if w not in known]
+            if unknown:
+                raise GridError(f"rule when {rule.when}: axis '{axis}' has no value '{unknown[0]}'")
+    cells: list[CellSpec] = []
+    if axes or grid.seed or grid.base is not None:
+        seeds: list[int | None] = list(grid.seed) or [None]
+        for combo in itertools.product(*[list(v.items()) for v in axes.values()]):
+            for seed in seeds:
+                cells.append(_sim_cell(grid, folder, dict(zip(axes, combo)), seed))
+    cells += [_log_cell(entry, folder) for entry in grid.logs]
+    names = [c.name for c in cells]
+    clash = sorted({n for n in names if names.count(n) > 1})
+    if clash:
+        raise GridError(f"two cells are named '{clash[0]}' (labels and log names must be unique)")
+    return cells
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``override`` over ``base``: dicts merge key by key, anything else (lists too) replaces."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _sim_cell(grid: GridConfig, folder: Path, picks: dict[str, tuple[str, dict[str, Any]]], seed: int | None) -> CellSpec:
+    labels = {axis: label for axis, (label, _) in picks.items()}
+    if seed is not None:
+        labels[SEED_AXIS] = str(seed)
+    scenario = _path(grid.base, folder) if grid.base is not None else None
+    overrides = _with_robot(grid.overrides, folder)
+    for _label, values in picks.values():
+        values = dict(values)
+        if "scenario" in values:  # this axis value brings its own base scenario
+            scenario = _path(str(values.pop("scenario")), folder)
+        overrides = deep_merge(overrides, _with_robot(values, folder))
+    for rule in grid.rules:
+        if all(labels.get(axis) in ([w] if isinstance(w, str) else w) for axis, w in rule.when.items()):
+            overrides = deep_merge(overrides, _with_robot(rule.set, folder))
+    if seed is not None:
+        overrides = deep_merge(overrides, {"sim": {"seed": seed}})
+    sets_duration = "duration_s" in (overrides.get("sim") or {})
+    name = "-".join([*(labels[a] for a in picks), *([f"seed{seed}"] if seed is not None else [])]) or "base"
+    return CellSpec(name, labels, scenario, overrides, None, grid.duration.auto and not sets_duration)
+
+
+def _log_cell(entry: LogCellConfig, folder: Path) -> CellSpec:
+    if not _LABEL.match(entry.name):
+        raise GridError(f"log '{entry.name}': the name is a folder name (letters, digits, '.', '_', '+' only)")
+    from fgquad.datasets import shared_data_dir
+
+    log = entry.log.replace("{data}", str(shared_data_dir()))
+    config = _path(entry.config, folder) if entry.config is not None else None
+    return CellSpec(entry.name, {}, config, _with_robot(entry.overrides, folder), _path(log, folder), False)
+
+
+def _path(path: str, folder: Path) -> str:
+    return str((folder / path).resolve())
+
+
+def _with_robot(overrides: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """``robot_file: PATH`` (relative to the grid) read into ``robot:``, as a scenario's include is."""
+    if "robot_file" not in overrides:
+        return overrides
+    out = dict(overrides)
+    robot_path = Path(_path(str(out.pop("robot_file")), folder))
+    try:
+        robot = yaml.safe_load(robot_path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise GridError(f"robot_file {robot_path}: cannot be read ({exc.__class__.__name__})") from None
+    urdf = robot.get("urdf")
+    if isinstance(urdf, str) and ("/" in urdf or urdf.endswith(".urdf")):
+        robot["urdf"] = str((robot_path.parent / urdf).resolve())
+    out["robot"] = deep_merge(robot, out.get("robot") or {})
+    return out

@@ -278,7 +278,10 @@ def test_every_gait_turns_in_place(tmp_path, pattern):
     t = np.arange(0.0, 18.0, 0.01)
     motion = scenario.base.evaluate(t)
     assert motion.yaw[-1] - motion.yaw[0] == pytest.approx(2.0 * np.pi, abs=1e-6)
-    assert np.max(np.linalg.norm(motion.world_p_base[:, :2] - motion.world_p_base[0, :2], axis=1)) < 0.03  # sway only
+    xy = motion.world_p_base[:, :2] - motion.world_p_base[0, :2]
+    assert np.max(np.linalg.norm(xy, axis=1)) < 0.03  # sway only
+    # ... which draws a rosette, not a line: the SE(3) alignment of the evaluation needs it
+    assert np.linalg.svd(xy - xy.mean(axis=0), compute_uv=False)[1] / np.sqrt(len(t)) > 0.002
     q = sim.joint_positions(scenario, t)  # the legs follow the feet all the way round
     assert np.all(np.isfinite(q))
     assert scenario.schedule.n_steps > 4 * 10
@@ -317,7 +320,7 @@ def scored(request, tmp_path_factory) -> tuple[str, dict]:
 # measured on these logs (ATE RMSE [cm], end yaw error [deg]):
 #   walk:  ekf 0.19 / 0.28, graph 0.25 / 0.30
 #   pace:  ekf 0.32 / 0.31, graph 0.73 / 0.13
-#   bound: ekf 0.33 / 0.29, graph 0.75 / 0.12
+#   bound: ekf 0.33 / 0.29, graph 0.77 / 0.12
 #   (the trot, default.yaml's first 14 s: ekf 0.34 / 0.22, graph 0.56 / 0.11)
 # bounds: about 2x each (the logs are deterministic: only a change of the estimators moves them)
 ATE_BOUND_M = {

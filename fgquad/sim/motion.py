@@ -19,13 +19,14 @@ from fgquad.sim.smooth import Jet
 
 @dataclass(frozen=True)
 class SwayOffsets:
-    """The sway at N times, in the heading frame: lateral (left +) and downward offsets [m],
-    roll and pitch [rad], as jets."""
+    """The sway at N times, in the heading frame: lateral (left +), downward and (if any)
+    forward offsets [m], roll and pitch [rad], as jets."""
 
     lateral: Jet
     down: Jet
     roll: Jet
     pitch: Jet
+    forward: Jet | None = None
 
 
 @dataclass(frozen=True)
@@ -98,10 +99,13 @@ class SideSway(Sway):
 @dataclass(frozen=True)
 class BoundSway(Sway):
     """Bound: the body pitches nose up while the front pair swings (the first half
-    cycle) and nose down while the rear pair does; it rises and falls with each pair."""
+    cycle) and nose down while the rear pair does; it rises and falls with each pair,
+    and surges ahead of its path while the rear pair, which drives it, pushes (turning in
+    place, the surge draws a small rosette rather than a vertical line)."""
 
     vertical_m: float = 0.008
     pitch_rad: float = 0.05
+    surge_m: float = 0.01
 
     def offsets(self, t: np.ndarray) -> SwayOffsets:
         env, phase = self.envelope(t), self.phase(t)
@@ -111,6 +115,7 @@ class BoundSway(Sway):
             down=env * (phase * 2.0).cos() * self.vertical_m,
             roll=zero,
             pitch=env * phase.sin() * -self.pitch_rad,  # Ry(pitch) > 0 is nose down
+            forward=env * phase.sin() * self.surge_m,
         )
 
 
@@ -207,6 +212,9 @@ class BaseTrajectory:
             sway = self.sway.offsets(t)
             x = x - sway.lateral * yaw.sin()
             y = y + sway.lateral * yaw.cos()
+            if sway.forward is not None:
+                x = x + sway.forward * yaw.cos()
+                y = y + sway.forward * yaw.sin()
             z = z - sway.down
             roll, pitch = sway.roll, sway.pitch
         # 3. orientation and its rates

@@ -388,6 +388,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         result = run_sweep(args.grid, out, names, address=args.address, workers=args.workers,
                            keep_logs=True if args.keep_logs else None, on_result=on_result)
     _print_sweep(result, out)
+    if result.interrupted:
+        print("fgquad: sweep interrupted; the cells done by then are in the table, the others marked not run", file=sys.stderr)
+        return 130
     return 1 if result.failed else 0  # every output is written all the same
 
 

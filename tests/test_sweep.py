@@ -173,7 +173,7 @@ def test_the_smoke_sweep_end_to_end_from_the_command_line(tmp_path):
         assert (out / "cells" / cell / "config.yaml").is_file() and not (out / "cells" / cell / "log.mcap").exists()
     md = (out / "summary.md").read_text()
     assert "| go1-0.4 |" in md and "graph ≤ ekf" in md and "![ate_heatmap](ate_heatmap.png)" in md
-    for png in ("ate_heatmap.png", "end_yaw_heatmap.png"):
+    for png in ("ate_heatmap.png", "end_yaw_heatmap.png", "ate_by_axes.png", "end_yaw_by_axes.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / png).stat().st_size > 5000
 
 

@@ -43,6 +43,7 @@ class LogCellConfig(ConfigModel):
     log: str
     config: str | None = None
     overrides: dict[str, Any] = Field(default_factory=dict)
+    labels: dict[str, str] = Field(default_factory=dict)  # its entries in the table's axis columns (robot: go1)
 
 
 class DurationConfig(ConfigModel):
@@ -85,7 +86,7 @@ class CellSpec:
 
     Attributes:
         name: unique, folder-safe (``go1-trot-0.2-seed0``, or a log's name).
-        labels: axis -> label (``seed`` included); empty for a log cell.
+        labels: axis -> label (``seed`` included); a log cell's own, if any.
         scenario: the YAML under the overrides (absolute), or None for the code defaults.
         overrides: nested dict deep-merged over it, ``robot_file`` already read into ``robot``.
         log: a real log to score (absolute); None: simulate.
@@ -207,7 +208,7 @@ def _log_cell(entry: LogCellConfig, folder: Path) -> CellSpec:
 
     log = entry.log.replace("{data}", str(shared_data_dir()))
     config = _path(entry.config, folder) if entry.config is not None else None
-    return CellSpec(entry.name, {}, config, _with_robot(entry.overrides, folder), _path(log, folder), False)
+    return CellSpec(entry.name, dict(entry.labels), config, _with_robot(entry.overrides, folder), _path(log, folder), False)
 
 
 def _path(path: str, folder: Path) -> str:

@@ -30,6 +30,7 @@ class SweepResult:
     table: list[dict[str, Any]]
     wall_s: float
     files: list[Path]
+    interrupted: bool = False
 
     @property
     def failed(self) -> list[CellResult]:
@@ -57,6 +58,9 @@ def run_sweep(
         keep_logs: keep each simulated ``log.mcap`` in its cell's folder (default: the grid's ``keep_logs``).
         on_result: called as each cell completes (progress).
 
+    An interrupt (SIGINT, or SIGTERM under the CLI) stops the engine; the cells done by then
+    are written as usual, the others as failed "interrupted: not run" (``SweepResult.interrupted``).
+
     Raises:
         GridError: a grid that cannot be read or expanded. EstimatorError: an unknown estimator.
     """
@@ -68,14 +72,17 @@ def run_sweep(
     progress = _Counter(len(grid.cells), on_result)
     for res in results:
         progress(res)
-    results += _run(jobs, names, address, workers, grid.config.keep_logs if keep_logs is None else keep_logs, progress)
+    interrupted = _run(jobs, names, address, workers, grid.config.keep_logs if keep_logs is None else keep_logs, progress,
+                       results)
+    done = {r.name for r in results}
+    results += [CellResult(name, "failed", "interrupted: not run") for name, *_ in jobs if name not in done]
     order = {c.name: i for i, c in enumerate(grid.cells)}
     results.sort(key=lambda r: order[r.name])
     _write_cells(out, grid, results)
     table = rows(results, grid.axis_names, {c.name: c.labels for c in grid.cells})
     wall_s = time.perf_counter() - t0
     files = _write_summary(out, grid, names, results, table, wall_s)
-    return SweepResult(grid, names, results, table, wall_s, files)
+    return SweepResult(grid, names, results, table, wall_s, files, interrupted)
 
 
 def _resolve(grid: Grid, names: list[str]) -> tuple[list[tuple[str, dict[str, Any], str | None, float]], list[CellResult]]:
@@ -113,17 +120,20 @@ class _Counter:
 
 
 def _run(jobs: list[tuple[str, dict[str, Any], str | None, float]], names: list[str], address: str | None,
-         workers: int | None, keep_logs: bool, progress: Callable[[CellResult], None]) -> list[CellResult]:
+         workers: int | None, keep_logs: bool, progress: Callable[[CellResult], None], results: list[CellResult]) -> bool:
+    """The jobs on the engine, each result appended to ``results`` as it comes; True if interrupted."""
     from fgquad.sweep.engine import cluster, map_cells
 
-    results: list[CellResult] = []
     if not jobs:
-        return results
-    with cluster(address, workers) as client:
-        for res in map_cells(client, jobs, names, keep_logs):
-            results.append(res)
-            progress(res)
-    return results
+        return False
+    try:
+        with cluster(address, workers) as client:
+            for res in map_cells(client, jobs, names, keep_logs):
+                results.append(res)
+                progress(res)
+    except KeyboardInterrupt:
+        return True
+    return False
 
 
 def _write_cells(out: Path, grid: Grid, results: list[CellResult]) -> None:
@@ -144,11 +154,13 @@ def _write_cells(out: Path, grid: Grid, results: list[CellResult]) -> None:
 
 def _write_summary(out: Path, grid: Grid, names: list[str], results: list[CellResult], table: list[dict[str, Any]],
                    wall_s: float) -> list[Path]:
-    from fgquad.sweep.plots import plot_heatmaps
+    from fgquad.sweep.grid import SEED_AXIS
+    from fgquad.sweep.plots import plot_facets, plot_heatmaps
 
     scored = list(dict.fromkeys(r["estimator"] for r in table if r["status"] == "ok"))
     estimators = [n for n in names if n in scored] + [n for n in scored if n not in names]
-    plots = plot_heatmaps(table, [r.name for r in results], estimators, out)
+    axes = {a: list(labels) for a, labels in grid.config.axes.items() if a != SEED_AXIS}
+    plots = [*plot_facets(table, axes, estimators, out), *plot_heatmaps(table, [r.name for r in results], estimators, out)]
     files = [write_csv(out / "summary.csv", table), *plots]
     bad = [r for r in results if r.status != "ok"]
     text = [f"# Sweep: {grid.path.name}\n",

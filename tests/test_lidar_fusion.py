@@ -504,12 +504,19 @@ def test_a_wrong_start_in_the_map_is_never_accepted(long_room_log):
 
 
 def test_a_worker_process_gives_the_same_outputs_as_processing_in_line(room_log):
-    """With a fixed latency longer than the processing, where the scans are processed changes nothing."""
+    """With a fixed latency longer than the processing, where the scans are processed changes nothing.
+
+    The latency is a floor under the measured processing time, so the comparison holds only while
+    every scan took less than it (0.3 s was not enough on this 2-core machine under load: the first
+    scan also refines the map start); that precondition is checked first."""
+    latency_s = 0.6
     outputs = {}
     for worker in (False, True):
-        config = _room_config(room_log.parent, latency_s=0.3, worker=worker)
+        config = _room_config(room_log.parent, latency_s=latency_s, worker=worker)
         outputs[worker] = _trajectories(room_log, config, ["ekf", "graph"])
     (in_line, in_line_summary), (in_worker, worker_summary) = outputs[False], outputs[True]
+    for summary in (in_line_summary, worker_summary):
+        assert summary["ekf"]["lidar"]["lidar_latency_ms_p99"] < 1e3 * latency_s, "a scan took longer than the fixed latency"
     for name in ("ekf", "graph"):
         assert _same(in_line[name], in_worker[name]), name
     assert worker_summary["ekf"]["lidar"]["lidar_poses"] == in_line_summary["ekf"]["lidar"]["lidar_poses"] >= 15

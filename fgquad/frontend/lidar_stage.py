@@ -115,7 +115,7 @@ class LidarStage:
         self.history_s = history_s
         self.sweep_s = sweep_s
         self._map_cov = np.diag([map_sigmas[0] ** 2] * 3 + [map_sigmas[1] ** 2] * 3)
-        self._states: deque[tuple[float, np.ndarray, np.ndarray | None]] = deque()  # (t, world_T_base, pose cov (δp, δθ))
+        self._states: deque[tuple[float, StateEstimate]] = deque()  # (t, estimate): poses built only for the scans' sweeps
         self._pending: deque[_Pending] = deque()
         self._in_flight: deque[tuple[ScanJob, np.ndarray | None]] = deque()  # jobs at the worker, with their pose covariance
         self._ready: deque[LidarResult] = deque()
@@ -154,7 +154,7 @@ class LidarStage:
     def on_state(self, estimate: StateEstimate) -> None:
         """The state estimate at IMU rate (the ekf's output): history for deskewing, and the trigger of 3.-6."""
         t = estimate.stamp_s
-        self._states.append((t, pose_from_estimate(estimate), estimate.pose_covariance))
+        self._states.append((t, estimate))
         while t - self._states[0][0] > self.history_s:
             self._states.popleft()
         while self._pending and self._pending[0].end_s <= t + 1e-9:
@@ -211,7 +211,7 @@ class LidarStage:
 
     def _job(self, scan: _Pending) -> tuple[ScanJob | None, np.ndarray | None]:
         """The scan with the estimate's motion over its sweep and its predicted pose; None without a state there."""
-        states = [s for s in self._states if s[0] >= scan.cloud.stamp_s - 0.05]
+        states = [(t, pose_from_estimate(e), e.pose_covariance) for t, e in self._states if t >= scan.cloud.stamp_s - 0.05]
         if not states or states[0][0] > scan.cloud.stamp_s + self.sweep_s:
             self.counters["scans_without_state"] += 1
             return None, None

@@ -101,7 +101,7 @@ class TagStage:
         self.map_T_world: np.ndarray | None = None
         self.map_T_world_sigmas: tuple[float, float] | None = None  # (translation [m], yaw [rad]) when found
         self._init: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (map_T_base measured, its cov, world_T_base estimated)
-        self._states: deque[tuple[float, np.ndarray, np.ndarray | None]] = deque()
+        self._states: deque[tuple[float, StateEstimate]] = deque()  # (t, estimate): poses built only where predicted
         self._pending: deque[Image] = deque()
         self._ready: deque[TagResult] = deque()
         self._last_used_s = -np.inf
@@ -136,7 +136,7 @@ class TagStage:
     def on_state(self, estimate: StateEstimate) -> None:
         """The state estimate at IMU rate (the ekf's output): the prediction's history, and the trigger of 4.-7."""
         t = estimate.stamp_s
-        self._states.append((t, pose_from_estimate(estimate), estimate.pose_covariance))
+        self._states.append((t, estimate))
         while t - self._states[0][0] > self.history_s:
             self._states.popleft()
         while self._pending and self._pending[0].stamp_s <= t + 1e-9:
@@ -191,10 +191,11 @@ class TagStage:
         if not states or states[0][0] > stamp_s + 1e-9:
             return None
         k = next((i for i in range(len(states) - 1, -1, -1) if states[i][0] <= stamp_s + 1e-9), 0)
-        t0, T0, cov0 = states[k]
+        t0, e0 = states[k]
+        T0, cov0 = pose_from_estimate(e0), e0.pose_covariance
         if k + 1 < len(states) and states[k + 1][0] > t0:
-            t1, T1, _ = states[k + 1]
-            return interpolate_pose(T0, T1, (stamp_s - t0) / (t1 - t0)), cov0
+            t1, e1 = states[k + 1]
+            return interpolate_pose(T0, pose_from_estimate(e1), (stamp_s - t0) / (t1 - t0)), cov0
         return T0, cov0
 
     def _decode(self, image: Image) -> np.ndarray | None:

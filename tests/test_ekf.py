@@ -107,3 +107,30 @@ def test_ekf_beats_the_gtsam_peer_on_the_real_lap(go1_log):
     assert ekf["ate_rmse_m"] < peer["ate_rmse_m"] and ekf["end_xy_m"] < peer["end_xy_m"]
     assert ekf["ate_rmse_m"] <= 0.15  # the issue's aim
     assert ekf["end_xy_pct"] <= 1.0
+
+
+def test_a_static_start_sets_the_gyro_bias_covariance_from_its_window(tmp_path):
+    """After a static initialisation the gyro bias is known to σ_g / √T (T the window, σ_g the
+    gyro's noise density), as in the graph's prior, not to the configured non-static sigma."""
+    from fgquad.estimators.context import SharedFrontEnd
+    from fgquad.estimators.ekf import make_ekf_filter
+    from fgquad.frontend.frontend import make_frontend
+    from fgquad.io.reader import LogReader
+    from fgquad.robot import load_robot
+
+    over = {"sim": {"duration_s": 3.0, "standing_s": 10.0}, "estimators": {"ekf": {"standstill_update": False}}}
+    config = load_config(CONFIGS / "scenarios" / "default.yaml", overrides=over)
+    log = tmp_path / "standing.mcap"
+    simulate(config, log)
+    robot = load_robot(config.robot)
+    ekf = make_ekf_filter(config, robot)
+    shared = SharedFrontEnd(make_frontend(config, robot), ekf)
+    for m in LogReader(log, config.topics, robot.foot_names, ground_truth=False):
+        shared.step(m)
+        if ekf.filter is not None:
+            break
+    assert ekf.summary()["init_static"]
+    t0, t1 = ekf.summary()["init_window_s"]
+    expected = config.imu_noise.gyro_noise / np.sqrt(t1 - t0)
+    assert expected < 0.7 * config.estimators.ekf.initial_sigma_gyro_bias_radps  # the test tells them apart
+    np.testing.assert_allclose(np.sqrt(np.diag(ekf.filter.P)[12:15]), expected, rtol=0.02)

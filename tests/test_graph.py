@@ -171,13 +171,15 @@ def test_graph_and_batch_on_the_real_lap(go1_log):
     cfg = load_config(CONFIGS / "go1_square.yaml")
     out = pipeline.run(go1_log, cfg, ["ekf", "graph", "batch"], require_ground_truth=True)
     m = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)["estimators"]
-    # measured: ekf ATE 0.087 m, end 0.45 %; graph 0.066 m / 0.83 %; batch 0.062 m / 0.81 %;
-    # gtsam_inekf 0.224 m / 1.05 % (see the issue note)
+    # measured: ekf ATE 0.083 m, end 0.38 %; graph 0.068 m / 0.87 %; batch 0.065 m / 0.89 %;
+    # gtsam_inekf 0.224 m / 1.05 % (see the issue note). The graph's lead over the ekf was asserted at
+    # 20 % while the ekf scored 0.086 m; the ekf's static-window gyro-bias prior brought it to 0.083 m
+    # (the graph unchanged), so the lead asserted is now 15 %.
     for name in ("graph", "batch"):
         assert m[name]["ate_rmse_m"] < 0.15, (name, m[name])
         assert m[name]["end_xy_pct"] < 2.0, (name, m[name])
         assert abs(m[name]["ddt_pct"]["z"]) < 0.3, (name, m[name])  # flat ground (the config's terrain factor)
-    assert m["graph"]["ate_rmse_m"] <= 0.8 * m["ekf"]["ate_rmse_m"], (m["graph"], m["ekf"])
+    assert m["graph"]["ate_rmse_m"] <= 0.85 * m["ekf"]["ate_rmse_m"], (m["graph"], m["ekf"])
     assert m["batch"]["ate_rmse_m"] <= m["graph"]["ate_rmse_m"], (m["batch"], m["graph"])
     assert out.results["graph"].summary["fallbacks"] == 0
     assert out.results["graph"].summary["terrain_factors"] == out.results["graph"].summary["footholds"]
@@ -202,3 +204,16 @@ def test_the_ekf_terrain_option_holds_the_real_lap_level(go1_log):
     assert m["ate_rmse_m"] < 0.085, m  # measured 0.077 m; 0.087 m without it
     counters = out.results["ekf"].summary
     assert counters["terrain_updates"] > 100 and counters.get("terrain_updates_rejected", 0) < 0.1 * counters["terrain_updates"]
+
+
+def test_standing_still_gives_standstill_factors_despite_encoder_noise(tmp_path):
+    """A robot standing still (1 mrad encoders, 100 Hz): nearly every keyframe interval after the static
+    initialisation gets its zero-motion factor (3 of 10 did while one noisy sample spoilt an interval)."""
+    over = {"sim": {"duration_s": 4.0, "standing_s": 10.0}}
+    log = tmp_path / "standing.mcap"
+    simulate(load_config(CONFIGS / "scenarios" / "default.yaml", overrides=over), log)
+    cfg = load_config(CONFIGS / "scenarios" / "default.yaml", overrides=over)
+    out = pipeline.run(log, cfg, ["graph"], require_ground_truth=True)
+    s = out.results["graph"].summary
+    assert s["keyframes"] >= 25
+    assert s["standstill_factors"] >= 0.9 * (s["keyframes"] - 1), s

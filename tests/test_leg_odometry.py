@@ -409,6 +409,25 @@ def test_frozen_encoders_and_joint_gaps_give_no_garbage(go1_robot, walk: TruthLo
     assert "frozen_episodes" not in still.summary() and still.joints_still()
 
 
+
+def test_encoder_noise_alone_does_not_read_as_joint_motion(go1_robot, walk: TruthLog) -> None:
+    """Standing joints read with 1 mrad encoder noise at 100 Hz are still in (nearly) every window; a
+    joint that moves 20 mrad within the window is not."""
+    names, q0 = walk.joints[0].names, np.asarray(walk.joints[0].positions, float)
+    rng = np.random.default_rng(3)
+    lo = LegOdometry(go1_robot, encoder_sigma_rad=1.0e-3)
+    still = []
+    for k in range(1000):
+        lo.update(JointState(k * 0.01, names, q0 + rng.normal(0.0, 1.0e-3, q0.shape)), np.zeros(3), walk.stance[0])
+        if k >= 10:
+            still.append(lo.joints_still())
+    assert np.mean(still) > 0.99, np.mean(still)  # a fixed 5 mrad tolerance gave ~0.8
+    q = q0.copy()
+    for k in range(1000, 1011):
+        q[2] += 2.0e-3  # 20 mrad over 0.1 s
+        lo.update(JointState(k * 0.01, names, q + rng.normal(0.0, 1.0e-3, q0.shape)), np.zeros(3), walk.stance[0])
+    assert not lo.joints_still()
+
 def test_non_finite_and_out_of_order_joint_samples_are_dropped(go1_robot, walk: TruthLog) -> None:
     lo = LegOdometry(go1_robot)
     js = walk.joints[10]

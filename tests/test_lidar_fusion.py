@@ -323,6 +323,26 @@ def _lidar_steps(config: FgquadConfig, log: Path, patch_registrar=None) -> tuple
     return steps, shared
 
 
+
+def test_the_ekf_keeps_no_replay_history_before_the_first_scan(room_log):
+    """Until a scan arrives the ekf of a front end with a LiDAR stage keeps no states for retrodiction
+    (a log without /points pays nothing for it); from the first scan on it keeps them."""
+    config = _room_config(room_log.parent, worker=False)
+    robot = load_robot(config.robot)
+    shared = BuildContext(config, robot).shared_front_end()
+    history_before = None
+    for m in LogReader(room_log, config.topics, robot.foot_names, ground_truth=False):
+        if isinstance(m, PointCloud):
+            if m.stamp_s < 2.0:
+                continue  # the LiDAR starts a second after the ekf (initialised at 1 s)
+            if history_before is None:
+                history_before = len(shared.ekf._replay)
+                assert shared.ekf.filter is not None
+        shared.step(m)
+    shared.close()
+    assert history_before == 0
+    assert len(shared.ekf._replay) > 0
+
 # ----------------------------------------------------------------------------- 3. causality and latency
 
 

@@ -78,6 +78,8 @@ class SharedFrontEnd:
         self.lidar = lidar
         self.tags = tags
         frontend.attach(ekf)
+        if lidar is not None or tags is not None:
+            ekf.defer_replay_history()  # until the first scan or image arrives
         self._last: FrontEndStep | None = None
         self._tag_updates = {"tag_updates": 0, "tag_updates_rejected": 0}
 
@@ -110,6 +112,8 @@ class SharedFrontEnd:
                 tags.on_camera_info(m)
         else:
             sample = self.frontend.process(m)
+        if isinstance(sample, (LidarScan, ImageArrived)):
+            self.ekf.expect_late_poses()  # its results will come late: the ekf keeps a replay history from now
         out = None
         slipping: frozenset[str] = frozenset()
         if sample is not None and not isinstance(sample, (LidarScan, ImageArrived)):

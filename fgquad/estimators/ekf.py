@@ -192,6 +192,7 @@ class LegOdometryEkf:
         self.replay_history_s = replay_history_s
         self._replay: deque[tuple[float, tuple, FrontendSample]] = deque()  # (stamp, state before, sample), 9.
         self._replaying = False
+        self._late_poses = replay_history_s > 0.0  # keep the replay history (see defer_replay_history)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -212,9 +213,19 @@ class LegOdometryEkf:
 
     def process(self, sample: FrontendSample) -> StateEstimate | None:
         """Consume one front-end sample; an output on every IMU sample once started."""
-        if self.replay_history_s > 0.0 and self.filter is not None and not self._replaying:
+        if self._late_poses and self.filter is not None and not self._replaying:
             self._remember(sample)
         return self._dispatch(sample)
+
+    def defer_replay_history(self) -> None:
+        """Keep no replay history (9.) until :meth:`expect_late_poses`: a log without a LiDAR or a
+        camera then pays nothing for it."""
+        self._late_poses = False
+
+    def expect_late_poses(self) -> None:
+        """A scan or an image has arrived: keep the replay history from now on. A result's stamp is its
+        measurement's (the sweep's end, the image's), which arrived now, so the history reaches back to it."""
+        self._late_poses = self.replay_history_s > 0.0
 
     def _dispatch(self, sample: FrontendSample) -> StateEstimate | None:
         if isinstance(sample, ImuSample):
@@ -368,6 +379,9 @@ class LegOdometryEkf:
         world_R_imu = world_R_base @ self.base_R_imu
         world_p_imu = world_p_base + world_R_base @ self.base_p_imu
         s_tilt, s_yaw, s_p, s_v, s_ba, s_bg = self.initial_sigmas
+        window_s = init.window_s[1] - init.window_s[0]
+        if init.static and window_s > 0.0:  # what the static window determines of the gyro bias: σ_g / √T (the graph's prior too)
+            s_bg = self.noise.gyro / window_s**0.5
         P0 = np.diag(np.r_[[s_p**2] * 3, [s_v**2] * 3, [s_tilt**2, s_tilt**2, s_yaw**2], [s_ba**2] * 3, [s_bg**2] * 3])
         # tilt/yaw sigmas are about world axes; δθ is in the IMU frame
         P0[6:9, 6:9] = world_R_imu.T @ P0[6:9, 6:9] @ world_R_imu
@@ -376,7 +390,8 @@ class LegOdometryEkf:
             gravity=self.gravity, gate_probability=self.gate_probability,
         )
         self._imu = sample
-        self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
+        self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "init_window_s": [float(t) for t in init.window_s],
+                      "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
         if init.imu_feet_rate is not None:
             self._info["init_feet_rate_radps"] = init.imu_feet_rate.tolist()  # the base's sway, taken out of the gyro bias
 

@@ -13,6 +13,7 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
                terrain (optional, flat ground): z of L(e) at the first footholds' height
                leg velocity on (X(k), V(k))
                standstill: X(k−1) → X(k) no motion, when the robot stood still in between
+                 (the interval's last joint sample and ``STANDSTILL_FRACTION`` of them at a standstill)
                priors on X, V, B at the first keyframe (or a rebuild), from the EKF
                LiDAR: the scan-to-map pose as a robust prior on X(k) at the scan's time;
                without a map, the scan-to-scan increment as a between on X(k') → X(k)
@@ -59,6 +60,13 @@ if TYPE_CHECKING:
     from fgquad.estimators.ekf import ImuNavState
     from fgquad.frontend.samples import LegSample, LidarResult, TagResult
     from fgquad.robot import RobotModel
+
+# An interval between keyframes is a standstill when its last joint sample is (its joints were
+# still over the last ``still_window_s``, as long as a keyframe interval) and this fraction of its
+# samples are: the front end's speed test alone flickers at a standstill (5 % of the samples of the
+# default simulation read above 0.02 m/s), and requiring all of them left 3 of the 10 standing
+# intervals before the walk, so the gyro bias the static window left was barely corrected.
+STANDSTILL_FRACTION = 0.8
 
 
 @dataclass
@@ -243,7 +251,7 @@ class KeyframeBuilder:
         self._episode: list[int | None] = [None] * self.n_feet  # active foothold key per foot
         self._broken = [True] * self.n_feet  # left stance (or history restarted) since the last keyframe's sample
         self._slipped = [False] * self.n_feet  # flagged slipping since the last keyframe's sample
-        self._still = False  # every joint sample since the last keyframe closed was a standstill
+        self._still = [0, 0, False]  # since the last keyframe closed: joint samples at a standstill, all of them, the latest's flag
         self._seen_sample: KinematicSample | None = None
         self._seen_leg: LegVelocity | None = None
         self._seen_fused: tuple[float, tuple[np.ndarray, np.ndarray] | None] | None = None
@@ -407,8 +415,9 @@ class KeyframeBuilder:
         kf.displacement, self._open_displacement = self._open_displacement, LegDisplacement()
         self._bias_gyro = np.asarray(guess.bias.gyroscope(), float)
         self.next_index += 1
-        kf.standstill = self._still and pim is not None
-        self._still = True
+        flagged, total, latest = self._still
+        kf.standstill = pim is not None and latest and total > 0 and flagged >= STANDSTILL_FRACTION * total
+        self._still = [0, 0, False]
         self.pending.append(kf)
         self.pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, guess.bias)
         self.last_stamp_s = stamp_s
@@ -427,7 +436,10 @@ class KeyframeBuilder:
         in that time, which the keyframes, sampling the gait at a few fixed phases,
         would otherwise see as a bias).
         """
-        self._still = self._still and leg_sample.standstill
+        still = self._still
+        still[0] += leg_sample.standstill
+        still[1] += 1
+        still[2] = leg_sample.standstill
         sample = leg_sample.kinematics
         if sample is not None and sample is not self._seen_sample:
             before, self._seen_sample = self._seen_sample, sample

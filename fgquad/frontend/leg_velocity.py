@@ -86,6 +86,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 METHODS = ("jacobian", "window")
+# Joint stillness: the largest range of one joint over the window that encoder noise alone gives, in
+# encoder sigmas. Over 12 joints the largest range of 10 (40) Gaussian samples, 0.1 s at 100 (400) Hz,
+# has a median of 4.4 (5.4) sigma and exceeds 7 sigma in 0.04 % (0.7 %) of the windows (Monte Carlo);
+# a fixed 5 mrad (5 sigma of a 1 mrad encoder) called a still robot moving in 21 % of the samples of
+# the default simulation.
+STILL_NOISE_SIGMAS = 7.0
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -188,7 +194,8 @@ class LegOdometry:
         frozen_s: positions unchanged this long while the gyro moves = frozen encoders [s].
         frozen_gyro_radps: gyro rate that counts as motion for ``frozen_s``.
         still_window_s, still_tolerance_rad: :meth:`joints_still` is True when no joint
-            moved more than the tolerance over the window.
+            moved more than the tolerance over the window; the tolerance is at least
+            ``STILL_NOISE_SIGMAS`` encoder sigmas, so that encoder noise alone does not read as motion.
     """
 
     def __init__(
@@ -257,7 +264,7 @@ class LegOdometry:
         self.frozen_s = float(frozen_s)
         self.frozen_gyro = float(frozen_gyro_radps)
         self.still_window_s = float(still_window_s)
-        self.still_tol = float(still_tolerance_rad)
+        self.still_tol = max(float(still_tolerance_rad), STILL_NOISE_SIGMAS * float(encoder_sigma_rad))
         self._history: deque[_Sample] = deque(maxlen=max(self.diff.window, self.window_samples + 1) + self.guard)
         self._still: deque[tuple[float, np.ndarray]] = deque()
         n_feet = len(self.foot_names)

@@ -424,19 +424,25 @@ def _sweep_progress() -> Iterator[Any]:
 
 
 def _print_sweep(result: Any, out: Path) -> None:
-    """The mean ATE and end yaw per estimator over the cells that scored it, graph <= ekf, the failed cells."""
+    """Per estimator the mean ATE and end yaw over the simulated cells that scored it, and in how many
+    the graph's ATE is at most the ekf's; each real log's row; the failed cells."""
     import statistics
 
     ok = [r for r in result.table if r["status"] == "ok" and r["ate_rmse_m"] is not None]
+    simulated = [r for r in ok if r["speed_mps"] is not None]
     print(f"{len(result.results)} cells, {len(result.failed)} failed, in {result.wall_s:.0f} s")
-    for name in dict.fromkeys(r["estimator"] for r in ok):
-        mine = [r for r in ok if r["estimator"] == name]
+    for name in dict.fromkeys(r["estimator"] for r in simulated):
+        mine = [r for r in simulated if r["estimator"] == name]
         ate = statistics.mean(r["ate_rmse_m"] for r in mine)
         yaw = statistics.mean(abs(r["end_yaw_deg"]) for r in mine)
-        print(f"  {name:<16} mean ATE {100 * ate:6.2f} cm   mean end yaw {yaw:5.2f} deg   ({len(mine)} cells)")
-    graph = [r for r in ok if r["estimator"] == "graph" and r["le_ekf"] is not None]
+        print(f"  {name:<16} mean ATE {100 * ate:6.2f} cm   mean end yaw {yaw:5.2f} deg   ({len(mine)} simulated cells)")
+    graph = [r for r in simulated if r["estimator"] == "graph" and r["le_ekf"] is not None]
     if graph:
-        print(f"  graph <= ekf in {sum(r['le_ekf'] for r in graph)} of {len(graph)} cells")
+        print(f"  graph <= ekf in {sum(r['le_ekf'] for r in graph)} of {len(graph)} simulated cells")
+    for cell in dict.fromkeys(r["cell"] for r in ok if r["speed_mps"] is None):
+        scores = ", ".join(f"{r['estimator']} {100 * r['ate_rmse_m']:.2f} cm / {abs(r['end_yaw_deg']):.2f} deg"
+                           for r in ok if r["cell"] == cell)
+        print(f"  {cell} (real log), ATE / end yaw: {scores}")
     for res in result.failed:
         print(f"failed: {res.name}: {res.error}")
     print(f"wrote {out / 'summary.csv'}, {out / 'summary.md'}, the heatmaps and {out / 'cells'}/<cell>/metrics.json")

@@ -139,6 +139,18 @@ def test_failed_cells_are_reported_by_name_and_the_others_complete(tmp_path):
     assert not (_children() - before)  # the cluster's processes are gone
 
 
+def test_a_sweep_runs_on_the_scheduler_at_an_address(tmp_path):
+    from dask.distributed import LocalCluster
+
+    grid = write_grid(tmp_path, {"base": str(SCENARIOS / "default.yaml"), "estimators": ["ekf"], "overrides": TINY,
+                                 "duration": {"tail_s": 0.5}, "axes": {"robot": {"go1": {}}}})
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        result = run_sweep(grid, tmp_path / "out", address=cluster.scheduler_address)
+        assert len(cluster.scheduler.workers) == 1  # still up: the sweep leaves a cluster it did not start alone
+    assert [(r.name, r.status) for r in result.results] == [("go1", "ok")]
+    assert (tmp_path / "out" / "cells" / "go1" / "metrics.json").is_file()  # the worker's files, written by the driver
+
+
 def test_an_unknown_estimator_stops_the_sweep_before_any_work(tmp_path):
     from fgquad.errors import EstimatorError
 

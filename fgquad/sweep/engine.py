@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 import tempfile
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -45,8 +46,10 @@ def cluster(address: str | None = None, workers: int | None = None) -> Iterator[
     }
     with (dask.config.set(settings), _main_hidden(), _quiet(),
           tempfile.TemporaryDirectory(prefix="fgquad-dask-") as scratch):
+        # no dashboard, and the scheduler's own HTTP endpoint on a free port rather than 8787
+        scheduler = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
         local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                             silence_logs=logging.ERROR, local_directory=scratch, scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+                             silence_logs=logging.ERROR, local_directory=scratch, scheduler_kwargs=scheduler)
         try:
             with Client(local) as client:
                 yield client
@@ -60,9 +63,10 @@ def map_cells(client: Any, jobs: list[tuple[str, dict[str, Any], str | None, flo
     yield each cell's result as it completes."""
     from dask.distributed import as_completed
 
+    run = uuid.uuid4().hex[:8]  # keys are the scheduler's: two sweeps on one cluster must not share them
     futures = {}
     for name, config, log_path, length_s in jobs:
-        future = client.submit(run_cell, name, config, log_path, estimators, keep_logs, key=f"cell-{name}",
+        future = client.submit(run_cell, name, config, log_path, estimators, keep_logs, key=f"cell-{name}-{run}",
                                priority=int(length_s * 10), pure=False)
         futures[future] = name
     try:

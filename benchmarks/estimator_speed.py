@@ -94,7 +94,7 @@ def time_cli(log_path: Path, config_path: Path, duration_s: float, repeat: int) 
             t0 = time.perf_counter()
             done = subprocess.run(cmd, capture_output=True, text=True, check=True)
             wall = max(wall, duration_s / (time.perf_counter() - t0))
-        match = re.search(r"ekf:.*?([0-9.]+)x real time", done.stdout)
+        match = re.search(r"all together: ([0-9.]+)x real time", done.stdout)
         if match:
             printed = max(printed or 0.0, float(match.group(1)))
     return printed, wall

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -365,6 +367,23 @@ def test_leg_update_kernel_matches_the_equations(rng, B, case, scale):
     assert slipping.tolist() == [k in slip_feet for k in range(len(zs))] or case == "gated-out"
     _assert_state(state, want_state, atol=1e-12, P_rtol=1e-8)
 
+
+
+@pytest.mark.parametrize("use_past", [False, True])
+@pytest.mark.parametrize("scale", [1.0, 2.5])
+def test_velocity_nis_kernel_matches_the_equations(rng, use_past, scale):
+    """Step 7'' of ekf: r = z - h, S = H P H^T + scale C (H from body_velocity_model), NIS = r^T S^-1 r."""
+    f = _filter(rng)
+    f.P = 1e-4 * f.P
+    h, H = f.body_velocity_model()
+    h_past = h + 0.003 if use_past else np.zeros(3)
+    z = h + rng.normal(scale=0.02, size=3)
+    C = _spd(rng, scale=1e-4)
+    r = z - (h_past if use_past else h)
+    want = float(r @ np.linalg.solve(H @ f.P @ H.T + scale * C, r))
+    got = ekf_kernels.velocity_nis_kernel(f.v, f.R, f.P, use_past, *h_past, z, C, scale)
+    assert got == pytest.approx(want, rel=1e-9)
+    assert math.isnan(ekf_kernels.velocity_nis_kernel(f.v, f.R, np.zeros((15, 15)), False, 0.0, 0.0, 0.0, z, np.zeros((3, 3)), 1.0))
 
 # ------------------------------------------------------------------ leg_velocity.py
 

@@ -36,6 +36,7 @@ imu_v_imu = imu_R_base (base_v_base + base_ω × base_p_imu).
 from __future__ import annotations
 
 import logging
+import math
 from bisect import bisect_left, bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass
@@ -45,7 +46,12 @@ import gtsam
 import numpy as np
 
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.ekf_kernels import ALL_SLIPPING, leg_update_kernel, output_kernel
+from fgquad.estimators.ekf_kernels import (
+    ALL_SLIPPING,
+    leg_update_kernel,
+    output_kernel,
+    velocity_nis_kernel,
+)
 from fgquad.estimators.eskf_core import (
     UPDATE_ACCEPTED,
     ErrorStateKalmanFilter,
@@ -487,16 +493,11 @@ class LegOdometryEkf:
         configured noise is a floor: the legs are never trusted more than the config says).
         """
         f = self.filter
-        h, H = f.body_velocity_model()
-        if past is not None:
-            h = np.asarray(past)
         z = self.imu_R_base @ (leg.base_v + np.asarray(lever)) if not self._B_is_identity else leg.base_v + np.asarray(lever)
         C = leg.covariance if self._B_is_identity else self.imu_R_base @ leg.covariance @ self.base_R_imu
-        r = z - h
-        S = H @ f.P @ H.T + C * (self.leg_noise_scale * self.adaptive_scale)
-        try:
-            nis = float(r @ np.linalg.solve(S, r))
-        except np.linalg.LinAlgError:
+        hx, hy, hz = (0.0, 0.0, 0.0) if past is None else past
+        nis = velocity_nis_kernel(f.v, f.R, f.P, past is not None, hx, hy, hz, z, C, self.leg_noise_scale * self.adaptive_scale)
+        if not math.isfinite(nis):
             return
         dt = leg.stamp_s - self._adapt_stamp if self._adapt_stamp is not None else 0.0
         self._adapt_stamp = leg.stamp_s

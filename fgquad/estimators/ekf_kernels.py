@@ -1,4 +1,4 @@
-"""Compiled kernels of the ``ekf`` (numba, cached on disk): the output and the leg update.
+"""Compiled kernels of the ``ekf`` (numba, cached on disk): the output, the leg update and the leg NIS.
 
 Steps 3 and 6-7 of :mod:`fgquad.estimators.ekf` on the filter's IMU state; shared helpers
 (cross product, 3x3 inverse, quaternion from a matrix, information fusion) live in
@@ -13,7 +13,14 @@ import numpy as np
 from numba import njit
 
 from fgquad.estimators.eskf_core import _update3_kernel
-from fgquad.kernels import cross3, fuse_information, inv33, matmul, quat_xyzw_from_rows
+from fgquad.kernels import (
+    cross3,
+    fuse_information,
+    inv33,
+    inv33_checked,
+    matmul,
+    quat_xyzw_from_rows,
+)
 
 
 @njit(cache=True)
@@ -160,3 +167,42 @@ def leg_update_kernel(
     r0, r1, r2 = vx - hx, vy - hy, vz - hz
     status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated)
     return status, slipping, p1, v1, R1, ba1, bg1, P1
+
+
+@njit(cache=True)
+def velocity_nis_kernel(v, R, P, use_past, hx, hy, hz, z, C, scale):
+    """Step 7'': the normalised innovation squared rᵀ S⁻¹ r of one (fused) IMU-frame velocity.
+
+    r = z − h, h = R̂ᵀ v̂ (or ``(hx, hy, hz)`` from the history), S = H P Hᵀ + scale · C with
+    H = [0, Rᵀ, [R̂ᵀ v̂]×, 0, 0] (:meth:`ErrorStateKalmanFilter.body_velocity_model`). NaN when S is singular.
+    """
+    bx = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+    by = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+    bz = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+    if not use_past:
+        hx, hy, hz = bx, by, bz
+    H = np.zeros((3, 6))  # the columns 3:9 of H, the others are zero
+    for i in range(3):
+        for j in range(3):
+            H[i, j] = R[j, i]
+    H[0, 4], H[0, 5] = -bz, by
+    H[1, 3], H[1, 5] = bz, -bx
+    H[2, 3], H[2, 4] = -by, bx
+    S = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for a in range(6):
+                ha = H[i, a]
+                if ha != 0.0:
+                    for b in range(6):
+                        s += ha * P[3 + a, 3 + b] * H[j, b]
+            S[i, j] = s + scale * C[i, j]
+    r0, r1, r2 = z[0] - hx, z[1] - hy, z[2] - hz
+    ok, i00, i01, i02, i10, i11, i12, i20, i21, i22 = inv33_checked(
+        S[0, 0], S[0, 1], S[0, 2], S[1, 0], S[1, 1], S[1, 2], S[2, 0], S[2, 1], S[2, 2]
+    )
+    if not ok:
+        return math.nan
+    return (r0 * (i00 * r0 + i01 * r1 + i02 * r2) + r1 * (i10 * r0 + i11 * r1 + i12 * r2)
+            + r2 * (i20 * r0 + i21 * r1 + i22 * r2))

@@ -139,6 +139,27 @@ def test_failed_cells_are_reported_by_name_and_the_others_complete(tmp_path):
     assert not (_children() - before)  # the cluster's processes are gone
 
 
+def _dies_on_crash(name, config, log, estimators, keep_logs):
+    """A cell job whose worker dies outright on the cell named "crash" (as a segfault would)."""
+    import os
+
+    from fgquad.sweep.cell import CellResult
+
+    if name == "crash":
+        os._exit(3)
+    return CellResult(name, "ok")
+
+
+def test_a_cell_that_kills_its_worker_fails_by_name_and_the_others_complete():
+    from fgquad.sweep.engine import cluster, map_cells
+
+    jobs = [(name, {}, None, 1.0) for name in ("crash", "a", "b", "c")]  # with one worker, the others wait behind it
+    with cluster(workers=1) as client:
+        results = {r.name: r for r in map_cells(client, jobs, ["ekf"], False, job=_dies_on_crash)}
+    assert {n: r.status for n, r in results.items()} == {"a": "ok", "crash": "failed", "b": "ok", "c": "ok"}
+    assert results["crash"].error.startswith("KilledWorker: the worker process died running this cell")
+
+
 def test_a_sweep_runs_on_the_scheduler_at_an_address(tmp_path):
     from dask.distributed import LocalCluster
 

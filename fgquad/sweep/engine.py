@@ -2,8 +2,9 @@
 
 ``cluster(address, workers)`` gives a client: a local cluster of one single-threaded worker
 process per core by default (closed, its processes with it, when the block ends), or the
-scheduler at ``address``. ``map_cells`` submits the cells longest first and yields each
-result as it completes; a cell whose worker died comes back failed, by name.
+scheduler at ``address``. ``map_cells`` hands the cells out longest first, one per worker
+thread, and yields each result as it completes; a cell whose worker died comes back failed,
+by name.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import os
 import sys
 import tempfile
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -58,26 +59,48 @@ def cluster(address: str | None = None, workers: int | None = None) -> Iterator[
 
 
 def map_cells(client: Any, jobs: list[tuple[str, dict[str, Any], str | None, float]], estimators: list[str],
-              keep_logs: bool) -> Iterator[CellResult]:
+              keep_logs: bool, job: Callable[..., CellResult] = run_cell) -> Iterator[CellResult]:
     """Run every job ``(name, config dict, log or None, expected log length [s])``, longest first;
-    yield each cell's result as it completes."""
+    yield each cell's result as it completes.
+
+    No more cells are handed to the cluster than it has worker threads (counted again as each
+    one completes): the scheduler gives a worker every task it is sent, and when a cell kills
+    its worker, the cells queued on that worker would fail with it.
+
+    Args:
+        job: what a worker runs per cell, ``job(name, config, log, estimators, keep_logs)`` (:func:`run_cell`).
+    """
     from dask.distributed import as_completed
+    from distributed.scheduler import KilledWorker
 
     run = uuid.uuid4().hex[:8]  # keys are the scheduler's: two sweeps on one cluster must not share them
-    futures = {}
-    for name, config, log_path, length_s in jobs:
-        future = client.submit(run_cell, name, config, log_path, estimators, keep_logs, key=f"cell-{name}-{run}",
-                               priority=int(length_s * 10), pure=False)
-        futures[future] = name
+    waiting = sorted(jobs, key=lambda j: -j[3])
+    running: dict[Any, str] = {}
+    completed = as_completed()
+
+    def hand_out() -> None:
+        capacity = max(1, sum(client.nthreads().values()))
+        while waiting and len(running) < capacity:
+            name, config, log_path, _ = waiting.pop(0)
+            future = client.submit(job, name, config, log_path, estimators, keep_logs, key=f"cell-{name}-{run}", pure=False)
+            running[future] = name
+            completed.add(future)
+
     try:
-        for future in as_completed(futures):
-            name = futures[future]
+        hand_out()
+        for future in completed:
+            name = running.pop(future)
             try:
-                yield future.result()
-            except Exception as exc:  # noqa: BLE001 - the worker died under the cell (a crash, out of memory) or was lost
-                yield failed(name, exc)
+                result = future.result()
+            except KilledWorker as exc:
+                result = failed(name, exc)
+                result.error = "KilledWorker: the worker process died running this cell (a crash, or out of memory)"
+            except Exception as exc:  # noqa: BLE001 - the worker was lost, or the result could not come back
+                result = failed(name, exc)
+            hand_out()
+            yield result
     finally:
-        client.cancel(list(futures))
+        client.cancel(list(running))
 
 
 @contextmanager

@@ -103,8 +103,16 @@ def test_a_cell_lasts_its_standing_its_path_at_its_speed_its_last_steps_and_a_ta
 
 
 def _children() -> set[int]:
-    """This process's children, but multiprocessing's resource tracker (one per parent, for its whole life)."""
-    return {p.pid for p in psutil.Process().children(recursive=True) if "resource_tracker" not in " ".join(p.cmdline())}
+    """This process's live children, but multiprocessing's resource tracker (one per parent, for its whole
+    life). A child that exits while it is listed (a zombie not yet reaped, or gone) has not been left behind."""
+    out = set()
+    for p in psutil.Process().children(recursive=True):
+        try:
+            if p.status() != psutil.STATUS_ZOMBIE and "resource_tracker" not in " ".join(p.cmdline()):
+                out.add(p.pid)
+        except (psutil.ZombieProcess, psutil.NoSuchProcess):
+            continue
+    return out
 
 
 def test_failed_cells_are_reported_by_name_and_the_others_complete(tmp_path):

@@ -18,6 +18,9 @@ from conftest import CONFIGS
 
 # the ekf tests' short lap: 30 s, one lap of the square, a realistic gyro
 SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise": 2.0e-4}}}
+# the fault tests inject one fault each; an update slower than max_update_s of wall time (a loaded
+# 2-core machine) would add a "behind" fallback of its own, which is the timing's, not the fault's
+NO_TIMING_FALLBACK = {"estimators": {"graph": {"max_update_s": 60.0}}}
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +118,7 @@ def test_graph_falls_back_to_the_ekf_and_recovers(short_log, monkeypatch):
     """A smoother failure mid-run: output stays continuous (EKF), the smoother is rebuilt and trusted again."""
     monkeypatch.setattr(gtsam, "IncrementalFixedLagSmoother", FlakySmoother)
     FlakySmoother.calls = 0
-    metrics, results = _run(short_log, ["ekf", "graph"])
+    metrics, results = _run(short_log, ["ekf", "graph"], NO_TIMING_FALLBACK)
     res = results["graph"]
     s = res.summary
     assert s["fallbacks"] == 1 and s["fallbacks_by_reason"] == {"exception": 1}
@@ -147,7 +150,7 @@ def _inject_velocity_prior(monkeypatch, keyframe: int, world_v: np.ndarray, sigm
 def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
     """A bad factor (NaN measurement) poisons the smoother: detected as non-finite, rebuilt from the EKF."""
     _inject_velocity_prior(monkeypatch, 60, np.full(3, np.nan), 0.1)
-    metrics, results = _run(short_log, ["graph"])
+    metrics, results = _run(short_log, ["graph"], NO_TIMING_FALLBACK)
     s = results["graph"].summary
     assert s["fallbacks"] >= 1 and set(s["fallbacks_by_reason"]) <= {"nonfinite", "exception"}
     assert s["rebuilds"] >= 1 and s["healthy_at_end"]
@@ -159,7 +162,7 @@ def test_graph_falls_back_on_a_non_finite_estimate(short_log, monkeypatch):
 def test_graph_falls_back_when_it_diverges(short_log, monkeypatch):
     """A finite but wrong estimate (a bad factor drags the velocity to 3 m/s) is caught against the ekf."""
     _inject_velocity_prior(monkeypatch, 60, np.array([3.0, 0.0, 0.0]), 1e-4)
-    metrics, results = _run(short_log, ["graph"])
+    metrics, results = _run(short_log, ["graph"], NO_TIMING_FALLBACK)
     s = results["graph"].summary
     assert s["fallbacks_by_reason"].get("diverged", 0) >= 1
     assert s["rebuilds"] >= 1 and s["healthy_at_end"]

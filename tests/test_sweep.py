@@ -222,3 +222,16 @@ def test_a_missing_grid_is_one_line(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fgquad", "sweep", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o")],
                           check=False, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [f"fgquad: error: grid file not found: {tmp_path / 'none.yaml'}"]
+
+
+@pytest.mark.parametrize("grid", sorted(p.name for p in (CONFIGS / "sweeps").glob("*.yaml")))
+def test_every_shipped_grid_expands_into_valid_cells(grid):
+    """Each grid in configs/sweeps loads, its cells have unique names and every cell's config validates
+    (a robot, a gait and a duration the simulator accepts), without running anything."""
+    g = load_grid(CONFIGS / "sweeps" / grid)
+    names = [c.name for c in g.cells]
+    assert names and len(set(names)) == len(names)
+    for c in g.cells:
+        if c.log is None:
+            cfg = cell_config(c)
+            assert cfg.sim.duration_s > cfg.sim.standing_s

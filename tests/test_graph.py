@@ -220,3 +220,14 @@ def test_standing_still_gives_standstill_factors_despite_encoder_noise(tmp_path)
     s = out.results["graph"].summary
     assert s["keyframes"] >= 25
     assert s["standstill_factors"] >= 0.9 * (s["keyframes"] - 1), s
+
+
+def test_without_the_leg_velocity_factor_the_leg_odometry_covers_every_interval(short_log):
+    """The leg velocities arrive a differentiator lag late: a keyframe waits for the one that closes its
+    interval even when no leg-velocity factor holds it back (it lost ~30 % of each interval before:
+    55 of 176 keyframes without a leg-odometry factor, 0.19 m ATE on a 0.6 m/s lap)."""
+    metrics, results = _run(short_log, ["graph"], {"estimators": {"graph": {"leg_velocity": False, **NO_TIMING_FALLBACK["estimators"]["graph"]}}})
+    s = results["graph"].summary
+    assert s["leg_velocity_factors"] == 0
+    assert s["keyframes_without_leg_odometry"] <= 2, s
+    assert metrics["graph"]["ate_rmse_m"] < 0.015  # measured 0.0085 m (0.0102 with the leg-velocity factor)

@@ -537,7 +537,8 @@ class KeyframeBuilder:
         out = []
         while self.pending:
             kf = self.pending[0]
-            complete = kf.kinematics is not None and (kf.leg is not None or not self.use_leg_velocity)
+            complete = (kf.kinematics is not None and (kf.leg is not None or not self.use_leg_velocity)
+                        and (not self.use_leg_odometry or self._leg_odometry_reached(kf.stamp_s)))
             if not complete and now_s - kf.stamp_s < self.wait_s:
                 break
             kf.timed_out = not complete
@@ -545,6 +546,13 @@ class KeyframeBuilder:
             self._build(kf)
             out.append(kf)
         return out
+
+    def _leg_odometry_reached(self, stamp_s: float) -> bool:
+        """A leg velocity of time ``stamp_s`` or later has been integrated: the interval ending there is
+        complete. (The leg velocities come ``delay_s`` late; without this wait a keyframe built as soon as its
+        kinematics were in lost the end of its interval, when the leg-velocity factor did not hold it back.)"""
+        last = self._last_leg
+        return last is not None and last[0] >= stamp_s - 1e-9
 
     def _build(self, kf: Keyframe) -> None:
         k, t = kf.index, kf.stamp_s

@@ -1,4 +1,5 @@
-"""Shared fixtures: a seeded rng, the real-data folder, the Go1 config and robot."""
+"""Shared fixtures: a seeded rng, the real-data folder, the Go1 config and robot; and the simulate-run-score
+helper of the per-robot and per-gait tests."""
 
 from __future__ import annotations
 
@@ -33,3 +34,18 @@ def go1_robot():
     from fgquad.robot import load_robot
 
     return load_robot(load_config().robot)
+
+
+def simulate_and_score(config, log: Path, names: tuple[str, ...] = ("ekf", "graph"), label: str = "") -> dict:
+    """Simulate ``config`` into ``log``, run ``names`` on it and score them (``evaluate``'s metrics).
+    Prints each estimator's ATE [cm] and end yaw [deg] (seen with ``pytest -s``)."""
+    from fgquad.eval.metrics import evaluate
+    from fgquad.pipeline import run
+    from fgquad.sim import simulate
+
+    simulate(config, log)
+    out = run(log, config, list(names))
+    metrics = evaluate(out.truth.trajectory(), {n: out.results[n].trajectory() for n in names}, config=config.eval)
+    print(label, {n: (round(m["ate_rmse_m"] * 100, 2), round(m["end_yaw_deg"], 3)) for n, m in metrics["estimators"].items()},
+          "[cm, deg]")
+    return metrics

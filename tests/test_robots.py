@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
-from conftest import CONFIGS
+from conftest import CONFIGS, simulate_and_score
 
 from fgquad.config import FgquadConfig, load_config
 from fgquad.measurements import GroundTruthPose, JointState
@@ -118,18 +118,8 @@ def test_the_simulated_robot_stands_at_its_standing_height(name, tmp_path):
 def scored(request, tmp_path_factory) -> tuple[str, dict]:
     """12 s of each robot's default scenario (2 s standing, then ~4.9 m of the square at 0.5 m/s,
     the first corner included), run through ekf and graph and scored."""
-    from fgquad.eval.metrics import evaluate
-    from fgquad.pipeline import run
-
     name = request.param
-    config = _config(name, 12.0)
-    log = tmp_path_factory.mktemp(name) / f"{name}.mcap"
-    simulate(config, log)
-    out = run(log, config, ["ekf", "graph"])
-    estimates = {n: out.results[n].trajectory() for n in ("ekf", "graph")}
-    metrics = evaluate(out.truth.trajectory(), estimates, config=config.eval)
-    print(name, {n: (round(m["ate_rmse_m"] * 100, 2), round(m["end_yaw_deg"], 3)) for n, m in metrics["estimators"].items()},
-          "[cm, deg]")
+    metrics = simulate_and_score(_config(name, 12.0), tmp_path_factory.mktemp(name) / f"{name}.mcap", label=name)
     return name, metrics
 
 

@@ -13,7 +13,7 @@ import re
 
 import numpy as np
 import pytest
-from conftest import CONFIGS
+from conftest import CONFIGS, simulate_and_score
 
 from fgquad.config import FgquadConfig, load_config
 from fgquad.errors import ConfigError
@@ -302,18 +302,8 @@ DURATION_S = {"walk": 13.0, "pace": 14.0, "bound": 14.0}
 def scored(request, tmp_path_factory) -> tuple[str, dict]:
     """The start of each gait's scenario (2 s standing, then the square: the walk 3.2 m at 0.3 m/s
     with its first corner, pace and bound 5.8 m at 0.5 m/s with two), run through ekf and graph and scored."""
-    from fgquad.eval.metrics import evaluate
-    from fgquad.pipeline import run
-
     pattern = request.param
-    config = _scenario(pattern, DURATION_S[pattern])
-    log = tmp_path_factory.mktemp(pattern) / f"{pattern}.mcap"
-    simulate(config, log)
-    out = run(log, config, ["ekf", "graph"])
-    estimates = {n: out.results[n].trajectory() for n in ("ekf", "graph")}
-    metrics = evaluate(out.truth.trajectory(), estimates, config=config.eval)
-    print(pattern, {n: (round(m["ate_rmse_m"] * 100, 2), round(m["end_yaw_deg"], 3)) for n, m in metrics["estimators"].items()},
-          "[cm, deg]")
+    metrics = simulate_and_score(_scenario(pattern, DURATION_S[pattern]), tmp_path_factory.mktemp(pattern) / f"{pattern}.mcap", label=pattern)
     return pattern, metrics
 
 

@@ -917,11 +917,12 @@ class FgquadConfig(_Model):
     sim: SimConfig = Field(default_factory=SimConfig)
 
 
-def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``override`` over ``base``: dicts merge key by key, anything else (lists too) replaces."""
     out = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
+            out[key] = deep_merge(out[key], value)
         else:
             out[key] = value
     return out
@@ -963,7 +964,7 @@ def _expand(path: Path) -> dict[str, Any]:
         world = _read_yaml(world_path)
         _resolve_mesh(world, world_path.parent)
         sim = data.get("sim") if isinstance(data.get("sim"), dict) else {}
-        sim["world"] = _deep_merge(world, sim.get("world") or {})
+        sim["world"] = deep_merge(world, sim.get("world") or {})
         data["sim"] = sim
     robot_file = data.pop("robot_file", None)
     if robot_file is not None:
@@ -972,7 +973,7 @@ def _expand(path: Path) -> dict[str, Any]:
         urdf = robot.get("urdf")
         if isinstance(urdf, str) and ("/" in urdf or urdf.endswith(".urdf")):
             robot["urdf"] = str((robot_path.parent / urdf).resolve())
-        data["robot"] = _deep_merge(robot, data.get("robot") or {})
+        data["robot"] = deep_merge(robot, data.get("robot") or {})
     return data
 
 
@@ -1000,7 +1001,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         data = _expand(Path(path))
         source = str(path)
     if overrides:
-        data = _deep_merge(data, overrides)
+        data = deep_merge(data, overrides)
     try:
         return FgquadConfig.model_validate(data)
     except ValidationError as exc:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fgquad.config import FgquadConfig, load_config
+from fgquad.config import FgquadConfig, deep_merge, load_config
 from fgquad.geometry import so3_log
 from fgquad.io.reader import LogReader
 from fgquad.measurements import FootForce, GaitPlan, GroundTruthContact, GroundTruthPose, GroundTruthTwist, ImuSample, JointState
@@ -35,15 +35,8 @@ NOISE_FREE: dict[str, Any] = {
 }
 
 
-def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def _config(sim: dict[str, Any], noise_free: bool = True) -> FgquadConfig:
-    return load_config(overrides={"sim": _deep_merge(NOISE_FREE, sim) if noise_free else sim})
+    return load_config(overrides={"sim": deep_merge(NOISE_FREE, sim) if noise_free else sim})
 
 
 class Log:

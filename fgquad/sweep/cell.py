@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fgquad.config import FgquadConfig, load_config
-from fgquad.sweep.grid import CellSpec, deep_merge
+from fgquad.config import FgquadConfig, deep_merge, load_config
+from fgquad.sweep.grid import CellSpec
 
 # under every cell, below the grid's own overrides: a sweep writes no per-cell plots unless asked
 SWEEP_DEFAULTS: dict[str, Any] = {"eval": {"plots": False}}

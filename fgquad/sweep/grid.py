@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 from pydantic import Field, ValidationError, field_validator
 
+from fgquad.config import deep_merge
 from fgquad.config_base import ConfigModel
 from fgquad.errors import ConfigError
 
@@ -167,17 +168,6 @@ def expand(grid: GridConfig, folder: Path) -> list[CellSpec]:
     if clash:
         raise GridError(f"two cells are named '{clash[0]}' (labels and log names must be unique)")
     return cells
-
-
-def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    """``override`` over ``base``: dicts merge key by key, anything else (lists too) replaces."""
-    out = dict(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def _sim_cell(grid: GridConfig, folder: Path, picks: dict[str, tuple[str, dict[str, Any]]], seed: int | None) -> CellSpec:

@@ -57,7 +57,8 @@ class Sway:
 @dataclass(frozen=True)
 class TrotSway(Sway):
     """Trot: lateral offset and roll follow the gait cycle (one side per half cycle), the
-    height and pitch follow the steps (twice per cycle)."""
+    height and pitch follow the steps (twice per cycle). The amplitudes are signed: a
+    positive lateral offset and roll go left in the first half cycle."""
 
     lateral_m: float = 0.01
     vertical_m: float = 0.005
@@ -75,25 +76,16 @@ class TrotSway(Sway):
 
 
 @dataclass(frozen=True)
-class SideSway(Sway):
-    """Pace and walk: while the left feet swing (the first half cycle) the body shifts to
-    the right, over its support, and rolls left side down; height and pitch follow the
-    steps (twice per cycle). The pace's defaults rock it; :data:`SWAYS` gives the walk a
+class SideSway(TrotSway):
+    """Pace and walk: the trot's sway shape, but while the left feet swing (the first half
+    cycle) the body shifts to the right, over its support, and rolls left side down (the
+    negative amplitudes). The pace's defaults rock it; :data:`SWAYS` gives the walk a
     smaller shift."""
 
-    lateral_m: float = 0.02
+    lateral_m: float = -0.02
     vertical_m: float = 0.005
-    roll_rad: float = 0.06
+    roll_rad: float = -0.06
     pitch_rad: float = 0.005
-
-    def offsets(self, t: np.ndarray) -> SwayOffsets:
-        env, phase = self.envelope(t), self.phase(t)
-        return SwayOffsets(
-            lateral=env * phase.sin() * -self.lateral_m,
-            down=env * (phase * 2.0).cos() * self.vertical_m,
-            roll=env * phase.sin() * -self.roll_rad,
-            pitch=env * (phase * 2.0).sin() * self.pitch_rad,
-        )
 
 
 @dataclass(frozen=True)
@@ -120,7 +112,7 @@ class BoundSway(Sway):
 
 
 def _walk_sway(cycle_s: float, on_s: float, off_s: float) -> SideSway:
-    return SideSway(cycle_s, on_s, off_s, lateral_m=0.015, vertical_m=0.003, roll_rad=0.01, pitch_rad=0.005)
+    return SideSway(cycle_s, on_s, off_s, lateral_m=-0.015, vertical_m=0.003, roll_rad=-0.01, pitch_rad=0.005)
 
 
 SWAYS: dict[str, Callable[[float, float, float], Sway]] = {"trot": TrotSway, "pace": SideSway, "bound": BoundSway, "walk": _walk_sway}

@@ -11,12 +11,10 @@ processor from a picklable factory (the map is loaded there, once).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing as mp
-import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +22,7 @@ import numpy as np
 
 from fgquad.errors import LidarError
 from fgquad.geometry import invert_pose
+from fgquad.spawn import main_module_hidden
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +116,7 @@ class ScanWorker:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._process = ctx.Process(target=_serve, args=(child, factory, args), daemon=True, name="fgquad-lidar")
-        with _main_module_hidden():
+        with main_module_hidden():
             self._process.start()
         child.close()
         self.in_flight = 0
@@ -160,29 +159,6 @@ class ScanWorker:
         if kind == "error":
             raise LidarError(f"the LiDAR worker failed: {payload}")
         return payload
-
-
-@contextlib.contextmanager
-def _main_module_hidden() -> Iterator[None]:
-    """Start a spawned child without re-running the caller's script: "spawn" imports the parent's
-    ``__main__`` in the child (to unpickle what it defines), which re-runs a script that has no
-    ``if __name__ == "__main__"`` guard. The factory and its arguments live in fgquad, so the child
-    needs nothing from ``__main__``; multiprocessing reads its ``__spec__`` and ``__file__`` at
-    ``start()`` only."""
-    main = sys.modules.get("__main__")
-    missing = object()
-    saved = {k: main.__dict__.get(k, missing) for k in ("__spec__", "__file__")} if main is not None else {}
-    try:
-        if main is not None:
-            main.__spec__ = None
-            main.__dict__.pop("__file__", None)
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is missing:
-                main.__dict__.pop(k, None)
-            else:
-                main.__dict__[k] = v
 
 
 def _serve(conn: Any, factory: Callable[..., ScanProcessor], args: tuple) -> None:

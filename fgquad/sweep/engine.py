@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
 import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from fgquad.spawn import main_module_hidden
 from fgquad.sweep.cell import CellResult, failed, run_cell
 
 log = logging.getLogger(__name__)
@@ -45,7 +45,7 @@ def cluster(address: str | None = None, workers: int | None = None) -> Iterator[
         "distributed.worker.memory.target": False,  # cells hold little; no spilling to disk
         "distributed.worker.memory.spill": False,
     }
-    with (dask.config.set(settings), _main_hidden(), _quiet(),
+    with (dask.config.set(settings), main_module_hidden(), _quiet(),
           tempfile.TemporaryDirectory(prefix="fgquad-dask-") as scratch):
         # no dashboard, and the scheduler's own HTTP endpoint on a free port rather than 8787
         scheduler = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
@@ -116,26 +116,3 @@ def _quiet() -> Iterator[None]:
     finally:
         for lg, level in zip(loggers, levels):
             lg.setLevel(level)
-
-
-@contextmanager
-def _main_hidden() -> Iterator[None]:
-    """Workers start by "spawn", which re-runs the parent's ``__main__`` unless it has no ``__spec__``
-    and no ``__file__``: ``python -m fgquad`` (no ``if __name__`` guard) would run the sweep again in
-    every worker. Each worker needs nothing from ``__main__`` (the cells' job lives in fgquad), so the
-    two are hidden while the cluster lives (a restarted worker spawns then too)."""
-    main = sys.modules.get("__main__")
-    missing = object()
-    saved = {k: main.__dict__.get(k, missing) for k in ("__spec__", "__file__")} if main is not None else {}
-    try:
-        for key in saved:
-            main.__dict__.pop(key, None)
-        if "__spec__" in saved:
-            main.__dict__["__spec__"] = None
-        yield
-    finally:
-        for key, value in saved.items():
-            if value is missing:
-                main.__dict__.pop(key, None)
-            else:
-                main.__dict__[key] = value

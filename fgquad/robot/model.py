@@ -190,23 +190,21 @@ class RobotModel:
             self.base_p_imu, self.base_R_imu = pose.translation.copy(), pose.rotation.copy()
         else:
             self.base_p_imu, self.base_R_imu = np.zeros(3), np.eye(3)
-        if base_T_lidar is not None:
-            self.base_T_lidar = np.asarray(base_T_lidar, float).copy()
-        elif lidar_frame is not None:
-            self.base_T_lidar = np.asarray(self.data.oMf[self._frame_id(lidar_frame)].homogeneous, float).copy()
-        else:
-            self.base_T_lidar = np.eye(4)
-        if base_T_camera is not None:
-            self.base_T_camera = np.asarray(base_T_camera, float).copy()
-        elif camera_frame is not None:
-            self.base_T_camera = np.asarray(self.data.oMf[self._frame_id(camera_frame)].homogeneous, float).copy()
-        else:
-            self.base_T_camera = np.eye(4)
+        self.base_T_lidar = self._mount(base_T_lidar, lidar_frame)
+        self.base_T_camera = self._mount(base_T_camera, camera_frame)
         self._name_cache: dict[tuple[str, ...], np.ndarray] = {}
         self._names_in_order: set[tuple[str, ...]] = set()
         self.q_neutral = pin.neutral(self.model)
 
     # ------------------------------------------------------------------ construction helpers
+
+    def _mount(self, base_T_sensor: np.ndarray | None, frame: str | None) -> np.ndarray:
+        """A sensor's 4x4 base_T_sensor: the explicit pose, else the URDF frame's (at the neutral pose), else identity."""
+        if base_T_sensor is not None:
+            return np.asarray(base_T_sensor, float).copy()
+        if frame is not None:
+            return np.asarray(self.data.oMf[self._frame_id(frame)].homogeneous, float).copy()
+        return np.eye(4)
 
     def _frame_id(self, frame: str) -> int:
         if not self.model.existFrame(frame):

@@ -97,6 +97,99 @@ def test_small_gicp_pair_matches_the_reference_from_identity(outdoor, method):
     assert result.converged and result.fitness > 0.7
 
 
+def _open3d_ndt(source: np.ndarray, target: PointMap, init: np.ndarray, floor: float) -> np.ndarray:
+    from fgquad.lidar.open3d_loader import import_open3d
+
+    o3d = import_open3d()
+    n = RegistrationConfig().ndt
+    option = o3d.pipelines.registration.NormalDistributionsTransformOption(
+        voxel_size=n.voxel_m, min_points_per_voxel=n.min_points_per_voxel, covariance_regularization=floor,
+        max_iteration=n.max_iterations, outlier_threshold=n.outlier_threshold,
+        transformation_epsilon=n.transformation_epsilon, relative_objective=n.transformation_epsilon)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
+    return np.asarray(o3d.pipelines.registration.registration_ndt(cloud, target.cloud, option, init).transformation)
+
+
+@pytest.mark.parametrize("floor", [1e-2, 1e-3])
+def test_ndt_is_open3d_registration_ndt_on_the_room_pair(room, floor):
+    """Same Gaussians, same steps, same stops: the pose open3d's NDT reaches, to rounding."""
+    from fgquad.lidar.ndt import align
+
+    source, target, _ = room
+    source = voxel_downsample(source, SOURCE_VOXEL["ndt"])
+    n = RegistrationConfig().ndt
+    ours, iterations = align(source, target.ndt_gaussians(n.voxel_m, n.min_points_per_voxel, floor), ROOM_INIT,
+                             n.max_iterations, n.outlier_threshold, n.transformation_epsilon, n.transformation_epsilon)
+    assert iterations > 3
+    np.testing.assert_allclose(ours, _open3d_ndt(source, target, ROOM_INIT, floor), atol=1e-9)
+
+
+def test_ndt_is_open3d_registration_ndt_on_a_synthetic_scene(rng):
+    """Without the real data: a box room with a pillar, the source 3 cm / 2 deg off."""
+    from fgquad.lidar.ndt import align
+
+    n = 30_000
+    face = rng.integers(0, 6, n)
+    u, v = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+    half = np.array([6.0, 4.0, 1.5])
+    pts = np.stack([u, v, np.where(face % 2, 1.0, -1.0)], axis=1)
+    for k in range(3):  # face 2k, 2k+1 lie on axis k
+        sel = face // 2 == k
+        pts[sel] = np.roll(pts[sel], k + 1, axis=1)
+    pts = pts * half + np.array([0.0, 0.0, 1.5])
+    pillar = np.stack([1.0 + 0.3 * np.cos(a := rng.uniform(0, 2 * np.pi, 4000)), 0.5 + 0.3 * np.sin(a), rng.uniform(0, 3, 4000)], axis=1)
+    target = PointMap(np.vstack([pts, pillar]) + rng.normal(scale=0.005, size=(n + 4000, 3)), voxel_m=0.1)
+    truth = _pose([0.0, 0.0, np.radians(2.0)], [0.03, -0.02, 0.01])
+    source = (target.points[::3] - truth[:3, 3]) @ truth[:3, :3]  # truth^-1 applied to map points
+    c = RegistrationConfig().ndt
+    for floor in (1e-2, 1e-3):
+        ours, _ = align(source, target.ndt_gaussians(c.voxel_m, c.min_points_per_voxel, floor), np.eye(4),
+                        c.max_iterations, c.outlier_threshold, c.transformation_epsilon, c.transformation_epsilon)
+        np.testing.assert_allclose(ours, _open3d_ndt(source, target, np.eye(4), floor), atol=1e-9)
+        assert _error(ours, truth)[0] < 0.01
+
+
+def test_ndt_linear_system_kernel_matches_its_numpy_twin(rng):
+    """Points inside, between and outside the voxels; some residuals beyond the outlier gate."""
+    from fgquad.lidar.kernels import ndt_linear_system, ndt_linear_system_numpy
+    from fgquad.lidar.ndt import voxel_gaussians
+
+    map_points = rng.uniform(-3, 3, size=(6000, 3)) * [1.0, 1.0, 0.2]
+    g = voxel_gaussians(map_points, 1.0, 10, 1e-3)
+    assert 0 < len(g) and np.any(g.cell_of_voxel < 0)
+    points = np.vstack([map_points[:600] + rng.normal(scale=0.1, size=(600, 3)), rng.uniform(-5, 5, size=(200, 3))])
+    T = _pose(rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.1)
+    for threshold in (9.0, 2.0):
+        args = (points, T[:3, :3], T[:3, 3], 1.0, g.key_min, g.dims, g.cell_of_voxel, g.means, g.information, threshold)
+        JTJ, JTr, residual2, count = ndt_linear_system(*args)
+        JTJ_np, JTr_np, residual2_np, count_np = ndt_linear_system_numpy(*args)
+        assert count == count_np > 50
+        np.testing.assert_allclose(JTJ, JTJ_np, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(JTr, JTr_np, rtol=1e-10, atol=1e-9)
+        assert residual2 == pytest.approx(residual2_np, rel=1e-10)
+        np.testing.assert_allclose(JTJ, JTJ.T, atol=0)
+
+
+def test_voxel_gaussians_are_each_voxels_mean_and_floored_covariance(rng):
+    from fgquad.lidar.ndt import voxel_gaussians
+
+    points = rng.normal(size=(3000, 3)) * [2.0, 2.0, 0.05]
+    g = voxel_gaussians(points, 1.0, 10, 1e-2)
+    keys = np.floor(points + 0.5).astype(np.int64)
+    for key in map(tuple, np.unique(keys, axis=0)):
+        inside = points[np.all(keys == key, axis=1)]
+        local = np.array(key) - g.key_min
+        in_grid = np.all((local >= 0) & (local < g.dims))
+        cell = g.cell_of_voxel[(local[0] * g.dims[1] + local[1]) * g.dims[2] + local[2]] if in_grid else -1
+        if len(inside) < 10:
+            assert cell == -1
+            continue
+        np.testing.assert_allclose(g.means[cell], inside.mean(axis=0), atol=1e-12)
+        values, vectors = np.linalg.eigh(np.cov(inside.T))
+        values = np.maximum(values, 1e-2 * values[-1])
+        np.testing.assert_allclose(g.information[cell], vectors @ np.diag(1 / values) @ vectors.T, rtol=1e-8)
+
+
 def test_covariance_differs_between_scans(room, outdoor):
     a = register(voxel_downsample(room[0], 0.2), room[1], room[2], "gicp")
     b = register(voxel_downsample(outdoor[0], 0.2), outdoor[1], outdoor[2], "gicp")

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from fgquad.kernels import cross3
+
 
 @njit(cache=True)
 def apply_binned_poses(points_xyz, bin_of_point, R_bins, t_bins):
@@ -37,3 +39,131 @@ def apply_binned_poses_numpy(points_xyz: np.ndarray, bin_of_point: np.ndarray, R
                              t_bins: np.ndarray) -> np.ndarray:
     """The numpy twin of ``apply_binned_poses``."""
     return np.einsum("nij,nj->ni", R_bins[bin_of_point], points_xyz) + t_bins[bin_of_point]
+
+
+# ----------------------------------------------------------------------------- NDT
+
+# the voxels whose Gaussians a point is scored against: its own and the six face neighbours (open3d's
+# neighbor_search_type=1)
+NDT_OFFSETS = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], dtype=np.int64)
+
+
+@njit(cache=True)
+def ndt_linear_system(points_xyz, R, t, inv_voxel_m, key_min, dims, cell_of_voxel, means, information,
+                      outlier_threshold):
+    """The Gauss-Newton system of NDT at the pose (R, t): (J^T W J (6, 6), J^T W r (6,), sum r^T W r, count).
+
+    Each source point p is moved to q = R p + t and scored against the Gaussian (mean mu, information W)
+    of its voxel and of the six face neighbours; a residual r = q - mu counts when r^T W r is finite and
+    at most ``outlier_threshold``. Its Jacobian for a left update [omega, v] of the pose is J = [-[q]x, I].
+
+    Args:
+        points_xyz: (N, 3) source points [m].
+        R, t: (3, 3) rotation and (3,) translation [m] of the pose.
+        inv_voxel_m: 1 / the voxel edge [1/m]; a point's voxel is floor(q / voxel + 0.5) per axis.
+        key_min, dims: (3,) int64 lowest voxel index and the grid's extent per axis.
+        cell_of_voxel: (prod(dims),) int32 Gaussian of each voxel of the grid, row-major, -1 for none.
+        means, information: (M, 3) and (M, 3, 3) the Gaussians.
+        outlier_threshold: the largest squared Mahalanobis distance of a residual.
+    """
+    # the upper triangles of J^T W J = [[S^T W S, S^T W], [W S, W]] and J^T W r = [S^T W r, W r], S = -[q]x,
+    # summed in scalars: with B = [q]x W (column j: q x w_j), S^T W = B and S^T W S = -B [q]x
+    rr00 = rr01 = rr02 = rr11 = rr12 = rr22 = 0.0
+    b00 = b01 = b02 = b10 = b11 = b12 = b20 = b21 = b22 = 0.0
+    w00s = w01s = w02s = w11s = w12s = w22s = 0.0
+    g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+    residual2 = 0.0
+    count = 0
+    for i in range(points_xyz.shape[0]):
+        px, py, pz = points_xyz[i, 0], points_xyz[i, 1], points_xyz[i, 2]
+        qx = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+        qy = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+        qz = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+        kx = np.int64(np.floor(qx * inv_voxel_m + 0.5)) - key_min[0]
+        ky = np.int64(np.floor(qy * inv_voxel_m + 0.5)) - key_min[1]
+        kz = np.int64(np.floor(qz * inv_voxel_m + 0.5)) - key_min[2]
+        for o in range(7):
+            ox, oy, oz = kx + NDT_OFFSETS[o, 0], ky + NDT_OFFSETS[o, 1], kz + NDT_OFFSETS[o, 2]
+            if ox < 0 or oy < 0 or oz < 0 or ox >= dims[0] or oy >= dims[1] or oz >= dims[2]:
+                continue
+            c = cell_of_voxel[(ox * dims[1] + oy) * dims[2] + oz]
+            if c < 0:
+                continue
+            dx, dy, dz = qx - means[c, 0], qy - means[c, 1], qz - means[c, 2]
+            w00, w01, w02 = information[c, 0, 0], information[c, 0, 1], information[c, 0, 2]
+            w11, w12, w22 = information[c, 1, 1], information[c, 1, 2], information[c, 2, 2]
+            wx = w00 * dx + w01 * dy + w02 * dz
+            wy = w01 * dx + w11 * dy + w12 * dz
+            wz = w02 * dx + w12 * dy + w22 * dz
+            distance = dx * wx + dy * wy + dz * wz
+            if not np.isfinite(distance) or distance > outlier_threshold:
+                continue
+            c00, c10, c20 = cross3(qx, qy, qz, w00, w01, w02)
+            c01, c11, c21 = cross3(qx, qy, qz, w01, w11, w12)
+            c02, c12, c22 = cross3(qx, qy, qz, w02, w12, w22)
+            rr00 -= c01 * qz - c02 * qy
+            rr01 -= c02 * qx - c00 * qz
+            rr02 -= c00 * qy - c01 * qx
+            rr11 -= c12 * qx - c10 * qz
+            rr12 -= c10 * qy - c11 * qx
+            rr22 -= c20 * qy - c21 * qx
+            b00 += c00
+            b01 += c01
+            b02 += c02
+            b10 += c10
+            b11 += c11
+            b12 += c12
+            b20 += c20
+            b21 += c21
+            b22 += c22
+            w00s += w00
+            w01s += w01
+            w02s += w02
+            w11s += w11
+            w12s += w12
+            w22s += w22
+            r0, r1, r2 = cross3(qx, qy, qz, wx, wy, wz)
+            g0 += r0
+            g1 += r1
+            g2 += r2
+            g3 += wx
+            g4 += wy
+            g5 += wz
+            residual2 += distance
+            count += 1
+    JTJ = np.array([[rr00, rr01, rr02, b00, b01, b02],
+                    [rr01, rr11, rr12, b10, b11, b12],
+                    [rr02, rr12, rr22, b20, b21, b22],
+                    [b00, b10, b20, w00s, w01s, w02s],
+                    [b01, b11, b21, w01s, w11s, w12s],
+                    [b02, b12, b22, w02s, w12s, w22s]])
+    return JTJ, np.array([g0, g1, g2, g3, g4, g5]), residual2, count
+
+
+def ndt_linear_system_numpy(points_xyz: np.ndarray, R: np.ndarray, t: np.ndarray, inv_voxel_m: float,
+                            key_min: np.ndarray, dims: np.ndarray, cell_of_voxel: np.ndarray, means: np.ndarray,
+                            information: np.ndarray, outlier_threshold: float) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """The numpy twin of ``ndt_linear_system``: J built per residual, J^T W J summed by einsum."""
+    q = points_xyz @ R.T + t
+    keys = np.floor(q * inv_voxel_m + 0.5).astype(np.int64) - key_min
+    JTJ, JTr, residual2, count = np.zeros((6, 6)), np.zeros(6), 0.0, 0
+    for offset in NDT_OFFSETS:
+        k = keys + offset
+        inside = np.all((k >= 0) & (k < dims), axis=1)
+        cell = np.full(len(q), -1, dtype=np.int64)
+        cell[inside] = cell_of_voxel[(k[inside, 0] * dims[1] + k[inside, 1]) * dims[2] + k[inside, 2]]
+        p, cell = q[cell >= 0], cell[cell >= 0]
+        r = p - means[cell]
+        W = information[cell]
+        Wr = np.einsum("nij,nj->ni", W, r)
+        distance = np.einsum("ni,ni->n", r, Wr)
+        keep = np.isfinite(distance) & (distance <= outlier_threshold)
+        p, W, Wr = p[keep], W[keep], Wr[keep]
+        J = np.zeros((len(p), 3, 6))
+        J[:, 0, 1], J[:, 0, 2], J[:, 1, 0], J[:, 1, 2], J[:, 2, 0], J[:, 2, 1] = p[:, 2], -p[:, 1], -p[:, 2], p[:, 0], p[:, 1], -p[:, 0]
+        J[:, :, 3:] = np.eye(3)
+        JTJ += np.einsum("nki,nkl,nlj->ij", J, W, J)
+        JTr += np.einsum("nki,nk->i", J, Wr)
+        residual2 += float(distance[keep].sum())
+        count += int(keep.sum())
+    return JTJ, JTr, residual2, count

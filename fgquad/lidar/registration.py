@@ -1,7 +1,7 @@
 """Scan registration: a prior map, NDT/GICP with a Hessian covariance, gating, and global registration.
 
 ``register`` aligns a source cloud to a target (a ``PointMap`` or a point array) from an initial
-guess, by open3d's NDT or by GICP (small_gicp by default; open3d's as an option), and returns a
+guess, by NDT (open3d's formulation, ``fgquad.lidar.ndt``) or by GICP (small_gicp by default; open3d's as an option), and returns a
 ``Registration`` whose covariance is the inverse of the point-to-plane Gauss-Newton Hessian at
 the converged pose, not a constant.
 
@@ -35,6 +35,8 @@ from scipy.spatial.transform import Rotation
 
 from fgquad.errors import LidarError
 from fgquad.lidar.config import GateConfig, GlobalRegistrationConfig, RegistrationConfig
+from fgquad.lidar.ndt import VoxelGaussians, voxel_gaussians
+from fgquad.lidar.ndt import align as align_ndt
 from fgquad.lidar.open3d_loader import import_open3d
 from fgquad.lidar.preprocess import as_points, voxel_downsample
 
@@ -100,6 +102,7 @@ class PointMap:
         self._cloud: Any = None
         self._nn_tree: Any = None
         self._gicp_cloud: Any = None
+        self._ndt: dict[tuple[float, int, float], VoxelGaussians] = {}
 
     def __len__(self) -> int:
         return len(self.points)
@@ -119,6 +122,13 @@ class PointMap:
             self._cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
             self._cloud.normals = o3d.utility.Vector3dVector(self.normals)
         return self._cloud
+
+    def ndt_gaussians(self, voxel_m: float, min_points: int, covariance_regularization: float) -> VoxelGaussians:
+        """NDT's voxel Gaussians of these points (``fgquad.lidar.ndt``), built once per setting."""
+        key = (voxel_m, min_points, covariance_regularization)
+        if key not in self._ndt:
+            self._ndt[key] = voxel_gaussians(self.points, voxel_m, min_points, covariance_regularization)
+        return self._ndt[key]
 
     def crop(self, center_xyz: np.ndarray, radius_m: float) -> PointMap:
         """The map within ``radius_m`` of ``center_xyz`` (one ball query; normals and matching structures shared)."""
@@ -227,22 +237,17 @@ def register(source_points: np.ndarray, target: PointMap | np.ndarray, init_targ
 
 
 def _ndt(source: np.ndarray, target: PointMap, init: np.ndarray, c: RegistrationConfig) -> tuple[np.ndarray, bool]:
-    o3d = import_open3d()
     n = c.ndt
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
     target_T_source = init
     # coarse to fine: the cells' covariance floor of the coarse pass widens the basin (a cell's plane
     # ~3 cm thick instead of ~1 cm), the fine pass then removes its bias (docs/lidar_speed.md)
     floors = [n.covariance_regularization] if n.coarse_covariance_regularization is None else \
         [n.coarse_covariance_regularization, n.covariance_regularization]
     for floor in floors:
-        option = o3d.pipelines.registration.NormalDistributionsTransformOption(
-            voxel_size=n.voxel_m, min_points_per_voxel=n.min_points_per_voxel, covariance_regularization=floor,
-            max_iteration=n.max_iterations, outlier_threshold=n.outlier_threshold,
-            transformation_epsilon=n.transformation_epsilon, relative_objective=n.transformation_epsilon)
-        result = o3d.pipelines.registration.registration_ndt(cloud, target.cloud, option, target_T_source)
-        target_T_source = np.asarray(result.transformation)
-    return target_T_source, True  # open3d reports no convergence flag
+        gaussians = target.ndt_gaussians(n.voxel_m, n.min_points_per_voxel, floor)
+        target_T_source, _ = align_ndt(source, gaussians, target_T_source, n.max_iterations, n.outlier_threshold,
+                                       n.transformation_epsilon, n.transformation_epsilon)
+    return target_T_source, True  # as open3d's, no convergence flag: evaluate() judges the result
 
 
 def _gicp(source: np.ndarray, target: PointMap, init: np.ndarray, c: RegistrationConfig) -> tuple[np.ndarray, bool]:

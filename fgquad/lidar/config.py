@@ -89,6 +89,10 @@ class NdtConfig(_Model):
     # a first pass with this looser floor (None: one pass): from a 5 cm / 1 deg guess on lidar_mapping's
     # visible surfaces, max error 15 -> 9 cm, NEES 67 -> 6 (benchmarks/lidar_registration_accuracy.py --visible-map)
     coarse_covariance_regularization: float | None = Field(1e-2, gt=0.0, lt=1.0)
+    # the first pass scores every k-th source point: on lidar_mapping / lidar_room from 5 cm / 1 deg, 2 costs
+    # 0.6-0.7x the time at the same p50 error (visible map max 8.4 -> 1.6 cm, all surfaces 13.6 -> 13.7 cm)
+    # (benchmarks/lidar_registration_accuracy.py, docs/lidar_speed.md)
+    coarse_stride: int = Field(2, ge=1)
 
 
 class GicpConfig(_Model):

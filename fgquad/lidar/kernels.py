@@ -62,7 +62,8 @@ def ndt_linear_system(points_xyz, R, t, inv_voxel_m, key_min, dims, cell_of_voxe
         R, t: (3, 3) rotation and (3,) translation [m] of the pose.
         inv_voxel_m: 1 / the voxel edge [1/m]; a point's voxel is floor(q / voxel + 0.5) per axis.
         key_min, dims: (3,) int64 lowest voxel index and the grid's extent per axis.
-        cell_of_voxel: (prod(dims),) int32 Gaussian of each voxel of the grid, row-major, -1 for none.
+        cell_of_voxel: (prod(dims),) int32 Gaussian of each voxel of the grid, row-major, -1 for none;
+            none in the grid's outer two layers.
         means, information: (M, 3) and (M, 3, 3) the Gaussians.
         outlier_threshold: the largest squared Mahalanobis distance of a residual.
     """
@@ -74,6 +75,7 @@ def ndt_linear_system(points_xyz, R, t, inv_voxel_m, key_min, dims, cell_of_voxe
     g0 = g1 = g2 = g3 = g4 = g5 = 0.0
     residual2 = 0.0
     count = 0
+    steps = (NDT_OFFSETS[:, 0] * dims[1] + NDT_OFFSETS[:, 1]) * dims[2] + NDT_OFFSETS[:, 2]  # row-major
     for i in range(points_xyz.shape[0]):
         px, py, pz = points_xyz[i, 0], points_xyz[i, 1], points_xyz[i, 2]
         qx = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
@@ -82,11 +84,11 @@ def ndt_linear_system(points_xyz, R, t, inv_voxel_m, key_min, dims, cell_of_voxe
         kx = np.int64(np.floor(qx * inv_voxel_m + 0.5)) - key_min[0]
         ky = np.int64(np.floor(qy * inv_voxel_m + 0.5)) - key_min[1]
         kz = np.int64(np.floor(qz * inv_voxel_m + 0.5)) - key_min[2]
+        if kx < 1 or ky < 1 or kz < 1 or kx > dims[0] - 2 or ky > dims[1] - 2 or kz > dims[2] - 2:
+            continue  # the grid's outer layer holds no Gaussian (ndt.VoxelGaussians): nor do its neighbours
+        base = (kx * dims[1] + ky) * dims[2] + kz
         for o in range(7):
-            ox, oy, oz = kx + NDT_OFFSETS[o, 0], ky + NDT_OFFSETS[o, 1], kz + NDT_OFFSETS[o, 2]
-            if ox < 0 or oy < 0 or oz < 0 or ox >= dims[0] or oy >= dims[1] or oz >= dims[2]:
-                continue
-            c = cell_of_voxel[(ox * dims[1] + oy) * dims[2] + oz]
+            c = cell_of_voxel[base + steps[o]]
             if c < 0:
                 continue
             dx, dy, dz = qx - means[c, 0], qy - means[c, 1], qz - means[c, 2]

@@ -34,7 +34,9 @@ class VoxelGaussians:
     """The target's NDT Gaussians and the dense grid that finds a voxel's Gaussian.
 
     ``cell_of_voxel`` is row-major over ``dims`` voxels from ``key_min`` (a voxel index is
-    ``floor(x / voxel_m + 0.5)`` per axis), -1 where no Gaussian is.
+    ``floor(x / voxel_m + 0.5)`` per axis), -1 where no Gaussian is. The grid spans the Gaussians'
+    voxels and two empty layers around them, so a point's face neighbours are in the grid whenever
+    its own voxel is not in the outer layer (the kernel's one bounds test per point).
     """
 
     voxel_m: float
@@ -81,8 +83,8 @@ def voxel_gaussians(points_xyz: np.ndarray, voxel_m: float, min_points: int,
     cell_keys = keys[first[keep][ok]]
     if len(cell_keys) == 0:
         return _empty(voxel_m)
-    key_min = cell_keys.min(axis=0)
-    dims = cell_keys.max(axis=0) - key_min + 1
+    key_min = cell_keys.min(axis=0) - 2
+    dims = cell_keys.max(axis=0) - key_min + 3
     if int(np.prod(dims)) > MAX_GRID_VOXELS:
         raise LidarError(f"NDT: the map spans {dims.tolist()} voxels of {voxel_m} m, more than {MAX_GRID_VOXELS}; crop it")
     cell_of_voxel = np.full(int(np.prod(dims)), -1, dtype=np.int32)
@@ -118,7 +120,7 @@ def align(source_xyz: np.ndarray, gaussians: VoxelGaussians, init_target_T_sourc
     g = gaussians
     previous = np.inf
     for iteration in range(max_iterations):
-        JTJ, JTr, residual2, count = ndt_linear_system(source, T[:3, :3], T[:3, 3], 1.0 / g.voxel_m, g.key_min, g.dims,
+        JTJ, JTr, residual2, count = ndt_linear_system(source, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / g.voxel_m, g.key_min, g.dims,
                                                        g.cell_of_voxel, g.means, g.information, outlier_threshold)
         if count < 6:
             break

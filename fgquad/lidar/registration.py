@@ -240,12 +240,14 @@ def _ndt(source: np.ndarray, target: PointMap, init: np.ndarray, c: Registration
     n = c.ndt
     target_T_source = init
     # coarse to fine: the cells' covariance floor of the coarse pass widens the basin (a cell's plane
-    # ~3 cm thick instead of ~1 cm), the fine pass then removes its bias (docs/lidar_speed.md)
+    # ~3 cm thick instead of ~1 cm), the fine pass then removes its bias; the coarse pass scores every
+    # coarse_stride-th point (docs/lidar_speed.md)
     floors = [n.covariance_regularization] if n.coarse_covariance_regularization is None else \
         [n.coarse_covariance_regularization, n.covariance_regularization]
-    for floor in floors:
+    for k, floor in enumerate(floors):
         gaussians = target.ndt_gaussians(n.voxel_m, n.min_points_per_voxel, floor)
-        target_T_source, _ = align_ndt(source, gaussians, target_T_source, n.max_iterations, n.outlier_threshold,
+        points = source[:: n.coarse_stride] if k < len(floors) - 1 else source
+        target_T_source, _ = align_ndt(points, gaussians, target_T_source, n.max_iterations, n.outlier_threshold,
                                        n.transformation_epsilon, n.transformation_epsilon)
     return target_T_source, True  # as open3d's, no convergence flag: evaluate() judges the result
 

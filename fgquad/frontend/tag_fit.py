@@ -10,10 +10,18 @@ Poses are 4x4 matrices; covariances 6x6 in GTSAM's Pose3 order [δθ, δt] with 
   stacked corners, covariance σ² (Σ JᵀJ)⁻¹ (``fgquad.camera.covariance``, for several tags).
 - :func:`fit_map_T_world`: the estimators' world and the map both have z up, so ``map_T_world`` is
   x, y, z and yaw, fitted by weighted least squares to ``map_T_base_measured_i`` against
-  ``map_T_world · world_T_base_estimated_i`` (residual ``Log(predicted⁻¹ · measured)``), each
-  weighted by the measurement's and the estimate's covariance together: a far tag's pose has its
-  rotation and translation nearly perfectly correlated, so an estimate's tilt taken as exact
-  would move the fitted translation by its error times the distance to the tags.
+  ``map_T_world · world_T_base_estimated_i`` (residual ``Log(predicted⁻¹ · measured)``). Each
+  residual's covariance is the measurement's plus the estimate's rotation part: a far tag's pose
+  has its rotation and translation nearly perfectly correlated (only ``z + d·pitch`` and ``y +
+  d·yaw`` are well determined, d the distance to the tags), so the estimate's tilt sets the fitted
+  z, and an estimate's tilt taken as exact would move it by the tilt's error times d. The
+  estimate's position covariance is left out: it is the uncertainty of its start in its own world,
+  the same offset in every image, which ``map_T_world`` absorbs (per image it would weigh as
+  independent noise of ~1 cm and drown the ridge). The measurements' covariances, computed at the
+  configured corner noise, are rescaled to the corner noise the window's fits leave (the pooled
+  a-posteriori variance). Images taken from one viewpoint (the estimate moved less than
+  ``SAME_VIEWPOINT_M`` and turned less than ``SAME_VIEWPOINT_RAD`` since the first of them) share
+  their errors, so k of them weigh as one: each with its covariance times k.
 """
 
 from __future__ import annotations
@@ -32,12 +40,20 @@ from fgquad.geometry import (
     invert_pose,
     pose_adjoint,
     pose_matrix,
+    pose_within,
     rot_z,
     rpy_matrix,
     so3_exp,
     so3_log,
     yaw_of,
 )
+
+# A run of images whose estimated base pose stays this close to the run's first is one viewpoint:
+# standing, their errors agree to a few mm where their covariance allows ~10 cm (the corner
+# errors are set by the geometry, not by the pixel noise; docs/camera.md, "In the estimators").
+# Standing moves the estimate by < 1 mm between images, walking at 0.5 m/s by 5 cm.
+SAME_VIEWPOINT_M = 0.01
+SAME_VIEWPOINT_RAD = np.deg2rad(0.5)
 
 
 @dataclass(frozen=True)
@@ -144,13 +160,71 @@ def _gauss_newton(T: np.ndarray, tags: list, K: np.ndarray, D: np.ndarray, itera
     return T
 
 
-def fit_map_T_world(entries: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+@dataclass(frozen=True)
+class LocalisationImage:
+    """One image of the map-to-world fit.
+
+    Attributes:
+        map_T_base: (4, 4) the base pose measured from the image's mapped tags.
+        covariance: (6, 6) its covariance [δθ, δt] at the configured corner noise ``sigma_px``.
+        world_T_base: (4, 4) the state estimate at the image's stamp.
+        rotation_covariance: (3, 3) the estimate's rotation covariance [δθ, base frame, rad²].
+        residual_px2: the sum of the squared corner residuals of the image's fit [px²].
+        corners: how many corners that fit used.
+    """
+
+    map_T_base: np.ndarray
+    covariance: np.ndarray
+    world_T_base: np.ndarray
+    rotation_covariance: np.ndarray
+    residual_px2: float
+    corners: int
+
+
+def fit_map_T_world(images: list[LocalisationImage], sigma_px: float,
                     iterations: int = 5) -> tuple[np.ndarray, tuple[float, float]]:
-    """``map_T_world`` (x, y, z, yaw) from (map_T_base measured, the residual's covariance, world_T_base estimated).
+    """``map_T_world`` (x, y, z, yaw) from the first images' measured and estimated base poses (module docstring).
+
+    Args:
+        images: the images so far, in time order.
+        sigma_px: the corner noise their covariances were computed with [px].
+        iterations: at most this many Gauss-Newton steps.
 
     Returns:
         (map_T_world (4, 4), (the largest translation standard deviation [m], the yaw's [rad])).
     """
+    variance = corner_variance(images)
+    scale = max(variance / sigma_px**2, 1e-4) if np.isfinite(variance) and variance > 0 else 1.0
+    shared = _viewpoint_counts([im.world_T_base for im in images])
+    entries = []
+    for im, k in zip(images, shared):
+        cov = scale * im.covariance
+        cov[:3, :3] += im.rotation_covariance
+        entries.append((im.map_T_base, k * cov, im.world_T_base))
+    return _fit_xyz_yaw(entries, iterations)
+
+
+def corner_variance(images: list[LocalisationImage]) -> float:
+    """The pooled a-posteriori corner variance per axis [px²]: squared residuals over degrees of freedom."""
+    dof = sum(2 * im.corners - 6 for im in images)
+    return sum(im.residual_px2 for im in images) / dof if dof > 0 else np.nan
+
+
+def _viewpoint_counts(world_T_base: list[np.ndarray]) -> list[int]:
+    """Per image, how many images share its viewpoint (a run near the run's first pose)."""
+    runs: list[int] = []
+    first = None
+    for T in world_T_base:
+        if first is None or not pose_within(invert_pose(first) @ T, SAME_VIEWPOINT_M, SAME_VIEWPOINT_RAD):
+            first = T
+            runs.append(0)
+        runs[-1] += 1
+    return [n for n in runs for _ in range(n)]
+
+
+def _fit_xyz_yaw(entries: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                 iterations: int) -> tuple[np.ndarray, tuple[float, float]]:
+    """Weighted least squares over (map_T_base measured, the residual's covariance, world_T_base estimated)."""
     first = entries[0][0] @ invert_pose(entries[0][2])
     x = np.r_[first[:3, 3], yaw_of(first[:3, :3])]
     weights = [np.linalg.inv(cov) for _, cov, _ in entries]

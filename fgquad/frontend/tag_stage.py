@@ -20,7 +20,9 @@ Per ``/camera/image/compressed`` message (DESIGN, "Data flow"):
 Frames: the estimators' world ``w`` is the frame the ekf starts in; the tag map's frame ``m``
 is the surveyed one. ``map_T_world`` (x, y, z, yaw: both frames have z up) is found once, from
 the first images that see mapped tags, by weighted least squares over
-``map_T_base_measured · world_T_base_estimate⁻¹`` (``tag_fit.fit_map_T_world``), and then kept.
+``map_T_base_measured · world_T_base_estimate⁻¹`` (``tag_fit.fit_map_T_world``: the images'
+covariances at the corner noise their fits leave, one viewpoint's images weighed as one), and
+then kept.
 Without a camera_info yet, images are counted and skipped.
 """
 
@@ -43,6 +45,7 @@ from fgquad.frontend.late import (
 )
 from fgquad.frontend.samples import ImageArrived, TagPose, TagResult, TagSighting
 from fgquad.frontend.tag_fit import (
+    LocalisationImage,
     MappedTag,
     fit_camera_T_map,
     fit_map_T_world,
@@ -100,7 +103,7 @@ class TagStage:
         self.camera: CameraInfo | None = None
         self.map_T_world: np.ndarray | None = None
         self.map_T_world_sigmas: tuple[float, float] | None = None  # (translation [m], yaw [rad]) when found
-        self._init: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (map_T_base measured, its cov, world_T_base estimated)
+        self._init: list[LocalisationImage] = []
         self._states: deque[tuple[float, StateEstimate]] = deque()  # (t, estimate): poses built only where predicted
         self._pending: deque[Image] = deque()
         self._ready: deque[TagResult] = deque()
@@ -251,7 +254,9 @@ class TagStage:
         cov = Ad @ camera_cov @ Ad.T
         if self.map_T_world is None:  # 6.
             if pose_cov is not None:
-                self._localise(stamp_s, map_T_base, cov + estimate_covariance(world_T_base, pose_cov), world_T_base)
+                rotation_cov = estimate_covariance(world_T_base, pose_cov)[:3, :3]
+                residual_px2 = rms_px**2 * 4 * len(tag_ids)
+                self._localise(stamp_s, LocalisationImage(map_T_base, cov, world_T_base, rotation_cov, residual_px2, 4 * len(tag_ids)))
             return None
         measured = invert_pose(self.map_T_world) @ map_T_base
         if pose_cov is not None and pose_mahalanobis2(world_T_base, pose_cov, measured, cov) > self.gate_chi2:  # 7.
@@ -260,9 +265,9 @@ class TagStage:
         self.counters["tag_poses"] += 1
         return TagPose(stamp_s, stamp_s, measured, cov, world_T_base, tag_ids, rms_px)
 
-    def _localise(self, stamp_s: float, map_T_base: np.ndarray, cov: np.ndarray, world_T_base: np.ndarray) -> None:
-        self._init.append((map_T_base, cov, world_T_base))
-        map_T_world, sigmas = fit_map_T_world(self._init)
+    def _localise(self, stamp_s: float, image: LocalisationImage) -> None:
+        self._init.append(image)
+        map_T_world, sigmas = fit_map_T_world(self._init, self.sigma_px)
         if (sigmas[0] <= self.init_sigmas[0] and sigmas[1] <= self.init_sigmas[1]) or len(self._init) >= self.init_max_images:
             self.map_T_world, self.map_T_world_sigmas = map_T_world, sigmas
             self._init.clear()

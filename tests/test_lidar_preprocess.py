@@ -231,3 +231,21 @@ def test_binned_pose_kernel_matches_its_numpy_twin(rng: np.random.Generator) -> 
     # a strided (N, 4) input's first three columns, as a PointCloud2 with padding gives them
     padded = np.hstack([points, rng.normal(size=(500, 1))])
     np.testing.assert_allclose(apply_binned_poses(padded[:, :3], which, R_bins, t_bins), expected, atol=1e-12)
+
+
+def test_voxel_cluster_kernel_matches_its_numpy_twin(rng: np.random.Generator) -> None:
+    """Blobs of every size around the origin (negative voxel indices too), chains that join only
+    through a diagonal neighbour, and isolated voxels."""
+    from fgquad.lidar.kernels import voxel_cluster_sizes, voxel_cluster_sizes_numpy
+
+    centres = rng.uniform(-20, 20, size=(60, 3))
+    sizes = rng.integers(1, 80, size=60)
+    blobs = np.vstack([c + rng.normal(scale=0.3, size=(s, 3)) for c, s in zip(centres, sizes)])
+    diagonal = np.arange(12)[:, None] * np.array([1.0, 1.0, 1.0]) * 0.25 + 30.0  # voxels touching at a corner
+    points = np.vstack([blobs, diagonal, rng.uniform(-40, 40, size=(50, 3))])
+    keys = np.floor(points / 0.25).astype(np.int64)
+    expected = voxel_cluster_sizes_numpy(keys)
+    np.testing.assert_array_equal(voxel_cluster_sizes(keys), expected)
+    assert np.all(expected[len(blobs):len(blobs) + 12] == 12)  # the corner chain is one cluster
+    assert len(np.unique(expected)) > 10
+    assert len(voxel_cluster_sizes(np.zeros((0, 3), dtype=np.int64))) == 0

@@ -169,3 +169,101 @@ def ndt_linear_system_numpy(points_xyz: np.ndarray, R: np.ndarray, t: np.ndarray
         residual2 += float(distance[keep].sum())
         count += int(keep.sum())
     return JTJ, JTr, residual2, count
+
+
+# ----------------------------------------------------------------------------- small clusters
+
+# the 13 voxel offsets after (0, 0, 0) in lexicographic order: each 26-neighbour pair is visited once
+HALF_NEIGHBOURHOOD = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
+                               if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)
+
+
+@njit(cache=True, inline="always")
+def _voxel_slot(table_keys, table_ids, x, y, z):
+    """The open-addressing slot of voxel (x, y, z): where it is, or the empty slot it would take."""
+    mask = table_ids.shape[0] - 1
+    slot = ((x * 73856093) ^ (y * 19349663) ^ (z * 83492791)) & mask
+    while table_ids[slot] >= 0 and not (table_keys[slot, 0] == x and table_keys[slot, 1] == y and table_keys[slot, 2] == z):
+        slot = (slot + 1) & mask
+    return slot
+
+
+@njit(cache=True, inline="always")
+def _root(parent, v):
+    while parent[v] != v:
+        parent[v] = parent[parent[v]]  # path halving
+        v = parent[v]
+    return v
+
+
+@njit(cache=True)
+def voxel_cluster_sizes(voxel_keys):
+    """(N,) the number of points in each point's cluster: the connected components of the occupied
+    voxels under the 26-neighbourhood.
+
+    One pass puts the points' voxels in a hash table (open addressing), a second joins each voxel
+    with its 13 forward neighbours (union-find); no sort.
+
+    Args:
+        voxel_keys: (N, 3) int64 voxel index of each point.
+    """
+    n = voxel_keys.shape[0]
+    capacity = 16
+    while capacity < 2 * n:
+        capacity *= 2
+    table_keys = np.empty((capacity, 3), dtype=np.int64)
+    table_ids = np.full(capacity, -1, dtype=np.int64)
+    voxel_of_point = np.empty(n, dtype=np.int64)
+    keys = np.empty((n, 3), dtype=np.int64)
+    counts = np.zeros(n, dtype=np.int64)
+    n_voxels = 0
+    for i in range(n):
+        x, y, z = voxel_keys[i, 0], voxel_keys[i, 1], voxel_keys[i, 2]
+        slot = _voxel_slot(table_keys, table_ids, x, y, z)
+        if table_ids[slot] < 0:
+            table_ids[slot] = n_voxels
+            table_keys[slot, 0], table_keys[slot, 1], table_keys[slot, 2] = x, y, z
+            keys[n_voxels, 0], keys[n_voxels, 1], keys[n_voxels, 2] = x, y, z
+            n_voxels += 1
+        voxel_of_point[i] = table_ids[slot]
+        counts[table_ids[slot]] += 1
+    parent = np.arange(n_voxels)
+    for v in range(n_voxels):
+        for o in range(HALF_NEIGHBOURHOOD.shape[0]):
+            slot = _voxel_slot(table_keys, table_ids, keys[v, 0] + HALF_NEIGHBOURHOOD[o, 0],
+                               keys[v, 1] + HALF_NEIGHBOURHOOD[o, 1], keys[v, 2] + HALF_NEIGHBOURHOOD[o, 2])
+            if table_ids[slot] >= 0:
+                a, b = _root(parent, v), _root(parent, table_ids[slot])
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+    sizes = np.zeros(n_voxels, dtype=np.int64)
+    for v in range(n_voxels):
+        sizes[_root(parent, v)] += counts[v]
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[i] = sizes[_root(parent, voxel_of_point[i])]
+    return out
+
+
+def voxel_cluster_sizes_numpy(voxel_keys: np.ndarray) -> np.ndarray:
+    """The numpy twin of ``voxel_cluster_sizes``: one sort, 13 binary searches and scipy's connected components."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(voxel_keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    keys = voxel_keys - (voxel_keys.min(axis=0) - 1)  # >= 1, so a neighbour at -1 stays non-negative
+    dims = keys.max(axis=0) + 2
+    linear = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    voxels, inverse, counts = np.unique(linear, return_inverse=True, return_counts=True)
+    rows, cols = [], []
+    for dx, dy, dz in HALF_NEIGHBOURHOOD:
+        neighbour = voxels + (dx * dims[1] + dy) * dims[2] + dz
+        idx = np.minimum(np.searchsorted(voxels, neighbour), len(voxels) - 1)
+        hit = voxels[idx] == neighbour
+        rows.append(np.flatnonzero(hit))
+        cols.append(idx[hit])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(voxels), len(voxels)))
+    _, labels = connected_components(graph, directed=False)
+    return np.bincount(labels, weights=counts).astype(np.int64)[labels[inverse]]

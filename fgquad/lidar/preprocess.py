@@ -24,13 +24,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial.transform import Rotation, Slerp
 
 from fgquad.errors import LidarError
 from fgquad.lidar.config import GroundConfig, LidarPreprocessConfig
-from fgquad.lidar.kernels import apply_binned_poses
+from fgquad.lidar.kernels import apply_binned_poses, voxel_cluster_sizes
 from fgquad.lidar.open3d_loader import import_open3d
 
 log = logging.getLogger(__name__)
@@ -218,31 +216,11 @@ def small_cluster_mask(points_xyz: np.ndarray, min_points: int, voxel_m: float) 
     """(N,) bool: points in clusters of at least ``min_points`` points.
 
     Clusters are the connected components of the occupied voxels (edge ``voxel_m``) under the
-    26-neighbourhood: one sort, 13 binary searches and a sparse connected-components pass.
+    26-neighbourhood (``kernels.voxel_cluster_sizes``: a hash table and union-find, no sort).
     """
     if len(points_xyz) == 0:
         return np.zeros(0, dtype=bool)
-    keys = np.floor(points_xyz / voxel_m).astype(np.int64)
-    keys -= keys.min(axis=0) - 1  # >= 1, so a neighbour at -1 stays non-negative
-    dims = keys.max(axis=0) + 2
-    linear = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    voxels, inverse, counts = np.unique(linear, return_inverse=True, return_counts=True)
-    rows, cols = [], []
-    for dx, dy, dz in _HALF_NEIGHBOURHOOD:
-        neighbour = voxels + (dx * dims[1] + dy) * dims[2] + dz
-        idx = np.minimum(np.searchsorted(voxels, neighbour), len(voxels) - 1)
-        hit = voxels[idx] == neighbour
-        rows.append(np.flatnonzero(hit))
-        cols.append(idx[hit])
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(voxels), len(voxels)))
-    _, labels = connected_components(graph, directed=False)
-    sizes = np.bincount(labels, weights=counts)
-    return sizes[labels[inverse]] >= min_points
-
-
-_HALF_NEIGHBOURHOOD = [(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
-                       if (dx, dy, dz) > (0, 0, 0)]
+    return voxel_cluster_sizes(np.floor(points_xyz / voxel_m).astype(np.int64)) >= min_points
 
 
 def voxel_downsample(points_xyz: np.ndarray, voxel_m: float) -> np.ndarray:

@@ -170,6 +170,29 @@ def test_ndt_linear_system_kernel_matches_its_numpy_twin(rng):
         np.testing.assert_allclose(JTJ, JTJ.T, atol=0)
 
 
+def test_point_to_plane_hessian_kernel_matches_its_numpy_twin_and_the_jacobian(rng):
+    from fgquad.lidar.kernels import (
+        point_to_plane_hessian,
+        point_to_plane_hessian_numpy,
+    )
+
+    source = rng.normal(size=(500, 3)) * 3.0
+    targets = rng.normal(size=(300, 3)) * 3.0
+    normals = rng.normal(size=(300, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    match = rng.integers(-1, 300, size=500)
+    T = _pose(rng.normal(size=3), rng.normal(size=3))
+    H, residual2, count = point_to_plane_hessian(source, T[:3, :3].copy(), T[:3, 3].copy(), match, targets, normals)
+    H_np, residual2_np, count_np = point_to_plane_hessian_numpy(source, T[:3, :3], T[:3, 3], match, targets, normals)
+    keep = match >= 0
+    J = point_to_plane_jacobian(T, source[keep], normals[match[keep]])
+    r = point_to_plane_residuals(T, source[keep], targets[match[keep]], normals[match[keep]])
+    assert count == count_np == int(keep.sum()) < 500
+    np.testing.assert_allclose(H, H_np, rtol=1e-11, atol=1e-9)
+    np.testing.assert_allclose(H_np, J.T @ J, rtol=1e-12, atol=1e-9)
+    assert residual2 == pytest.approx(residual2_np, rel=1e-12) and residual2 == pytest.approx(float(r @ r), rel=1e-12)
+
+
 def test_voxel_gaussians_are_each_voxels_mean_and_floored_covariance(rng):
     from fgquad.lidar.ndt import voxel_gaussians
 

@@ -267,3 +267,60 @@ def voxel_cluster_sizes_numpy(voxel_keys: np.ndarray) -> np.ndarray:
     graph = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(voxels), len(voxels)))
     _, labels = connected_components(graph, directed=False)
     return np.bincount(labels, weights=counts).astype(np.int64)[labels[inverse]]
+
+
+# ----------------------------------------------------------------------------- the registration's Hessian
+
+
+@njit(cache=True)
+def point_to_plane_hessian(source_xyz, R, t, match, target_points, target_normals):
+    """(J^T J (6, 6), sum r^2 [m^2], count) of the point-to-plane residuals of the matched points.
+
+    A source point p with ``match`` m >= 0 has r = n_m^T (R p + t - x_m) and J = [p x a, a],
+    a = R^T n_m (``registration.point_to_plane_jacobian``); an unmatched point (-1) is skipped.
+
+    Args:
+        source_xyz: (N, 3) source points [m].
+        R, t: (3, 3) rotation and (3,) translation [m] of target_T_source.
+        match: (N,) int64 index into ``target_points`` of each point's match, -1 for none.
+        target_points, target_normals: (M, 3) target points [m] and unit normals.
+    """
+    H = np.zeros((6, 6))
+    J = np.empty(6)
+    residual2 = 0.0
+    count = 0
+    for i in range(source_xyz.shape[0]):
+        m = match[i]
+        if m < 0:
+            continue
+        px, py, pz = source_xyz[i, 0], source_xyz[i, 1], source_xyz[i, 2]
+        nx, ny, nz = target_normals[m, 0], target_normals[m, 1], target_normals[m, 2]
+        qx = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0] - target_points[m, 0]
+        qy = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1] - target_points[m, 1]
+        qz = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2] - target_points[m, 2]
+        r = nx * qx + ny * qy + nz * qz
+        ax = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz  # a = R^T n
+        ay = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
+        az = R[0, 2] * nx + R[1, 2] * ny + R[2, 2] * nz
+        J[0], J[1], J[2] = cross3(px, py, pz, ax, ay, az)
+        J[3], J[4], J[5] = ax, ay, az
+        for a in range(6):
+            for b in range(a, 6):
+                H[a, b] += J[a] * J[b]
+        residual2 += r * r
+        count += 1
+    for a in range(6):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    return H, residual2, count
+
+
+def point_to_plane_hessian_numpy(source_xyz: np.ndarray, R: np.ndarray, t: np.ndarray, match: np.ndarray,
+                                 target_points: np.ndarray, target_normals: np.ndarray) -> tuple[np.ndarray, float, int]:
+    """The numpy twin of ``point_to_plane_hessian``: the (n, 6) Jacobian stacked, then J^T J."""
+    keep = match >= 0
+    p, x, n = source_xyz[keep], target_points[match[keep]], target_normals[match[keep]]
+    r = np.einsum("ij,ij->i", n, p @ R.T + t - x)
+    a = n @ R
+    J = np.hstack([np.cross(p, a), a])
+    return J.T @ J, float(r @ r), int(keep.sum())

@@ -35,6 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from fgquad.errors import LidarError
 from fgquad.lidar.config import GateConfig, GlobalRegistrationConfig, RegistrationConfig
+from fgquad.lidar.kernels import point_to_plane_hessian
 from fgquad.lidar.ndt import VoxelGaussians, voxel_gaussians
 from fgquad.lidar.ndt import align as align_ndt
 from fgquad.lidar.open3d_loader import import_open3d
@@ -315,11 +316,10 @@ def evaluate(source: np.ndarray, target: PointMap, target_T_source: np.ndarray,
     n_in = int(inlier.sum())
     if n_in < max(6, min_points // 2):
         return _failed(target_T_source, len(source), "", 0.0, f"{n_in} inliers")
-    p, m, n = source[inlier], target.matched_points[idx[inlier]], target.matched_normals[idx[inlier]]
-    residual = point_to_plane_residuals(target_T_source, p, m, n)
-    sigma = max(float(np.sqrt(np.mean(residual**2))), c.sigma_floor_m)
-    jac = point_to_plane_jacobian(target_T_source, p, n)
-    hessian = jac.T @ jac / sigma**2
+    JTJ, residual2, _ = point_to_plane_hessian(source, target_T_source[:3, :3].copy(), target_T_source[:3, 3].copy(), idx,
+                                               target.matched_points, target.matched_normals)
+    sigma = max(float(np.sqrt(residual2 / n_in)), c.sigma_floor_m)
+    hessian = JTJ / sigma**2
     eigenvalues = np.linalg.eigvalsh(hessian)
     hessian, degenerate = remove_degenerate_translation(hessian, c.degeneracy_ratio)
     regularised = hessian + np.eye(6) * (c.regularisation * max(eigenvalues[-1], 1e-12))

@@ -81,7 +81,10 @@ class NdtConfig(_Model):
 
     voxel_m: float = Field(1.0, gt=0.0)
     min_points_per_voxel: int = Field(10, ge=3)
-    max_iterations: int = Field(60, ge=1)
+    # per pass. The gated objective is not smooth: Gauss-Newton keeps taking ~1 mm steps and often runs to
+    # 60 without the 1e-8 stops firing; 20 bounds the time (p99) with the same errors on both real pairs and
+    # on lidar_mapping / lidar_room's visible surfaces (benchmarks/lidar_registration_accuracy.py, docs/lidar_speed.md)
+    max_iterations: int = Field(20, ge=1)
     outlier_threshold: float = Field(9.0, gt=0.0)
     transformation_epsilon: float = Field(1e-8, gt=0.0)
     # each cell's covariance eigenvalues floored at this fraction of its largest (open3d's default)

@@ -26,7 +26,7 @@ import numpy as np
 from fgquad.errors import LidarError
 from fgquad.lidar.kernels import ndt_linear_system
 
-MAX_GRID_VOXELS = 1 << 26  # the dense voxel grid's int32 table: 256 MB; a larger map must be cropped
+MAX_GRID_VOXELS = 1 << 26  # the dense voxel grid's int32 table: 256 MB (1 m voxels: 1 km x 1 km x 67 m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,7 +86,7 @@ def voxel_gaussians(points_xyz: np.ndarray, voxel_m: float, min_points: int,
     key_min = cell_keys.min(axis=0) - 2
     dims = cell_keys.max(axis=0) - key_min + 3
     if int(np.prod(dims)) > MAX_GRID_VOXELS:
-        raise LidarError(f"NDT: the map spans {dims.tolist()} voxels of {voxel_m} m, more than {MAX_GRID_VOXELS}; crop it")
+        raise LidarError(f"NDT: the map spans {dims.tolist()} voxels of {voxel_m} m, more than {MAX_GRID_VOXELS}")
     cell_of_voxel = np.full(int(np.prod(dims)), -1, dtype=np.int32)
     cell_of_voxel[_linear(cell_keys - key_min, dims)] = np.arange(len(cell_keys), dtype=np.int32)
     return VoxelGaussians(voxel_m, key_min, dims, cell_of_voxel, np.ascontiguousarray(means[keep][ok]),

@@ -70,11 +70,11 @@ def load_points(path: str | Path) -> np.ndarray:
 class PointMap:
     """A target cloud: voxel-downsampled, normals estimated once, and the structures registration needs.
 
-    A crop keeps its own points and normals (NDT's voxel Gaussians are built from them) but
-    shares the matching structures of the map it was cropped from: one KD-tree for the
-    correspondences of GICP and of the Hessian, and GICP's per-point covariances, each built
-    once per map on first use. Re-cropping is then one ball query, and a match outside the crop
-    (a source point within ``max_correspondence_m`` of it) is still found.
+    A crop keeps its own points and normals but shares the matching structures of the map it
+    was cropped from: one KD-tree for the correspondences of GICP and of the Hessian, GICP's
+    per-point covariances and NDT's voxel Gaussians, each built once per map on first use.
+    Re-cropping is then one ball query, and a match outside the crop (a source point within
+    ``max_correspondence_m`` of it, or in a voxel the crop's sphere cuts) is still found.
 
     Args:
         points_xyz: (N, 3) map points [m].
@@ -125,11 +125,13 @@ class PointMap:
         return self._cloud
 
     def ndt_gaussians(self, voxel_m: float, min_points: int, covariance_regularization: float) -> VoxelGaussians:
-        """NDT's voxel Gaussians of these points (``fgquad.lidar.ndt``), built once per setting."""
-        key = (voxel_m, min_points, covariance_regularization)
-        if key not in self._ndt:
-            self._ndt[key] = voxel_gaussians(self.points, voxel_m, min_points, covariance_regularization)
-        return self._ndt[key]
+        """NDT's voxel Gaussians (``fgquad.lidar.ndt``) of the whole map this one was cropped from, built
+        once per setting: a crop shares them, as it shares the KD-tree (a voxel cut by the crop's
+        sphere keeps its Gaussian, and a re-crop builds nothing)."""
+        root, key = self._root, (voxel_m, min_points, covariance_regularization)
+        if key not in root._ndt:
+            root._ndt[key] = voxel_gaussians(root.points, voxel_m, min_points, covariance_regularization)
+        return root._ndt[key]
 
     def crop(self, center_xyz: np.ndarray, radius_m: float) -> PointMap:
         """The map within ``radius_m`` of ``center_xyz`` (one ball query; normals and matching structures shared)."""

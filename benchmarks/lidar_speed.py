@@ -9,13 +9,22 @@ Prints p50 / p99 per preprocessing step, per method, and preprocessing + method 
 first registration of each method (it builds the map's KD-tree and GICP covariances) is
 reported apart. Target on this 2-core machine (the issue's): p50 <= 15 ms, p99 <= 40 ms.
 
-    python benchmarks/lidar_speed.py /tmp/M/M.mcap --scenario configs/scenarios/lidar_mapping.yaml [--every 1]
+``--baseline DIR`` compares with older code on the same scans in the same process: DIR is a source
+tree of fgquad (``git archive <commit> | tar -x -C DIR``) whose ``fgquad/lidar`` preprocess,
+registration and localiser modules are loaded under other names (the rest of fgquad is the
+current one); each scan goes through both, in alternating order, so the machine's load falls on
+both alike. The ratio column is current / baseline p50.
+
+    python benchmarks/lidar_speed.py /tmp/M/M.mcap --scenario configs/scenarios/lidar_mapping.yaml [--every 1] [--baseline DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -68,38 +77,64 @@ def load_scans(log: str, cfg: Any, robot: Any, every: int) -> list[tuple[Any, An
     return out
 
 
-def measure(scans: list, preprocessor: Any, localisers: dict[str, Any], seed: int = 1) -> dict[str, list[float]]:
-    """Per-scan times [s]: each preprocessing step, "preprocess", each method, and "preprocess+<method>"."""
+def measure(scans: list, variants: dict[str, tuple[Any, dict[str, Any]]], seed: int = 1) -> dict[str, dict[str, list[float]]]:
+    """Per-scan times [s] per variant (label -> (preprocessor, localisers by method)): each preprocessing
+    step, "preprocess", each method, and "preprocess+<method>". Variants take turns going first."""
     import gtsam
 
     rng = np.random.default_rng(seed)
-    times: dict[str, list[float]] = {}
+    times: dict[str, dict[str, list[float]]] = {label: {} for label in variants}
     for k, (cloud, motion, world_T_lidar) in enumerate(scans):
-        t0 = time.perf_counter()
-        scan = preprocessor(cloud, motion)
-        pre = time.perf_counter() - t0
-        for step, t in scan.times_s.items():
-            times.setdefault(step, []).append(t)
-        times.setdefault("preprocess", []).append(pre)
         d = np.r_[rng.normal(size=3) * np.deg2rad(1.0) / np.sqrt(3), rng.normal(size=3) * 0.05 / np.sqrt(3)]
         guess = world_T_lidar @ gtsam.Pose3.Expmap(d).matrix()
-        for method, localiser in localisers.items():
+        labels = list(variants)
+        for label in labels[k % len(labels):] + labels[: k % len(labels)]:
+            preprocessor, localisers = variants[label]
+            out = times[label]
             t0 = time.perf_counter()
-            localiser.localise(scan.points, guess, float(cloud.stamp_s))
-            dt = time.perf_counter() - t0
-            key = method if k else f"{method} first scan"
-            times.setdefault(key, []).append(dt)
-            if k:
-                times.setdefault(f"preprocess+{method}", []).append(pre + dt)
+            scan = preprocessor(cloud, motion)
+            pre = time.perf_counter() - t0
+            for step, t in scan.times_s.items():
+                out.setdefault(step, []).append(t)
+            out.setdefault("preprocess", []).append(pre)
+            for method, localiser in localisers.items():
+                t0 = time.perf_counter()
+                localiser.localise(scan.points, guess, float(cloud.stamp_s))
+                dt = time.perf_counter() - t0
+                out.setdefault(method if k else f"{method} first scan", []).append(dt)
+                if k:
+                    out.setdefault(f"preprocess+{method}", []).append(pre + dt)
     return times
 
 
-def report(times: dict[str, list[float]]) -> str:
-    lines = []
-    for name, values in times.items():
-        ms = np.asarray(values) * 1e3
-        lines.append(f"{name:<20} n={len(ms):<5} p50 {np.percentile(ms, 50):7.2f} ms   p99 {np.percentile(ms, 99):7.2f} ms")
+def report(times: dict[str, dict[str, list[float]]]) -> str:
+    """p50 / p99 [ms] per timed item, a column pair per variant, and current / baseline p50 with two."""
+    labels = list(times)
+    head = f"{'[ms]':<22}" + "".join(f"{label + ' p50':>16}{'p99':>9}" for label in labels)
+    lines = [head + ("   ratio p50" if len(labels) == 2 else "")]
+    for name in times[labels[-1]]:
+        row, p50s = f"{name:<22}", []
+        for label in labels:
+            ms = np.asarray(times[label].get(name, [np.nan])) * 1e3
+            p50s.append(np.percentile(ms, 50))
+            row += f"{p50s[-1]:16.2f}{np.percentile(ms, 99):9.2f}"
+        if len(labels) == 2:
+            row += f"{p50s[1] / p50s[0]:12.2f}"
+        lines.append(row)
     return "\n".join(lines)
+
+
+def load_baseline(tree: str) -> tuple[Any, Any, Any]:
+    """(Preprocessor, PointMap, MapLocaliser) of the ``fgquad/lidar`` modules of an older source tree."""
+    modules = {}
+    for name in ("preprocess", "registration", "localiser"):
+        spec = importlib.util.spec_from_file_location(f"baseline_lidar_{name}", Path(tree) / "fgquad" / "lidar" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # dataclasses look their module up
+        spec.loader.exec_module(module)
+        modules[name] = module
+    modules["localiser"].reg = modules["registration"]
+    return modules["preprocess"].Preprocessor, modules["registration"].PointMap, modules["localiser"].MapLocaliser
 
 
 def main() -> None:
@@ -108,6 +143,7 @@ def main() -> None:
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--every", type=int, default=1)
     ap.add_argument("--methods", default="ndt,gicp")
+    ap.add_argument("--baseline", help="an older fgquad source tree to compare with (module docstring)")
     args = ap.parse_args()
 
     from fgquad.config import load_config
@@ -120,15 +156,22 @@ def main() -> None:
     cfg = load_config(args.scenario)
     robot = load_robot(cfg.robot)
     points, _ = build_world(cfg.sim.world).sample_surface(2_000_000, np.random.default_rng(0))
-    point_map = PointMap(points, cfg.lidar.registration.map_voxel_m)
     scans = load_scans(args.log, cfg, robot, args.every)
-    localisers = {m: MapLocaliser(point_map, m, cfg.lidar.registration, cfg.lidar.map_crop_radius_m)
-                  for m in args.methods.split(",")}
-    for localiser in localisers.values():
-        localiser.map_T_world = np.eye(4)  # the log's world is the map's frame
-    times = measure(scans, Preprocessor(cfg.lidar.preprocess), localisers)
-    print(f"{len(scans)} scans of {args.log}, map {len(point_map)} points, crop radius {cfg.lidar.map_crop_radius_m} m, "
-          f"{sum(loc.counters['map_crops'] for loc in localisers.values())} crops")
+    classes = {"current": (Preprocessor, PointMap, MapLocaliser)}
+    if args.baseline:
+        classes = {"baseline": load_baseline(args.baseline), **classes}
+    variants, n_map, crops = {}, 0, {}
+    for label, (preprocessor_cls, map_cls, localiser_cls) in classes.items():
+        point_map = map_cls(points, cfg.lidar.registration.map_voxel_m)
+        localisers = {m: localiser_cls(point_map, m, cfg.lidar.registration, cfg.lidar.map_crop_radius_m)
+                      for m in args.methods.split(",")}
+        for localiser in localisers.values():
+            localiser.map_T_world = np.eye(4)  # the log's world is the map's frame
+        variants[label] = (preprocessor_cls(cfg.lidar.preprocess), localisers)
+        n_map, crops[label] = len(point_map), localisers
+    times = measure(scans, variants)
+    n_crops = sum(loc.counters["map_crops"] for loc in crops["current"].values())
+    print(f"{len(scans)} scans of {args.log}, map {n_map} points, crop radius {cfg.lidar.map_crop_radius_m} m, {n_crops} crops")
     print(report(times))
 
 

@@ -19,6 +19,7 @@ result to open3d's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,10 +131,10 @@ def align(source_xyz: np.ndarray, gaussians: VoxelGaussians, init_target_T_sourc
         previous = objective
         if not (np.all(np.isfinite(JTJ)) and np.all(np.isfinite(JTr))):
             break
-        eigenvalues = np.linalg.eigvalsh(JTJ)
+        eigenvalues, vectors = np.linalg.eigh(JTJ)
         if eigenvalues[-1] <= 0.0 or eigenvalues[0] <= eigenvalues[-1] / 1e12:  # rank-deficient: open3d's test
             break
-        update = np.linalg.solve(JTJ, -JTr)
+        update = vectors @ ((vectors.T @ -JTr) / eigenvalues)  # the solve, from the decomposition the test needed
         if not np.all(np.isfinite(update)):
             break
         T = _left_update(update) @ T
@@ -144,11 +145,9 @@ def align(source_xyz: np.ndarray, gaussians: VoxelGaussians, init_target_T_sourc
 
 def _left_update(x: np.ndarray) -> np.ndarray:
     """open3d's ``TransformVector6dToMatrix4d``: rotation Rz(x2) Ry(x1) Rx(x0), translation x[3:]."""
-    c, s = np.cos(x[:3]), np.sin(x[:3])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, c[0], -s[0]], [0.0, s[0], c[0]]])
-    Ry = np.array([[c[1], 0.0, s[1]], [0.0, 1.0, 0.0], [-s[1], 0.0, c[1]]])
-    Rz = np.array([[c[2], -s[2], 0.0], [s[2], c[2], 0.0], [0.0, 0.0, 1.0]])
-    out = np.eye(4)
-    out[:3, :3] = Rz @ Ry @ Rx
-    out[:3, 3] = x[3:]
-    return out
+    ca, cb, cc = math.cos(x[0]), math.cos(x[1]), math.cos(x[2])
+    sa, sb, sc = math.sin(x[0]), math.sin(x[1]), math.sin(x[2])
+    return np.array([[cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa, x[3]],
+                     [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa, x[4]],
+                     [-sb, cb * sa, cb * ca, x[5]],
+                     [0.0, 0.0, 0.0, 1.0]])

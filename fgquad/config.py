@@ -394,6 +394,7 @@ class EkfConfig(_Model):
     terrain_sigma_m: float = Field(0.02, gt=0.0)  # standard deviation of that height, one χ²-gated update per episode [m]
     adapt_leg_noise: bool = True  # raise the leg-velocity noise online when the innovations say it is too small
     recover_after_s: float = Field(0.3, gt=0.0)  # no leg update accepted this long: re-anchor on the legs [s]
+    leg_heading_update: bool = False  # let the leg-velocity updates turn the heading (they carry no information on it)
 
 
 class KinConfig(_Model):

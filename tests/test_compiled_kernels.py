@@ -115,11 +115,14 @@ def _quat_twin(R: np.ndarray) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
-def _joseph_twin(P, H, Rn, r):
-    """Steps 6-7 of eskf_core: S, NIS, K, δx and the Joseph-form P."""
+def _joseph_twin(P, H, Rn, r, consider=None):
+    """Steps 6-7 of eskf_core: S, NIS, K, δx and the Joseph-form P; ``consider``: a unit
+    direction of δθ whose gain rows are projected out (a Schmidt update)."""
     S = H @ P @ H.T + Rn
     nis = float(r @ np.linalg.solve(S, r))
     K = P @ H.T @ np.linalg.inv(S)
+    if consider is not None:
+        K[6:9] = (np.eye(3) - np.outer(consider, consider)) @ K[6:9]
     IKH = np.eye(15) - K @ H
     return nis, K @ r, IKH @ P @ IKH.T + K @ Rn @ K.T
 
@@ -295,7 +298,7 @@ def test_output_kernel_matches_the_equations(rng, B):
         np.testing.assert_array_equal(vel_cov, f.P[3:6, 3:6])
 
 
-def _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_handling, gate, gated):
+def _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_handling, gate, gated, keep_heading=False):
     """Steps 6-7 of ekf.py on the IMU state, from the equations: (status, slipping, state)."""
     v_body = f.R.T @ f.v
     h = np.asarray(h_past) if use_past else v_body
@@ -318,7 +321,7 @@ def _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_h
     infos = [np.linalg.inv(C) for _, C in kept]
     Rn = np.linalg.inv(sum(infos))
     z = Rn @ sum(I @ z for I, (z, _) in zip(infos, kept))
-    nis, dx, P_j = _joseph_twin(f.P, H, Rn, z - h)
+    nis, dx, P_j = _joseph_twin(f.P, H, Rn, z - h, f.R[2] if keep_heading else None)  # world z in the IMU frame
     if gated and nis > gate:
         return eskf_core.UPDATE_REJECTED, slipping, state
     return eskf_core.UPDATE_ACCEPTED, slipping, _inject_twin(f.p, f.v, f.R, f.b_a, f.b_g, P_j, dx)
@@ -352,20 +355,45 @@ LEG_CASES = {
 @pytest.mark.parametrize("B", MOUNTS)
 @pytest.mark.parametrize("case", list(LEG_CASES))
 @pytest.mark.parametrize("scale", [1.0, 2.5])
-def test_leg_update_kernel_matches_the_equations(rng, B, case, scale):
+@pytest.mark.parametrize("keep_heading", [False, True])
+def test_leg_update_kernel_matches_the_equations(rng, B, case, scale, keep_heading):
     slip_feet, slip_handling, slip_speed, gated, scatter, use_past, expected = LEG_CASES[case]
     f, lever, zs, covs = _leg_case(rng, B, slip_feet=slip_feet, scatter=scatter)
     h_past = f.R.T @ f.v + 0.003 if use_past else np.zeros(3)
     B_is_identity = bool(np.array_equal(B, np.eye(3)))
     gate = f.gate(3)
-    want_status, want_slip, want_state = _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_handling, gate, gated)
+    want_status, want_slip, want_state = _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_handling, gate, gated,
+                                                   keep_heading)
     status, slipping, *state = ekf_kernels.leg_update_kernel(
-        f.p, f.v, f.R, f.b_a, f.b_g, f.P, use_past, *h_past, *lever, zs, covs, B, B_is_identity, scale, slip_speed, slip_handling, gate, gated
+        f.p, f.v, f.R, f.b_a, f.b_g, f.P, use_past, *h_past, *lever, zs, covs, B, B_is_identity, scale, slip_speed, slip_handling, gate, gated,
+        keep_heading,
     )
     assert status == want_status == expected
     assert slipping.tolist() == want_slip
     assert slipping.tolist() == [k in slip_feet for k in range(len(zs))] or case == "gated-out"
     _assert_state(state, want_state, atol=1e-12, P_rtol=1e-8)
+    if keep_heading and status == eskf_core.UPDATE_ACCEPTED:  # the attitude turned about no axis with a world-z component
+        dtheta = Rotation.from_matrix(f.R.T @ state[2]).as_rotvec()
+        assert abs(f.R[2] @ dtheta) < 1e-12 * max(1.0, np.linalg.norm(dtheta)) + 1e-15
+        assert np.linalg.norm(dtheta) > 0.0 or case == "all-slipping"
+
+
+def test_the_heading_is_a_consider_state_of_the_leg_update(rng):
+    """With the heading kept, the leg update's covariance is the Joseph form of the projected gain:
+    it stays symmetric positive definite, the heading variance does not shrink, and it is what the
+    optimal update gives up on the heading alone (its other directions are still corrected)."""
+    B = np.eye(3)
+    f, lever, zs, covs = _leg_case(rng, B)
+    f.P[8, 8] += 0.05**2  # an uncertain heading (as after an IMU gap): the optimal gain then turns it
+    args = (f.p, f.v, f.R, f.b_a, f.b_g, f.P, False, 0.0, 0.0, 0.0, *lever, zs, covs, B, True, 1.0, 0.25, True, f.gate(3), True)
+    _, _, *opt = ekf_kernels.leg_update_kernel(*args, False)
+    _, _, *kept = ekf_kernels.leg_update_kernel(*args, True)
+    u = f.R[2]
+    heading_var = lambda P: u @ P[6:9, 6:9] @ u  # noqa: E731
+    assert np.all(np.linalg.eigvalsh(kept[-1]) > 0.0)
+    assert heading_var(kept[-1]) >= heading_var(f.P) * (1 - 1e-9)
+    assert heading_var(opt[-1]) < heading_var(f.P)
+    np.testing.assert_allclose(kept[0], opt[0], atol=1e-6)  # the position and velocity corrections barely differ
 
 
 

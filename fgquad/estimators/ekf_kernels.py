@@ -87,7 +87,7 @@ ALL_SLIPPING = -1  # leg_update_kernel's status when every foot was left out
 @njit(cache=True)
 def leg_update_kernel(
     p, v, R, b_a, b_g, P, use_past, hx, hy, hz, lx, ly, lz, zs, covs, B, B_is_identity,
-    scale, slip_speed, slip_handling, gate, gated,
+    scale, slip_speed, slip_handling, gate, gated, keep_yaw=False,
 ):
     """Steps 6-7 of the module docstring for one leg velocity, on the IMU state of the filter.
 
@@ -165,7 +165,8 @@ def leg_update_kernel(
     Rn = np.empty((3, 3))
     Rn[0, 0], Rn[0, 1], Rn[0, 2], Rn[1, 0], Rn[1, 1], Rn[1, 2], Rn[2, 0], Rn[2, 1], Rn[2, 2] = f00, f01, f02, f10, f11, f12, f20, f21, f22
     r0, r1, r2 = vx - hx, vy - hy, vz - hz
-    status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated)
+    cx, cy, cz = (R[2, 0], R[2, 1], R[2, 2]) if keep_yaw else (0.0, 0.0, 0.0)  # world z in the IMU frame
+    status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz)
     return status, slipping, p1, v1, R1, ba1, bg1, P1
 
 

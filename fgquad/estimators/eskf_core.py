@@ -320,8 +320,13 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
 
 
 @njit(cache=True)
-def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):
-    """Steps 6-7 for a 3-vector residual (H 3x15): (status, NIS, δx, the Joseph-form P)."""
+def _update3_core(P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz):
+    """Steps 6-7 for a 3-vector residual (H 3x15): (status, NIS, δx, the Joseph-form P).
+
+    (cx, cy, cz): a unit direction of δθ the update must not correct (a Schmidt "consider"
+    direction: its rows of the gain are projected out, the Joseph form keeps P consistent
+    with that gain), or zeros for the optimal gain.
+    """
     PHt = np.zeros((15, 3))  # P Hᵀ
     for i in range(15):
         for j in range(15):
@@ -352,6 +357,13 @@ def _update3_core(P, H, Rn, r0, r1, r2, gate, gated):
     for k in range(15):
         x, y, z = PHt[k, 0], PHt[k, 1], PHt[k, 2]
         K[k, 0], K[k, 1], K[k, 2] = x * s00 + y * s01 + z * s02, x * s10 + y * s11 + z * s12, x * s20 + y * s21 + z * s22
+    if cx != 0.0 or cy != 0.0 or cz != 0.0:  # K_θ ← (I − c cᵀ) K_θ
+        for j in range(3):
+            a = cx * K[6, j] + cy * K[7, j] + cz * K[8, j]
+            K[6, j] -= a * cx
+            K[7, j] -= a * cy
+            K[8, j] -= a * cz
+    for k in range(15):
         dx[k] = K[k, 0] * r0 + K[k, 1] * r1 + K[k, 2] * r2
     # H's non-zero columns: elsewhere (I − K H) is the identity, whose zeros only add exact zeros to the dense products
     used = np.zeros(15, np.bool_)
@@ -424,9 +436,9 @@ def _inject_kernel(p, v, R, b_a, b_g, P, dx):
 
 
 @njit(cache=True)
-def _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated):
+def _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated, cx=0.0, cy=0.0, cz=0.0):
     """Steps 6-8 for a 3-vector residual: (status, NIS, p, v, R, b_a, b_g, P), the state unchanged unless accepted."""
-    status, nis, dx, P1 = _update3_core(P, H, Rn, r0, r1, r2, gate, gated)
+    status, nis, dx, P1 = _update3_core(P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz)
     if status != UPDATE_ACCEPTED:
         return status, nis, p, v, R, b_a, b_g, P
     p1, v1, R1, ba1, bg1, P2 = _inject_kernel(p, v, R, b_a, b_g, P1, dx)

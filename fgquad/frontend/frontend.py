@@ -17,9 +17,9 @@ Per raw measurement, in stamp order, it returns at most one
                      (Jacobian or eq. 3) and the kinematic sample, the kinematic contact
                      check, standstill: emitted as :class:`LegSample`
                   6. IMU stalled (the newest IMU sample is older than the gap limit): the
-                     legs bridge it. The base rotation since the previous joint sample from
-                     the stance feet (a rigid fit, or the smallest rotation of the foot-to-foot
-                     vector for two feet) replaces the gyro, and a virtual IMU sample at the
+                     legs bridge it. The base yaw since the previous joint sample from the
+                     stance feet (each rigid pair against its own reference, held between
+                     stances: :mod:`fgquad.frontend.bridge`) replaces the gyro, and a virtual IMU sample at the
                      joint stamp (that rate, the specific force of an unaccelerated base)
                      rides on the leg sample (``LegSample.bridge``) for the estimators to
                      integrate; they inflate their covariance for it
@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from fgquad.frontend.bridge import StanceYaw
 from fgquad.frontend.samples import FrontendSample, ImuGap, LegSample, StaticInit
 from fgquad.measurements import (
     FootForce,
@@ -104,6 +105,7 @@ class FrontEnd:
         self.gravity = gravity_mps2
         self._bridging = False  # the IMU has stalled and the legs bridge it
         self._bridge_rate: np.ndarray | None = None  # the latest base rate the legs gave while bridging [rad/s]
+        self._yaw: StanceYaw | None = None  # the stance feet's yaw while bridging
         self._prev_feet: tuple[np.ndarray, list[bool], float] | None = None  # (foot anchors, stance, stamp) of the previous joint sample
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
@@ -159,6 +161,7 @@ class FrontEnd:
         self._imu = sample
         bridged, self._bridging = self._bridging, False
         if bridged:  # the IMU is back after the legs bridged it
+            self._yaw = None
             log.info("IMU back at t=%.3f s", sample.stamp_s)
         if dt > self._gap_limit_s():
             self._counters["imu_gaps"] += 1
@@ -209,8 +212,9 @@ class FrontEnd:
     def _bridge(self, stamp_s: float, before: tuple[np.ndarray, list[bool], float] | None,
                 now: tuple[np.ndarray, list[bool], float], held_omega: np.ndarray, world_R_imu: np.ndarray,
                 gyro_bias: np.ndarray) -> ImuSample:
-        """6. A virtual IMU sample at ``stamp_s`` from the legs: the base rotation rate their world-fixed
-        points (the rolling feet's anchors) show since the previous joint sample, zero acceleration."""
+        """6. A virtual IMU sample at ``stamp_s`` from the legs: the base yaw their world-fixed points
+        (the rolling feet's anchors) show since the previous joint sample (:class:`StanceYaw`), zero
+        acceleration."""
         if not self._bridging:
             self._bridging = True
             self._counters["imu_gaps"] += 1
@@ -218,45 +222,20 @@ class FrontEnd:
                 log.warning("IMU stalled at t=%.3f s (last sample %.3f s): bridged on the legs; further gaps are counted",
                             stamp_s, self._imu.stamp_s)
         self._counters["imu_bridged_samples"] += 1
-        base_omega = None
-        if before is not None and stamp_s > before[2]:
-            base_omega = _feet_rotation_rate(before[:2], now[:2], stamp_s - before[2])
-        if base_omega is None:  # no rigid stance pair: the last rate (the legs', or the gyro's at first)
-            base_omega = held_omega
-            self._counters["imu_bridge_rate_held"] += 1
-        self._bridge_rate = base_omega
+        if self._yaw is None:  # the first bridged sample: the pairs in stance at the previous joint sample are the references
+            self._yaw = StanceYaw(float(held_omega[2]))
+            if before is not None:
+                self._yaw.update(before[2], before[0], before[1])
+        held = self._yaw.held_samples
+        increment = self._yaw.update(stamp_s, now[0], now[1])
+        self._counters["imu_bridge_rate_held"] += self._yaw.held_samples - held
+        dt = stamp_s - self._imu.stamp_s  # the interval the estimators integrate this sample over
+        base_omega = np.array([0.0, 0.0, increment / dt if dt > 0.0 else self._yaw.rate])
+        self._bridge_rate = np.array([0.0, 0.0, self._yaw.rate])  # the smooth rate, for the next sample's ω × r
         imu_omega = self.imu_R_base @ base_omega + gyro_bias
         imu_f = world_R_imu.T @ np.array([0.0, 0.0, self.gravity]) + self.feedback.imu_accel_bias()
         self._imu = ImuSample(stamp_s, imu_omega, imu_f)
         return self._imu
-
-
-def _feet_rotation_rate(before: tuple[np.ndarray, list[bool]], now: tuple[np.ndarray, list[bool]], dt: float) -> np.ndarray | None:
-    """The base yaw rate [rad/s] (about base z) that turned the world-fixed stance feet from ``before`` to ``now``.
-
-    World-fixed feet satisfy a(k) = ΔRᵀ a(k−1) + t with ΔR = R(k−1)ᵀ R(k) = Exp(ω dt), so
-    every foot-to-foot vector of the feet in stance at both samples turns by −ω dt. Only
-    the rotation about the base z axis is taken (the tilt the legs see is mostly their
-    compliance; gravity holds roll and pitch), as the mean over the pairs whose length is
-    kept to ``_RIGID_TOL_M`` (a foot still landing or lifting is not world-fixed). None
-    when no pair qualifies.
-    """
-    feet0, on0 = before
-    feet1, on1 = now
-    both = [i for i, (a, b) in enumerate(zip(on0, on1)) if a and b]
-    angles = []
-    for k, i in enumerate(both):
-        for j in both[k + 1:]:
-            d0, d1 = feet0[j] - feet0[i], feet1[j] - feet1[i]
-            if abs(float(np.linalg.norm(d1) - np.linalg.norm(d0))) > _RIGID_TOL_M or float(np.hypot(d0[0], d0[1])) < 0.05:
-                continue
-            angles.append(math.atan2(d0[0] * d1[1] - d0[1] * d1[0], d0[0] * d1[0] + d0[1] * d1[1]))
-    if not angles:
-        return None
-    return np.array([0.0, 0.0, -float(np.mean(angles)) / dt])
-
-
-_RIGID_TOL_M = 0.003  # a stance pair whose distance changes more between joint samples is not world-fixed [m]
 
 
 def make_frontend(config: FgquadConfig, robot: RobotModel) -> FrontEnd:

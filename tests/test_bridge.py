@@ -1,0 +1,83 @@
+"""The stance feet's yaw that bridges an IMU stall (fgquad/frontend/bridge.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fgquad.frontend.bridge import StanceYaw
+
+NOMINAL = np.array([[0.19, 0.13, -0.3], [0.19, -0.13, -0.3], [-0.19, 0.13, -0.3], [-0.19, -0.13, -0.3]])  # FL FR RL RR
+PAIRS = ((0, 3), (1, 2))  # the trot's diagonals
+
+
+def _yaw(t: float) -> float:
+    return 0.2 * t + 0.15 * t * t  # a turn that speeds up: 0.2 -> 0.8 rad/s over 2 s
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _trot(duration_s: float, rate_hz: float, stance_s: float, flight_s: float, noise_m: float, seed: int = 0):
+    """(stamps, base-frame feet, stance flags) of a base at 0.3 m/s turning by ``_yaw`` whose
+    diagonal pairs alternate, world-fixed while in stance, with ``flight_s`` between them."""
+    rng = np.random.default_rng(seed)
+    stamps = np.arange(0.0, duration_s, 1.0 / rate_hz)
+    period = 2 * (stance_s + flight_s)
+    anchors = np.zeros((4, 3))
+    was = [False] * 4
+    out = []
+    for t in stamps:
+        R = _rz(_yaw(t))
+        p = np.array([0.3 * t, 0.0, 0.3])
+        phase = t % period
+        active = 0 if phase < stance_s else 1 if stance_s + flight_s <= phase < 2 * stance_s + flight_s else None
+        stance = [active is not None and i in PAIRS[active] for i in range(4)]
+        feet = NOMINAL.copy()  # swing feet: at their nominal place in the base
+        for i in range(4):
+            if stance[i] and not was[i]:  # touchdown: the foot is fixed where it lands
+                anchors[i] = p + R @ NOMINAL[i]
+            if stance[i]:
+                feet[i] = R.T @ (anchors[i] - p)
+        was = stance
+        out.append((t, feet + rng.normal(scale=noise_m, size=(4, 3)), stance))
+    return out
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 500.0])
+def test_the_stance_feet_give_the_yaw_of_a_speeding_up_turn(rate_hz):
+    samples = _trot(2.0, rate_hz, stance_s=0.27, flight_s=0.04, noise_m=1e-4)
+    tracker = StanceYaw(rate0_radps=0.2)
+    yaw = sum(tracker.update(t, feet, stance) for t, feet, stance in samples)
+    truth = _yaw(samples[-1][0]) - _yaw(samples[0][0])
+    # 0.2 -> 0.8 rad/s over 2 s; 6 flights of 40 ms, each held at the rate before it, then corrected
+    assert math.degrees(abs(yaw - truth)) < 0.3, (math.degrees(yaw), math.degrees(truth))
+    assert tracker.held_samples > 0  # the flights were bridged on the held rate
+
+
+def test_the_flights_are_corrected_by_the_rate_after_them():
+    samples = _trot(2.0, 200.0, stance_s=0.2, flight_s=0.1, noise_m=0.0)
+    truth = _yaw(samples[-1][0]) - _yaw(samples[0][0])
+    with_correction, without = StanceYaw(0.2), StanceYaw(0.2, correct_after_s=math.inf)
+    corrected = sum(with_correction.update(t, f, s) for t, f, s in samples)
+    held = sum(without.update(t, f, s) for t, f, s in samples)
+    # held, each 0.1 s flight misses the rate's growth since the window before it (~0.3 rad/s² · 0.1 s · 0.1 s)
+    assert abs(corrected - truth) < 0.25 * abs(held - truth)
+    assert math.degrees(abs(corrected - truth)) < 0.2
+
+
+def test_a_slipping_pair_is_dropped_not_followed():
+    samples = _trot(1.0, 200.0, stance_s=0.27, flight_s=0.04, noise_m=0.0)
+    truth = _yaw(samples[-1][0]) - _yaw(samples[0][0])
+    tracker = StanceYaw(0.2)
+    yaw = 0.0
+    for k, (t, feet, stance) in enumerate(samples):
+        if stance[0] and 0.1 < t < 0.2:  # FL slides 2 cm/sample outwards in the base (not world-fixed)
+            feet = feet.copy()
+            feet[0] += [0.0, 0.02 * (k % 10), 0.0]
+        yaw += tracker.update(t, feet, stance)
+    assert math.degrees(abs(yaw - truth)) < 0.5

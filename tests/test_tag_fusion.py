@@ -18,8 +18,9 @@ from fgquad.estimators.base import StateEstimate
 from fgquad.estimators.context import BuildContext
 from fgquad.frontend.lidar_stage import pose_from_estimate
 from fgquad.frontend.samples import ImageArrived, TagPose, TagSighting
+from fgquad.frontend.tag_fit import LocalisationImage, fit_map_T_world
 from fgquad.frontend.tag_stage import make_tag_stage
-from fgquad.geometry import invert_pose, pose_matrix, yaw_of
+from fgquad.geometry import invert_pose, pose_matrix, rot_z, so3_exp, yaw_of
 from fgquad.io.reader import LogReader
 from fgquad.measurements import CameraInfo, GroundTruthPose, Image
 from fgquad.robot import load_robot
@@ -70,9 +71,49 @@ def test_the_map_frame_is_found_from_the_first_images(room_log):
     d_xyz = stage.map_T_world[:3, 3] - true_map_T_world[:3, 3]
     d_yaw = np.degrees(abs(yaw_of(stage.map_T_world[:3, :3]) - yaw_of(true_map_T_world[:3, :3])))
     print(f"map_T_world error: {np.round(d_xyz * 1e3, 1)} mm, {d_yaw:.3f} deg")
-    # measured on this log: (2.4, -8.7, -9.1) mm, 0.11 deg; the issue's 1 cm is met horizontally only
-    assert np.linalg.norm(d_xyz[:2]) < 0.012 and np.linalg.norm(d_xyz) < 0.02
-    assert d_yaw < 0.5
+    # measured on this log: (2.1, -1.9, -8.9) mm, 0.099 deg (before the fit weighed the images by the
+    # corner noise their fits leave and one viewpoint's images as one: (2.4, -8.7, -9.1) mm, 0.11 deg);
+    # z is the ekf's start pitch error times the 3.5 m to the tags (docs/camera.md)
+    assert np.linalg.norm(d_xyz[:2]) < 0.005 and np.linalg.norm(d_xyz) < 0.012
+    assert d_yaw < 0.25
+
+
+def _localisation_images(rng, n: int, noise_rad_m: tuple[float, float] = (0.0, 0.0)):
+    """n images 5 cm apart along x, measured through a known map_T_world with a random covariance each."""
+    map_T_world = pose_matrix(rot_z(0.3), np.array([1.0, -2.0, 0.05]))
+    images = []
+    for i in range(n):
+        world_T_base = pose_matrix(rot_z(0.01 * i), np.array([0.05 * i, 0.0, 0.3]))
+        xi = np.r_[rng.normal(0.0, noise_rad_m[0], 3), rng.normal(0.0, noise_rad_m[1], 3)]
+        measured = map_T_world @ world_T_base @ pose_matrix(so3_exp(xi[:3]), xi[3:])
+        A = rng.normal(size=(6, 6)) * np.r_[0.01, 0.01, 0.01, 0.02, 0.02, 0.02]
+        images.append(LocalisationImage(measured, A @ A.T + 1e-6 * np.eye(6), world_T_base, 1e-6 * np.eye(3), 0.5, 8))
+    return map_T_world, images
+
+
+def test_images_from_one_viewpoint_weigh_as_one(rng):
+    _, images = _localisation_images(rng, 6, (0.002, 0.003))
+    once, _ = fit_map_T_world(images, sigma_px=1.0)
+    again, _ = fit_map_T_world(images[:1] * 5 + images[1:], sigma_px=1.0)  # the first viewpoint five times
+    np.testing.assert_allclose(again, once, atol=1e-9)
+    # the same five from five viewpoints 2 cm apart: five measurements, the fit moves towards theirs
+    step = [pose_matrix(np.eye(3), np.array([0.0, 0.02 * k, 0.0])) for k in range(5)]
+    apart = [LocalisationImage(images[0].map_T_base @ o, images[0].covariance, images[0].world_T_base @ o,
+                               images[0].rotation_covariance, images[0].residual_px2, images[0].corners) for o in step]
+    assert np.abs(fit_map_T_world(apart + images[1:], sigma_px=1.0)[0] - once).max() > 1e-4
+
+
+def test_the_map_frame_fit_weighs_the_corner_noise_its_images_leave(rng):
+    truth, images = _localisation_images(rng, 8)
+    fitted, _ = fit_map_T_world(images, sigma_px=1.0)
+    np.testing.assert_allclose(fitted, truth, atol=1e-9)  # noise-free measurements
+    # the residuals say 0.1 px, not the configured 1 px: the fit's standard deviations are 10x smaller
+    quiet = [LocalisationImage(im.map_T_base, im.covariance, im.world_T_base, 0.0 * im.rotation_covariance,
+                               0.01 * im.residual_px2, im.corners) for im in images]
+    loud = [LocalisationImage(im.map_T_base, im.covariance, im.world_T_base, 0.0 * im.rotation_covariance,
+                              im.residual_px2, im.corners) for im in images]
+    (_, (s_quiet, y_quiet)), (_, (s_loud, y_loud)) = fit_map_T_world(quiet, 1.0), fit_map_T_world(loud, 1.0)
+    assert s_quiet == pytest.approx(0.1 * s_loud, rel=1e-6) and y_quiet == pytest.approx(0.1 * y_loud, rel=1e-6)
 
 
 # ----------------------------------------------------------------------------- 2. causality and latency

@@ -76,15 +76,15 @@ class LidarPreprocessConfig(_Model):
 
 
 class NdtConfig(_Model):
-    """open3d ``registration_ndt``; 1 m cells and 10 points per cell agree best with the reference
-    transforms of both real pairs (``tests/test_lidar_registration.py``)."""
+    """NDT, open3d's ``registration_ndt`` formulation (``fgquad.lidar.ndt``); 1 m cells and 10 points per
+    cell agree best with the reference transforms of both real pairs (``tests/test_lidar_registration.py``)."""
 
     voxel_m: float = Field(1.0, gt=0.0)
     min_points_per_voxel: int = Field(10, ge=3)
     # per pass. The gated objective is not smooth: Gauss-Newton keeps taking ~1 mm steps and often runs to
-    # 60 without the 1e-8 stops firing; 20 bounds the time (p99) with the same errors on both real pairs and
-    # on lidar_mapping / lidar_room's visible surfaces (benchmarks/lidar_registration_accuracy.py, docs/lidar_speed.md)
-    max_iterations: int = Field(20, ge=1)
+    # 60 without the 1e-8 stops firing; 30 bounds the time (p99) with the errors of 60 on both real pairs and
+    # on lidar_mapping's visible surfaces (20: one scan 1.6 -> 9.1 cm there; benchmarks/lidar_registration_accuracy.py)
+    max_iterations: int = Field(30, ge=1)
     outlier_threshold: float = Field(9.0, gt=0.0)
     transformation_epsilon: float = Field(1e-8, gt=0.0)
     # each cell's covariance eigenvalues floored at this fraction of its largest (open3d's default)

@@ -133,9 +133,9 @@ class CovarianceConfig(_Model):
 
 
 class RegistrationConfig(_Model):
-    # GICP (small_gicp) by default: on the simulated logs it is 14x more accurate than open3d's NDT
-    # (0.44 cm vs 6.1 cm p50 on lidar_mapping) and faster against a cached map crop (14.5 vs 20 ms p50);
-    # NDT, the paper's method, stays selectable (benchmarks/lidar_registration_accuracy.py)
+    # GICP (small_gicp) by default: on a map sampled from every surface it is ~13x more accurate than NDT
+    # (0.48 vs 6.3 cm p50 on lidar_mapping: benchmarks/lidar_registration_accuracy.py); NDT, the paper's
+    # method, stays selectable and is now the faster per scan (benchmarks/lidar_speed.py, docs/lidar_speed.md)
     method: Literal["ndt", "gicp"] = "gicp"
     min_source_points: int = Field(50, ge=6)
     map_voxel_m: float = Field(0.1, gt=0.0)  # PointMap downsampling

@@ -249,3 +249,24 @@ def test_voxel_cluster_kernel_matches_its_numpy_twin(rng: np.random.Generator) -
     assert np.all(expected[len(blobs):len(blobs) + 12] == 12)  # the corner chain is one cluster
     assert len(np.unique(expected)) > 10
     assert len(voxel_cluster_sizes(np.zeros((0, 3), dtype=np.int64))) == 0
+
+
+def test_interpolated_pose_kernel_matches_scipy_slerp(rng: np.random.Generator) -> None:
+    """Slerp + linear position at times inside, at and between the pose times (uneven spacing, large turns)."""
+    from fgquad.lidar.kernels import interpolated_poses, interpolated_poses_numpy
+
+    poses_t = np.cumsum(rng.uniform(0.002, 0.02, size=12))
+    # relative turns from 0 (the small-angle branch) through ~3 rad (the quaternion's trace-negative branches)
+    turns = rng.normal(size=(11, 3))
+    turns *= np.r_[0.0, 1e-9, 0.01, 0.3, 1.0, 2.0, 2.5, 2.8, 3.0, 3.1, 1.5][:, None] / np.linalg.norm(turns, axis=1, keepdims=True)
+    rotations = [Rotation.from_rotvec(rng.normal(size=3))]
+    for turn in turns:
+        rotations.append(rotations[-1] * Rotation.from_rotvec(turn))
+    rotations = np.stack([r.as_matrix() for r in rotations])
+    positions = rng.normal(size=(12, 3))
+    times = np.r_[poses_t, rng.uniform(poses_t[0], poses_t[-1], size=300)]
+    R, p = interpolated_poses(times, poses_t, rotations, positions)
+    R_np, p_np = interpolated_poses_numpy(times, poses_t, rotations, positions)
+    np.testing.assert_allclose(R, R_np, atol=1e-12)
+    np.testing.assert_allclose(p, p_np, atol=1e-12)
+    np.testing.assert_allclose(R[:12], rotations, atol=1e-12)

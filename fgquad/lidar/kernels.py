@@ -9,10 +9,12 @@ kernel to the twin.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from fgquad.kernels import cross3
+from fgquad.kernels import cross3, quat_xyzw_from_rows, so3_exp9
 
 
 @njit(cache=True)
@@ -39,6 +41,54 @@ def apply_binned_poses_numpy(points_xyz: np.ndarray, bin_of_point: np.ndarray, R
                              t_bins: np.ndarray) -> np.ndarray:
     """The numpy twin of ``apply_binned_poses``."""
     return np.einsum("nij,nj->ni", R_bins[bin_of_point], points_xyz) + t_bins[bin_of_point]
+
+
+@njit(cache=True)
+def interpolated_poses(times, poses_t, rotations, positions):
+    """(B, 3, 3) rotations and (B, 3) positions at ``times``: slerp R_k Exp(alpha Log(R_k^T R_k+1)), linear position.
+
+    Segment k is the last pose time at or before t (the first and last segments extend past the ends);
+    alpha = (t - t_k) / (t_k+1 - t_k) clipped to [0, 1]. Log takes the shorter way, from the unit
+    quaternion with w >= 0 (2 atan2(|v|, w) along v), as scipy's ``Slerp`` does.
+
+    Args:
+        times: (B,) query times [s].
+        poses_t: (K,) increasing pose times [s], K >= 2.
+        rotations, positions: (K, 3, 3) and (K, 3) the poses.
+    """
+    K = poses_t.shape[0]
+    steps = np.empty((K - 1, 3))
+    for k in range(K - 1):
+        m = np.empty((3, 3))  # R_k^T R_k+1
+        for r in range(3):
+            for c in range(3):
+                m[r, c] = rotations[k, 0, r] * rotations[k + 1, 0, c] + rotations[k, 1, r] * rotations[k + 1, 1, c] \
+                    + rotations[k, 2, r] * rotations[k + 1, 2, c]
+        x, y, z, w = quat_xyzw_from_rows(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+        v = math.sqrt(x * x + y * y + z * z)
+        scale = 2.0 * math.atan2(v, w) / v if v > 1e-12 else 2.0 / w
+        steps[k, 0], steps[k, 1], steps[k, 2] = scale * x, scale * y, scale * z
+    n = times.shape[0]
+    R = np.empty((n, 3, 3))
+    p = np.empty((n, 3))
+    for i in range(n):
+        k = min(max(np.searchsorted(poses_t, times[i], side="right") - 1, 0), K - 2)
+        alpha = min(max((times[i] - poses_t[k]) / (poses_t[k + 1] - poses_t[k]), 0.0), 1.0)
+        e = so3_exp9(alpha * steps[k, 0], alpha * steps[k, 1], alpha * steps[k, 2])
+        for r in range(3):
+            for c in range(3):
+                R[i, r, c] = rotations[k, r, 0] * e[c] + rotations[k, r, 1] * e[3 + c] + rotations[k, r, 2] * e[6 + c]
+            p[i, r] = positions[k, r] + alpha * (positions[k + 1, r] - positions[k, r])
+    return R, p
+
+
+def interpolated_poses_numpy(times: np.ndarray, poses_t: np.ndarray, rotations: np.ndarray,
+                             positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The twin of ``interpolated_poses``: scipy's ``Slerp`` and ``np.interp`` (times within the poses)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    R = Slerp(poses_t, Rotation.from_matrix(rotations))(times).as_matrix()
+    return R, np.stack([np.interp(times, poses_t, positions[:, i]) for i in range(3)], axis=1)
 
 
 # ----------------------------------------------------------------------------- NDT

@@ -28,7 +28,11 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from fgquad.errors import LidarError
 from fgquad.lidar.config import GroundConfig, LidarPreprocessConfig
-from fgquad.lidar.kernels import apply_binned_poses, voxel_cluster_sizes
+from fgquad.lidar.kernels import (
+    apply_binned_poses,
+    interpolated_poses,
+    voxel_cluster_sizes,
+)
 from fgquad.lidar.open3d_loader import import_open3d
 
 log = logging.getLogger(__name__)
@@ -111,10 +115,10 @@ def deskew(points_xyz: np.ndarray, point_time_s: np.ndarray, poses_t: np.ndarray
 
 def _ref_T_at(times: np.ndarray, poses_t: np.ndarray, world_T_lidar: np.ndarray,
               t_ref: float) -> tuple[np.ndarray, np.ndarray]:
-    """lidar(t_ref)_T_lidar(t) at ``times`` as (N, 3, 3) rotations and (N, 3) translations (slerp, linear)."""
-    slerp = Slerp(poses_t, Rotation.from_matrix(world_T_lidar[:, :3, :3]))
-    R = slerp(np.r_[np.clip(t_ref, poses_t[0], poses_t[-1]), times]).as_matrix()
-    p = np.stack([np.interp(np.r_[t_ref, times], poses_t, world_T_lidar[:, i, 3]) for i in range(3)], axis=1)
+    """lidar(t_ref)_T_lidar(t) at ``times`` as (N, 3, 3) rotations and (N, 3) translations (slerp, linear;
+    ``kernels.interpolated_poses``, scipy's ``Slerp`` its twin)."""
+    R, p = interpolated_poses(np.r_[np.clip(t_ref, poses_t[0], poses_t[-1]), times], poses_t,
+                              np.ascontiguousarray(world_T_lidar[:, :3, :3]), np.ascontiguousarray(world_T_lidar[:, :3, 3]))
     ref_R_world = R[0].T
     return np.einsum("ij,njk->nik", ref_R_world, R[1:]), (p[1:] - p[0]) @ ref_R_world.T
 

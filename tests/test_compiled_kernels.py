@@ -117,12 +117,13 @@ def _quat_twin(R: np.ndarray) -> np.ndarray:
 
 def _joseph_twin(P, H, Rn, r, consider=None):
     """Steps 6-7 of eskf_core: S, NIS, K, δx and the Joseph-form P; ``consider``: a unit
-    direction of δθ whose gain rows are projected out (a Schmidt update)."""
+    direction of δθ and of δb_g whose gain rows are projected out (a Schmidt update)."""
     S = H @ P @ H.T + Rn
     nis = float(r @ np.linalg.solve(S, r))
     K = P @ H.T @ np.linalg.inv(S)
     if consider is not None:
         K[6:9] = (np.eye(3) - np.outer(consider, consider)) @ K[6:9]
+        K[12:15] = (np.eye(3) - np.outer(consider, consider)) @ K[12:15]
     IKH = np.eye(15) - K @ H
     return nis, K @ r, IKH @ P @ IKH.T + K @ Rn @ K.T
 
@@ -372,10 +373,11 @@ def test_leg_update_kernel_matches_the_equations(rng, B, case, scale, keep_headi
     assert slipping.tolist() == want_slip
     assert slipping.tolist() == [k in slip_feet for k in range(len(zs))] or case == "gated-out"
     _assert_state(state, want_state, atol=1e-12, P_rtol=1e-8)
-    if keep_heading and status == eskf_core.UPDATE_ACCEPTED:  # the attitude turned about no axis with a world-z component
+    if keep_heading and status == eskf_core.UPDATE_ACCEPTED:  # neither the attitude nor the gyro bias moved about world z
         dtheta = Rotation.from_matrix(f.R.T @ state[2]).as_rotvec()
         assert abs(f.R[2] @ dtheta) < 1e-12 * max(1.0, np.linalg.norm(dtheta)) + 1e-15
-        assert np.linalg.norm(dtheta) > 0.0 or case == "all-slipping"
+        assert abs(f.R[2] @ (state[4] - f.b_g)) < 1e-15
+        assert np.linalg.norm(dtheta) > 0.0
 
 
 def test_the_heading_is_a_consider_state_of_the_leg_update(rng):
@@ -390,8 +392,10 @@ def test_the_heading_is_a_consider_state_of_the_leg_update(rng):
     _, _, *kept = ekf_kernels.leg_update_kernel(*args, True)
     u = f.R[2]
     heading_var = lambda P: u @ P[6:9, 6:9] @ u  # noqa: E731
+    bias_var = lambda P: u @ P[12:15, 12:15] @ u  # noqa: E731
     assert np.all(np.linalg.eigvalsh(kept[-1]) > 0.0)
     assert heading_var(kept[-1]) >= heading_var(f.P) * (1 - 1e-9)
+    assert bias_var(kept[-1]) >= bias_var(f.P) * (1 - 1e-9)
     assert heading_var(opt[-1]) < heading_var(f.P)
     np.testing.assert_allclose(kept[0], opt[0], atol=1e-6)  # the position and velocity corrections barely differ
 

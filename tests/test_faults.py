@@ -50,8 +50,8 @@ def test_an_imu_gap_is_bridged_on_the_legs_not_integrated_across(logs):
     front = results["ekf"].summary
     assert front["imu_gaps"] == 1 and front["imu_bridged_samples"] > 150
     assert results["graph"].summary["fallbacks_by_reason"].get("imu_gap") == 1
-    # measured: ekf end 16 mm / yaw 0.91 deg, ATE 23 mm; graph 37 mm / 0.50 deg, ATE 21 mm (clean: 3 and
-    # 24 mm, 0.1 deg). Before the stance feet's yaw was anchored per pair and the legs stopped turning the
+    # measured: ekf end 19 mm / yaw 0.79 deg, ATE 23 mm; graph 37 mm / 0.50 deg, ATE 20 mm (clean: 1 and
+    # 22 mm, 0.1 deg). Before the stance feet's yaw was anchored per pair and the legs stopped turning the
     # heading: ekf 0.43 m / 7.9 deg, graph 0.20 m / 3.3 deg; before the bridge: metres.
     assert metrics["ekf"]["end_xy_m"] < 0.05 and metrics["ekf"]["end_yaw_deg"] < 2.0
     assert metrics["graph"]["end_xy_m"] < 0.08 and metrics["graph"]["end_yaw_deg"] < 1.5

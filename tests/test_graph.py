@@ -174,10 +174,11 @@ def test_graph_and_batch_on_the_real_lap(go1_log):
     cfg = load_config(CONFIGS / "go1_square.yaml")
     out = pipeline.run(go1_log, cfg, ["ekf", "graph", "batch"], require_ground_truth=True)
     m = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)["estimators"]
-    # measured: ekf ATE 0.083 m, end 0.38 %; graph 0.068 m / 0.87 %; batch 0.065 m / 0.89 %;
+    # measured: ekf ATE 0.083 m, end 0.33 %; graph 0.070 m / 0.91 %; batch 0.065 m / 0.88 %;
     # gtsam_inekf 0.224 m / 1.05 % (see the issue note). The graph's lead over the ekf was asserted at
     # 20 % while the ekf scored 0.086 m; the ekf's static-window gyro-bias prior brought it to 0.083 m
-    # (the graph unchanged), so the lead asserted is now 15 %.
+    # (the graph unchanged), so the lead asserted is now 15 %. Since the ekf's leg updates keep the
+    # heading (it feeds the graph its slip verdicts) the graph is at 0.070 m (was 0.068): a 16 % lead.
     for name in ("graph", "batch"):
         assert m[name]["ate_rmse_m"] < 0.15, (name, m[name])
         assert m[name]["end_xy_pct"] < 2.0, (name, m[name])

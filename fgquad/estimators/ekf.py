@@ -130,10 +130,12 @@ class LegOdometryEkf:
             rotation about gravity. Off by default: a body-frame velocity carries no heading
             information (rotating the world about gravity leaves it unchanged), so what the
             optimal gain puts there is the linearisation's spurious correction. Off, that
-            direction of δθ is a Schmidt "consider" state for the legs: its gain rows are
-            projected out and the Joseph form keeps P consistent with that gain. It matters
-            once the heading is uncertain: after a 2 s IMU gap bridged to 0.7° on the legs,
-            the optimal gain turned the heading 8° within 0.2 s (simulated square).
+            direction of δθ, and of the gyro bias (which drives it), are Schmidt "consider"
+            states for the legs: their gain rows are projected out and the Joseph form keeps
+            P consistent with that gain. It matters once the heading is uncertain: after a
+            2 s IMU gap bridged to 0.7° on the legs, the optimal gain turned the heading 8°
+            within 0.2 s (simulated square); with the gyro noise assumed 10x too large, the
+            heading alone kept, the bias took the correction and the real lap ended 36° off.
     """
 
     name = "ekf"

@@ -323,9 +323,11 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
 def _update3_core(P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz):
     """Steps 6-7 for a 3-vector residual (H 3x15): (status, NIS, δx, the Joseph-form P).
 
-    (cx, cy, cz): a unit direction of δθ the update must not correct (a Schmidt "consider"
-    direction: its rows of the gain are projected out, the Joseph form keeps P consistent
-    with that gain), or zeros for the optimal gain.
+    (cx, cy, cz): a unit direction (IMU frame) that the update must not correct, neither
+    of δθ nor of the gyro bias δb_g (Schmidt "consider" directions: those rows of the gain
+    are projected out, the Joseph form keeps P consistent with that gain), or zeros for the
+    optimal gain. The heading and the rate bias that drives it are unobservable together:
+    with only the heading kept, its spurious correction went into the bias instead.
     """
     PHt = np.zeros((15, 3))  # P Hᵀ
     for i in range(15):
@@ -363,6 +365,10 @@ def _update3_core(P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz):
             K[6, j] -= a * cx
             K[7, j] -= a * cy
             K[8, j] -= a * cz
+            a = cx * K[12, j] + cy * K[13, j] + cz * K[14, j]  # and the gyro bias about it: K_bg ← (I − c cᵀ) K_bg
+            K[12, j] -= a * cx
+            K[13, j] -= a * cy
+            K[14, j] -= a * cz
     for k in range(15):
         dx[k] = K[k, 0] * r0 + K[k, 1] * r1 + K[k, 2] * r2
     # H's non-zero columns: elsewhere (I − K H) is the identity, whose zeros only add exact zeros to the dense products

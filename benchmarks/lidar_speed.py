@@ -6,7 +6,7 @@ For every k-th scan of a simulated log: ``Preprocessor(config.lidar.preprocess)(
 true pose perturbed by 5 cm / 1 deg: the same cached crop (re-cropped after the prediction moves
 a third of ``map_crop_radius_m``) and the same ``register`` call as ``fgquad/frontend/lidar_stage.py``.
 Prints p50 / p99 per preprocessing step, per method, and preprocessing + method per scan; the
-first registration of each method (it builds the map's KD-tree and GICP covariances) is
+first registration of each method (it builds the map's KD-tree, GICP covariances or NDT Gaussians) is
 reported apart. Target on this 2-core machine (the issue's): p50 <= 15 ms, p99 <= 40 ms.
 
 ``--baseline DIR`` compares with older code on the same scans in the same process: DIR is a source

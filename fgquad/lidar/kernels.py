@@ -1,10 +1,18 @@
-"""The LiDAR's compiled per-point kernel and its numpy twin.
+"""The LiDAR's compiled kernels, each with its numpy twin.
 
-``apply_binned_poses`` moves each point by the rigid motion of its time bin: the step of the
-binned deskew (``preprocess.deskew`` with ``bin_s > 0``) that touches every point of a sweep.
-The numpy twin gathers an (N, 3, 3) array of rotations first; the kernel reads each bin's
-rotation in place (``benchmarks/lidar_speed.py``). ``tests/test_lidar_preprocess.py`` holds the
-kernel to the twin.
+- ``apply_binned_poses`` moves each point by the rigid motion of its time bin, and
+  ``interpolated_poses`` gives those motions (slerp, linear position): the binned deskew
+  (``preprocess.deskew`` with ``bin_s > 0``). Twins: an (N, 3, 3) gather, scipy's ``Slerp``.
+- ``voxel_cluster_sizes``: the small-cluster filter's connected components of occupied voxels
+  (hash table and union-find). Twin: a sort, binary searches and scipy's ``connected_components``.
+- ``ndt_linear_system``: NDT's Gauss-Newton system against voxel Gaussians (``fgquad.lidar.ndt``).
+  Twin: the Jacobians stacked, ``einsum``.
+- ``point_to_plane_hessian``: the registration covariance's J^T J (``registration.evaluate``).
+  Twin: ``np.cross`` and a matrix product.
+
+The shared 3-vector helpers (cross product, SO(3) exponential, quaternion of a matrix) come from
+``fgquad.kernels``. ``tests/test_lidar_preprocess.py`` and ``tests/test_lidar_registration.py``
+hold each kernel to its twin; ``benchmarks/lidar_speed.py`` measures them in the per-scan path.
 """
 
 from __future__ import annotations

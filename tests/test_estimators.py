@@ -8,6 +8,7 @@ world_T_base(t) · base_T_imu, then specific force f = imu_R_world (a + g_up).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,22 @@ from fgquad.estimators.base import load_all, make_estimator
 from fgquad.estimators.dead_reckoning import DeadReckoning
 from fgquad.estimators.peers.gtsam_inekf import GtsamInekf
 from fgquad.frontend.contact_threshold import ThresholdContactDetector
-from fgquad.frontend.static_init import StaticInitializer, initial_base_position
-from fgquad.geometry import matrix_from_quat_xyzw, roll_pitch_of, rot_x, rot_y, rot_z, so3_exp, so3_log, wrap_angle, yaw_of
+from fgquad.frontend.static_init import (
+    StaticInitializer,
+    floored_noise,
+    initial_base_position,
+)
+from fgquad.geometry import (
+    matrix_from_quat_xyzw,
+    roll_pitch_of,
+    rot_x,
+    rot_y,
+    rot_z,
+    so3_exp,
+    so3_log,
+    wrap_angle,
+    yaw_of,
+)
 from fgquad.measurements import FootForce, ImuSample, JointState
 
 G = 9.81
@@ -98,6 +113,18 @@ def test_static_init_recovers_roll_pitch_and_gyro_bias_after_standing_up(rng: np
     assert abs(est_roll - roll) < 1e-3 and abs(est_pitch - pitch) < 1e-3
     assert abs(yaw_of(result.world_R_base)) < 1e-12
     np.testing.assert_allclose(result.imu_gyro_bias, bias, atol=2e-3)
+
+
+def test_static_init_measures_the_noise_floor_and_the_estimators_never_go_below_it(rng: np.random.Generator) -> None:
+    samples = imu_stream(lambda t: rot_x(0.05), lambda t: np.zeros(3), stamps_until(3.0), np.eye(3), np.zeros(3),
+                         np.zeros(3), 0.01, 0.1, rng)  # per-sample sigmas: 0.01 rad/s, 0.1 m/s² at DT
+    init = initializer()
+    result = next(r for s in samples if (r := init.add(s)) is not None)
+    gyro, accel = result.imu_noise_floor
+    assert gyro == pytest.approx(0.01 * DT**0.5, rel=0.15) and accel == pytest.approx(0.1 * DT**0.5, rel=0.15)
+    assert floored_noise(gyro / 10, 10 * accel, result) == (gyro, 10 * accel, True)  # a floor, not a ceiling
+    assert floored_noise(2 * gyro, 0.6 * accel, result) == (2 * gyro, 0.6 * accel, False)  # near it: kept
+    assert floored_noise(1e-9, 1e-9, replace(result, imu_noise_floor=None)) == (1e-9, 1e-9, False)  # not static: no floor
 
 
 GO1_FEET = np.array([[0.19, -0.13, 0.0], [0.19, 0.13, 0.0], [-0.19, -0.13, 0.0], [-0.19, 0.13, 0.0]])  # world, on the ground

@@ -92,3 +92,15 @@ def test_the_real_lap_without_foot_sensors_detects_contact_from_the_kinematics(g
     # measured: ekf 0.083 m, graph 0.072 m (with the sensors: 0.087 and 0.066 m); target 2x the clean ATE
     assert m["ekf"]["ate_rmse_m"] < 2 * 0.087 and m["graph"]["ate_rmse_m"] < 2 * 0.066
     assert out.results["ekf"].summary["contact"]["fallbacks_total"] >= 4
+
+
+def test_an_imu_noise_set_below_what_the_imu_shows_at_rest_is_raised_to_it(logs):
+    # the simulated accelerometer has 0.01 m/s²/√Hz; configured 10x quieter, the estimators use what
+    # the static window measured (on the real lap this took the ekf's end from 0.29 to 0.04 m)
+    metrics, results = _score(logs["clean"], ["ekf", "graph"], {"imu_noise": {"accel_noise": 1.0e-3}})
+    gyro, accel = results["ekf"].summary["imu_noise_floored"]
+    assert accel == pytest.approx(1.0e-2, rel=0.2) and gyro == pytest.approx(1.0e-3)  # the gyro's 1e-3 is above its 2e-4
+    assert results["graph"].summary["imu_noise_floored"] == 1
+    assert metrics["ekf"]["ate_rmse_m"] < 0.01 and metrics["graph"]["ate_rmse_m"] < 0.02
+    _, clean = _score(logs["clean"], ["ekf"])
+    assert "imu_noise_floored" not in clean["ekf"].summary

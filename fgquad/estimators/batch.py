@@ -120,6 +120,8 @@ class BatchGraph:
         if self._prev is None or isinstance(item, ImuGap):
             # the start, or a new segment after an IMU gap (never integrated across): priors from the ekf
             static = self._prev is None and self.ekf.initial_state().static
+            if self._prev is None:
+                self.builder.floor_imu_noise(self.ekf.initial_state())
             if self._prev is not None:
                 self._counters["imu_gaps"] += 1
                 self._collect(float("inf"))

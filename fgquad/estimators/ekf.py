@@ -40,7 +40,7 @@ import logging
 import math
 from bisect import bisect_left, bisect_right
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import gtsam
@@ -59,7 +59,11 @@ from fgquad.estimators.eskf_core import (
     ImuNoise,
 )
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
-from fgquad.frontend.static_init import InitialState, initial_base_position
+from fgquad.frontend.static_init import (
+    InitialState,
+    floored_noise,
+    initial_base_position,
+)
 from fgquad.geometry import pose_adjoint, pose_matrix, skew, so3_exp, so3_log
 from fgquad.kernels import cross3
 from fgquad.measurements import ImuSample
@@ -408,6 +412,12 @@ class LegOdometryEkf:
         window_s = init.window_s[1] - init.window_s[0]
         if init.static and window_s > 0.0:  # what the static window determines of the gyro bias: σ_g / √T (the graph's prior too)
             s_bg = self.noise.gyro / window_s**0.5
+        gyro, accel, floored = floored_noise(self.noise.gyro, self.noise.accel, init)
+        if floored:  # never quieter than the IMU at rest
+            log.warning("ekf: IMU noise below what the IMU shows at rest (gyro %.2g -> %.2g rad/s/sqrt(Hz), accel %.2g -> "
+                        "%.2g m/s^2/sqrt(Hz)): using the latter", self.noise.gyro, gyro, self.noise.accel, accel)
+            self.noise = replace(self.noise, gyro=gyro, accel=accel)
+            self._floored_noise = [gyro, accel]
         P0 = np.diag(np.r_[[s_p**2] * 3, [s_v**2] * 3, [s_tilt**2, s_tilt**2, s_yaw**2], [s_ba**2] * 3, [s_bg**2] * 3])
         # tilt/yaw sigmas are about world axes; δθ is in the IMU frame
         P0[6:9, 6:9] = world_R_imu.T @ P0[6:9, 6:9] @ world_R_imu
@@ -420,6 +430,8 @@ class LegOdometryEkf:
                       "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
         if init.imu_feet_rate is not None:
             self._info["init_feet_rate_radps"] = init.imu_feet_rate.tolist()  # the base's sway, taken out of the gyro bias
+        if floored:
+            self._info["imu_noise_floored"] = self._floored_noise  # [gyro, accel] densities used instead of the configured
 
     def _restart_from_last_output(self) -> None:
         """Keep running after a numerical failure: restart at the last good output, loosely."""

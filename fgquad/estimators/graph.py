@@ -268,6 +268,7 @@ class FixedLagGraph:
         self._prev = sample
         self._new_smoother()
         static = self.ekf.initial_state().static
+        self.builder.floor_imu_noise(self.ekf.initial_state())
         guess, prior = prior_from_ekf(self.ekf.nav_state(), self.static_gyro_bias_sigma if static else None)
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 

@@ -41,6 +41,8 @@ are moved by imu_T_base here.
 
 from __future__ import annotations
 
+import logging
+import math
 from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass, field
@@ -54,12 +56,15 @@ import factors
 from fgquad.estimators.base import StateEstimate
 from fgquad.frontend.leg_velocity import KinematicSample, LegVelocity
 from fgquad.frontend.samples import LidarPose, TagPose, TagSighting
+from fgquad.frontend.static_init import InitialState, floored_noise
 from fgquad.geometry import quat_xyzw_from_matrix
 
 if TYPE_CHECKING:
     from fgquad.estimators.ekf import ImuNavState
     from fgquad.frontend.samples import LegSample, LidarResult, TagResult
     from fgquad.robot import RobotModel
+
+log = logging.getLogger(__name__)
 
 # An interval between keyframes is a standstill when its last joint sample is (its joints were
 # still over the last ``still_window_s``, as long as a keyframe interval) and this fraction of its
@@ -274,6 +279,20 @@ class KeyframeBuilder:
         }  # and tag_pose_factors, tag_results_without_keyframe once there are tag results
 
     # ------------------------------------------------------------------ IMU
+
+    def floor_imu_noise(self, init: InitialState | None) -> bool:
+        """Raise the preintegration's white-noise densities to what the IMU showed at rest (never lower them);
+        whether either was raised (:func:`fgquad.frontend.static_init.floored_noise`)."""
+        p = self.pim_params
+        gyro, accel = math.sqrt(float(p.getGyroscopeCovariance()[0, 0])), math.sqrt(float(p.getAccelerometerCovariance()[0, 0]))
+        gyro_f, accel_f, floored = floored_noise(gyro, accel, init)
+        if floored:
+            log.warning("graph: IMU noise below what the IMU shows at rest (gyro %.2g -> %.2g rad/s/sqrt(Hz), accel %.2g -> "
+                        "%.2g m/s^2/sqrt(Hz)): using the latter", gyro, gyro_f, accel, accel_f)
+            p.setGyroscopeCovariance(np.eye(3) * gyro_f**2)
+            p.setAccelerometerCovariance(np.eye(3) * accel_f**2)
+            self.counters["imu_noise_floored"] = 1
+        return floored
 
     def restart(self, stamp_s: float, guess: NavGuess, prior: NavPriorCovariance, imu_omega: np.ndarray) -> None:
         """Start (or start again) with a first keyframe at ``stamp_s`` carrying priors."""

@@ -70,6 +70,10 @@ class InitialState:
         imu_f_mean: mean specific force of the window, IMU frame [m/s^2].
         imu_feet_rate: the base's mean angular rate over the window seen by the feet, IMU
             frame [rad/s] (subtracted from the gyro mean), or None when not used.
+        imu_noise_floor: (gyro [rad/s/√Hz], accelerometer [m/s²/√Hz]) white-noise densities
+            the IMU showed at rest: the RMS over the axes of the window's standard deviation
+            times √(mean interval). None unless static. The estimators never assume the IMU
+            much quieter than this (:func:`floored_noise`).
     """
 
     stamp_s: float
@@ -82,6 +86,30 @@ class InitialState:
     window_s: tuple[float, float]
     imu_f_mean: np.ndarray = field(default_factory=lambda: np.zeros(3))
     imu_feet_rate: np.ndarray | None = None
+    imu_noise_floor: tuple[float, float] | None = None
+
+
+def floored_noise(gyro: float, accel: float, init: InitialState | None) -> tuple[float, float, bool]:
+    """(gyro, accel) noise densities, each raised to what the static window showed when it was configured below
+    ``NOISE_FLOOR_MARGIN`` of it; and whether either was raised.
+
+    A noise density configured below what the IMU measurably has at rest (a typo, a datasheet
+    value for another rate or filter setting) makes a filter trust its integration more than it
+    can: on the real Go1 lap an accelerometer assumed 10x quieter than its 0.01 m/s²/√Hz ended
+    0.29 m off (kin: 0.17 m). The rest scatter is a floor, never a ceiling: a trotting robot
+    vibrates far more than a standing one, so a larger configured value is kept.
+    """
+    if init is None or init.imu_noise_floor is None:
+        return gyro, accel, False
+    g, a = init.imu_noise_floor
+    raise_g, raise_a = gyro < NOISE_FLOOR_MARGIN * g, accel < NOISE_FLOOR_MARGIN * a
+    return (g if raise_g else gyro), (a if raise_a else accel), raise_g or raise_a
+
+
+# A configured density is raised only when it is below this fraction of the measured one: the
+# window's estimate scatters by a few per cent (1 s at 400 Hz), and a datasheet value near it is
+# as good; what the floor catches is a value off by a factor (units, rate, a typo).
+NOISE_FLOOR_MARGIN = 0.5
 
 
 @dataclass(slots=True)
@@ -266,6 +294,14 @@ class StaticInitializer:
             omega = 0.5 * (self._omega[k] + self._omega[k - 1]) - gyro_bias
             world_R_imu = world_R_imu @ so3_exp(omega * dt)
         world_R_base = remove_yaw(world_R_imu @ self.imu_R_base)
+        noise_floor = None
+        n = window.end_index - window.start_index
+        if static and n >= 2:
+            dt = (self._stamps[window.end_index] - self._stamps[window.start_index]) / n
+            omega = np.asarray(self._omega[window.start_index : window.end_index + 1])
+            f = np.asarray(self._f[window.start_index : window.end_index + 1])
+            rms = lambda x: float(np.sqrt(np.mean(x.var(axis=0))))  # noqa: E731
+            noise_floor = (rms(omega) * dt**0.5, rms(f) * dt**0.5)
         state = InitialState(
             stamp_s=self._stamps[-1],
             world_R_base=world_R_base,
@@ -277,6 +313,7 @@ class StaticInitializer:
             window_s=(self._stamps[window.start_index], self._stamps[window.end_index]),
             imu_f_mean=window.f_mean.copy(),
             imu_feet_rate=feet_rate,
+            imu_noise_floor=noise_floor,
         )
         self._stamps, self._omega, self._f, self._feet = [], [], [], []
         return state

@@ -459,7 +459,12 @@ class GraphConfig(_Model):
     slip_sigma_m: float = Field(0.05, gt=0.0)
     slip_handling: bool = True  # split the foothold of a foot flagged slipping and leave it out of the leg velocity
     leg_velocity: bool = True
-    leg_velocity_noise_scale: float = Field(1.0, gt=0.0)
+    # 2, chosen on standard-sweep cells (seed 0; graph ATE mean 1 -> 2 -> 3): fast 0.81 -> 0.66 ->
+    # 0.59 cm (9 cells), slow trots 0.94 -> 0.92 -> 0.97 cm (4). The encoder-noise covariance leaves
+    # out the leg velocity's model error (differentiator lag, impacts; the ekf learns it online),
+    # and the sample is also inside the keyframe's leg-odometry integral. Checked on seed 1 and the
+    # real lap (0.070 -> 0.067 m), not chosen on them (docs/sweep.md).
+    leg_velocity_noise_scale: float = Field(2.0, gt=0.0)
     leg_odometry: bool = True  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)
     leg_odometry_noise_scale: float = Field(10.0, gt=0.0)  # the velocities are correlated (differentiator window, foot compliance)
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)

@@ -178,7 +178,8 @@ def test_graph_and_batch_on_the_real_lap(go1_log):
     # gtsam_inekf 0.224 m / 1.05 % (see the issue note). The graph's lead over the ekf was asserted at
     # 20 % while the ekf scored 0.086 m; the ekf's static-window gyro-bias prior brought it to 0.083 m
     # (the graph unchanged), so the lead asserted is now 15 %. Since the ekf's leg updates keep the
-    # heading (it feeds the graph its slip verdicts) the graph is at 0.070 m (was 0.068): a 16 % lead.
+    # heading (it feeds the graph its slip verdicts) the graph is at 0.070 m (was 0.068): a 16 % lead;
+    # with the leg-velocity factor at half weight (leg_velocity_noise_scale 2) 0.067 m, batch 0.064 m.
     for name in ("graph", "batch"):
         assert m[name]["ate_rmse_m"] < 0.15, (name, m[name])
         assert m[name]["end_xy_pct"] < 2.0, (name, m[name])

@@ -347,25 +347,32 @@ def test_the_ekf_keeps_no_replay_history_before_the_first_scan(room_log):
 
 
 def test_no_lidar_result_before_its_configured_latency(room_log):
+    # In a fresh checkout the first scans compile the LiDAR's numba kernels (seconds; cached on disk
+    # after), so their results queue past 0.3 s: a first pass compiles, the second is measured.
+    _lidar_steps(_room_config(room_log.parent, latency_s=0.3), room_log)
     steps, shared = _lidar_steps(_room_config(room_log.parent, latency_s=0.3), room_log)
     delivered = [(t, r) for t, results in steps for r in results]
     assert len(delivered) >= 15, shared.lidar.summary()
     stamps = np.array([t for t, _ in steps])
     latencies = np.array(shared.lidar.latencies_s)
-    on_time, previous = 0, -np.inf
+    late, previous = [], -np.inf
     for t, r in delivered:
         # the configured latency, or the processing time when that was longer (the first scan
         # builds the map's structures): a result is never used before its processing ended
         delay = r.available_s - r.stamp_s
         assert delay >= 0.3 - 1e-9
-        on_time += abs(delay - 0.3) < 1e-9
+        late.append(abs(delay - 0.3) > 1e-9)
         assert abs(delay - 0.3) < 1e-9 or np.min(np.abs(latencies - delay)) < 1e-9 or r.available_s == previous
         assert r.available_s >= previous  # in order: a scan is processed after the one before it
         previous = r.available_s
         assert t >= r.available_s - 1e-9
         # delivered at the first measurement at or after it became available
         assert stamps[np.searchsorted(stamps, r.available_s - 1e-9)] == t
-    assert on_time >= len(delivered) - 2
+    # Late only in the first scans' backlog: the first scan builds the map's matching structures
+    # (~0.5 s here) and the scans behind it wait for it; from the first on-time result on, every
+    # result is on time (this allowed any 2 late scans; the first scan alone now takes 0.5-0.6 s).
+    backlog = late.index(False)
+    assert backlog <= 5 and not any(late[backlog:]), late
     assert shared.ekf.summary()["lidar_updates"] >= 10
 
 

@@ -171,8 +171,10 @@ def test_the_trot_schedule_and_sway_are_the_pre_gait_ones_exactly():
 
 
 # sha256 of default.yaml's first 8 s, recorded before the gaits (at 4180ba8) and unchanged by
-# them; a deliberate change of what the simulator writes re-records it
-DEFAULT_8S_SHA256 = "49ed1f1788a8ce5bd04b7cc44dee7bb3b01045cf15e5d51c5323f1c9bdab0812"
+# them; a deliberate change of what the simulator writes re-records it. Re-recorded at this stop
+# for the libraries a fresh install gets now (numpy 2.4.6, mcap 1.6.0, ...): the code of 1dad2bf,
+# which matched the old value in its CI, writes these same bytes today.
+DEFAULT_8S_SHA256 = "f0017cca6264c82b59650924d4cc487127fc6cbe45815a8376e4dc32fc4f09fc"
 
 
 def test_the_default_scenario_log_is_unchanged(tmp_path):

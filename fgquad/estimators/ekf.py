@@ -361,17 +361,10 @@ class LegOdometryEkf:
         if sample.velocity is not None:
             # v = R imu_v: δv = −R [imu_v]× δθ + R δimu_v, so the velocity inherits the attitude's
             # uncertainty and correlations (uncorrelated, a heading error would look observable)
-            import os
-            mode = os.environ.get("GAPX", "")
-            if mode == "decorr":
-                P[3:6, :] = 0.0
-                P[:, 3:6] = 0.0
-                P[3:6, 3:6] = v_cov + np.eye(3) * 0.05**2
-            else:
-                G = -R @ skew(imu_v)
-                P[3:6, :] = G @ P[6:9, :]
-                P[:, 3:6] = P[3:6, :].T
-                P[3:6, 3:6] = G @ P[6:9, 6:9] @ G.T + v_cov
+            G = -R @ skew(imu_v)
+            P[3:6, :] = G @ P[6:9, :]
+            P[:, 3:6] = P[3:6, :].T
+            P[3:6, 3:6] = G @ P[6:9, 6:9] @ G.T + v_cov
         else:
             P[3:6, 3:6] += v_cov
         f.P = P

@@ -122,7 +122,7 @@ class BatchGraph:
             static = self._prev is None and self.ekf.initial_state().static
             if self._prev is None:
                 self.builder.floor_imu_noise(self.ekf.initial_state())
-            if self._prev is not None:
+            else:
                 self._counters["imu_gaps"] += 1
                 self._collect(float("inf"))
             guess, prior = prior_from_ekf(self.ekf.nav_state(), self.static_gyro_bias_sigma if static else None)

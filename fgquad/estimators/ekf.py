@@ -410,7 +410,6 @@ class LegOdometryEkf:
             log.warning("ekf: IMU noise below what the IMU shows at rest (gyro %.2g -> %.2g rad/s/sqrt(Hz), accel %.2g -> "
                         "%.2g m/s^2/sqrt(Hz)): using the latter", self.noise.gyro, gyro, self.noise.accel, accel)
             self.noise = replace(self.noise, gyro=gyro, accel=accel)
-            self._floored_noise = [gyro, accel]
         P0 = np.diag(np.r_[[s_p**2] * 3, [s_v**2] * 3, [s_tilt**2, s_tilt**2, s_yaw**2], [s_ba**2] * 3, [s_bg**2] * 3])
         # tilt/yaw sigmas are about world axes; δθ is in the IMU frame
         P0[6:9, 6:9] = world_R_imu.T @ P0[6:9, 6:9] @ world_R_imu
@@ -424,7 +423,7 @@ class LegOdometryEkf:
         if init.imu_feet_rate is not None:
             self._info["init_feet_rate_radps"] = init.imu_feet_rate.tolist()  # the base's sway, taken out of the gyro bias
         if floored:
-            self._info["imu_noise_floored"] = self._floored_noise  # [gyro, accel] densities used instead of the configured
+            self._info["imu_noise_floored"] = [gyro, accel]  # the densities used instead of the configured ones
 
     def _restart_from_last_output(self) -> None:
         """Keep running after a numerical failure: restart at the last good output, loosely."""

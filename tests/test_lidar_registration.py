@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from fgquad.errors import LidarError
 from fgquad.lidar.config import GlobalRegistrationConfig, RegistrationConfig
+from fgquad.lidar.open3d_loader import import_open3d
 from fgquad.lidar.preprocess import voxel_downsample
 from fgquad.lidar.registration import (
     PointMap,
@@ -98,8 +99,6 @@ def test_small_gicp_pair_matches_the_reference_from_identity(outdoor, method):
 
 
 def _open3d_ndt(source: np.ndarray, target: PointMap, init: np.ndarray, floor: float) -> np.ndarray:
-    from fgquad.lidar.open3d_loader import import_open3d
-
     o3d = import_open3d()
     n = RegistrationConfig().ndt
     option = o3d.pipelines.registration.NormalDistributionsTransformOption(
@@ -301,8 +300,10 @@ def test_global_registration_finds_the_room_from_identity_deterministically(room
     assert first.confident, first.reason
     dt, dr = _error(first.registration.target_T_source, reference)
     assert dt < 0.05 and dr < 1.0, (dt, dr)
+    threads = import_open3d().utility.get_max_threads()
     again = global_register(voxel_downsample(source, 0.2), target)
     np.testing.assert_allclose(first.registration.target_T_source, again.registration.target_T_source, atol=1e-9)  # threaded sums
+    assert import_open3d().utility.get_max_threads() == threads  # RANSAC's one-thread limit is lifted after it
 
 
 def test_global_registration_rejects_a_featureless_plane(rng):

@@ -406,7 +406,12 @@ def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, co
                     registration_config: RegistrationConfig | None = None) -> GlobalRegistration:
     """Register without an initial guess: FPFH features + RANSAC, refined by NDT or GICP.
 
-    RANSAC runs ``n_runs`` times with seeds ``seed, seed+1, ...`` (deterministic given the seed).
+    RANSAC runs ``n_runs`` times with seeds ``seed, seed+1, ...``, each on one thread: open3d's
+    parallel RANSAC is not deterministic for a given seed (its threads draw from one generator and
+    stop early by a shared count; isl-org/Open3D#7475), so the same call gave results 2.5e-6 apart
+    depending on the state of TBB's thread pool. Single-threaded it is deterministic given the seed,
+    at about 1.5x the time of this call (one-off: relocalisation, not per scan). Open3D's thread
+    limit is process-wide: other open3d calls running at the same time run on one thread meanwhile.
     The match is confident only when the best refined candidate has fitness >= ``min_fitness``, a
     full-rank Hessian, and every run's refined candidate agrees with it within
     ``agreement_translation_m`` / ``agreement_rotation_deg``: a symmetric or featureless scene
@@ -443,11 +448,16 @@ def _ransac(src: Any, tgt: Any, src_f: Any, tgt_f: Any, c: GlobalRegistrationCon
     o3d = import_open3d()
     reg = o3d.pipelines.registration
     distance = c.distance_factor * c.voxel_m
-    o3d.utility.random.seed(seed)
-    result = reg.registration_ransac_based_on_feature_matching(
-        src, tgt, src_f, tgt_f, True, distance, reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
-        reg.RANSACConvergenceCriteria(c.ransac_max_iterations, c.ransac_confidence))
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)  # deterministic given the seed (global_register)
+    try:
+        o3d.utility.random.seed(seed)
+        result = reg.registration_ransac_based_on_feature_matching(
+            src, tgt, src_f, tgt_f, True, distance, reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+            reg.RANSACConvergenceCriteria(c.ransac_max_iterations, c.ransac_confidence))
+    finally:
+        o3d.utility.set_max_threads(threads)
     return np.asarray(result.transformation)
 
 

@@ -111,15 +111,16 @@ def test_go1_square_config_is_valid(go1_log, tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
+SHORT_SCENARIO = ("robot_file: " + str(CONFIGS / "robots" / "go1.yaml") + "\n"
+                  "sim:\n  duration_s: 13.0\n  path: {kind: straight, size_m: 3.0, speed_mps: 0.5, laps: 1.0}\n")
+
+
 @pytest.fixture(scope="module")
 def short_sim(tmp_path_factory) -> Path:
     """A 13 s simulated 3 m straight walk, written by the CLI."""
     out = tmp_path_factory.mktemp("sim")
     scenario = out / "short.yaml"
-    scenario.write_text(
-        "robot_file: " + str(CONFIGS / "robots" / "go1.yaml") + "\n"
-        "sim:\n  duration_s: 13.0\n  path: {kind: straight, size_m: 3.0, speed_mps: 0.5, laps: 1.0}\n"
-    )
+    scenario.write_text(SHORT_SCENARIO)
     proc = fgquad("simulate", str(scenario), "--out", str(out / "short.mcap"), "--seed", "3")
     assert proc.returncode == 0, proc.stderr
     assert (out / "short.mcap").is_file() and (out / "config.yaml").is_file()
@@ -222,11 +223,11 @@ def test_nonfinite_imu_is_counted_in_the_run_summary(short_sim, tmp_path):
                 w.write_foot_force(f"/feet/{m.foot}/force", m)
             elif kind == "GroundTruthPose":
                 w.write_ground_truth_pose("/ground_truth/pose", m)
-    proc = fgquad("run", str(bad), "--out", str(tmp_path / "run"))
+    proc = fgquad("run", str(bad), "--out", str(tmp_path / "run"), "--estimators", "ekf,gtsam_inekf,dead_reckoning")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["reader"]["dropped_nonfinite_imu"] == n_bad > 10
-    for name in ("dead_reckoning", "gtsam_inekf"):
+    for name in ("ekf", "dead_reckoning", "gtsam_inekf"):
         traj = read_tum(tmp_path / "run" / f"{name}.tum")
         assert len(traj) > 1000 and np.all(np.isfinite(traj.positions_xyz))
 
@@ -236,18 +237,26 @@ def test_compare_on_the_real_go1_log(go1_log, tmp_path):
     import json
 
     out = tmp_path / "go1"
-    proc = fgquad("compare", str(go1_log), "--config", str(CONFIGS / "go1_square.yaml"), "--out", str(out))
+    # three estimators: each of the others is scored on this lap by its own test (test_graph, test_ekf,
+    # test_gtsam_fls, test_leg_odometry); all of them through compare cost 43 s
+    proc = fgquad("compare", str(go1_log), "--config", str(CONFIGS / "go1_square.yaml"), "--out", str(out),
+                  "--estimators", "ekf,gtsam_inekf,dead_reckoning")
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["path_length_m"] == pytest.approx(12.27, abs=0.05)
+    assert set(metrics["estimators"]) == {"ekf", "gtsam_inekf", "dead_reckoning"} and metrics["failed"] == {}
+    assert metrics["estimators"]["ekf"]["ate_rmse_m"] < 0.1  # measured 0.083
     inekf = metrics["estimators"]["gtsam_inekf"]
     assert inekf["end_xy_m"] < 0.25 and inekf["end_yaw_deg"] < 10 and inekf["ate_rmse_m"] < 0.3
     assert metrics["estimators"]["dead_reckoning"]["end_xy_m"] > 1.0  # IMU-only drifts: the metric can tell
 
 
-@pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path):
-    proc = fgquad("demo", "--out", str(tmp_path / "demo"))
+    # on a 13 s walk: the default minute-long demo is .ci/run's first command (the README's quick
+    # start), which fails CI if the demo does; running it here as well cost 75 s of the suite
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(SHORT_SCENARIO)
+    proc = fgquad("demo", "--config", str(scenario), "--out", str(tmp_path / "demo"))
     assert proc.returncode == 0, proc.stderr
     assert "gtsam_inekf" in proc.stdout and "demo took" in proc.stdout
     header = next(line for line in proc.stdout.splitlines() if "metric" in line)

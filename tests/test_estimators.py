@@ -22,6 +22,7 @@ from fgquad.frontend.static_init import (
     StaticInitializer,
     floored_noise,
     initial_base_position,
+    static_gyro_bias_sigma,
 )
 from fgquad.geometry import (
     matrix_from_quat_xyzw,
@@ -125,6 +126,10 @@ def test_static_init_measures_the_noise_floor_and_the_estimators_never_go_below_
     assert floored_noise(gyro / 10, 10 * accel, result) == (gyro, 10 * accel, True)  # a floor, not a ceiling
     assert floored_noise(2 * gyro, 0.6 * accel, result) == (2 * gyro, 0.6 * accel, False)  # near it: kept
     assert floored_noise(1e-9, 1e-9, replace(result, imu_noise_floor=None)) == (1e-9, 1e-9, False)  # not static: no floor
+    # the gyro-bias prior of a static start is the density an estimator uses (floored) over the window's length
+    length = result.window_s[1] - result.window_s[0]
+    assert static_gyro_bias_sigma(gyro, result) == pytest.approx(gyro / length**0.5)
+    assert static_gyro_bias_sigma(gyro, replace(result, static=False)) is None
 
 
 GO1_FEET = np.array([[0.19, -0.13, 0.0], [0.19, 0.13, 0.0], [-0.19, -0.13, 0.0], [-0.19, 0.13, 0.0]])  # world, on the ground

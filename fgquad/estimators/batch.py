@@ -24,7 +24,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from fgquad.estimators.base import StateEstimate, register
-from fgquad.estimators.graph import make_keyframe_builder, static_gyro_bias_sigma
+from fgquad.estimators.graph import make_keyframe_builder
 from fgquad.estimators.graph_builder import (
     Keyframe,
     KeyframeBuilder,
@@ -39,6 +39,7 @@ from fgquad.frontend.samples import (
     LidarScan,
     StaticInit,
 )
+from fgquad.frontend.static_init import static_gyro_bias_sigma
 from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:
@@ -58,7 +59,6 @@ class BatchGraph:
         builder: keyframes and factors (the same as the online graph's).
         max_iterations, relative_error_tol: Levenberg–Marquardt stopping rules.
         imu_rate_output: also output every IMU sample between keyframes.
-        static_gyro_bias_sigma: the gyro bias prior at a static start [rad/s] (None: the ekf's).
     """
 
     name = "batch"
@@ -71,7 +71,6 @@ class BatchGraph:
         max_iterations: int = 50,
         relative_error_tol: float = 1.0e-6,
         imu_rate_output: bool = True,
-        static_gyro_bias_sigma: float | None = None,
     ) -> None:
         self.robot = robot
         self.shared = shared
@@ -80,7 +79,6 @@ class BatchGraph:
         self.max_iterations = max_iterations
         self.relative_error_tol = relative_error_tol
         self.imu_rate_output = imu_rate_output
-        self.static_gyro_bias_sigma = static_gyro_bias_sigma
         self.imu_R_base = np.asarray(robot.base_R_imu, float).T
         self.imu_p_base = -self.imu_R_base @ np.asarray(robot.base_p_imu, float)
         self.graph = gtsam.NonlinearFactorGraph()
@@ -119,13 +117,15 @@ class BatchGraph:
         sample = item if isinstance(item, ImuSample) else item.imu
         if self._prev is None or isinstance(item, ImuGap):
             # the start, or a new segment after an IMU gap (never integrated across): priors from the ekf
-            static = self._prev is None and self.ekf.initial_state().static
+            static_sigma = None
             if self._prev is None:
-                self.builder.floor_imu_noise(self.ekf.initial_state())
+                init = self.ekf.initial_state()
+                self.builder.floor_imu_noise(init)
+                static_sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init)
             else:
                 self._counters["imu_gaps"] += 1
                 self._collect(float("inf"))
-            guess, prior = prior_from_ekf(self.ekf.nav_state(), self.static_gyro_bias_sigma if static else None)
+            guess, prior = prior_from_ekf(self.ekf.nav_state(), static_sigma)
             self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
         else:
             prev = self._prev
@@ -263,5 +263,4 @@ def make_batch(config: FgquadConfig, robot: RobotModel, context: BuildContext) -
         max_iterations=c.max_iterations,
         relative_error_tol=c.relative_error_tol,
         imu_rate_output=c.imu_rate_output,
-        static_gyro_bias_sigma=static_gyro_bias_sigma(config),
     )

@@ -63,6 +63,7 @@ from fgquad.frontend.static_init import (
     InitialState,
     floored_noise,
     initial_base_position,
+    static_gyro_bias_sigma,
 )
 from fgquad.geometry import pose_adjoint, pose_matrix, skew, so3_exp, so3_log
 from fgquad.kernels import cross3
@@ -402,14 +403,14 @@ class LegOdometryEkf:
         world_R_imu = world_R_base @ self.base_R_imu
         world_p_imu = world_p_base + world_R_base @ self.base_p_imu
         s_tilt, s_yaw, s_p, s_v, s_ba, s_bg = self.initial_sigmas
-        window_s = init.window_s[1] - init.window_s[0]
-        if init.static and window_s > 0.0:  # what the static window determines of the gyro bias: σ_g / √T (the graph's prior too)
-            s_bg = self.noise.gyro / window_s**0.5
         gyro, accel, floored = floored_noise(self.noise.gyro, self.noise.accel, init)
         if floored:  # never quieter than the IMU at rest
             log.warning("ekf: IMU noise below what the IMU shows at rest (gyro %.2g -> %.2g rad/s/sqrt(Hz), accel %.2g -> "
                         "%.2g m/s^2/sqrt(Hz)): using the latter", self.noise.gyro, gyro, self.noise.accel, accel)
             self.noise = replace(self.noise, gyro=gyro, accel=accel)
+        s_static = static_gyro_bias_sigma(self.noise.gyro, init)  # the graph's and batch's prior too
+        if s_static is not None:
+            s_bg = s_static
         P0 = np.diag(np.r_[[s_p**2] * 3, [s_v**2] * 3, [s_tilt**2, s_tilt**2, s_yaw**2], [s_ba**2] * 3, [s_bg**2] * 3])
         # tilt/yaw sigmas are about world axes; δθ is in the IMU frame
         P0[6:9, 6:9] = world_R_imu.T @ P0[6:9, 6:9] @ world_R_imu

@@ -64,6 +64,7 @@ from fgquad.frontend.samples import (
     StaticInit,
     TagResult,
 )
+from fgquad.frontend.static_init import static_gyro_bias_sigma
 from fgquad.geometry import skew
 from fgquad.measurements import ImuSample, Measurement
 
@@ -96,7 +97,6 @@ class FixedLagGraph:
         covariance: output covariance from the marginals of the newest keyframe.
         max_update_s: an update taking longer (wall time) counts as falling behind.
         recover_updates: good updates after a rebuild before the output is the graph's again.
-        static_gyro_bias_sigma: the gyro bias prior at a static start [rad/s] (None: the ekf's).
         max_velocity_disagreement_mps: a newest keyframe whose body-frame velocity is further
             than this from the ekf's counts as diverged (a finite but broken smoother).
         max_jump_m: ... and so does one that an update moves further than this from its
@@ -115,7 +115,6 @@ class FixedLagGraph:
         covariance: bool = True,
         max_update_s: float = 0.5,
         recover_updates: int = 3,
-        static_gyro_bias_sigma: float | None = None,
         max_velocity_disagreement_mps: float = 0.5,
         max_jump_m: float = 0.3,
     ) -> None:
@@ -128,7 +127,6 @@ class FixedLagGraph:
         self.covariance = covariance
         self.max_update_s = max_update_s
         self.recover_updates = recover_updates
-        self.static_gyro_bias_sigma = static_gyro_bias_sigma
         self.max_velocity_disagreement_mps = max_velocity_disagreement_mps
         self.max_jump_m = max_jump_m
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
@@ -267,9 +265,9 @@ class FixedLagGraph:
     def _start(self, sample: ImuSample) -> None:
         self._prev = sample
         self._new_smoother()
-        static = self.ekf.initial_state().static
-        self.builder.floor_imu_noise(self.ekf.initial_state())
-        guess, prior = prior_from_ekf(self.ekf.nav_state(), self.static_gyro_bias_sigma if static else None)
+        init = self.ekf.initial_state()
+        self.builder.floor_imu_noise(init)
+        guess, prior = prior_from_ekf(self.ekf.nav_state(), static_gyro_bias_sigma(self.builder.gyro_noise, init))
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     def _new_smoother(self) -> None:
@@ -508,14 +506,7 @@ def make_graph(config: FgquadConfig, robot: RobotModel, context: BuildContext) -
         covariance=c.covariance,
         max_update_s=c.max_update_s,
         recover_updates=c.recover_updates,
-        static_gyro_bias_sigma=static_gyro_bias_sigma(config),
         max_velocity_disagreement_mps=c.max_velocity_disagreement_mps,
         max_jump_m=c.max_jump_m,
     )
 
-
-def static_gyro_bias_sigma(config: FgquadConfig) -> float:
-    """What the static window determines of the gyro bias: σ_g / √T (white gyro noise density σ_g)."""
-    c = config.estimators.graph
-    gyro = config.imu_noise.overridden(c.gyro_noise, None).gyro_noise
-    return gyro / config.init.static_window_s**0.5

@@ -280,11 +280,16 @@ class KeyframeBuilder:
 
     # ------------------------------------------------------------------ IMU
 
+    @property
+    def gyro_noise(self) -> float:
+        """The preintegration's white gyro noise density [rad/s/√Hz] (after :meth:`floor_imu_noise`)."""
+        return math.sqrt(float(self.pim_params.getGyroscopeCovariance()[0, 0]))
+
     def floor_imu_noise(self, init: InitialState | None) -> bool:
         """Raise the preintegration's white-noise densities to what the IMU showed at rest (never lower them);
         whether either was raised (:func:`fgquad.frontend.static_init.floored_noise`)."""
         p = self.pim_params
-        gyro, accel = math.sqrt(float(p.getGyroscopeCovariance()[0, 0])), math.sqrt(float(p.getAccelerometerCovariance()[0, 0]))
+        gyro, accel = self.gyro_noise, math.sqrt(float(p.getAccelerometerCovariance()[0, 0]))
         gyro_f, accel_f, floored = floored_noise(gyro, accel, init)
         if floored:
             log.warning("graph: IMU noise below what the IMU shows at rest (gyro %.2g -> %.2g rad/s/sqrt(Hz), accel %.2g -> "

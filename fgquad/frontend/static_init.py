@@ -39,12 +39,20 @@ foot height (GTSAM's legged filters assume terrain at z = 0 when they initialise
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from fgquad.config import ImuNoiseConfig, InitConfig
-from fgquad.geometry import DegenerateFitError, remove_yaw, rigid_fit, so3_exp, so3_log, tilt_from_specific_force
+from fgquad.geometry import (
+    DegenerateFitError,
+    remove_yaw,
+    rigid_fit,
+    so3_exp,
+    so3_log,
+    tilt_from_specific_force,
+)
 from fgquad.measurements import ImuSample
 
 log = logging.getLogger(__name__)
@@ -104,6 +112,16 @@ def floored_noise(gyro: float, accel: float, init: InitialState | None) -> tuple
     g, a = init.imu_noise_floor
     raise_g, raise_a = gyro < NOISE_FLOOR_MARGIN * g, accel < NOISE_FLOOR_MARGIN * a
     return (g if raise_g else gyro), (a if raise_a else accel), raise_g or raise_a
+
+
+def static_gyro_bias_sigma(gyro_noise: float, init: InitialState | None) -> float | None:
+    """What a static start determines of the gyro bias [rad/s]: σ_g / √T over the window's length T, for the
+    white gyro noise density σ_g an estimator uses (after :func:`floored_noise`); None when the start was
+    not static (the estimator's configured prior then stands)."""
+    if init is None or not init.static:
+        return None
+    length = init.window_s[1] - init.window_s[0]
+    return gyro_noise / math.sqrt(length) if length > 0.0 else None
 
 
 # A configured density is raised only when it is below this fraction of the measured one: the
@@ -300,7 +318,7 @@ class StaticInitializer:
             dt = (self._stamps[window.end_index] - self._stamps[window.start_index]) / n
             omega = np.asarray(self._omega[window.start_index : window.end_index + 1])
             f = np.asarray(self._f[window.start_index : window.end_index + 1])
-            rms = lambda x: float(np.sqrt(np.mean(x.var(axis=0))))  # noqa: E731
+            rms = lambda x: float(np.sqrt(np.mean(x.var(axis=0))))
             noise_floor = (rms(omega) * dt**0.5, rms(f) * dt**0.5)
         state = InitialState(
             stamp_s=self._stamps[-1],

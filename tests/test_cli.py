@@ -127,14 +127,27 @@ def short_sim(tmp_path_factory) -> Path:
     return out / "short.mcap"
 
 
-def test_compare_writes_every_output_in_the_design_schema(short_sim, tmp_path):
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """``fgquad demo`` (simulate, then compare every registered estimator) on the 13 s walk.
+
+    The default minute-long demo is .ci/run's first command (the README's quick start), which
+    fails CI if the demo does; running it here as well cost 75 s of the suite.
+    """
+    out = tmp_path_factory.mktemp("demo")
+    scenario = out / "short.yaml"
+    scenario.write_text(SHORT_SCENARIO)
+    proc = fgquad("demo", "--config", str(scenario), "--out", str(out / "demo"))
+    assert proc.returncode == 0, proc.stderr
+    return out / "demo", proc
+
+
+def test_compare_writes_every_output_in_the_design_schema(demo):
     import json
 
     from rosbags.highlevel import AnyReader
 
-    out = tmp_path / "cmp"
-    proc = fgquad("compare", str(short_sim), "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
+    out, proc = demo
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"log", "duration_s", "path_length_m", "estimators", "failed"} and metrics["failed"] == {}
     from fgquad.estimators.base import load_all
@@ -251,17 +264,12 @@ def test_compare_on_the_real_go1_log(go1_log, tmp_path):
     assert metrics["estimators"]["dead_reckoning"]["end_xy_m"] > 1.0  # IMU-only drifts: the metric can tell
 
 
-def test_demo_runs_end_to_end(tmp_path):
-    # on a 13 s walk: the default minute-long demo is .ci/run's first command (the README's quick
-    # start), which fails CI if the demo does; running it here as well cost 75 s of the suite
-    scenario = tmp_path / "short.yaml"
-    scenario.write_text(SHORT_SCENARIO)
-    proc = fgquad("demo", "--config", str(scenario), "--out", str(tmp_path / "demo"))
-    assert proc.returncode == 0, proc.stderr
+def test_demo_runs_end_to_end(demo):
+    out, proc = demo
     assert "gtsam_inekf" in proc.stdout and "demo took" in proc.stdout
     header = next(line for line in proc.stdout.splitlines() if "metric" in line)
     assert header.index("ekf") < header.index("graph") < header.index("gtsam_inekf")  # EKF against graph first
-    assert (tmp_path / "demo" / "metrics.json").is_file() and (tmp_path / "demo" / "report.md").is_file()
+    assert (out / "metrics.json").is_file() and (out / "report.md").is_file() and (out / "demo.mcap").is_file()
 
 
 # ----------------------------------------------------------------------------- outputs, signals, the run table

@@ -17,7 +17,7 @@ SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("imu_hz", [200.0, 400.0, 1000.0])
+@pytest.mark.parametrize("imu_hz", [200.0, 1000.0])  # 400 Hz: test_ekf's and test_graph's simulated laps, same bounds
 def test_ekf_and_graph_at_every_imu_rate(tmp_path, imu_hz):
     overrides = {"sim": {**SHORT["sim"], "rates": {"imu_hz": imu_hz}}}
     cfg = load_config(CONFIGS / "scenarios" / "default.yaml", overrides=overrides)

@@ -63,6 +63,18 @@ class MapLocaliser:
         self._crop: tuple[np.ndarray, Any] | None = None  # (centre, the map around it)
         self.counters: Counter[str] = Counter()
 
+    def prepare(self) -> None:
+        """Build the map's matching structures (KD-tree, GICP covariances or NDT Gaussians) and load the
+        registration kernels now, not in the first scan (0.5 s on lidar_room's map, and the kernels'
+        compilation on a first run after install): one registration of a piece of the map against
+        itself. Nothing the localisation keeps changes (its crop, counters, map frame)."""
+        points = self.map.points
+        if len(points) < 10:
+            return
+        local = self.map.crop(points[len(points) // 2], self.crop_radius)
+        source = local.points[:: max(1, len(local) // 2000)]
+        reg.register(source, local, np.eye(4), method=self.method, config=self.config)
+
     def localise(
         self, points: np.ndarray, world_T_lidar: np.ndarray, stamp_s: float
     ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray] | None:

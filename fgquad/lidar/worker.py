@@ -103,6 +103,36 @@ class ScanProcessor:
     def summary(self) -> dict[str, Any]:
         return self.registrar.summary() if self.registrar is not None else {}
 
+    def warm_up(self) -> float:
+        """Do now what the first scan would otherwise pay for: the map's matching structures, and the
+        numba kernels of preprocessing and registration loaded (compiled on a first run after install).
+        On a synthetic scan and a piece of the map; no state of the processor changes. The time taken [s]."""
+        t0 = time.perf_counter()
+        self.preprocessor(*_synthetic_scan())
+        if self.registrar is not None:
+            self.registrar.prepare()
+        return time.perf_counter() - t0
+
+
+def _synthetic_scan() -> tuple[Any, Any]:
+    """A 0.1 s sweep of a 8 m x 6 m room (floor and walls, 2 cm noise) from a LiDAR standing 0.3 m up:
+    a ``PointCloud`` with per-point times and its (still) ``SweepMotion``."""
+    from fgquad.lidar.preprocess import SweepMotion
+    from fgquad.measurements import PointCloud
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    azimuth = np.linspace(-np.pi, np.pi, n, endpoint=False)
+    elevation = rng.uniform(np.radians(-15.0), np.radians(15.0), n)
+    d = np.column_stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    with np.errstate(divide="ignore"):
+        to_wall = np.minimum(np.abs(4.0 / d[:, 0]), np.abs(3.0 / d[:, 1]))
+        to_floor = np.where(d[:, 2] < 0.0, 0.3 / -d[:, 2], np.inf)
+    points = d * (np.minimum(to_wall, to_floor) + rng.normal(0.0, 0.02, n))[:, None]
+    times = np.linspace(0.0, 0.1, n, dtype=np.float32)
+    cloud = PointCloud(0.0, points.astype(np.float32), fields={"time": times})
+    return cloud, SweepMotion(np.array([0.0, 0.1]), np.stack([np.eye(4), np.eye(4)]), 0.1)
+
 
 class ScanWorker:
     """A :class:`ScanProcessor` in a child process ("spawn": no inherited OpenMP or open3d state).
@@ -165,6 +195,7 @@ def _serve(conn: Any, factory: Callable[..., ScanProcessor], args: tuple) -> Non
     """The child's loop: build the processor, then answer jobs and summary requests in order."""
     try:
         processor = factory(*args)
+        processor.warm_up()  # before the first job arrives (the parent is reading the log meanwhile)
     except Exception as exc:  # noqa: BLE001 — reported to the parent as one line
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return

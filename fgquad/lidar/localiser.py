@@ -72,7 +72,7 @@ class MapLocaliser:
         if len(points) < 10:
             return
         local = self.map.crop(points[len(points) // 2], self.crop_radius)
-        source = local.points[:: max(1, len(local) // 2000)]
+        source = np.ascontiguousarray(local.points[:: max(1, len(local) // 2000)])  # laid out as a scan's points
         reg.register(source, local, np.eye(4), method=self.method, config=self.config)
 
     def localise(

@@ -318,7 +318,7 @@ def evaluate(source: np.ndarray, target: PointMap, target_T_source: np.ndarray,
     n_in = int(inlier.sum())
     if n_in < max(6, min_points // 2):
         return _failed(target_T_source, len(source), "", 0.0, f"{n_in} inliers")
-    JTJ, residual2, _ = point_to_plane_hessian(source, target_T_source[:3, :3].copy(), target_T_source[:3, 3].copy(), idx,
+    JTJ, residual2, _ = point_to_plane_hessian(np.ascontiguousarray(source), target_T_source[:3, :3].copy(), target_T_source[:3, 3].copy(), idx,
                                                target.matched_points, target.matched_normals)
     sigma = max(float(np.sqrt(residual2 / n_in)), c.sigma_floor_m)
     hessian = JTJ / sigma**2

@@ -104,7 +104,7 @@ def _open3d_ndt(source: np.ndarray, target: PointMap, init: np.ndarray, floor: f
     option = o3d.pipelines.registration.NormalDistributionsTransformOption(
         voxel_size=n.voxel_m, min_points_per_voxel=n.min_points_per_voxel, covariance_regularization=floor,
         max_iteration=n.max_iterations, outlier_threshold=n.outlier_threshold,
-        transformation_epsilon=n.transformation_epsilon, relative_objective=n.transformation_epsilon)
+        transformation_epsilon=n.transformation_epsilon, relative_objective=n.relative_objective)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
     return np.asarray(o3d.pipelines.registration.registration_ndt(cloud, target.cloud, option, init).transformation)
 
@@ -118,7 +118,7 @@ def test_ndt_is_open3d_registration_ndt_on_the_room_pair(room, floor):
     source = voxel_downsample(source, SOURCE_VOXEL["ndt"])
     n = RegistrationConfig().ndt
     ours, iterations = align(source, target.ndt_gaussians(n.voxel_m, n.min_points_per_voxel, floor), ROOM_INIT,
-                             n.max_iterations, n.outlier_threshold, n.transformation_epsilon, n.transformation_epsilon)
+                             n.max_iterations, n.outlier_threshold, n.transformation_epsilon, n.relative_objective)
     assert iterations > 3
     np.testing.assert_allclose(ours, _open3d_ndt(source, target, ROOM_INIT, floor), atol=1e-9)
 
@@ -143,7 +143,7 @@ def test_ndt_is_open3d_registration_ndt_on_a_synthetic_scene(rng):
     c = RegistrationConfig().ndt
     for floor in (1e-2, 1e-3):
         ours, _ = align(source, target.ndt_gaussians(c.voxel_m, c.min_points_per_voxel, floor), np.eye(4),
-                        c.max_iterations, c.outlier_threshold, c.transformation_epsilon, c.transformation_epsilon)
+                        c.max_iterations, c.outlier_threshold, c.transformation_epsilon, c.relative_objective)
         np.testing.assert_allclose(ours, _open3d_ndt(source, target, np.eye(4), floor), atol=1e-9)
         assert _error(ours, truth)[0] < 0.01
 

@@ -86,7 +86,14 @@ class NdtConfig(_Model):
     # on lidar_mapping's visible surfaces (20: one scan 1.6 -> 9.1 cm there; benchmarks/lidar_registration_accuracy.py)
     max_iterations: int = Field(30, ge=1)
     outlier_threshold: float = Field(9.0, gt=0.0)
-    transformation_epsilon: float = Field(1e-8, gt=0.0)
+    # a pass stops once an update is shorter than this (|[ω rad, v m]|): 1 mm / 0.06°, below the scans' 3-4 mm
+    # p50 error. At open3d's 1e-8 the ~1 mm steps of the non-smooth objective ran every pass to max_iterations:
+    # on lidar_mapping (visible map, 104 scans from 5 cm / 1 deg) NDT p50 11.1 -> 6.7 ms, error p50 0.35 / 0.35 cm,
+    # max 1.61 / 1.57 cm (benchmarks/lidar_registration_accuracy.py --visible-map; docs/lidar_speed.md)
+    transformation_epsilon: float = Field(1e-3, gt=0.0)
+    # ... or once the mean objective changes by less than this fraction. Not loosened with the step: at 1e-3 it
+    # stopped the coarse pass early on one lidar_mapping scan, which ended 7.4 cm off (1.6 cm at 1e-8 to 1e-5)
+    relative_objective: float = Field(1e-8, gt=0.0)
     # each cell's covariance eigenvalues floored at this fraction of its largest (open3d's default)
     covariance_regularization: float = Field(1e-3, gt=0.0, lt=1.0)
     # a first pass with this looser floor (None: one pass): from a 5 cm / 1 deg guess on lidar_mapping's

@@ -251,7 +251,7 @@ def _ndt(source: np.ndarray, target: PointMap, init: np.ndarray, c: Registration
         gaussians = target.ndt_gaussians(n.voxel_m, n.min_points_per_voxel, floor)
         points = source[:: n.coarse_stride] if k < len(floors) - 1 else source
         target_T_source, _ = align_ndt(points, gaussians, target_T_source, n.max_iterations, n.outlier_threshold,
-                                       n.transformation_epsilon, n.transformation_epsilon)
+                                       n.transformation_epsilon, n.relative_objective)
     return target_T_source, True  # as open3d's, no convergence flag: evaluate() judges the result
 
 

@@ -348,7 +348,7 @@ def test_the_ekf_keeps_no_replay_history_before_the_first_scan(room_log):
 
 def test_no_lidar_result_before_its_configured_latency(room_log):
     # The stage builds the map's structures and loads (in a fresh checkout: compiles) the numba
-    # kernels when it is made (ScanProcessor.warm_up), so the first scans are not late for them.
+    # kernels when it is made (ScanProcessor._warm_up), so the first scans are not late for them.
     steps, shared = _lidar_steps(_room_config(room_log.parent, latency_s=0.3), room_log)
     delivered = [(t, r) for t, results in steps for r in results]
     assert len(delivered) >= 15, shared.lidar.summary()
@@ -367,7 +367,7 @@ def test_no_lidar_result_before_its_configured_latency(room_log):
         assert t >= r.available_s - 1e-9
         # delivered at the first measurement at or after it became available
         assert stamps[np.searchsorted(stamps, r.available_s - 1e-9)] == t
-    assert not any(late), late  # the processing (30-50 ms a scan) never takes the 0.3 s (the test allowed 5 before warm_up)
+    assert not any(late), late  # the processing (30-50 ms a scan) never takes the 0.3 s (the test allowed 5 before the warm-up)
     assert shared.ekf.summary()["lidar_updates"] >= 10
 
 

@@ -331,7 +331,6 @@ def make_lidar_stage(config: FgquadConfig, robot: RobotModel, worker: bool | Non
         scan_worker = ScanWorker(make_scan_processor, c, base_T_lidar, map_points)
     else:
         processor = make_scan_processor(c, base_T_lidar, map_points)
-        processor.warm_up()  # the map's structures and the kernels now, not in the first scan (the worker does it in its child)
     return LidarStage(
         base_T_lidar, processor, latency_s=latency_s, min_fitness=c.gate.min_fitness,
         gate_chi2=c.gate.max_mahalanobis2, history_s=max(1.0, c.replay_history_s),

@@ -78,6 +78,7 @@ class ScanProcessor:
         self.odometry = odometry
         self.min_points = min_points
         self._previous: tuple[float, np.ndarray] | None = None  # (sweep end, predicted world_T_lidar) of the previous scan
+        self._warm_up()
 
     def __call__(self, job: ScanJob) -> ScanOutcome:
         t0 = time.perf_counter()
@@ -103,15 +104,14 @@ class ScanProcessor:
     def summary(self) -> dict[str, Any]:
         return self.registrar.summary() if self.registrar is not None else {}
 
-    def warm_up(self) -> float:
-        """Do now what the first scan would otherwise pay for: the map's matching structures, and the
-        numba kernels of preprocessing and registration loaded (compiled on a first run after install).
-        On a synthetic scan and a piece of the map; no state of the processor changes. The time taken [s]."""
-        t0 = time.perf_counter()
+    def _warm_up(self) -> None:
+        """Do now (in the worker's child: before its first job) what the first scan would otherwise pay for:
+        the map's matching structures, and the numba kernels of preprocessing and registration loaded
+        (compiled on a first run after install). On a synthetic scan and a piece of the map; no state of
+        the processor changes."""
         self.preprocessor(*_synthetic_scan())
         if self.registrar is not None:
             self.registrar.prepare()
-        return time.perf_counter() - t0
 
 
 def _synthetic_scan() -> tuple[Any, Any]:
@@ -195,7 +195,6 @@ def _serve(conn: Any, factory: Callable[..., ScanProcessor], args: tuple) -> Non
     """The child's loop: build the processor, then answer jobs and summary requests in order."""
     try:
         processor = factory(*args)
-        processor.warm_up()  # before the first job arrives (the parent is reading the log meanwhile)
     except Exception as exc:  # noqa: BLE001 — reported to the parent as one line
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return

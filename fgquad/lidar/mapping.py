@@ -14,7 +14,11 @@
                 the first scans instead of taking on the odometry's drift (lidar_mapping:
                 the 90th percentile of map points' distance to the true surfaces 9.0 -> 7.5 cm,
                 the 99th 15.7 -> 11.0 cm; docs/lidar.md)
-    5. write    voxel downsampled, as PLY or PCD (open3d)
+    5. denoise  voxel downsampled, then each point projected onto the plane of its
+                neighbourhood where that is planar: the range noise makes a wall a shell
+                ±9 cm thick, and the projection makes it a surface again (lidar_mapping:
+                p90 7.5 -> 3.9 cm; ``project_to_local_planes``)
+    6. write    as PLY or PCD (open3d)
 
 Why the graph and not KISS-ICP's own poses: over the 30 m loop of the simulated mapping log,
 KISS-ICP alone tilts the map by ~0.5° (roll, pitch); the graph's keyframes keep roll and
@@ -29,7 +33,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +43,15 @@ import numpy as np
 from fgquad.errors import LidarError
 
 log = logging.getLogger(__name__)
+
+# step 5 (project_to_local_planes; chosen on lidar_mapping's map, docs/lidar.md)
+DENOISE_RADIUS_M = 0.2  # the neighbourhood [m]
+DENOISE_BANDWIDTH_M = 0.1  # its Gaussian weight's σ in the distance: as wide as the range noise's ±3σ shell [m]
+DENOISE_MAX_NN = 200  # at most this many neighbours (a 5 cm voxel map has ~150 within 0.2 m of a wall point)
+DENOISE_INLIER_M = 0.09  # Tukey's bound on the distance to the plane: 3σ of the VLP-16's range noise [m]
+DENOISE_ITERATIONS = 3  # reweighted fits after the first
+DENOISE_PLANARITY = 0.3  # planar: the smallest covariance eigenvalue below this times the middle one
+DENOISE_MIN_NEIGHBOURS = 6  # fewer neighbours fit no plane
 
 
 @dataclass
@@ -74,6 +86,7 @@ def build_map(
     max_range_m: float = 30.0,
     progress: Callable[[float, str], Any] | None = None,
     anchor: bool = True,
+    denoise: bool = True,
 ) -> MapSummary:
     """Build a prior map from the log's ``/points`` (see the module docstring).
 
@@ -85,6 +98,7 @@ def build_map(
         max_range_m: points further from the sensor are left out [m].
         progress: context-manager factory ``(total_s, label) -> callback(stamp_s)``.
         anchor: step 4 (else every scan stays at its keyframe's pose).
+        denoise: step 5.
 
     Raises:
         LidarError: the log has no point clouds, or none could be placed.
@@ -129,21 +143,25 @@ def build_map(
     # 3. each scan at its keyframe (the first IMU sample at or after its sweep end)
     base_T_lidar = np.asarray(robot.base_T_lidar, float)
     traj = keyframes.trajectory()
-    placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (world_T_lidar, points, registration points)
-    for end_s, points, registration_points in stage.kept:
+    placed: list[tuple[np.ndarray, np.ndarray, float]] = []  # (world_T_lidar, points, sweep end [s])
+    for end_s, points, _ in stage.kept:
         k = int(np.searchsorted(traj.timestamps_s, end_s - 1e-9))
         if k >= len(traj.timestamps_s) or traj.timestamps_s[k] - end_s > 0.01:
             continue
         world_T_base = pose_matrix(matrix_from_quat_xyzw(traj.orientations_quat_xyzw[k]), traj.positions_xyz[k])
-        placed.append((world_T_base @ base_T_lidar, voxel_downsample(points, voxel_m), registration_points))
+        placed.append((world_T_base @ base_T_lidar, voxel_downsample(points, voxel_m), end_s))
     wall = time.perf_counter() - t0
     if not placed:
         raise LidarError(f"{Path(log_path).name}: no scan had a keyframe")
     # 4. anchored: each scan registered to the map of the scans before it, from the smoothed motion
-    clouds, kept_smoothed = _anchor(placed, config.lidar.registration, voxel_m) if anchor else (
-        [pts @ T[:3, :3].T + T[:3, 3] for T, pts, _ in placed], len(placed))
-    wall = time.perf_counter() - t0
+    poses, kept_smoothed = _anchor(placed, config.lidar.registration, voxel_m) if anchor else (
+        [T for T, _, _ in placed], len(placed))
+    clouds = [pts @ T[:3, :3].T + T[:3, 3] for (_, pts, _), T in zip(placed, poses)]
     points = voxel_downsample(np.concatenate(clouds), voxel_m)
+    # 5. denoised: each point onto the plane of its neighbourhood, where that is planar
+    if denoise:
+        points = project_to_local_planes(points)
+    wall = time.perf_counter() - t0
     o3d = import_open3d()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -153,46 +171,114 @@ def build_map(
                       len(clouds) - kept_smoothed, len(clouds) / max(wall, 1e-9))
 
 
-def _anchor(placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]], registration: Any,
+def _anchor(placed: list[tuple[np.ndarray, np.ndarray, float]], registration: Any,
             voxel_m: float) -> tuple[list[np.ndarray], int]:
     """Step 4: scan k is registered (GICP) against the map of scans 0..k-1, from the previous
     scan's registered pose moved by the smoothed motion between the two; the map is rebuilt
     every ``rebuild_every`` scans. In a space the first scans already see (a room), the map
     stays anchored to them instead of accumulating the odometry's drift. A scan whose
-    registration fails keeps the smoothed motion. Returns the clouds and how many scans (the
-    first included) kept their smoothed pose."""
-    from fgquad.geometry import invert_pose, pose_within
+    registration fails keeps the smoothed motion. Returns the scans' world_T_lidar and how
+    many scans (the first included) kept their smoothed pose."""
+    from fgquad.geometry import invert_pose
     from fgquad.lidar.preprocess import voxel_downsample
-    from fgquad.lidar.registration import PointMap, register
+    from fgquad.lidar.registration import PointMap
 
-    clouds: list[np.ndarray] = []
-    counters: Counter[str] = Counter()
+    poses: list[np.ndarray] = []
+    kept_smoothed = 0
     target: PointMap | None = None
     previous: tuple[np.ndarray, np.ndarray] | None = None  # (smoothed pose, registered pose) of the previous scan
     pending: list[np.ndarray] = []
-    for k, (smoothed, points, source) in enumerate(placed):
+    for k, (smoothed, points, _) in enumerate(placed):
         pose = smoothed if previous is None else previous[1] @ invert_pose(previous[0]) @ smoothed
         if target is not None:
-            result = register(voxel_downsample(points, registration.map_voxel_m), target, pose, "gicp", registration)
-            degenerate = len(result.info.get("degenerate_directions", ())) > 0
-            if (result.converged and result.fitness > 0.5 and not degenerate
-                    and pose_within(invert_pose(pose) @ result.target_T_source, ANCHOR_MAX_M, ANCHOR_MAX_RAD)):
-                pose = result.target_T_source
-            else:
-                counters["anchor_kept_smoothed"] += 1
+            registered = _register_to(points, target, pose, registration, ANCHOR_MAX_M, ANCHOR_MAX_RAD)
+            kept_smoothed += registered is None
+            pose = pose if registered is None else registered
         previous = (smoothed, pose)
-        world = points @ pose[:3, :3].T + pose[:3, 3]
-        clouds.append(world)
-        pending.append(world)
+        poses.append(pose)
+        pending.append(points @ pose[:3, :3].T + pose[:3, 3])
         if target is None or k < 5 or len(pending) >= (25 if k < 200 else 100):
             base = [target.points] if target is not None else []
             target = PointMap(voxel_downsample(np.concatenate([*base, *pending]), max(voxel_m, registration.map_voxel_m)),
                               None, registration.normal_radius_m, registration.normal_max_nn)
             pending = []
-    if counters:
+    if kept_smoothed:
         log.info("map: %d of %d scans kept their smoothed pose (degenerate or too large a correction)",
-                 counters["anchor_kept_smoothed"], len(placed))
-    return clouds, counters["anchor_kept_smoothed"] + 1
+                 kept_smoothed, len(placed))
+    return poses, kept_smoothed + 1
+
+
+def project_to_local_planes(points_xyz: np.ndarray, radius_m: float = DENOISE_RADIUS_M,
+                            bandwidth_m: float = DENOISE_BANDWIDTH_M, max_nn: int = DENOISE_MAX_NN,
+                            inlier_m: float = DENOISE_INLIER_M, iterations: int = DENOISE_ITERATIONS,
+                            planarity: float = DENOISE_PLANARITY, chunk: int = 20_000) -> np.ndarray:
+    """Each point moved onto the plane of its neighbourhood, where that is planar; other points
+    stay where they are.
+
+    The plane is a weighted least-squares fit over the neighbours within ``radius_m`` (at most
+    ``max_nn``): Gaussian weights in the distance (``bandwidth_m``), and ``iterations`` rounds of
+    Tukey weights in the distance to the plane so far (zero beyond ``inlier_m``), so that near a
+    corner the other surface drops out of the fit. Planar: the smallest eigenvalue of the
+    weighted covariance below ``planarity`` times the middle one.
+
+    Why: a voxel map of noisy scans is a shell, not a surface. The VLP-16's range noise (σ 3 cm)
+    lies along the ray, so a wall seen face-on is spread ±3σ across itself, and voxel centroids
+    keep one point per occupied voxel of that spread: as many map points 6 cm off the wall as on
+    it (lidar_mapping: p50 / p90 / p99 2.3 / 7.5 / 10.7 cm from the true surfaces, 12 % over
+    7 cm; the floor, seen at grazing angles, is crisp). Projected: 1.3 / 3.9 / 6.7 cm, 0.7 % over
+    7 cm. Exact geometry keeps its shape: a noise-free corner moves by < 1 cm, a 0.2 m pillar by
+    < 2 cm (tests/test_lidar_map.py). Vectorised, ``chunk`` points at a time (memory).
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points_xyz, dtype=np.float64)
+    out = points.copy()
+    if len(points) < DENOISE_MIN_NEIGHBOURS:
+        return out
+    tree = cKDTree(points)
+    for start in range(0, len(points), chunk):
+        p = points[start:start + chunk]
+        dist, idx = tree.query(p, k=min(max_nn, len(points)), distance_upper_bound=radius_m, workers=-1)
+        dist, idx = dist.reshape(len(p), -1), idx.reshape(len(p), -1)
+        found = np.isfinite(dist)
+        w_distance = np.where(found, np.exp(-0.5 * (np.where(found, dist, 0.0) / bandwidth_m) ** 2), 0.0)
+        nbrs = points[np.where(found, idx, 0)]
+        local = [np.ascontiguousarray(nbrs[:, :, i] - p[:, i, None]) for i in range(3)]  # the neighbours about the point
+        w = w_distance
+        for k in range(iterations + 1):  # the weighted moments, one (n, k) product each
+            total = w.sum(axis=1)
+            wl = [w * c for c in local]
+            centroid = np.stack([x.sum(axis=1) for x in wl], axis=1) / total[:, None]  # about the point
+            cov = np.empty((len(p), 3, 3))
+            for i in range(3):
+                for j in range(i, 3):
+                    cov[:, i, j] = cov[:, j, i] = (wl[i] * local[j]).sum(axis=1) / total - centroid[:, i] * centroid[:, j]
+            eigenvalues, eigenvectors = np.linalg.eigh(cov)
+            normal = eigenvectors[:, :, 0]
+            offset = -np.einsum("nd,nd->n", centroid, normal)  # the point's distance to the plane
+            if k < iterations:  # Tukey's biweight in the distance to this plane
+                r = local[0] * normal[:, 0, None] + local[1] * normal[:, 1, None] + local[2] * normal[:, 2, None] + offset[:, None]
+                u = np.clip(1.0 - (r / inlier_m) ** 2, 0.0, None)
+                w = w_distance * u * u + 1e-12 * w_distance  # a neighbourhood never loses every weight
+        planar = (found.sum(axis=1) >= DENOISE_MIN_NEIGHBOURS) & (eigenvalues[:, 0] < planarity * eigenvalues[:, 1])
+        out[start:start + chunk][planar] -= offset[planar, None] * normal[planar]
+    return out
+
+
+def _register_to(points: np.ndarray, target: Any, pose: np.ndarray, registration: Any, max_m: float,
+                 max_rad: float) -> np.ndarray | None:
+    """The scan's pose registered (GICP) to ``target`` from ``pose``, or None when the registration
+    did not converge, matched too little, is degenerate or moves the scan too far."""
+    from fgquad.geometry import invert_pose, pose_within
+    from fgquad.lidar.preprocess import voxel_downsample
+    from fgquad.lidar.registration import register
+
+    result = register(voxel_downsample(points, registration.map_voxel_m), target, pose, "gicp", registration)
+    degenerate = len(result.info.get("degenerate_directions", ())) > 0
+    if (result.converged and result.fitness > 0.5 and not degenerate
+            and pose_within(invert_pose(pose) @ result.target_T_source, max_m, max_rad)):
+        return result.target_T_source
+    return None
 
 
 ANCHOR_MAX_M, ANCHOR_MAX_RAD = 0.1, np.deg2rad(1.0)  # nor one that moves a scan further from its smoothed motion

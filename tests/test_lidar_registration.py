@@ -306,6 +306,21 @@ def test_global_registration_finds_the_room_from_identity_deterministically(room
     assert import_open3d().utility.get_max_threads() == threads  # RANSAC's one-thread limit is lifted after it
 
 
+@pytest.mark.slow
+def test_global_registration_keeps_only_upright_candidates(room):
+    # the source's up from the estimator's gravity: the right match keeps it along the map's z; told
+    # that up is sideways, no candidate is upright and the match is not confident (an upside-down
+    # floor-on-ceiling match was accepted before this check)
+    source, target, reference = room
+    up = reference[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    upright = global_register(voxel_downsample(source, 0.2), target, source_up=up)
+    assert upright.confident, upright.reason
+    dt, dr = _error(upright.registration.target_T_source, reference)
+    assert dt < 0.05 and dr < 1.0, (dt, dr)
+    sideways = global_register(voxel_downsample(source, 0.2), target, source_up=reference[:3, :3].T @ np.array([1.0, 0.0, 0.0]))
+    assert not sideways.confident and "upright" in sideways.reason, sideways.reason
+
+
 def test_global_registration_rejects_a_featureless_plane(rng):
     floor = np.column_stack([rng.uniform(-8, 8, 20000), rng.uniform(-8, 8, 20000), rng.normal(scale=0.01, size=20000)])
     source = (floor[:8000] - [0.5, 0.3, 0.0]) @ _pose([0, 0, 0.4], [0, 0, 0])[:3, :3]

@@ -119,10 +119,13 @@ class MapLocaliser:
         if self.counters["global_attempts"] >= self.max_global_attempts:
             return False
         self.counters["global_attempts"] += 1
-        found = reg.global_register(points, self.map, config=self.global_config, registration_config=self.config)
+        source_up = world_T_lidar[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the world's z is up (gravity-aligned)
+        found = reg.global_register(points, self.map, config=self.global_config, registration_config=self.config,
+                                    source_up=source_up)
         result = found.registration
         if not found.confident:
             self.counters["global_rejected"] += 1
+            log.debug("lidar: global registration at t=%.2f s not confident: %s", stamp_s, found.reason)
             if self.counters["global_attempts"] == self.max_global_attempts:
                 log.warning("lidar: no confident global registration against the map in %d scans; LiDAR unused", self.max_global_attempts)
             return False

@@ -403,7 +403,8 @@ class GlobalRegistration:
 
 
 def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, config: GlobalRegistrationConfig | None = None,
-                    registration_config: RegistrationConfig | None = None) -> GlobalRegistration:
+                    registration_config: RegistrationConfig | None = None,
+                    source_up: np.ndarray | None = None) -> GlobalRegistration:
     """Register without an initial guess: FPFH features + RANSAC, refined by NDT or GICP.
 
     RANSAC runs ``n_runs`` times with seeds ``seed, seed+1, ...``, each on one thread: open3d's
@@ -416,6 +417,14 @@ def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, co
     full-rank Hessian, and every run's refined candidate agrees with it within
     ``agreement_translation_m`` / ``agreement_rotation_deg``: a symmetric or featureless scene
     gives runs that disagree (or a rank-deficient Hessian), an unrelated cloud a low fitness.
+
+    ``source_up``: the direction opposite to gravity in the source frame (from the estimator's
+    attitude), when the target's z is up (a map from ``fgquad map`` is: the graph's world frame is
+    gravity-aligned). A candidate that tilts it more than ``max_tilt_deg`` from the target's z is
+    discarded before the others are compared: a room's floor and ceiling make an upside-down match
+    that RANSAC finds as consistently as the right one (lidar_room against a denoised map: roll
+    180°, 2.85 m up, fitness above the bound; every later scan then registered to it). At least two
+    upright candidates must remain and agree.
     """
     t0 = time.perf_counter()
     c = config or GlobalRegistrationConfig()
@@ -429,10 +438,22 @@ def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, co
         return GlobalRegistration(failed, False, "too few points", [])
     candidates = [register(source, target_map, _ransac(src, tgt, src_f, tgt_f, c, c.seed + k), c.refine, rc)
                   for k in range(c.n_runs)]
-    best = max(candidates, key=lambda r: (r.converged, r.fitness))
+    upright = candidates if source_up is None else [r for r in candidates if _tilt_deg(r.target_T_source, source_up) <= c.max_tilt_deg]
+    if len(upright) < 2:
+        best = max(candidates, key=lambda r: (r.converged, r.fitness))
+        best.time_s = time.perf_counter() - t0
+        tilts = ", ".join(f"{_tilt_deg(r.target_T_source, source_up):.0f}" for r in candidates)
+        return GlobalRegistration(best, False, f"{len(upright)} of {len(candidates)} candidates upright (tilts {tilts} deg)", candidates)
+    best = max(upright, key=lambda r: (r.converged, r.fitness))
     best.time_s = time.perf_counter() - t0
-    confident, reason = _confidence(best, candidates, c)
+    confident, reason = _confidence(best, upright, c)
     return GlobalRegistration(best, confident, reason, candidates)
+
+
+def _tilt_deg(target_T_source: np.ndarray, source_up: np.ndarray) -> float:
+    """The angle [deg] between the source's up, carried into the target, and the target's z."""
+    up = np.asarray(target_T_source, float)[:3, :3] @ np.asarray(source_up, float)
+    return float(np.degrees(np.arccos(np.clip(up[2] / np.linalg.norm(up), -1.0, 1.0))))
 
 
 def _fpfh(points: np.ndarray, c: GlobalRegistrationConfig) -> tuple[Any, Any]:

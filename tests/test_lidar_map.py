@@ -40,3 +40,17 @@ def test_corners_and_pillars_keep_their_shape():
     np.testing.assert_array_equal(project_to_local_planes(blob), blob)
     np.testing.assert_array_equal(project_to_local_planes(line), line)
     assert len(project_to_local_planes(np.zeros((2, 3)))) == 2
+
+
+def test_the_kernel_is_its_numpy_twin():
+    from fgquad.lidar.mapping import project_to_local_planes_numpy
+
+    rng = np.random.default_rng(2)
+    a, b = _grid(np.arange(0.0, 1.0, STEP), np.arange(-1.0, 1.0, STEP))
+    scene = np.r_[np.c_[a, b, rng.normal(0.0, 0.03, a.size)], np.c_[rng.normal(0.0, 0.03, a.size), b, a],
+                  rng.normal(0.0, 0.05, (300, 3)) + [0.5, 0.5, 0.5]]
+    # chunks smaller than the cloud: a chunk's neighbours come from the whole cloud
+    kernel = project_to_local_planes(scene, chunk=700)
+    np.testing.assert_allclose(kernel, project_to_local_planes_numpy(scene, chunk=700), rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(kernel, project_to_local_planes(scene), rtol=0.0, atol=1e-12)
+    assert np.mean(np.any(kernel != scene, axis=1)) > 0.5

@@ -9,6 +9,9 @@
   Twin: the Jacobians stacked, ``einsum``.
 - ``point_to_plane_hessian``: the registration covariance's J^T J (``registration.evaluate``).
   Twin: ``np.cross`` and a matrix product.
+- ``plane_projection``: the prior map's points onto their neighbourhoods' robust planes
+  (``mapping.project_to_local_planes``). Twin: ``mapping.project_to_local_planes_numpy``, the
+  weighted moments of every neighbourhood at once.
 
 The shared 3-vector helpers (cross product, SO(3) exponential, quaternion of a matrix) come from
 ``fgquad.kernels``. ``tests/test_lidar_preprocess.py`` and ``tests/test_lidar_registration.py``
@@ -382,3 +385,83 @@ def point_to_plane_hessian_numpy(source_xyz: np.ndarray, R: np.ndarray, t: np.nd
     a = n @ R
     J = np.hstack([np.cross(p, a), a])
     return J.T @ J, float(r @ r), int(keep.sum())
+
+
+@njit(cache=True)
+def plane_projection(points_xyz, first, neighbours, distances, bandwidth_m, inlier_m, iterations, planarity, min_neighbours):
+    """Each point moved onto its neighbourhood's robust plane where that is planar (``mapping.project_to_local_planes``).
+
+    Per point: Gaussian weights in the distance (σ ``bandwidth_m``), then ``iterations`` rounds of
+    Tukey weights (zero beyond ``inlier_m``) in the distance to the plane of the previous round;
+    the plane is the weighted centroid and the covariance's smallest eigenvector. Planar: at
+    least ``min_neighbours`` neighbours and the smallest eigenvalue below ``planarity`` times the
+    middle one. The moments are taken about the point itself, as the twin takes them.
+
+    Args:
+        points_xyz: (N, 3) points [m].
+        first: the index of the first point to move; the rows below are points first, first + 1, ...
+        neighbours: (n, K) int64 indices into ``points_xyz`` (N where there is none: scipy's cKDTree).
+        distances: (n, K) their distances [m] (inf where there is none).
+
+    Returns:
+        (n, 3) the points first .. first + n - 1, moved or not.
+    """
+    n, k = neighbours.shape
+    out = points_xyz[first:first + n].copy()
+    local = np.empty((k, 3))
+    w_distance = np.empty(k)
+    w = np.empty(k)
+    cov = np.empty((3, 3))
+    for i in range(n):
+        m = 0
+        for j in range(k):
+            q = neighbours[i, j]
+            if q >= points_xyz.shape[0]:
+                continue
+            local[m, 0] = points_xyz[q, 0] - points_xyz[first + i, 0]
+            local[m, 1] = points_xyz[q, 1] - points_xyz[first + i, 1]
+            local[m, 2] = points_xyz[q, 2] - points_xyz[first + i, 2]
+            d = distances[i, j] / bandwidth_m
+            w_distance[m] = math.exp(-0.5 * d * d)
+            w[m] = w_distance[m]
+            m += 1
+        if m < min_neighbours:
+            continue
+        nx = ny = nz = offset = 0.0
+        lam0 = lam1 = 0.0
+        for it in range(iterations + 1):
+            total = cx = cy = cz = sxx = sxy = sxz = syy = syz = szz = 0.0
+            for j in range(m):
+                x, y, z, wj = local[j, 0], local[j, 1], local[j, 2], w[j]
+                total += wj
+                cx += wj * x
+                cy += wj * y
+                cz += wj * z
+                sxx += wj * x * x
+                sxy += wj * x * y
+                sxz += wj * x * z
+                syy += wj * y * y
+                syz += wj * y * z
+                szz += wj * z * z
+            cx, cy, cz = cx / total, cy / total, cz / total
+            cov[0, 0] = sxx / total - cx * cx
+            cov[0, 1] = cov[1, 0] = sxy / total - cx * cy
+            cov[0, 2] = cov[2, 0] = sxz / total - cx * cz
+            cov[1, 1] = syy / total - cy * cy
+            cov[1, 2] = cov[2, 1] = syz / total - cy * cz
+            cov[2, 2] = szz / total - cz * cz
+            eigenvalues, eigenvectors = np.linalg.eigh(cov)
+            nx, ny, nz = eigenvectors[0, 0], eigenvectors[1, 0], eigenvectors[2, 0]
+            lam0, lam1 = eigenvalues[0], eigenvalues[1]
+            offset = -(cx * nx + cy * ny + cz * nz)  # the point's distance to the plane
+            if it < iterations:
+                for j in range(m):
+                    u = (local[j, 0] * nx + local[j, 1] * ny + local[j, 2] * nz + offset) / inlier_m
+                    u = 1.0 - u * u
+                    u = max(0.0, u)
+                    w[j] = w_distance[j] * u * u + 1e-12 * w_distance[j]  # never every weight lost
+        if lam0 < planarity * lam1:
+            out[i, 0] -= offset * nx
+            out[i, 1] -= offset * ny
+            out[i, 2] -= offset * nz
+    return out

@@ -229,23 +229,33 @@ def project_to_local_planes(points_xyz: np.ndarray, radius_m: float = DENOISE_RA
     7 cm. Exact geometry keeps its shape: a noise-free corner moves by < 1 cm, a 0.2 m pillar by
     < 2 cm (tests/test_lidar_map.py). Vectorised, ``chunk`` points at a time (memory).
     """
-    from scipy.spatial import cKDTree
+    from fgquad.lidar.kernels import plane_projection
 
+    points = np.ascontiguousarray(points_xyz, dtype=np.float64)
+    out = points.copy()
+    for start, dist, idx in _neighbourhoods(points, radius_m, max_nn, chunk):
+        # the kernel reads the neighbours of the chunk's points from the whole cloud
+        out[start:start + len(idx)] = plane_projection(points, start, idx, dist, bandwidth_m, inlier_m, iterations,
+                                                       planarity, DENOISE_MIN_NEIGHBOURS)
+    return out
+
+
+def project_to_local_planes_numpy(points_xyz: np.ndarray, radius_m: float = DENOISE_RADIUS_M,
+                                  bandwidth_m: float = DENOISE_BANDWIDTH_M, max_nn: int = DENOISE_MAX_NN,
+                                  inlier_m: float = DENOISE_INLIER_M, iterations: int = DENOISE_ITERATIONS,
+                                  planarity: float = DENOISE_PLANARITY, chunk: int = 20_000) -> np.ndarray:
+    """The numpy twin of ``project_to_local_planes`` (``kernels.plane_projection``): every
+    neighbourhood's weighted moments at once, one (n, k) product each."""
     points = np.asarray(points_xyz, dtype=np.float64)
     out = points.copy()
-    if len(points) < DENOISE_MIN_NEIGHBOURS:
-        return out
-    tree = cKDTree(points)
-    for start in range(0, len(points), chunk):
-        p = points[start:start + chunk]
-        dist, idx = tree.query(p, k=min(max_nn, len(points)), distance_upper_bound=radius_m, workers=-1)
-        dist, idx = dist.reshape(len(p), -1), idx.reshape(len(p), -1)
+    for start, dist, idx in _neighbourhoods(points, radius_m, max_nn, chunk):
+        p = points[start:start + len(idx)]
         found = np.isfinite(dist)
         w_distance = np.where(found, np.exp(-0.5 * (np.where(found, dist, 0.0) / bandwidth_m) ** 2), 0.0)
         nbrs = points[np.where(found, idx, 0)]
         local = [np.ascontiguousarray(nbrs[:, :, i] - p[:, i, None]) for i in range(3)]  # the neighbours about the point
         w = w_distance
-        for k in range(iterations + 1):  # the weighted moments, one (n, k) product each
+        for k in range(iterations + 1):
             total = w.sum(axis=1)
             wl = [w * c for c in local]
             centroid = np.stack([x.sum(axis=1) for x in wl], axis=1) / total[:, None]  # about the point
@@ -261,8 +271,22 @@ def project_to_local_planes(points_xyz: np.ndarray, radius_m: float = DENOISE_RA
                 u = np.clip(1.0 - (r / inlier_m) ** 2, 0.0, None)
                 w = w_distance * u * u + 1e-12 * w_distance  # a neighbourhood never loses every weight
         planar = (found.sum(axis=1) >= DENOISE_MIN_NEIGHBOURS) & (eigenvalues[:, 0] < planarity * eigenvalues[:, 1])
-        out[start:start + chunk][planar] -= offset[planar, None] * normal[planar]
+        out[start:start + len(idx)][planar] -= offset[planar, None] * normal[planar]
     return out
+
+
+def _neighbourhoods(points: np.ndarray, radius_m: float, max_nn: int, chunk: int):
+    """(first index, (n, k) distances, (n, k) indices) of the points' neighbours within ``radius_m``
+    (at most ``max_nn``; scipy's inf and len(points) where there are fewer), ``chunk`` points at a time."""
+    from scipy.spatial import cKDTree
+
+    if len(points) < DENOISE_MIN_NEIGHBOURS:
+        return
+    tree = cKDTree(points)
+    k = min(max_nn, len(points))
+    for start in range(0, len(points), chunk):
+        dist, idx = tree.query(points[start:start + chunk], k=k, distance_upper_bound=radius_m, workers=-1)
+        yield start, dist.reshape(-1, k), idx.reshape(-1, k).astype(np.int64)
 
 
 def _register_to(points: np.ndarray, target: Any, pose: np.ndarray, registration: Any, max_m: float,

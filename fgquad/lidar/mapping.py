@@ -32,6 +32,7 @@ it (``lidar.init_map_T_base``) or finds it by global registration.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -154,7 +155,12 @@ def build_map(
     if not placed:
         raise LidarError(f"{Path(log_path).name}: no scan had a keyframe")
     # 4. anchored: each scan registered to the map of the scans before it, from the smoothed motion
-    poses, kept_smoothed = _anchor(placed, config.lidar.registration, voxel_m) if anchor else (
+    # the estimators are done, so the anchoring has the machine: small_gicp on up to 4 threads (1.4x on
+    # 2 cores, same poses to 1e-13; one thread is the per-scan default because OpenMP spin-waits when
+    # another job holds the other core)
+    registration = config.lidar.registration.model_copy(deep=True)
+    registration.gicp.num_threads = max(registration.gicp.num_threads, min(4, os.cpu_count() or 1))
+    poses, kept_smoothed = _anchor(placed, registration, voxel_m) if anchor else (
         [T for T, _, _ in placed], len(placed))
     clouds = [pts @ T[:3, :3].T + T[:3, 3] for (_, pts, _), T in zip(placed, poses)]
     points = voxel_downsample(np.concatenate(clouds), voxel_m)

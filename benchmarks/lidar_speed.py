@@ -16,6 +16,10 @@ current one); each scan goes through both, in alternating order, so the machine'
 both alike. The ratio column is current / baseline p50.
 
     python benchmarks/lidar_speed.py /tmp/M/M.mcap --scenario configs/scenarios/lidar_mapping.yaml [--every 1] [--baseline DIR]
+
+``--map map.ply`` localises against a map built by ``fgquad map`` (in the mapping run's frame, whose
+origin is ``--map-start`` in the sim world) instead of the world's sampled surfaces: what a user's
+run registers against, with the visible faces only.
 """
 
 from __future__ import annotations
@@ -144,6 +148,9 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=1)
     ap.add_argument("--methods", default="ndt,gicp")
     ap.add_argument("--baseline", help="an older fgquad source tree to compare with (module docstring)")
+    ap.add_argument("--map", help="a map file (fgquad map) instead of the world's surfaces (both faces of every wall)")
+    ap.add_argument("--map-start", type=float, nargs=2, default=[0.0, -3.0],
+                    help="where the map's frame origin is in the sim world (lidar_mapping's start: 0 -3)")
     args = ap.parse_args()
 
     from fgquad.config import load_config
@@ -155,7 +162,12 @@ def main() -> None:
 
     cfg = load_config(args.scenario)
     robot = load_robot(cfg.robot)
-    points, _ = build_world(cfg.sim.world).sample_surface(2_000_000, np.random.default_rng(0))
+    if args.map:
+        from fgquad.lidar.registration import load_points
+
+        points = load_points(args.map) + np.array([*args.map_start, 0.0])
+    else:
+        points, _ = build_world(cfg.sim.world).sample_surface(2_000_000, np.random.default_rng(0))
     scans = load_scans(args.log, cfg, robot, args.every)
     classes = {"current": (Preprocessor, PointMap, MapLocaliser)}
     if args.baseline:

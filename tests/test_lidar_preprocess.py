@@ -251,6 +251,22 @@ def test_voxel_cluster_kernel_matches_its_numpy_twin(rng: np.random.Generator) -
     assert len(voxel_cluster_sizes(np.zeros((0, 3), dtype=np.int64))) == 0
 
 
+def test_range_crop_and_voxel_centroid_kernels_match_their_twins(rng: np.random.Generator) -> None:
+    """The crop keeps the points in [min, max] in order; the centroids are open3d's, in another order
+    (voxels of one point, of many, negative coordinates, a point exactly on the crop's bounds)."""
+    from fgquad.lidar.kernels import range_crop, voxel_centroids
+    from fgquad.lidar.preprocess import range_mask, voxel_downsample
+
+    points = np.vstack([rng.uniform(-12, 12, size=(5000, 3)), rng.normal(scale=0.02, size=(400, 3)) + [3.0, -2.0, 0.5],
+                        [[0.5, 0.0, 0.0], [0.0, -10.0, 0.0]]])
+    np.testing.assert_array_equal(range_crop(points, 0.5, 10.0), points[range_mask(points, 0.5, 10.0)])
+    for voxel in (0.1, 0.37):
+        ours, open3d = voxel_centroids(points, voxel), voxel_downsample(points, voxel)
+        assert len(ours) == len(open3d) < len(points)
+        np.testing.assert_allclose(ours[np.lexsort(ours.T)], open3d[np.lexsort(open3d.T)], rtol=0.0, atol=1e-12)
+    assert voxel_centroids(np.zeros((0, 3)), 0.1).shape == (0, 3) and range_crop(np.zeros((0, 3)), 0.5, 10.0).shape == (0, 3)
+
+
 def test_interpolated_pose_kernel_matches_scipy_slerp(rng: np.random.Generator) -> None:
     """Slerp + linear position at times inside, at and between the pose times (uneven spacing, large turns)."""
     from fgquad.lidar.kernels import interpolated_poses, interpolated_poses_numpy

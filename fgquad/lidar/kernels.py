@@ -9,6 +9,8 @@
   Twin: the Jacobians stacked, ``einsum``.
 - ``point_to_plane_hessian``: the registration covariance's J^T J (``registration.evaluate``).
   Twin: ``np.cross`` and a matrix product.
+- ``range_crop`` and ``voxel_centroids``: the preprocessing's range crop and downsample. Twins:
+  a boolean mask, open3d's ``voxel_down_sample`` (the same centroids in another order).
 - ``plane_projection``: the prior map's points onto their neighbourhoods' robust planes
   (``mapping.project_to_local_planes``). Twin: ``mapping.project_to_local_planes_numpy``, the
   weighted moments of every neighbourhood at once.
@@ -464,4 +466,75 @@ def plane_projection(points_xyz, first, neighbours, distances, bandwidth_m, inli
             out[i, 0] -= offset * nx
             out[i, 1] -= offset * ny
             out[i, 2] -= offset * nz
+    return out
+
+
+# ----------------------------------------------------------------------------- range crop, voxel centroids
+
+
+@njit(cache=True)
+def range_crop(points_xyz, min_range_m, max_range_m):
+    """The points whose distance from the sensor is in [min_range_m, max_range_m], in their order.
+    Twin: ``points[preprocess.range_mask(points, ...)]``."""
+    n = points_xyz.shape[0]
+    lo, hi = min_range_m * min_range_m, max_range_m * max_range_m
+    keep = np.empty(n, dtype=np.bool_)
+    count = 0
+    for i in range(n):
+        r2 = points_xyz[i, 0] * points_xyz[i, 0] + points_xyz[i, 1] * points_xyz[i, 1] + points_xyz[i, 2] * points_xyz[i, 2]
+        keep[i] = r2 >= lo and r2 <= hi
+        count += keep[i]
+    out = np.empty((count, 3))
+    k = 0
+    for i in range(n):
+        if keep[i]:
+            out[k, 0], out[k, 1], out[k, 2] = points_xyz[i, 0], points_xyz[i, 1], points_xyz[i, 2]
+            k += 1
+    return out
+
+
+@njit(cache=True)
+def voxel_centroids(points_xyz, voxel_m):
+    """The centroid of the points in each occupied voxel, in the order the voxels are first met.
+
+    The voxels are open3d's (``PointCloud.voxel_down_sample``): the grid starts half a voxel below
+    the cloud's minimum, and each voxel's points are summed in their order, so the centroids are
+    open3d's; only their order differs (open3d's is its hash map's). Twin: ``preprocess.voxel_downsample``.
+    """
+    n = points_xyz.shape[0]
+    if n == 0:
+        return np.empty((0, 3))
+    lo = np.empty(3)
+    for d in range(3):
+        lo[d] = points_xyz[0, d]
+    for i in range(1, n):
+        for d in range(3):
+            lo[d] = min(lo[d], points_xyz[i, d])
+    for d in range(3):
+        lo[d] -= 0.5 * voxel_m
+    capacity = 16
+    while capacity < 2 * n:
+        capacity *= 2
+    table_keys = np.empty((capacity, 3), dtype=np.int64)
+    table_ids = np.full(capacity, -1, dtype=np.int64)
+    sums = np.zeros((n, 3))
+    counts = np.zeros(n, dtype=np.int64)
+    n_voxels = 0
+    for i in range(n):
+        x = np.int64(math.floor((points_xyz[i, 0] - lo[0]) / voxel_m))
+        y = np.int64(math.floor((points_xyz[i, 1] - lo[1]) / voxel_m))
+        z = np.int64(math.floor((points_xyz[i, 2] - lo[2]) / voxel_m))
+        slot = _voxel_slot(table_keys, table_ids, x, y, z)
+        if table_ids[slot] < 0:
+            table_ids[slot] = n_voxels
+            table_keys[slot, 0], table_keys[slot, 1], table_keys[slot, 2] = x, y, z
+            n_voxels += 1
+        v = table_ids[slot]
+        sums[v, 0] += points_xyz[i, 0]
+        sums[v, 1] += points_xyz[i, 1]
+        sums[v, 2] += points_xyz[i, 2]
+        counts[v] += 1
+    out = np.empty((n_voxels, 3))
+    for v in range(n_voxels):
+        out[v, 0], out[v, 1], out[v, 2] = sums[v, 0] / counts[v], sums[v, 1] / counts[v], sums[v, 2] / counts[v]
     return out

@@ -31,6 +31,8 @@ from fgquad.lidar.config import GroundConfig, LidarPreprocessConfig
 from fgquad.lidar.kernels import (
     apply_binned_poses,
     interpolated_poses,
+    range_crop,
+    voxel_centroids,
     voxel_cluster_sizes,
 )
 from fgquad.lidar.open3d_loader import import_open3d
@@ -302,7 +304,7 @@ class Preprocessor:
 
     def _crop(self, points: np.ndarray) -> np.ndarray:
         c = self.config.range_crop
-        return points[range_mask(points, c.min_range_m, c.max_range_m)] if c.enabled else points
+        return range_crop(np.ascontiguousarray(points, dtype=np.float64), c.min_range_m, c.max_range_m) if c.enabled else points
 
     def _remove_ground(self, points: np.ndarray, out: PreprocessedScan) -> np.ndarray:
         if self._ground is None:
@@ -316,5 +318,5 @@ class Preprocessor:
         return points[small_cluster_mask(points, c.min_points, c.voxel_m)] if c.enabled else points
 
     def _downsample(self, points: np.ndarray) -> np.ndarray:
-        c = self.config.downsample
-        return voxel_downsample(points, c.voxel_m) if c.enabled else points
+        c = self.config.downsample  # open3d's centroids (voxel_downsample), in first-met order, ~4x faster
+        return voxel_centroids(np.ascontiguousarray(points, dtype=np.float64), c.voxel_m) if c.enabled else points

@@ -42,15 +42,28 @@ def test_corners_and_pillars_keep_their_shape():
     assert len(project_to_local_planes(np.zeros((2, 3)))) == 2
 
 
+def test_a_point_off_its_plane_stays_where_it_is():
+    # a 0.2 m step's top above the floor around it: the fit is the floor's, and the top points, 0.2 m
+    # off it, are another surface (moved by up to 0.7 cm before they were left alone). Lower steps
+    # are flattened: a limitation (docs/lidar.md)
+    x, y = _grid(np.arange(-1.0, 1.0, STEP), np.arange(-1.0, 1.0, STEP))
+    top = (np.abs(x) < 0.1) & (np.abs(y) < 0.1)
+    step = np.c_[x, y, np.where(top, 0.2, 0.0)]
+    moved = np.linalg.norm(project_to_local_planes(step) - step, axis=1)
+    assert moved[top].max() < 1e-9 and moved[~top].max() < 0.02
+
+
 def test_the_kernel_is_its_numpy_twin():
     from fgquad.lidar.mapping import project_to_local_planes_numpy
 
     rng = np.random.default_rng(2)
     a, b = _grid(np.arange(0.0, 1.0, STEP), np.arange(-1.0, 1.0, STEP))
     scene = np.r_[np.c_[a, b, rng.normal(0.0, 0.03, a.size)], np.c_[rng.normal(0.0, 0.03, a.size), b, a],
-                  rng.normal(0.0, 0.05, (300, 3)) + [0.5, 0.5, 0.5]]
+                  rng.normal(0.0, 0.05, (300, 3)) + [0.5, 0.5, 0.5],
+                  rng.uniform(-1.0, 1.0, (20, 3)) + [5.0, 5.0, 5.0]]  # sparse: too few neighbours, left alone
     # chunks smaller than the cloud: a chunk's neighbours come from the whole cloud
     kernel = project_to_local_planes(scene, chunk=700)
     np.testing.assert_allclose(kernel, project_to_local_planes_numpy(scene, chunk=700), rtol=0.0, atol=1e-12)
     np.testing.assert_allclose(kernel, project_to_local_planes(scene), rtol=0.0, atol=1e-12)
     assert np.mean(np.any(kernel != scene, axis=1)) > 0.5
+    np.testing.assert_array_equal(kernel[-20:], scene[-20:])

@@ -321,6 +321,17 @@ def test_global_registration_keeps_only_upright_candidates(room):
     assert not sideways.confident and "upright" in sideways.reason, sideways.reason
 
 
+def test_the_tilt_of_a_candidate_is_the_angle_of_the_up_it_carries_to_the_map():
+    from fgquad.lidar.registration import _tilt_deg
+
+    up = np.array([0.0, 0.0, 1.0])
+    assert _tilt_deg(_pose([0.0, 0.0, 1.2], [3.0, 1.0, 0.0]), up) < 1e-6  # a yaw and a shift keep z up
+    assert abs(_tilt_deg(_pose([np.pi, 0.0, 0.0], [0.0, 0.0, 2.85]), up) - 180.0) < 1e-6  # floor on ceiling
+    tilted = _pose([0.1, 0.0, 0.0], [0.0, 0.0, 0.0])  # a sensor rolled 0.1 rad: its up, carried back, is z
+    assert _tilt_deg(tilted, tilted[:3, :3].T @ up) < 1e-6
+    assert abs(_tilt_deg(np.eye(4), tilted[:3, :3].T @ up) - np.degrees(0.1)) < 1e-6
+
+
 def test_global_registration_rejects_a_featureless_plane(rng):
     floor = np.column_stack([rng.uniform(-8, 8, 20000), rng.uniform(-8, 8, 20000), rng.normal(scale=0.01, size=20000)])
     source = (floor[:8000] - [0.5, 0.3, 0.0]) @ _pose([0, 0, 0.4], [0, 0, 0])[:3, :3]

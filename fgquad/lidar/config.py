@@ -179,5 +179,6 @@ class GlobalRegistrationConfig(_Model):
     agreement_rotation_deg: float = Field(3.0, gt=0.0)
     min_eigenvalue_ratio: float = Field(1e-6, ge=0.0)  # smallest / largest Hessian eigenvalue
     # a candidate whose up (from the estimator's gravity) is further than this from the map's z is
-    # discarded: the map's z is up (global_register). Roll and pitch are known to ~0.5 deg
-    max_tilt_deg: float = Field(5.0, gt=0.0, le=180.0)
+    # discarded (global_register): a map from fgquad map has z up. Roll and pitch are known to
+    # ~0.5 deg. null for a map whose z is not up (one from a tool that keeps a tilted sensor's frame)
+    max_tilt_deg: float | None = Field(5.0, gt=0.0, le=180.0)

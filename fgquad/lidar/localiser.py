@@ -127,7 +127,8 @@ class MapLocaliser:
             self.counters["global_rejected"] += 1
             log.debug("lidar: global registration at t=%.2f s not confident: %s", stamp_s, found.reason)
             if self.counters["global_attempts"] == self.max_global_attempts:
-                log.warning("lidar: no confident global registration against the map in %d scans; LiDAR unused", self.max_global_attempts)
+                log.warning("lidar: no confident global registration against the map in %d scans (the last: %s); LiDAR unused",
+                            self.max_global_attempts, found.reason)
             return False
         self.map_T_world = result.target_T_source @ invert_pose(world_T_lidar)
         self.counters["map_init_global"] += 1

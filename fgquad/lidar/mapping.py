@@ -17,7 +17,7 @@
     5. denoise  voxel downsampled, then each point projected onto the plane of its
                 neighbourhood where that is planar: the range noise makes a wall a shell
                 ±9 cm thick, and the projection makes it a surface again (lidar_mapping:
-                p90 7.5 -> 3.9 cm; ``project_to_local_planes``)
+                p90 7.5 -> 3.8 cm; ``project_to_local_planes``)
     6. write    as PLY or PCD (open3d)
 
 Why the graph and not KISS-ICP's own poses: over the 30 m loop of the simulated mapping log,
@@ -159,7 +159,7 @@ def build_map(
     # 2 cores, same poses to 1e-13; one thread is the per-scan default because OpenMP spin-waits when
     # another job holds the other core)
     registration = config.lidar.registration.model_copy(deep=True)
-    registration.gicp.num_threads = max(registration.gicp.num_threads, min(4, os.cpu_count() or 1))
+    registration.gicp.num_threads = max(registration.gicp.num_threads, min(4, len(os.sched_getaffinity(0))))
     poses, kept_smoothed = _anchor(placed, registration, voxel_m) if anchor else (
         [T for T, _, _ in placed], len(placed))
     clouds = [pts @ T[:3, :3].T + T[:3, 3] for (_, pts, _), T in zip(placed, poses)]
@@ -218,22 +218,22 @@ def project_to_local_planes(points_xyz: np.ndarray, radius_m: float = DENOISE_RA
                             bandwidth_m: float = DENOISE_BANDWIDTH_M, max_nn: int = DENOISE_MAX_NN,
                             inlier_m: float = DENOISE_INLIER_M, iterations: int = DENOISE_ITERATIONS,
                             planarity: float = DENOISE_PLANARITY, chunk: int = 20_000) -> np.ndarray:
-    """Each point moved onto the plane of its neighbourhood, where that is planar; other points
-    stay where they are.
+    """Each point moved onto the plane of its neighbourhood, where that is planar and the point
+    lies within ``inlier_m`` of it; other points stay where they are.
 
     The plane is a weighted least-squares fit over the neighbours within ``radius_m`` (at most
     ``max_nn``): Gaussian weights in the distance (``bandwidth_m``), and ``iterations`` rounds of
     Tukey weights in the distance to the plane so far (zero beyond ``inlier_m``), so that near a
     corner the other surface drops out of the fit. Planar: the smallest eigenvalue of the
-    weighted covariance below ``planarity`` times the middle one.
+    weighted covariance below ``planarity`` times the middle one. A point further than
+    ``inlier_m`` from its plane belongs to another surface (the top of a step above the floor
+    around it) and keeps its place.
 
-    Why: a voxel map of noisy scans is a shell, not a surface. The VLP-16's range noise (σ 3 cm)
-    lies along the ray, so a wall seen face-on is spread ±3σ across itself, and voxel centroids
-    keep one point per occupied voxel of that spread: as many map points 6 cm off the wall as on
-    it (lidar_mapping: p50 / p90 / p99 2.3 / 7.5 / 10.7 cm from the true surfaces, 12 % over
-    7 cm; the floor, seen at grazing angles, is crisp). Projected: 1.3 / 3.9 / 6.7 cm, 0.7 % over
-    7 cm. Exact geometry keeps its shape: a noise-free corner moves by < 1 cm, a 0.2 m pillar by
-    < 2 cm (tests/test_lidar_map.py). Vectorised, ``chunk`` points at a time (memory).
+    Why: a voxel map of noisy scans is a shell, not a surface. The range noise lies along the
+    ray, so a wall seen face-on is spread ±3σ across itself, and the voxel centroids keep one
+    point per occupied voxel of that spread. The numbers (lidar_mapping's map, corners, pillars,
+    steps) are in docs/lidar.md; ``tests/test_lidar_map.py`` holds the shapes. The work is
+    ``kernels.plane_projection``, ``chunk`` points' neighbourhoods at a time (memory).
     """
     from fgquad.lidar.kernels import plane_projection
 
@@ -277,6 +277,7 @@ def project_to_local_planes_numpy(points_xyz: np.ndarray, radius_m: float = DENO
                 u = np.clip(1.0 - (r / inlier_m) ** 2, 0.0, None)
                 w = w_distance * u * u + 1e-12 * w_distance  # a neighbourhood never loses every weight
         planar = (found.sum(axis=1) >= DENOISE_MIN_NEIGHBOURS) & (eigenvalues[:, 0] < planarity * eigenvalues[:, 1])
+        planar &= np.abs(offset) <= inlier_m  # a point off the plane is another surface
         out[start:start + len(idx)][planar] -= offset[planar, None] * normal[planar]
     return out
 

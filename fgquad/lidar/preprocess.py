@@ -318,5 +318,5 @@ class Preprocessor:
         return points[small_cluster_mask(points, c.min_points, c.voxel_m)] if c.enabled else points
 
     def _downsample(self, points: np.ndarray) -> np.ndarray:
-        c = self.config.downsample  # open3d's centroids (voxel_downsample), in first-met order, ~4x faster
+        c = self.config.downsample  # open3d's centroids (voxel_downsample) in first-met order (docs/lidar_speed.md)
         return voxel_centroids(np.ascontiguousarray(points, dtype=np.float64), c.voxel_m) if c.enabled else points

@@ -424,7 +424,7 @@ def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, co
     discarded before the others are compared: a room's floor and ceiling make an upside-down match
     that RANSAC finds as consistently as the right one (lidar_room against a denoised map: roll
     180°, 2.85 m up, fitness above the bound; every later scan then registered to it). At least two
-    upright candidates must remain and agree.
+    upright candidates must remain and agree. ``max_tilt_deg`` None: no check.
     """
     t0 = time.perf_counter()
     c = config or GlobalRegistrationConfig()
@@ -438,7 +438,8 @@ def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, co
         return GlobalRegistration(failed, False, "too few points", [])
     candidates = [register(source, target_map, _ransac(src, tgt, src_f, tgt_f, c, c.seed + k), c.refine, rc)
                   for k in range(c.n_runs)]
-    upright = candidates if source_up is None else [r for r in candidates if _tilt_deg(r.target_T_source, source_up) <= c.max_tilt_deg]
+    check = source_up is not None and c.max_tilt_deg is not None
+    upright = [r for r in candidates if _tilt_deg(r.target_T_source, source_up) <= c.max_tilt_deg] if check else candidates
     if len(upright) < 2:
         best = max(candidates, key=lambda r: (r.converged, r.fitness))
         best.time_s = time.perf_counter() - t0

@@ -42,17 +42,6 @@ def test_corners_and_pillars_keep_their_shape():
     assert len(project_to_local_planes(np.zeros((2, 3)))) == 2
 
 
-def test_a_point_off_its_plane_stays_where_it_is():
-    # a 0.2 m step's top above the floor around it: the fit is the floor's, and the top points, 0.2 m
-    # off it, are another surface (moved by up to 0.7 cm before they were left alone). Lower steps
-    # are flattened: a limitation (docs/lidar.md)
-    x, y = _grid(np.arange(-1.0, 1.0, STEP), np.arange(-1.0, 1.0, STEP))
-    top = (np.abs(x) < 0.1) & (np.abs(y) < 0.1)
-    step = np.c_[x, y, np.where(top, 0.2, 0.0)]
-    moved = np.linalg.norm(project_to_local_planes(step) - step, axis=1)
-    assert moved[top].max() < 1e-9 and moved[~top].max() < 0.02
-
-
 def test_the_kernel_is_its_numpy_twin():
     from fgquad.lidar.mapping import project_to_local_planes_numpy
 

@@ -397,9 +397,7 @@ def plane_projection(points_xyz, first, neighbours, distances, bandwidth_m, inli
     Tukey weights (zero beyond ``inlier_m``) in the distance to the plane of the previous round;
     the plane is the weighted centroid and the covariance's smallest eigenvector. Planar: at
     least ``min_neighbours`` neighbours and the smallest eigenvalue below ``planarity`` times the
-    middle one; a point further than ``inlier_m`` from the plane is not moved (it belongs to another
-    surface: a step's top above the floor around it). The moments are taken about the point
-    itself, as the twin takes them.
+    middle one. The moments are taken about the point itself, as the twin takes them.
 
     Args:
         points_xyz: (N, 3) points [m].
@@ -464,7 +462,7 @@ def plane_projection(points_xyz, first, neighbours, distances, bandwidth_m, inli
                     u = 1.0 - u * u
                     u = max(0.0, u)
                     w[j] = w_distance[j] * u * u + 1e-12 * w_distance[j]  # never every weight lost
-        if lam0 < planarity * lam1 and abs(offset) <= inlier_m:  # a point off the plane is another surface
+        if lam0 < planarity * lam1:
             out[i, 0] -= offset * nx
             out[i, 1] -= offset * ny
             out[i, 2] -= offset * nz

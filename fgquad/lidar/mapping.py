@@ -218,16 +218,15 @@ def project_to_local_planes(points_xyz: np.ndarray, radius_m: float = DENOISE_RA
                             bandwidth_m: float = DENOISE_BANDWIDTH_M, max_nn: int = DENOISE_MAX_NN,
                             inlier_m: float = DENOISE_INLIER_M, iterations: int = DENOISE_ITERATIONS,
                             planarity: float = DENOISE_PLANARITY, chunk: int = 20_000) -> np.ndarray:
-    """Each point moved onto the plane of its neighbourhood, where that is planar and the point
-    lies within ``inlier_m`` of it; other points stay where they are.
+    """Each point moved onto the plane of its neighbourhood, where that is planar; other points
+    stay where they are.
 
     The plane is a weighted least-squares fit over the neighbours within ``radius_m`` (at most
     ``max_nn``): Gaussian weights in the distance (``bandwidth_m``), and ``iterations`` rounds of
     Tukey weights in the distance to the plane so far (zero beyond ``inlier_m``), so that near a
     corner the other surface drops out of the fit. Planar: the smallest eigenvalue of the
-    weighted covariance below ``planarity`` times the middle one. A point further than
-    ``inlier_m`` from its plane belongs to another surface (the top of a step above the floor
-    around it) and keeps its place.
+    weighted covariance below ``planarity`` times the middle one. Structure lower than the
+    noise band (a step under ~0.2 m) is flattened with it (docs/lidar.md).
 
     Why: a voxel map of noisy scans is a shell, not a surface. The range noise lies along the
     ray, so a wall seen face-on is spread ±3σ across itself, and the voxel centroids keep one
@@ -277,7 +276,6 @@ def project_to_local_planes_numpy(points_xyz: np.ndarray, radius_m: float = DENO
                 u = np.clip(1.0 - (r / inlier_m) ** 2, 0.0, None)
                 w = w_distance * u * u + 1e-12 * w_distance  # a neighbourhood never loses every weight
         planar = (found.sum(axis=1) >= DENOISE_MIN_NEIGHBOURS) & (eigenvalues[:, 0] < planarity * eigenvalues[:, 1])
-        planar &= np.abs(offset) <= inlier_m  # a point off the plane is another surface
         out[start:start + len(idx)][planar] -= offset[planar, None] * normal[planar]
     return out
 

@@ -125,7 +125,7 @@ class LidarStage:
         self._rejected_in_a_row = 0
         self.keep_scans = False  # keep every preprocessed scan (points and ground), for map building
         self.offline = False  # results at latency_s exactly, however long they took (map building: deterministic)
-        self.kept: list[tuple[float, np.ndarray, np.ndarray]] = []  # (sweep end, all points, registration points), LiDAR frame then
+        self.kept: list[tuple[float, np.ndarray]] = []  # (sweep end, all points), LiDAR frame then
 
     @property
     def registrar(self) -> Any | None:
@@ -235,7 +235,7 @@ class LidarStage:
             self.counters["scans_too_few_points"] += 1
             return
         if outcome.kept is not None:
-            self.kept.append((job.end_s, *outcome.kept))
+            self.kept.append((job.end_s, outcome.kept))
         world_T_base = job.world_T_lidar @ self.lidar_T_base
         result: LidarResult | None = None
         if outcome.status == "not_registered":

@@ -34,7 +34,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -144,14 +144,13 @@ def build_map(
     # 3. each scan at its keyframe (the first IMU sample at or after its sweep end)
     base_T_lidar = np.asarray(robot.base_T_lidar, float)
     traj = keyframes.trajectory()
-    placed: list[tuple[np.ndarray, np.ndarray, float]] = []  # (world_T_lidar, points, sweep end [s])
-    for end_s, points, _ in stage.kept:
+    placed: list[tuple[np.ndarray, np.ndarray]] = []  # (world_T_lidar, points)
+    for end_s, points in stage.kept:
         k = int(np.searchsorted(traj.timestamps_s, end_s - 1e-9))
         if k >= len(traj.timestamps_s) or traj.timestamps_s[k] - end_s > 0.01:
             continue
         world_T_base = pose_matrix(matrix_from_quat_xyzw(traj.orientations_quat_xyzw[k]), traj.positions_xyz[k])
-        placed.append((world_T_base @ base_T_lidar, voxel_downsample(points, voxel_m), end_s))
-    wall = time.perf_counter() - t0
+        placed.append((world_T_base @ base_T_lidar, voxel_downsample(points, voxel_m)))
     if not placed:
         raise LidarError(f"{Path(log_path).name}: no scan had a keyframe")
     # 4. anchored: each scan registered to the map of the scans before it, from the smoothed motion
@@ -161,8 +160,8 @@ def build_map(
     registration = config.lidar.registration.model_copy(deep=True)
     registration.gicp.num_threads = max(registration.gicp.num_threads, min(4, len(os.sched_getaffinity(0))))
     poses, kept_smoothed = _anchor(placed, registration, voxel_m) if anchor else (
-        [T for T, _, _ in placed], len(placed))
-    clouds = [pts @ T[:3, :3].T + T[:3, 3] for (_, pts, _), T in zip(placed, poses)]
+        [T for T, _ in placed], len(placed))
+    clouds = [pts @ T[:3, :3].T + T[:3, 3] for (_, pts), T in zip(placed, poses)]
     points = voxel_downsample(np.concatenate(clouds), voxel_m)
     # 5. denoised: each point onto the plane of its neighbourhood, where that is planar
     if denoise:
@@ -177,7 +176,7 @@ def build_map(
                       len(clouds) - kept_smoothed, len(clouds) / max(wall, 1e-9))
 
 
-def _anchor(placed: list[tuple[np.ndarray, np.ndarray, float]], registration: Any,
+def _anchor(placed: list[tuple[np.ndarray, np.ndarray]], registration: Any,
             voxel_m: float) -> tuple[list[np.ndarray], int]:
     """Step 4: scan k is registered (GICP) against the map of scans 0..k-1, from the previous
     scan's registered pose moved by the smoothed motion between the two; the map is rebuilt
@@ -194,7 +193,7 @@ def _anchor(placed: list[tuple[np.ndarray, np.ndarray, float]], registration: An
     target: PointMap | None = None
     previous: tuple[np.ndarray, np.ndarray] | None = None  # (smoothed pose, registered pose) of the previous scan
     pending: list[np.ndarray] = []
-    for k, (smoothed, points, _) in enumerate(placed):
+    for k, (smoothed, points) in enumerate(placed):
         pose = smoothed if previous is None else previous[1] @ invert_pose(previous[0]) @ smoothed
         if target is not None:
             registered = _register_to(points, target, pose, registration, ANCHOR_MAX_M, ANCHOR_MAX_RAD)
@@ -280,7 +279,7 @@ def project_to_local_planes_numpy(points_xyz: np.ndarray, radius_m: float = DENO
     return out
 
 
-def _neighbourhoods(points: np.ndarray, radius_m: float, max_nn: int, chunk: int):
+def _neighbourhoods(points: np.ndarray, radius_m: float, max_nn: int, chunk: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
     """(first index, (n, k) distances, (n, k) indices) of the points' neighbours within ``radius_m``
     (at most ``max_nn``; scipy's inf and len(points) where there are fewer), ``chunk`` points at a time."""
     from scipy.spatial import cKDTree

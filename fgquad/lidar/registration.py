@@ -440,13 +440,11 @@ def global_register(source_points: np.ndarray, target: PointMap | np.ndarray, co
                   for k in range(c.n_runs)]
     check = source_up is not None and c.max_tilt_deg is not None
     upright = [r for r in candidates if _tilt_deg(r.target_T_source, source_up) <= c.max_tilt_deg] if check else candidates
+    best = max(upright if len(upright) >= 2 else candidates, key=lambda r: (r.converged, r.fitness))
+    best.time_s = time.perf_counter() - t0
     if len(upright) < 2:
-        best = max(candidates, key=lambda r: (r.converged, r.fitness))
-        best.time_s = time.perf_counter() - t0
         tilts = ", ".join(f"{_tilt_deg(r.target_T_source, source_up):.0f}" for r in candidates)
         return GlobalRegistration(best, False, f"{len(upright)} of {len(candidates)} candidates upright (tilts {tilts} deg)", candidates)
-    best = max(upright, key=lambda r: (r.converged, r.fitness))
-    best.time_s = time.perf_counter() - t0
     confident, reason = _confidence(best, upright, c)
     return GlobalRegistration(best, confident, reason, candidates)
 

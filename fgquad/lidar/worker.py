@@ -54,7 +54,7 @@ class ScanOutcome:
     registration: tuple | None = None
     odometry: tuple | None = None
     message: str = ""
-    kept: tuple[np.ndarray, np.ndarray] | None = None  # (all points, registration points), with ``ScanJob.keep``
+    kept: np.ndarray | None = None  # all the preprocessed points (ground included), with ``ScanJob.keep``
 
 
 class ScanProcessor:
@@ -88,7 +88,7 @@ class ScanProcessor:
             return ScanOutcome("bad", time.perf_counter() - t0, message=str(exc))
         if len(processed.points) < self.min_points:
             return ScanOutcome("too_few_points", time.perf_counter() - t0)
-        kept = (np.concatenate([processed.points, processed.ground_points]), processed.points) if job.keep else None
+        kept = np.concatenate([processed.points, processed.ground_points]) if job.keep else None
         registration = odometry = None
         if self.registrar is not None:
             registration = self.registrar.localise(processed.points, job.world_T_lidar, job.end_s)

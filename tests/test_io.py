@@ -10,6 +10,7 @@ import pytest
 
 from fgquad.config import TopicsConfig
 from fgquad.errors import LogError
+from fgquad.io import schemas
 from fgquad.io.reader import LogReader, read_summary
 from fgquad.io.writer import LogWriter
 from fgquad.measurements import (
@@ -290,3 +291,24 @@ def test_fast_cdr_decoders_agree_with_the_generic_decoder(go1_log, tmp_path, rng
                     continue
                 assert ns == stamp
     assert checked["/imu"] == 300 and checked["/joint_states"] == 300 and checked["/ground_truth/pose"] == 300
+
+
+@pytest.mark.parametrize("frames", [("odom", "base"), ("map", "base_link"), ("", "b"), ("world_frame_x", "")])
+def test_the_odometry_encoder_writes_what_mcap_ros2_writes(rng, frames):
+    """cdr.encode_odometry against mcap_ros2's generic encoder, byte for byte (string padding, alignment, stamp)."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from fgquad.io import cdr
+
+    generic = serialize_dynamic(schemas.ODOMETRY, schemas.msgdef(schemas.ODOMETRY))[schemas.ODOMETRY]
+    values = rng.normal(size=85).tolist()
+    stamp_ns = 1_734_000_123_456_789_012
+    msg = {
+        "header": {"stamp": {"sec": stamp_ns // 10**9, "nanosec": stamp_ns % 10**9}, "frame_id": frames[0]},
+        "child_frame_id": frames[1],
+        "pose": {"pose": {"position": dict(zip("xyz", values[0:3])), "orientation": dict(zip("xyzw", values[3:7]))},
+                 "covariance": values[7:43]},
+        "twist": {"twist": {"linear": dict(zip("xyz", values[43:46])), "angular": dict(zip("xyz", values[46:49]))},
+                  "covariance": values[49:85]},
+    }
+    assert cdr.encode_odometry(stamp_ns, frames[0], frames[1], values) == bytes(generic(msg))

@@ -102,9 +102,7 @@ def test_undecodable_point_cloud_bytes_are_skipped(tmp_path):
     with LogWriter(log) as w:
         w.write_imu("/imu", ImuSample(0.01, np.zeros(3), np.array([0.0, 0.0, 9.81])))
         w.write_raw("/points", schemas.POINT_CLOUD2, _cloud_msg(0.02, XYZ, 12, _xyz(np.ones((2, 3))), 2), 0.02)
-        channel = w._writer._channel_ids["/points"]  # mcap_ros2's writer encodes dicts only: the raw record by hand
-        w._writer._writer.add_message(channel_id=channel, log_time=30_000_000, data=b"\x00\x01\x00\x00" + b"\x07" * 10,
-                                      publish_time=30_000_000)
+        w.write_encoded("/points", schemas.POINT_CLOUD2, b"\x00\x01\x00\x00" + b"\x07" * 10, 0.03)
         w.write_imu("/imu", ImuSample(0.04, np.zeros(3), np.array([0.0, 0.0, 9.81])))
     reader = LogReader(log, required=("imu",))
     out = list(reader)

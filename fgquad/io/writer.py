@@ -6,13 +6,15 @@ type except ``fgquad_msgs/msg/GaitPlan``, whose definition is embedded like the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
-from fgquad.io import schemas
+from fgquad.geometry import matrix_from_quat_xyzw
+from fgquad.io import cdr, schemas
 from fgquad.measurements import (
     CameraInfo,
     FootForce,
@@ -27,8 +29,18 @@ from fgquad.measurements import (
 )
 
 _NO_COV = [0.0] * 9
+_ZERO_COV = [0.0] * 36
 # sensor_msgs/PointField datatypes
 _PC2_DATATYPES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fgquad")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def pack_points(cloud: PointCloud) -> tuple[list[dict[str, Any]], int, bytes]:
@@ -77,14 +89,17 @@ class LogWriter:
 
     def __init__(self, path: str | Path, compression: str = "zstd") -> None:
         from mcap.writer import CompressionType
-        from mcap_ros2.writer import Writer
+        from mcap.writer import Writer as McapWriter
 
         kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, compression=kind)
-        self._schemas: dict[str, Any] = {}
+        self._writer = McapWriter(self._file, compression=kind)
+        self._writer.start(profile="ros2", library=f"fgquad {_version()}")
+        self._schemas: dict[str, int] = {}  # ROS type -> schema id
+        self._encoders: dict[str, Callable[[Any], bytes]] = {}  # ROS type -> mcap_ros2's encoder of a message dict
+        self._channels: dict[str, int] = {}  # topic -> channel id
 
     def __enter__(self) -> LogWriter:
         return self
@@ -97,17 +112,28 @@ class LogWriter:
             self._writer.finish()
             self._file.close()
 
-    def _schema(self, ros_type: str) -> Any:
-        schema = self._schemas.get(ros_type)
-        if schema is None:
-            schema = self._writer.register_msgdef(ros_type, schemas.msgdef(ros_type))
-            self._schemas[ros_type] = schema
-        return schema
+    def _channel(self, topic: str, ros_type: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema = self._schemas.get(ros_type)
+            if schema is None:
+                schema = self._schemas[ros_type] = self._writer.register_schema(ros_type, "ros2msg", schemas.msgdef(ros_type).encode())
+            channel = self._channels[topic] = self._writer.register_channel(topic, "cdr", schema)
+        return channel
+
+    def write_encoded(self, topic: str, ros_type: str, data: bytes, stamp_s: float) -> None:
+        """Write a message already encoded as CDR; log time = ``stamp_s``."""
+        ns = int(round(stamp_s * 1e9))
+        self._writer.add_message(self._channel(topic, ros_type), log_time=ns, data=data, publish_time=ns)
 
     def write_raw(self, topic: str, ros_type: str, message: dict[str, Any], stamp_s: float) -> None:
-        """Write a ROS message given as a dict; log time = ``stamp_s``."""
-        ns = int(round(stamp_s * 1e9))
-        self._writer.write_message(topic, self._schema(ros_type), message, log_time=ns, publish_time=ns)
+        """Write a ROS message given as a dict (encoded by mcap_ros2); log time = ``stamp_s``."""
+        encoder = self._encoders.get(ros_type)
+        if encoder is None:
+            from mcap_ros2._dynamic import serialize_dynamic  # the encoder mcap_ros2's own writer uses
+
+            encoder = self._encoders[ros_type] = serialize_dynamic(ros_type, schemas.msgdef(ros_type))[ros_type]
+        self.write_encoded(topic, ros_type, encoder(message), stamp_s)
 
     # ------------------------------------------------------------------ typed measurements
 
@@ -232,17 +258,10 @@ class LogWriter:
         ROS puts the twist in ``child_frame_id``; we write the base velocity rotated into
         the base frame so that the message follows the convention.
         """
-        from scipy.spatial.transform import Rotation
-
-        v_base = np.zeros(3)
-        if world_v_base is not None:
-            v_base = Rotation.from_quat(world_q_base_xyzw).inv().apply(world_v_base)
-        pcov = np.zeros(36) if pose_covariance is None else np.asarray(pose_covariance, float).reshape(36)
-        tcov = np.zeros(36) if twist_covariance is None else np.asarray(twist_covariance, float).reshape(36)
-        msg = {
-            "header": _header(stamp_s, frame_id),
-            "child_frame_id": child_frame_id,
-            "pose": {"pose": {"position": _vec(world_p_base), "orientation": _quat(world_q_base_xyzw)}, "covariance": pcov.tolist()},
-            "twist": {"twist": {"linear": _vec(v_base), "angular": _vec(np.zeros(3))}, "covariance": tcov.tolist()},
-        }
-        self.write_raw(topic, schemas.ODOMETRY, msg, stamp_s)
+        q = np.asarray(world_q_base_xyzw, float)
+        v_base = [0.0, 0.0, 0.0] if world_v_base is None else (matrix_from_quat_xyzw(q).T @ np.asarray(world_v_base, float)).tolist()
+        pcov = _ZERO_COV if pose_covariance is None else np.asarray(pose_covariance, float).reshape(36).tolist()
+        tcov = _ZERO_COV if twist_covariance is None else np.asarray(twist_covariance, float).reshape(36).tolist()
+        values = [float(x) for x in world_p_base[:3]] + q.tolist() + pcov + v_base + [0.0, 0.0, 0.0] + tcov
+        data = cdr.encode_odometry(int(round(stamp_s * 1e9)), frame_id, child_frame_id, values)
+        self.write_encoded(topic, schemas.ODOMETRY, data, stamp_s)

@@ -172,6 +172,24 @@ def test_backward_clock_jump_is_warned_once_counted_and_dropped(tmp_path, caplog
     assert s.as_dict()["dropped_clock_jump"] == {"ImuSample": 100, "JointState": 100}
 
 
+def test_a_late_logged_message_counts_once_as_reordered(tmp_path):
+    """A scan logged at its sweep's end (3 x 0.1 s) and stamped at its start passes the 0.1 s of IMU
+    samples logged before it: the reorder window puts it back in stamp order, and that is one message
+    reordered per scan, not ten (the counter used to count every sample it passed)."""
+    path = tmp_path / "late.mcap"
+    with LogWriter(path) as w:
+        for i in range(31):
+            t = 1.0 + 0.01 * i
+            w.write_imu("/imu", ImuSample(t, np.zeros(3), np.array([0.0, 0.0, 9.81])))
+            if i in (10, 20, 30):  # the "scan" of [t - 0.1, t], stamped at its start
+                w.write_raw("/joint_states", schemas.JOINT_STATE, _joint_msg(round((t - 0.095) * 1e9)), t)
+    reader = LogReader(path, required=("imu", "joint_states"), reorder_window_s=0.2)
+    got = list(reader)
+    stamps = [m.stamp_s for m in got]
+    assert stamps == sorted(stamps) and len(got) == 34
+    assert reader.stats.reordered == 3
+
+
 def test_request_stop_ends_the_stream_early(tmp_path, rng):
     from fgquad.io.reader import clear_stop, request_stop
 

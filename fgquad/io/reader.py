@@ -94,8 +94,9 @@ class ReadStats:
         dropped_clock_jump: per stream, messages dropped after a backward clock jump
             because their stamps were behind the time already emitted.
         stamp_from_log_time: messages without a header stamp, stamped with their log time.
-        reordered: messages emitted before a message that was read ahead of them (put
-            in stamp order by the reorder window).
+        reordered: messages emitted ahead of a message read before them (moved earlier
+            into stamp order by the reorder window: a point cloud logged at its sweep's
+            end and stamped at its start counts once, not the 0.1 s of samples it passes).
         stopped_at_s: the stamp of the last message emitted when ``request_stop()``
             ended the stream early; None if the stream ran to the end of the log.
         skipped_point_clouds: point clouds that could not be read, skipped, by reason.
@@ -432,6 +433,8 @@ class LogReader:
 
     def _accept(self, item: tuple[int, int, Measurement, str, bool], state: _StreamState) -> Measurement | None:
         stamp_ns, seq, m, key, after_jump = item
+        ahead = seq > state.done_below  # a message read before this one is still waiting
+        state.done(seq)
         prev = state.last_ns.get(key)
         if prev is not None and stamp_ns <= prev:
             if after_jump:
@@ -442,9 +445,8 @@ class LogReader:
                 self.stats.dropped_non_monotonic[key] += 1
             return None
         state.last_ns[key] = stamp_ns
-        if seq < state.max_seq:
+        if ahead:
             self.stats.reordered += 1
-        state.max_seq = max(state.max_seq, seq)
         state.last_stamp_s = m.stamp_s
         return m
 
@@ -579,9 +581,20 @@ class _StreamState:
     last_ns: dict[str, int] = field(default_factory=dict)  # the last stamp emitted
     recent_ns: dict[str, int] = field(default_factory=dict)  # the newest stamp read since the last clock jump
     jump_until_ns: dict[str, int] = field(default_factory=dict)  # behind a clock jump until the stamps pass this
-    max_seq: int = -1  # the highest read position emitted (any stream)
+    done_below: int = 0  # every message read before this position has left the reorder window (any stream)
+    done_above: set[int] = field(default_factory=set)  # positions at or after done_below that have left it
     last_stamp_s: float | None = None
     warned_jump: bool = False
+
+    def done(self, seq: int) -> None:
+        """The message read at position ``seq`` left the reorder window (emitted or dropped)."""
+        if seq != self.done_below:
+            self.done_above.add(seq)
+            return
+        self.done_below += 1
+        while self.done_below in self.done_above:
+            self.done_above.remove(self.done_below)
+            self.done_below += 1
 
 
 def _stream_key(m: Measurement) -> str:

@@ -123,14 +123,15 @@ class LogWriter:
 
     def write_encoded(self, topic: str, ros_type: str, data: bytes, stamp_s: float) -> None:
         """Write a message already encoded as CDR; log time = ``stamp_s``."""
-        ns = int(round(stamp_s * 1e9))
+        ns = round(stamp_s * 1e9)
         self._writer.add_message(self._channel(topic, ros_type), log_time=ns, data=data, publish_time=ns)
 
     def write_raw(self, topic: str, ros_type: str, message: dict[str, Any], stamp_s: float) -> None:
         """Write a ROS message given as a dict (encoded by mcap_ros2); log time = ``stamp_s``."""
         encoder = self._encoders.get(ros_type)
         if encoder is None:
-            from mcap_ros2._dynamic import serialize_dynamic  # the encoder mcap_ros2's own writer uses
+            # the encoder mcap_ros2's own writer uses
+            from mcap_ros2._dynamic import serialize_dynamic
 
             encoder = self._encoders[ros_type] = serialize_dynamic(ros_type, schemas.msgdef(ros_type))[ros_type]
         self.write_encoded(topic, ros_type, encoder(message), stamp_s)
@@ -263,5 +264,5 @@ class LogWriter:
         pcov = _ZERO_COV if pose_covariance is None else np.asarray(pose_covariance, float).reshape(36).tolist()
         tcov = _ZERO_COV if twist_covariance is None else np.asarray(twist_covariance, float).reshape(36).tolist()
         values = [float(x) for x in world_p_base[:3]] + q.tolist() + pcov + v_base + [0.0, 0.0, 0.0] + tcov
-        data = cdr.encode_odometry(int(round(stamp_s * 1e9)), frame_id, child_frame_id, values)
+        data = cdr.encode_odometry(round(stamp_s * 1e9), frame_id, child_frame_id, values)
         self.write_encoded(topic, schemas.ODOMETRY, data, stamp_s)

@@ -466,7 +466,18 @@ class GraphConfig(_Model):
     # real lap (0.070 -> 0.067 m), not chosen on them (docs/sweep.md).
     leg_velocity_noise_scale: float = Field(2.0, gt=0.0)
     leg_odometry: bool = True  # the leg velocities preintegrated between keyframes (every sample, not one per keyframe)
-    leg_odometry_noise_scale: float = Field(10.0, gt=0.0)  # the velocities are correlated (differentiator window, foot compliance)
+    # 2 times the ekf's online leg-noise factor (it learns from its innovations what the legs are
+    # worth: ~1 in the simulations, ~7 on the real lap with the library defaults). Was a fixed 10,
+    # which whitened residuals show 3-5x too loose in sigma in the simulations (helper probe on the
+    # sweep's go1-pace-slow). Chosen on the standard sweep (seeds 0 and 1, the cells it is scored on:
+    # graph mean ATE 0.899 -> 0.879 cm, end xy 1.46 -> 1.30 cm, graph <= ekf 36 -> 41 of 72; a fixed
+    # 3 gave 0.878 / 1.32 / 40, a fixed 1 0.885 / 1.28 / 39). Checked on what it was not chosen on:
+    # default.yaml seeds 2 and 3 (graph ATE 1.68 -> 1.55, 1.33 -> 0.96 cm), the real lap with the
+    # library defaults (0.091 -> 0.089 m, end 0.153 -> 0.108 m) and with go1_square.yaml (0.0673 ->
+    # 0.0679 m, end 0.114 -> 0.119 m: 0.6 mm worse; its velocity floor of 0.1 m/s already holds the
+    # legs' noise, so the ekf does not adapt there). docs/sweep.md.
+    leg_odometry_noise_scale: float = Field(2.0, gt=0.0)
+    leg_odometry_adaptive: bool = True  # the leg odometry's covariance also times the ekf's online leg-noise factor
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
     standstill_sigmas: list[PositiveFloat] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
     terrain: Literal["flat"] | None = None  # "flat": flat, level ground; every foothold at the first footholds' height

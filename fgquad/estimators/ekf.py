@@ -298,6 +298,10 @@ class LegOdometryEkf:
         f = self.filter
         return ImuNavState(f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy())
 
+    def leg_noise_factor(self) -> float:
+        """The online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)."""
+        return self.adaptive_scale
+
     def latest_slipping_feet(self) -> frozenset[str]:
         """The stance feet the slip test left out of the latest leg sample's update."""
         return self.slipping_feet

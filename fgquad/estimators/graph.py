@@ -182,7 +182,7 @@ class FixedLagGraph:
             else:
                 self._bridging = False
             if self._prev is not None:
-                self.builder.on_leg(sample, step.slipping_feet)
+                self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor())
                 self._update_ready(sample.stamp_s)
             return out
         elif isinstance(sample, StaticInit):
@@ -487,6 +487,7 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBu
         slip_handling=c.slip_handling,
         leg_odometry=c.leg_odometry,
         leg_odometry_noise_scale=c.leg_odometry_noise_scale,
+        leg_odometry_adaptive=c.leg_odometry_adaptive,
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
         tag_kernel=config.camera.kernel,
         tag_kernel_k=config.camera.kernel_k,

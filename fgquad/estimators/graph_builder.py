@@ -176,6 +176,8 @@ class KeyframeBuilder:
             (``factors.leg_odometry``: every leg velocity, not one per keyframe).
         leg_odometry_noise_scale: factor on its covariance (the leg velocities are
             correlated over the differentiator window, so their independent sum is optimistic).
+        leg_odometry_adaptive: also times the ekf's online leg-noise factor (``on_leg``'s
+            ``leg_noise_factor``: what the innovations say the legs are worth on this robot and log).
         leg_odometry_min_coverage: the fraction of the interval the leg velocities must cover.
         standstill_sigmas: (rotation [rad], translation [m]) of the zero-motion factor between
             keyframes when the robot stood still over the interval (the graph's version of
@@ -207,7 +209,8 @@ class KeyframeBuilder:
         standstill_sigmas: tuple[float, float] | None = (1.0e-4, 1.0e-3),
         slip_handling: bool = True,
         leg_odometry: bool = True,
-        leg_odometry_noise_scale: float = 10.0,
+        leg_odometry_noise_scale: float = 2.0,
+        leg_odometry_adaptive: bool = True,
         leg_odometry_min_coverage: float = 0.8,
         terrain_sigma_m: float | None = None,
         lidar_kernel: str | None = "huber",
@@ -231,6 +234,8 @@ class KeyframeBuilder:
         self.slip_handling = slip_handling
         self.use_leg_odometry = leg_odometry
         self.leg_odometry_scale = leg_odometry_noise_scale
+        self.leg_odometry_adaptive = leg_odometry_adaptive
+        self._leg_noise_factor = 1.0  # the ekf's, at the latest leg sample
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
         self.terrain_sigma = terrain_sigma_m
         self.ground_z: float | None = None  # the first footholds' height (flat ground)
@@ -451,8 +456,9 @@ class KeyframeBuilder:
 
     # ------------------------------------------------------------------ joints
 
-    def on_leg(self, leg_sample: LegSample, slipping_feet: frozenset[str]) -> None:
-        """Take the front end's result of one joint sample, with the feet the ekf's slip test left out.
+    def on_leg(self, leg_sample: LegSample, slipping_feet: frozenset[str], leg_noise_factor: float = 1.0) -> None:
+        """Take the front end's result of one joint sample, with the feet the ekf's slip test left out
+        and the ekf's online leg-noise factor (``LegOdometryEkf.leg_noise_factor``).
 
         A keyframe takes the kinematics and the leg velocity of its own time t_k,
         interpolated linearly between the samples either side of it (the samples are
@@ -460,6 +466,7 @@ class KeyframeBuilder:
         in that time, which the keyframes, sampling the gait at a few fixed phases,
         would otherwise see as a bias).
         """
+        self._leg_noise_factor = leg_noise_factor
         still = self._still
         still[0] += leg_sample.standstill
         still[1] += 1
@@ -650,9 +657,12 @@ class KeyframeBuilder:
             return
         delta_R = kf.start_gyro_R.T @ kf.gyro_R
         kf.factors.add(factors.make_leg_odometry_factor(
-            (X(kf.index - 1), X(kf.index)), delta_R, d.delta_p, self.leg_odometry_scale * d.covariance
+            (X(kf.index - 1), X(kf.index)), delta_R, d.delta_p, self._leg_odometry_scale() * d.covariance
         ))
         self.counters["leg_odometry_factors"] += 1
+
+    def _leg_odometry_scale(self) -> float:
+        return self.leg_odometry_scale * (self._leg_noise_factor if self.leg_odometry_adaptive else 1.0)
 
     def _add_leg_velocity(self, kf: Keyframe) -> None:
         if not self.use_leg_velocity:

@@ -473,9 +473,10 @@ class GraphConfig(_Model):
     # graph mean ATE 0.899 -> 0.879 cm, end xy 1.46 -> 1.30 cm, graph <= ekf 36 -> 41 of 72; a fixed
     # 3 gave 0.878 / 1.32 / 40, a fixed 1 0.885 / 1.28 / 39). Checked on what it was not chosen on:
     # default.yaml seeds 2 and 3 (graph ATE 1.68 -> 1.55, 1.33 -> 0.96 cm), the real lap with the
-    # library defaults (0.091 -> 0.089 m, end 0.153 -> 0.108 m) and with go1_square.yaml (0.0673 ->
-    # 0.0679 m, end 0.114 -> 0.119 m: 0.6 mm worse; its velocity floor of 0.1 m/s already holds the
-    # legs' noise, so the ekf does not adapt there). docs/sweep.md.
+    # library defaults (0.091 -> 0.089 m, end 0.153 -> 0.108 m), but with go1_square.yaml worse (0.0673
+    # -> 0.0679 m, RPE 8.6 -> 10.6 %: its velocity floor of 0.1 m/s already holds the legs' noise, the
+    # ekf does not adapt, and the real legs' errors are correlated, which the factor does not see), so
+    # that file keeps the fixed 10. docs/sweep.md.
     leg_odometry_noise_scale: float = Field(2.0, gt=0.0)
     leg_odometry_adaptive: bool = True  # the leg odometry's covariance also times the ekf's online leg-noise factor
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)

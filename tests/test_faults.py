@@ -104,3 +104,25 @@ def test_an_imu_noise_set_below_what_the_imu_shows_at_rest_is_raised_to_it(logs)
     assert metrics["ekf"]["ate_rmse_m"] < 0.01 and metrics["graph"]["ate_rmse_m"] < 0.02
     _, clean = _score(logs["clean"], ["ekf"])
     assert "imu_noise_floored" not in clean["ekf"].summary
+
+
+@pytest.mark.slow
+def test_the_graphs_leg_odometry_takes_its_weight_from_the_ekfs_leg_noise(go1_log):
+    # The real lap with the library defaults (the default-robustness benchmark's base: the Go1's
+    # foot thresholds and the static window): the ekf learns that the legs are worth ~7x their
+    # encoder covariance here, and the graph's leg odometry follows it (2x that factor). With the
+    # old fixed 10x it ended 0.153 m off (ATE 0.091 m); measured now: 0.107 m (ATE 0.089 m).
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("default_robustness", CONFIGS.parent / "benchmarks" / "default_robustness.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    scores = {}
+    for name, graph in (("adaptive", {}), ("fixed", {"leg_odometry_adaptive": False, "leg_odometry_noise_scale": 10.0})):
+        cfg = load_config(overrides={**copy.deepcopy(bench.BASE), "estimators": {"graph": graph}})
+        out = pipeline.run(go1_log, cfg, ["graph"])
+        if name == "adaptive":
+            assert out.results["graph"].summary["ekf"]["leg_noise_adaptive_scale"] > 3.0
+        scores[name] = evaluate(out.truth.trajectory(), {"graph": out.results["graph"].trajectory()}, None, cfg.eval)["estimators"]["graph"]
+    assert scores["adaptive"]["end_xy_m"] < 0.8 * scores["fixed"]["end_xy_m"]
+    assert scores["adaptive"]["ate_rmse_m"] < 1.5 * 0.067  # the issue's 1.5x of the tuned graph's ATE

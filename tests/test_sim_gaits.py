@@ -173,8 +173,10 @@ def test_the_trot_schedule_and_sway_are_the_pre_gait_ones_exactly():
 # sha256 of default.yaml's first 8 s, recorded before the gaits (at 4180ba8) and unchanged by
 # them; a deliberate change of what the simulator writes re-records it. Re-recorded at this stop
 # for the libraries a fresh install gets now (numpy 2.4.6, mcap 1.6.0, ...): the code of 1dad2bf,
-# which matched the old value in its CI, writes these same bytes today.
-DEFAULT_8S_SHA256 = "f0017cca6264c82b59650924d4cc487127fc6cbe45815a8376e4dc32fc4f09fc"
+# which matched the old value in its CI, writes these same bytes today. Re-recorded at 436ef4a, where
+# the LogWriter began to own its mcap Writer: the header's library field reads "fgquad <version>"
+# instead of mcap-ros2-support's; every message (topic, times, bytes), channel and schema is the same.
+DEFAULT_8S_SHA256 = "9597ac428eb82c63aff81eb324c2b699750b5c5df7a848c919f6a752a3a7d845"
 
 
 def test_the_default_scenario_log_is_unchanged(tmp_path):

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from fgquad import __version__
 from fgquad.geometry import matrix_from_quat_xyzw
 from fgquad.io import cdr, schemas
 from fgquad.measurements import (
@@ -32,15 +33,6 @@ _NO_COV = [0.0] * 9
 _ZERO_COV = [0.0] * 36
 # sensor_msgs/PointField datatypes
 _PC2_DATATYPES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("fgquad")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def pack_points(cloud: PointCloud) -> tuple[list[dict[str, Any]], int, bytes]:
@@ -96,7 +88,7 @@ class LogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
         self._writer = McapWriter(self._file, compression=kind)
-        self._writer.start(profile="ros2", library=f"fgquad {_version()}")
+        self._writer.start(profile="ros2", library=f"fgquad {__version__}")
         self._schemas: dict[str, int] = {}  # ROS type -> schema id
         self._encoders: dict[str, Callable[[Any], bytes]] = {}  # ROS type -> mcap_ros2's encoder of a message dict
         self._channels: dict[str, int] = {}  # topic -> channel id
@@ -123,7 +115,9 @@ class LogWriter:
 
     def write_encoded(self, topic: str, ros_type: str, data: bytes, stamp_s: float) -> None:
         """Write a message already encoded as CDR; log time = ``stamp_s``."""
-        ns = round(stamp_s * 1e9)
+        self._add(topic, ros_type, data, round(stamp_s * 1e9))
+
+    def _add(self, topic: str, ros_type: str, data: bytes, ns: int) -> None:
         self._writer.add_message(self._channel(topic, ros_type), log_time=ns, data=data, publish_time=ns)
 
     def write_raw(self, topic: str, ros_type: str, message: dict[str, Any], stamp_s: float) -> None:
@@ -264,5 +258,5 @@ class LogWriter:
         pcov = _ZERO_COV if pose_covariance is None else np.asarray(pose_covariance, float).reshape(36).tolist()
         tcov = _ZERO_COV if twist_covariance is None else np.asarray(twist_covariance, float).reshape(36).tolist()
         values = [float(x) for x in world_p_base[:3]] + q.tolist() + pcov + v_base + [0.0, 0.0, 0.0] + tcov
-        data = cdr.encode_odometry(round(stamp_s * 1e9), frame_id, child_frame_id, values)
-        self.write_encoded(topic, schemas.ODOMETRY, data, stamp_s)
+        ns = round(stamp_s * 1e9)
+        self._add(topic, schemas.ODOMETRY, cdr.encode_odometry(ns, frame_id, child_frame_id, values), ns)

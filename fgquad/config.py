@@ -379,7 +379,9 @@ class EkfConfig(_Model):
     accel_noise: float | None = Field(None, gt=0.0)  # [m/s^2/sqrt(Hz)]
     initial_sigma_tilt_rad: float = Field(0.01, gt=0.0)
     initial_sigma_yaw_rad: float = Field(1.0e-3, gt=0.0)
-    initial_sigma_pos_m: float = Field(0.01, gt=0.0)
+    # The start defines the world origin: x, y are 0 by definition and z is the base's height above the
+    # mean stance foot from the kinematics (~1 mm). 1 cm here put a 1 cm floor under every position sigma.
+    initial_sigma_pos_m: float = Field(1.0e-3, gt=0.0)
     initial_sigma_vel_mps: float = Field(0.05, gt=0.0)
     initial_sigma_accel_bias_mps2: float = Field(0.05, gt=0.0)
     initial_sigma_gyro_bias_radps: float = Field(2.0e-3, gt=0.0)

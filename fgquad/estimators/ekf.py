@@ -153,7 +153,7 @@ class LegOdometryEkf:
         robot: RobotModel,
         noise: ImuNoise,
         gravity_mps2: float = 9.81,
-        initial_sigmas: tuple[float, float, float, float, float, float] = (0.01, 1e-3, 0.01, 0.05, 0.05, 2e-3),
+        initial_sigmas: tuple[float, float, float, float, float, float] = (0.01, 1e-3, 1e-3, 0.05, 0.05, 2e-3),
         gate_probability: float | None = 0.999,
         slip_speed_mps: float = 0.25,
         slip_handling: bool = True,

@@ -193,12 +193,13 @@ class LegOdometryEkf:
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
         self.history_s = history_s
-        self._history: deque[tuple[float, np.ndarray]] = deque()  # (t, body velocity) over the last history_s
+        self._history: deque[tuple[float, np.ndarray]] = deque()  # (t, base velocity in IMU axes) over the last history_s
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
         # the per-sample algebra runs in compiled kernels, or on floats (numpy's call overhead is many times the arithmetic)
         self._p_imu = self.base_p_imu.tolist()
+        self._imu_lever = (self.imu_R_base @ self.base_p_imu).tolist()  # base_p_imu in IMU axes
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self._lever_skew_B = skew(self.base_p_imu) @ self.base_R_imu
         # a base pose's right-perturbation covariance moved to the IMU frame (9.): Ad(imu_T_base)
@@ -316,7 +317,7 @@ class LegOdometryEkf:
         self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
         if self.delay_compensation:
-            self._remember_velocity(sample.stamp_s)
+            self._remember_velocity(sample.stamp_s, sample.imu_omega)
         self._gyro_sum += sample.imu_omega
         self._gyro_n += 1
         self._counters["imu_samples"] += 1
@@ -325,9 +326,14 @@ class LegOdometryEkf:
             self._restart_from_last_output()
         return self._output(sample.stamp_s)
 
-    def _remember_velocity(self, stamp_s: float) -> None:
+    def _remember_velocity(self, stamp_s: float, imu_omega: np.ndarray) -> None:
+        """The base's velocity in IMU axes now, R̂ᵀ v̂ − ω × (imu_R_base base_p_imu): a delayed leg
+        velocity is compared with it, the lever arm taken at the leg velocity's time, not at the update's."""
+        f = self.filter
         hist = self._history
-        hist.append((stamp_s, self.filter.R.T @ self.filter.v))
+        lx, ly, lz = _cross3((imu_omega - f.b_g).tolist(), self._imu_lever)
+        x, y, z = (f.R.T @ f.v).tolist()
+        hist.append((stamp_s, np.array([x - lx, y - ly, z - lz])))
         while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
             hist.popleft()
 
@@ -479,9 +485,12 @@ class LegOdometryEkf:
         past = None
         if self.delay_compensation and leg.delay_s > 0.0:
             past = self._past_body_velocity(leg.stamp_s - leg.delay_s)
-        hx, hy, hz = (0.0, 0.0, 0.0) if past is None else past
-        # base velocity (base frame) -> IMU velocity in the IMU frame: imu_R_base (v + ω × base_p_imu)
-        lx, ly, lz = _cross3(omega_base.tolist(), self._p_imu)
+        if past is None:  # base velocity (base frame) -> IMU velocity in the IMU frame: imu_R_base (v + ω × base_p_imu)
+            hx, hy, hz = 0.0, 0.0, 0.0
+            lx, ly, lz = _cross3(omega_base.tolist(), self._p_imu)
+        else:  # the history holds the base velocity in IMU axes, its lever arm at its own time
+            hx, hy, hz = past
+            lx, ly, lz = 0.0, 0.0, 0.0
         feet = leg.feet
         if not feet:
             self._counters["leg_updates_all_slipping"] += 1
@@ -586,7 +595,7 @@ class LegOdometryEkf:
             self._counters["terrain_updates" if ok else "terrain_updates_rejected"] += 1
 
     def _past_body_velocity(self, stamp_s: float) -> list[float] | None:
-        """h(x) at an earlier time: the nominal IMU velocity in the IMU frame, from the history (None: the current one).
+        """h(x) at an earlier time: the nominal base velocity in IMU axes, from the history (None: the current one).
 
         The leg velocity is that of ``stamp_s`` (the differentiator and the lift-off guard
         delay it); it is compared with the nominal state of that time, and the correction

@@ -193,7 +193,7 @@ class LegOdometryEkf:
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
         self.history_s = history_s
-        self._history: deque[tuple[float, np.ndarray]] = deque()  # (t, base velocity in IMU axes) over the last history_s
+        self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, R̂ᵀ v̂, bias-corrected ω) over history_s
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -327,13 +327,11 @@ class LegOdometryEkf:
         return self._output(sample.stamp_s)
 
     def _remember_velocity(self, stamp_s: float, imu_omega: np.ndarray) -> None:
-        """The base's velocity in IMU axes now, R̂ᵀ v̂ − ω × (imu_R_base base_p_imu): a delayed leg
-        velocity is compared with it, the lever arm taken at the leg velocity's time, not at the update's."""
+        """R̂ᵀ v̂ and the bias-corrected rate now: a delayed leg velocity is compared with the base velocity of
+        its own time, the lever arm taken at that time too (:meth:`_past_body_velocity`)."""
         f = self.filter
         hist = self._history
-        lx, ly, lz = _cross3((imu_omega - f.b_g).tolist(), self._imu_lever)
-        x, y, z = (f.R.T @ f.v).tolist()
-        hist.append((stamp_s, np.array([x - lx, y - ly, z - lz])))
+        hist.append((stamp_s, f.R.T @ f.v, imu_omega - f.b_g))
         while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
             hist.popleft()
 
@@ -606,12 +604,15 @@ class LegOdometryEkf:
             return None
         k = bisect_left(hist, stamp_s, key=_stamp)
         if k == 0:
-            return hist[0][1].tolist()
-        (t0, h0), (t1, h1) = hist[k - 1], hist[k]
-        w = (stamp_s - t0) / (t1 - t0)
-        (x0, y0, z0), (x1, y1, z1) = h0.tolist(), h1.tolist()
-        u = 1.0 - w
-        return [u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1]
+            h, omega = hist[0][1].tolist(), hist[0][2].tolist()
+        else:
+            (t0, h0, w0), (t1, h1, w1) = hist[k - 1], hist[k]
+            w = (stamp_s - t0) / (t1 - t0)
+            u = 1.0 - w
+            h = [u * a + w * b for a, b in zip(h0.tolist(), h1.tolist())]
+            omega = [u * a + w * b for a, b in zip(w0.tolist(), w1.tolist())]
+        lx, ly, lz = _cross3(omega, self._imu_lever)  # the IMU point's velocity about the base's, IMU axes
+        return [h[0] - lx, h[1] - ly, h[2] - lz]
 
     def _standstill(self) -> None:
         """8. All feet planted and the base not moving (the front end's standstill): the mean gyro reading is its bias."""

@@ -233,3 +233,48 @@ def test_without_the_leg_velocity_factor_the_leg_odometry_covers_every_interval(
     assert s["leg_velocity_factors"] == 0
     assert s["keyframes_without_leg_odometry"] <= 2, s
     assert metrics["graph"]["ate_rmse_m"] < 0.015  # measured 0.0085 m (0.0102 with the leg-velocity factor)
+
+
+# ----------------------------------------------------------------------------- leg odometry across a gap
+
+
+def test_a_gap_in_the_leg_velocities_is_bridged_with_the_accelerometers_shape():
+    """Around a touchdown no foot may qualify for 20-90 ms (a pace or a trot switching pairs); the base
+    falls and rises meanwhile. The bridge follows the accelerometer (gravity and a bias absorbed by its
+    linear correction); a straight line between the ends misses the bump, the same way at every step."""
+    from fgquad.estimators.graph_builder import _integrate_piecewise_linear, imu_shaped_bridge
+
+    g = np.array([0.0, 0.0, -9.81])
+    bias = np.array([0.05, -0.03, 0.02])  # [m/s^2], IMU frame
+
+    def u(s):  # the IMU's velocity in the gyro-integrated frame: forward 0.3 m/s, a 3 Hz vertical bump
+        return np.array([0.3, 0.0, 0.05 * np.sin(2 * np.pi * 3.0 * s)])
+
+    def a(s):
+        return np.array([0.0, 0.0, 0.05 * 2 * np.pi * 3.0 * np.cos(2 * np.pi * 3.0 * s)])
+
+    def R(s):  # turning at 0.5 rad/s
+        return gtsam.Rot3.Rz(0.5 * s).matrix()
+
+    dt = 0.0025
+    hist = []
+    for k in range(1, 200):
+        t = k * dt
+        mid = t - 0.5 * dt  # the interval's mean specific force, at its middle
+        hist.append((t, R(t), np.zeros(3), R(mid).T @ (a(mid) - g) + bias))
+    t0, t1 = 0.051, 0.131  # an 80 ms gap, off the IMU stamps
+    ts, us = imu_shaped_bridge(hist, t0, t1, u(t0), u(t1))
+    assert ts[0] == t0 and ts[-1] == t1 and np.all(np.diff(ts) > 0) and len(ts) == 34
+    np.testing.assert_allclose(us[[0, -1]], [u(t0), u(t1)], atol=1e-12)
+    truth = np.array([u(s) for s in ts])
+    line = u(t0) + np.outer((ts - t0) / (t1 - t0), u(t1) - u(t0))
+    assert np.max(np.abs(us - truth)) < 1e-3  # [m/s]
+    assert np.max(np.abs(line - truth)) > 1e-2  # 13 mm/s
+    # the displacement over the gap, and over a part of it
+    s = np.linspace(t0, t1, 2001)
+    true_dp = np.trapezoid([u(x) for x in s], s, axis=0)
+    np.testing.assert_allclose(_integrate_piecewise_linear(ts, us, t0, t1), true_dp, atol=2e-5)
+    assert abs(_integrate_piecewise_linear(ts, line, t0, t1)[2] - true_dp[2]) > 5e-4
+    np.testing.assert_allclose(_integrate_piecewise_linear(ts, us, t0, 0.1) + _integrate_piecewise_linear(ts, us, 0.1, t1),
+                               _integrate_piecewise_linear(ts, us, t0, t1), atol=1e-15)
+    assert imu_shaped_bridge(hist, 0.0, 0.1, u(0.0), u(0.1)) is None  # before the history

@@ -45,6 +45,7 @@ import logging
 import math
 from bisect import bisect_left
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -154,6 +155,13 @@ class LegDisplacement:
         self.covered_s += dt
         self.n += 1
 
+    def add_displacement(self, delta_p: np.ndarray, cov: np.ndarray, dt: float) -> None:
+        """A displacement (the interval's frame) over dt, with its covariance."""
+        self.delta_p += delta_p
+        self.covariance += cov
+        self.covered_s += dt
+        self.n += 1
+
 
 class KeyframeBuilder:
     """Turn the front end's results into keyframes with factors.
@@ -239,7 +247,8 @@ class KeyframeBuilder:
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
         self.terrain_sigma = terrain_sigma_m
         self.ground_z: float | None = None  # the first footholds' height (flat ground)
-        self._gyro: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, gyro-integrated R, ω) per IMU sample, GYRO_HISTORY_S
+        # (t, gyro-integrated R, ω, the mean specific force of the interval ending at t) per IMU sample, GYRO_HISTORY_S
+        self._gyro: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = deque()
         self._gyro_R = np.eye(3)
         self._last_closed_gyro_R = np.eye(3)
         self._bias_gyro = np.zeros(3)
@@ -323,7 +332,7 @@ class KeyframeBuilder:
         if self.use_leg_odometry:
             self._gyro_R = self._gyro_R @ gtsam.Rot3.Expmap((omega_mean - self._bias_gyro) * dt).matrix()
             hist = self._gyro
-            hist.append((stamp_s, self._gyro_R, omega - self._bias_gyro))
+            hist.append((stamp_s, self._gyro_R, omega - self._bias_gyro, f_mean))
             while stamp_s - hist[0][0] > self.GYRO_HISTORY_S:
                 hist.popleft()
 
@@ -518,6 +527,8 @@ class KeyframeBuilder:
         if self._leg_dt is None or span_dt < 1.5 * self._leg_dt:
             self._leg_dt = span_dt if self._leg_dt is None else 0.9 * self._leg_dt + 0.1 * span_dt
         inflation = max(1.0, span_dt / self._leg_dt)
+        cov = 0.5 * inflation * (cov_prev + imu_cov)
+        bridge = imu_shaped_bridge(self._gyro, t_prev, t, R_prev @ v_prev, R_t @ imu_v) if inflation > 1.5 else None
         spans = [(kf.prev_stamp_s, kf.stamp_s, kf) for kf in self.pending if kf.prev_stamp_s is not None]
         spans.append((self.last_stamp_s, float("inf"), None))
         for start, end, kf in spans:
@@ -526,7 +537,11 @@ class KeyframeBuilder:
                 continue
             acc = self._open_displacement if kf is None else kf.displacement
             start_R = self._last_closed_gyro_R if kf is None else kf.start_gyro_R
-            acc.add(start_R.T @ R_prev, start_R.T @ R_t, v_prev, imu_v, 0.5 * inflation * (cov_prev + imu_cov), hi - lo)
+            if bridge is None:
+                acc.add(start_R.T @ R_prev, start_R.T @ R_t, v_prev, imu_v, cov, hi - lo)
+            else:  # the gap's displacement from the bridged velocities; the covariance as one trapezoid's
+                R = 0.5 * (start_R.T @ R_prev + start_R.T @ R_t)
+                acc.add_displacement(start_R.T @ _integrate_piecewise_linear(*bridge, lo, hi), R @ cov @ R.T * (hi - lo) ** 2, hi - lo)
 
     def _lever_velocity(self, imu_omega: np.ndarray) -> np.ndarray:
         """base ω × base_p_imu (base frame), with ω the IMU-frame rate: the IMU point's velocity relative to the base's."""
@@ -696,6 +711,50 @@ def _interpolate_kinematics(before: KinematicSample | None, after: KinematicSamp
     feet = np.array(after.base_p_feet, float)
     feet[both] = (1.0 - w) * before.base_p_feet[both] + w * after.base_p_feet[both]
     return KinematicSample(t, feet, after.stance, after.contiguous, after.world_R_base, after.q)
+
+
+def imu_shaped_bridge(hist: Sequence[tuple[float, np.ndarray, np.ndarray, np.ndarray]], t0: float, t1: float,
+                      u0: np.ndarray, u1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The IMU velocity across a gap in the leg velocities, in the gyro-integrated frame: u0 at t0, u1 at t1,
+    and between them the shape the accelerometer gives, u(s) = u0 + ∫ R f + c (s − t0), with c making it end
+    at u1. Gravity and the accelerometer bias are constant in that frame over a short gap
+    (``KeyframeBuilder.MAX_GAP_S``), so c absorbs them; a straight line from u0 to u1 would miss the base's
+    fall and rise around a touchdown, the same way at every step (a height drift).
+
+    Args:
+        hist: per IMU sample (stamp, gyro-integrated R, ω, the mean specific force f of the interval
+            ending at the stamp), stamps increasing (``KeyframeBuilder``'s history).
+        t0, t1: the gap's ends [s]; u0, u1: the velocities there (gyro-integrated frame).
+
+    Returns:
+        (times, velocities): the IMU stamps inside the gap with both ends, and u there; None when the
+        history does not cover the gap.
+    """
+    if not hist or hist[0][0] > t0 or hist[-1][0] < t1:
+        return None
+    k = bisect_left(hist, t0, key=_first)
+    times, accel = [t0], [np.zeros(3)]
+    a = np.zeros(3)
+    while k < len(hist) and hist[k][0] < t1:
+        stamp, R, _, f = hist[k]
+        a = a + R @ f * (stamp - times[-1])  # the part of the interval after t0, then whole intervals
+        times.append(stamp)
+        accel.append(a)
+        k += 1
+    if k < len(hist):  # the part of the next interval up to t1
+        a = a + hist[k][1] @ hist[k][3] * (t1 - times[-1])
+    times.append(t1)
+    accel.append(a)
+    ts, A = np.asarray(times), np.asarray(accel)
+    c = (u1 - u0 - A[-1]) / (t1 - t0)
+    return ts, u0 + A + np.outer(ts - t0, c)
+
+
+def _integrate_piecewise_linear(ts: np.ndarray, us: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """∫ u over [lo, hi] for u linear between the nodes (ts, us), ts increasing and covering [lo, hi]."""
+    grid = np.concatenate(([lo], ts[(ts > lo) & (ts < hi)], [hi]))
+    u = np.stack([np.interp(grid, ts, us[:, i]) for i in range(3)], axis=1)
+    return 0.5 * ((u[1:] + u[:-1]) * np.diff(grid)[:, None]).sum(axis=0)
 
 
 def _interpolate_velocity(

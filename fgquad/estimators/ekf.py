@@ -193,7 +193,7 @@ class LegOdometryEkf:
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
         self.history_s = history_s
-        self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, R̂ᵀ v̂, bias-corrected ω) over history_s
+        self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, R̂ᵀ v̂, gyro sample) over history_s
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -327,11 +327,11 @@ class LegOdometryEkf:
         return self._output(sample.stamp_s)
 
     def _remember_velocity(self, stamp_s: float, imu_omega: np.ndarray) -> None:
-        """R̂ᵀ v̂ and the bias-corrected rate now: a delayed leg velocity is compared with the base velocity of
-        its own time, the lever arm taken at that time too (:meth:`_past_body_velocity`)."""
+        """R̂ᵀ v̂ and the gyro sample now: a delayed leg velocity is compared with the base velocity of its own
+        time, the lever arm taken at that time too (:meth:`_past_body_velocity`)."""
         f = self.filter
         hist = self._history
-        hist.append((stamp_s, f.R.T @ f.v, imu_omega - f.b_g))
+        hist.append((stamp_s, f.R.T @ f.v, imu_omega))  # the bias is taken out at lookup (it moves slowly)
         while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
             hist.popleft()
 
@@ -604,15 +604,19 @@ class LegOdometryEkf:
             return None
         k = bisect_left(hist, stamp_s, key=_stamp)
         if k == 0:
-            h, omega = hist[0][1].tolist(), hist[0][2].tolist()
+            (hx, hy, hz), (wx, wy, wz) = hist[0][1].tolist(), hist[0][2].tolist()
         else:
             (t0, h0, w0), (t1, h1, w1) = hist[k - 1], hist[k]
             w = (stamp_s - t0) / (t1 - t0)
             u = 1.0 - w
-            h = [u * a + w * b for a, b in zip(h0.tolist(), h1.tolist())]
-            omega = [u * a + w * b for a, b in zip(w0.tolist(), w1.tolist())]
-        lx, ly, lz = _cross3(omega, self._imu_lever)  # the IMU point's velocity about the base's, IMU axes
-        return [h[0] - lx, h[1] - ly, h[2] - lz]
+            (x0, y0, z0), (x1, y1, z1) = h0.tolist(), h1.tolist()
+            hx, hy, hz = u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1
+            (x0, y0, z0), (x1, y1, z1) = w0.tolist(), w1.tolist()
+            wx, wy, wz = u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1
+        bx, by, bz = self.filter.b_g.tolist()
+        wx, wy, wz = wx - bx, wy - by, wz - bz
+        rx, ry, rz = self._imu_lever  # ω × lever: the IMU point's velocity about the base's, IMU axes
+        return [hx - (wy * rz - wz * ry), hy - (wz * rx - wx * rz), hz - (wx * ry - wy * rx)]
 
     def _standstill(self) -> None:
         """8. All feet planted and the base not moving (the front end's standstill): the mean gyro reading is its bias."""

@@ -32,9 +32,10 @@ def nees(tmp_path_factory) -> dict[str, dict[str, list[float]]]:
     return out
 
 
-# measured at this test's commit (position / orientation per cell, slow, medium, fast):
-#   ekf   2.97 2.30 2.51 / 2.53 5.76 1.95
-#   graph 4.43 1.20 1.67 / 2.75 5.30 1.89
+# measured (position / orientation per cell, slow, medium, fast), means in brackets:
+#   at 17a1f3f:  ekf   2.97 2.30 2.51 / 2.53 5.76 1.95    graph 4.43 1.20 1.67 / 2.75 5.30 1.89
+#   at 9a81ed2:  ekf   2.57 2.47 1.47 (2.17) / 2.60 5.57 1.95 (3.37)    graph 3.17 1.37 1.81 (2.12) / 2.74 5.29 1.86 (3.30)
+#   (the ekf's lever-arm fix and the graph's gap bridge made both more accurate; the covariances did not shrink)
 # With the ekf's old 1 cm initial position sigma (a floor under every position sigma, where the
 # first-pose alignment starts the error at zero) the position means were 0.94 (ekf) and 1.10 (graph).
 @pytest.mark.slow

@@ -90,6 +90,7 @@ def test_the_real_lap_without_foot_sensors_detects_contact_from_the_kinematics(g
     assert any("no foot-sensor topic" in r.message for r in caplog.records)
     m = evaluate(out.truth.trajectory(), {n: r.trajectory() for n, r in out.results.items()}, None, cfg.eval)["estimators"]
     # measured: ekf 0.083 m, graph 0.072 m (with the sensors: 0.087 and 0.066 m); target 2x the clean ATE
+    # (at 4fa128c + the graph's gap bridge: ekf 0.072, graph 0.066 m; with the sensors 0.081 and 0.065 m)
     assert m["ekf"]["ate_rmse_m"] < 2 * 0.087 and m["graph"]["ate_rmse_m"] < 2 * 0.066
     assert out.results["ekf"].summary["contact"]["fallbacks_total"] >= 4
 

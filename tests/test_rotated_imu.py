@@ -6,16 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import CONFIGS, simulate_and_score
 
-from fgquad import pipeline
 from fgquad.config import deep_merge, load_config
-from fgquad.eval.metrics import evaluate
 from fgquad.robot import load_robot
-from fgquad.sim import simulate
 from fgquad.sweep import load_grid
 from fgquad.sweep.cell import cell_config
-
-from conftest import CONFIGS
 
 # a 30 s lap with a noise-free IMU: the two logs then differ only in the IMU axes (and rounding),
 # so the estimates must agree far closer than any mount bug (a 180° roll, a swapped axis) allows
@@ -36,14 +32,8 @@ def test_rotated_mount_config():
 
 @pytest.fixture(scope="module")
 def scores(tmp_path_factory) -> dict[str, dict]:
-    out = {}
-    for mount, scenario in SCENARIOS.items():
-        log = tmp_path_factory.mktemp(mount) / "lap.mcap"
-        cfg = load_config(scenario, overrides=SHORT)
-        simulate(cfg, log)
-        run = pipeline.run(log, cfg, ["ekf", "graph"], require_ground_truth=True)
-        out[mount] = evaluate(run.truth.trajectory(), {n: r.trajectory() for n, r in run.results.items()}, None, cfg.eval)["estimators"]
-    return out
+    return {mount: simulate_and_score(load_config(scenario, overrides=SHORT), tmp_path_factory.mktemp(mount) / "lap.mcap",
+                                      label=mount)["estimators"] for mount, scenario in SCENARIOS.items()}
 
 
 @pytest.mark.slow
@@ -73,10 +63,7 @@ def lever_scores(tmp_path_factory) -> dict[str, dict]:
     out = {}
     for mount, lever in LEVERS.items():
         cfg = load_config(None, deep_merge(base, {"robot": {"imu": {"base_p_imu": lever, "base_rpy_imu": [0.0, 0.0, 0.0]}}}))
-        log = tmp_path_factory.mktemp(mount) / "lap.mcap"
-        simulate(cfg, log)
-        run = pipeline.run(log, cfg, ["ekf", "graph"], require_ground_truth=True)
-        out[mount] = evaluate(run.truth.trajectory(), {n: r.trajectory() for n, r in run.results.items()}, None, cfg.eval)["estimators"]
+        out[mount] = simulate_and_score(cfg, tmp_path_factory.mktemp(mount) / "lap.mcap", label=mount)["estimators"]
     return out
 
 

@@ -149,16 +149,14 @@ class LegDisplacement:
 
     def add(self, R0: np.ndarray, R1: np.ndarray, v0: np.ndarray, v1: np.ndarray, cov: np.ndarray, dt: float) -> None:
         """A trapezoid: velocities v0, v1 (rotated by R0, R1 into the interval's frame) over dt."""
-        R = 0.5 * (R0 + R1)
-        self.delta_p += 0.5 * (R0 @ v0 + R1 @ v1) * dt
-        self.covariance += R @ cov @ R.T * (dt * dt)
-        self.covered_s += dt
-        self.n += 1
+        self.add_displacement(0.5 * (R0 @ v0 + R1 @ v1) * dt, R0, R1, cov, dt)
 
-    def add_displacement(self, delta_p: np.ndarray, cov: np.ndarray, dt: float) -> None:
-        """A displacement (the interval's frame) over dt, with its covariance."""
+    def add_displacement(self, delta_p: np.ndarray, R0: np.ndarray, R1: np.ndarray, cov: np.ndarray, dt: float) -> None:
+        """A displacement (the interval's frame) over dt, its velocities' covariance ``cov`` (body frame,
+        rotated by the mean of R0 and R1) counted as one trapezoid's."""
+        R = 0.5 * (R0 + R1)
         self.delta_p += delta_p
-        self.covariance += cov
+        self.covariance += R @ cov @ R.T * (dt * dt)
         self.covered_s += dt
         self.n += 1
 
@@ -537,11 +535,11 @@ class KeyframeBuilder:
                 continue
             acc = self._open_displacement if kf is None else kf.displacement
             start_R = self._last_closed_gyro_R if kf is None else kf.start_gyro_R
+            R0, R1 = start_R.T @ R_prev, start_R.T @ R_t
             if bridge is None:
-                acc.add(start_R.T @ R_prev, start_R.T @ R_t, v_prev, imu_v, cov, hi - lo)
+                acc.add(R0, R1, v_prev, imu_v, cov, hi - lo)
             else:  # the gap's displacement from the bridged velocities; the covariance as one trapezoid's
-                R = 0.5 * (start_R.T @ R_prev + start_R.T @ R_t)
-                acc.add_displacement(start_R.T @ _integrate_piecewise_linear(*bridge, lo, hi), R @ cov @ R.T * (hi - lo) ** 2, hi - lo)
+                acc.add_displacement(start_R.T @ _integrate_piecewise_linear(*bridge, lo, hi), R0, R1, cov, hi - lo)
 
     def _lever_velocity(self, imu_omega: np.ndarray) -> np.ndarray:
         """base ω × base_p_imu (base frame), with ω the IMU-frame rate: the IMU point's velocity relative to the base's."""

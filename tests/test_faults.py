@@ -50,12 +50,19 @@ def test_an_imu_gap_is_bridged_on_the_legs_not_integrated_across(logs):
     front = results["ekf"].summary
     assert front["imu_gaps"] == 1 and front["imu_bridged_samples"] > 150
     assert results["graph"].summary["fallbacks_by_reason"].get("imu_gap") == 1
-    # measured: ekf end 19 mm / yaw 0.79 deg, ATE 23 mm; graph 37 mm / 0.50 deg, ATE 20 mm (clean: 1 and
-    # 22 mm, 0.1 deg). Before the stance feet's yaw was anchored per pair and the legs stopped turning the
-    # heading: ekf 0.43 m / 7.9 deg, graph 0.20 m / 3.3 deg; before the bridge: metres.
+    # measured: ekf end 25 mm / yaw 0.71 deg, ATE 12 mm; graph 33 mm / 0.69 deg, ATE 16 mm (clean: 3 and
+    # 20 mm). With the gap's heading variance left in the ekf's P (its leg updates then moved the position
+    # through the heading's correlations) and the smoother run on the legs' virtual IMU and restarted with a
+    # loose heading: ekf 43 mm, ATE 30 mm; graph 49 mm, ATE 24 mm, orientation NEES 89. Before the stance
+    # feet's yaw was anchored per pair: ekf 0.43 m / 7.9 deg, graph 0.20 m / 3.3 deg; before the bridge: metres.
     assert metrics["ekf"]["end_xy_m"] < 0.05 and metrics["ekf"]["end_yaw_deg"] < 2.0
-    assert metrics["graph"]["end_xy_m"] < 0.08 and metrics["graph"]["end_yaw_deg"] < 1.5
-    assert metrics["ekf"]["ate_rmse_m"] < 0.05 and metrics["graph"]["ate_rmse_m"] < 0.05
+    assert metrics["graph"]["end_xy_m"] < 0.05 and metrics["graph"]["end_yaw_deg"] < 1.5
+    assert metrics["ekf"]["ate_rmse_m"] < 0.02 and metrics["graph"]["ate_rmse_m"] < 0.02
+    # the heading the gap lost is in the output covariance (the consider term), not claimed known
+    assert results["ekf"].summary["imu_gap_heading_sigma_deg"] > 0.2
+    for name in ("ekf", "graph"):
+        nees = metrics[name]["nees"]
+        assert 0.3 < nees["position"] < 6.0 and 0.3 < nees["orientation"] < 6.0, (name, nees)
 
 
 @pytest.mark.parametrize("adapt", [True, False])

@@ -58,6 +58,7 @@ from fgquad.estimators.eskf_core import (
     ErrorStateKalmanFilter,
     ImuNoise,
 )
+from fgquad.estimators.heading_consider import HeadingConsider
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import (
     InitialState,
@@ -218,6 +219,9 @@ class LegOdometryEkf:
         self._replay: deque[tuple[float, tuple, FrontendSample]] = deque()  # (stamp, state before, sample), 9.
         self._replaying = False
         self._late_poses = replay_history_s > 0.0  # keep the replay history (see defer_replay_history)
+        self._heading_observed = False  # a LiDAR or a camera gives poses: the heading is observable
+        self._heading = HeadingConsider()  # the heading IMU gaps lost, out of P (see _end_gap)
+        self._heading_before_gap: float | None = None  # the heading variance when the IMU stalled [rad²]
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -251,6 +255,7 @@ class LegOdometryEkf:
         """A scan or an image has arrived: keep the replay history from now on. A result's stamp is its
         measurement's (the sweep's end, the image's), which arrived now, so the history reaches back to it."""
         self._late_poses = self.replay_history_s > 0.0
+        self._heading_observed = True
 
     def _dispatch(self, sample: FrontendSample) -> StateEstimate | None:
         if isinstance(sample, ImuSample):
@@ -303,6 +308,10 @@ class LegOdometryEkf:
         """The online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)."""
         return self.adaptive_scale
 
+    def heading_consider(self) -> HeadingConsider:
+        """The heading the IMU gaps lost, taken out of the covariance: to add to an output's covariance."""
+        return self._heading
+
     def latest_slipping_feet(self) -> frozenset[str]:
         """The stance feet the slip test left out of the latest leg sample's update."""
         return self.slipping_feet
@@ -316,6 +325,8 @@ class LegOdometryEkf:
         dt = sample.stamp_s - prev.stamp_s
         self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
+        if self._heading_before_gap is not None:  # the IMU is back after the legs bridged a stall
+            self._end_gap()
         if self.delay_compensation:
             self._remember_velocity(sample.stamp_s, sample.imu_omega)
         self._gyro_sum += sample.imu_omega
@@ -352,6 +363,8 @@ class LegOdometryEkf:
         dt = bridge.stamp_s - self._imu.stamp_s
         if dt <= 0.0:
             return None
+        if self._heading_before_gap is None:
+            self._heading_before_gap = self._heading_variance()
         omega_imu = bridge.imu_omega - f.b_g
         R = f.R @ so3_exp(omega_imu * dt)
         v_old = f.v
@@ -388,6 +401,8 @@ class LegOdometryEkf:
             return None
         f, dt = self.filter, gap.gap_s
         self._counters["imu_gaps"] += 1
+        if self._heading_before_gap is None:
+            self._heading_before_gap = self._heading_variance()
         f.p = f.p + f.v * dt
         P = f.P.copy()
         P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
@@ -395,7 +410,23 @@ class LegOdometryEkf:
         P[6:9, 6:9] += np.eye(3) * (self.gap_rate_sigma**2 * dt)
         f.P = P
         self._restart_interval(gap.imu, dt)
+        self._end_gap()
         return self._output(gap.stamp_s)
+
+    def _heading_variance(self) -> float:
+        """The variance [rad²] of the attitude about gravity."""
+        up = self.filter.R[2]  # world z in the IMU frame
+        return float(up @ self.filter.P[6:9, 6:9] @ up)
+
+    def _end_gap(self) -> None:
+        """The IMU is back: the heading variance the gap added leaves P for the consider term
+        (:mod:`fgquad.estimators.heading_consider`), unless a LiDAR or a camera can reduce it."""
+        before, self._heading_before_gap = self._heading_before_gap, None
+        if self._heading_observed:
+            return
+        f = self.filter
+        f.P = self._heading.split(f.P, f.R, f.p, before)
+        self._info["imu_gap_heading_sigma_deg"] = self._heading.degrees
 
     def _restart_interval(self, imu: ImuSample, dt: float) -> None:
         """The next prediction starts at ``imu``; what was collected over IMU intervals does not carry over."""
@@ -455,6 +486,8 @@ class LegOdometryEkf:
         world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = output_kernel(
             f.p, f.v, f.R, f.b_g, self._imu.imu_omega, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P
         )
+        if self._heading.variance > 0.0:  # the heading IMU gaps lost
+            pose_cov, vel_cov = self._heading.apply(pose_cov, vel_cov, world_p_base, f.R @ self.base_R_imu.T, world_v_base)
         out = StateEstimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
         self._last_output = out
         return out

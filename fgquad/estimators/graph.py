@@ -16,7 +16,10 @@ priors and as the fallback output. Per measurement:
                     keyframes still waiting and the open interval; the output never waits for
                     an update, an update only moves the base of the next outputs
     leg sample   5. as above, once the front end has produced the sample's kinematics
-    IMU gap      the smoother is rebuilt from the ekf after the gap (never integrated across)
+    IMU gap      the output is the ekf's (which bridges it on the legs) and the smoother is
+                 rebuilt from the ekf when the IMU is back (never integrated across); the
+                 heading the gap lost is the ekf's consider term (``ekf.heading_consider()``), added to
+                 the output covariance
     LiDAR        a scan announced: a keyframe at its sweep end; a scan result (available
                  after its processing time): its factor on that keyframe, with the keyframe's
                  update if it is still waiting, else with the next update while the keyframe
@@ -49,11 +52,13 @@ from fgquad.estimators.graph_builder import (
     Keyframe,
     KeyframeBuilder,
     NavGuess,
+    NavPriorCovariance,
     base_estimate,
     guess_from_ekf,
     is_finite_nav,
     prior_from_ekf,
 )
+from fgquad.estimators.heading_consider import shrink_along
 from fgquad.frontend.samples import (
     ImageArrived,
     ImuGap,
@@ -153,6 +158,7 @@ class FixedLagGraph:
         self._fallbacks: Counter[str] = Counter()
         self._late = gtsam.NonlinearFactorGraph()  # LiDAR factors for keyframes already in the smoother
         self._bridging = False  # the IMU has stalled and the front end bridges it on the legs
+        self._heading_var_before_gap: float | None = None  # the smoother's, when the IMU stalled [rad²]
 
     # ------------------------------------------------------------------ the stream
 
@@ -170,21 +176,16 @@ class FixedLagGraph:
             self.builder.request_keyframe(sample.stamp_s)
             return None
         if isinstance(sample, ImuSample):
+            if self._bridging:  # the IMU is back after the legs bridged a stall
+                return self._after_gap(sample, step.ekf_output)
             return self._on_imu(sample, step.ekf_output)
         if isinstance(sample, LegSample):
-            out = None
-            if sample.bridge is not None:  # the IMU stalled: the smoother restarts from the ekf, then integrates the legs' bridge
-                if not self._bridging and self._prev is not None:
-                    self._counters["imu_gaps"] += 1
-                    self._fail("imu_gap")
-                self._bridging = True
-                out = self._on_imu(sample.bridge, step.ekf_output)
-            else:
-                self._bridging = False
+            if sample.bridge is not None:  # the IMU stalled: the ekf's output while the legs bridge it
+                return self._on_bridge(step.ekf_output)
             if self._prev is not None:
                 self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor())
                 self._update_ready(sample.stamp_s)
-            return out
+            return None
         elif isinstance(sample, StaticInit):
             return self._on_imu(sample.imu, step.ekf_output)
         elif isinstance(sample, ImuGap):
@@ -226,15 +227,44 @@ class FixedLagGraph:
 
     # ------------------------------------------------------------------ IMU: 2.-6.
 
-    def _on_gap(self, gap: ImuGap, ekf_out: StateEstimate | None) -> StateEstimate | None:
-        """No IMU over the gap: the smoother restarts from the ekf (which bridged it) at the sample after it."""
+    def _on_bridge(self, ekf_out: StateEstimate | None) -> StateEstimate | None:
+        """A joint sample while the IMU has stalled: the ekf's output, the smoother paused.
+
+        The legs' virtual IMU sample has no acceleration; integrated with the IMU's noise, the
+        leg factors would explain the trot's accelerations as heading (on the simulated
+        square a 2 s stall turned the graph's heading 1.8° more than the ekf's).
+        """
         if ekf_out is None or self._prev is None:
             return ekf_out
-        self._counters["imu_gaps"] += 1
-        self._fail("imu_gap")
+        if not self._bridging:
+            self._bridging = True
+            self._start_gap()
+        return self._fallback_output(ekf_out, "fallback")
+
+    def _after_gap(self, sample: ImuSample, ekf_out: StateEstimate | None) -> StateEstimate | None:
+        """The first IMU sample after a bridged stall: the smoother restarts from the ekf here."""
+        self._bridging = False
+        if ekf_out is None:
+            return None
+        self._prev = sample
+        self._rebuild(sample)
+        return self._fallback_output(ekf_out, "fallback")
+
+    def _on_gap(self, gap: ImuGap, ekf_out: StateEstimate | None) -> StateEstimate | None:
+        """No IMU (and no joints) over the gap: the smoother restarts from the ekf at the sample after it."""
+        if ekf_out is None or self._prev is None:
+            return ekf_out
+        self._start_gap()
         self._prev = gap.imu
         self._rebuild(gap.imu)
         return self._fallback_output(ekf_out, "fallback")
+
+    def _start_gap(self) -> None:
+        self._counters["imu_gaps"] += 1
+        if self._healthy and self._kf_cov is not None and self._anchor is not None:  # the heading's variance before the gap
+            up = self._anchor.attitude().matrix()[2]  # world z in the IMU frame
+            self._heading_var_before_gap = float(up @ self._kf_cov[0][0:3, 0:3] @ up)
+        self._fail("imu_gap")
 
     def _on_imu(self, sample: ImuSample, ekf_out: StateEstimate | None) -> StateEstimate | None:
         if ekf_out is None:
@@ -286,6 +316,16 @@ class FixedLagGraph:
         self._counters["rebuilds"] += 1
         self._new_smoother()
         guess, prior = prior_from_ekf(self.ekf.nav_state())
+        before, self._heading_var_before_gap = self._heading_var_before_gap, None
+        if before is not None and self.ekf.heading_consider().variance > 0.0:
+            # after an IMU gap the ekf's heading is back at its own pre-gap variance (the gap's is its consider term);
+            # the smoother's heading was known better than that (a loose heading prior lets it turn the heading to
+            # absorb the other factors' residuals: 0.27° at the first update after a 2 s stall on the simulated square)
+            e = np.zeros(6)
+            e[0:3] = guess.pose.rotation().matrix()[2]
+            ev = np.cross([0.0, 0.0, 1.0], guess.velocity)
+            vel = prior.velocity + self.ekf.heading_consider().variance * np.outer(ev, ev)
+            prior = NavPriorCovariance(shrink_along(prior.pose, e, before)[0], vel, prior.bias)
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     # ------------------------------------------------------------------ 5. smoother updates
@@ -431,6 +471,11 @@ class FixedLagGraph:
         J[0:3, 0:3] = R @ self._imu_lever
         pose = J @ (pose_kf + _block_diag_rot_pos(C)) @ J.T
         vel = vel_kf + R @ C[6:9, 6:9] @ R.T
+        if (heading := self.ekf.heading_consider()).variance > 0.0:  # the heading IMU gaps lost (the ekf took it out of the covariance)
+            world_R_base = R @ self.imu_R_base
+            p = np.asarray(nav.position(), float) + R @ self.imu_p_base
+            v = np.asarray(nav.velocity(), float)  # the lever arm's velocity is left out
+            pose, vel = heading.apply(pose, vel, p, world_R_base, v)
         return pose, vel
 
     def _keyframe_estimate(self, row: np.ndarray) -> StateEstimate:

@@ -59,7 +59,7 @@ def test_an_imu_gap_is_bridged_on_the_legs_not_integrated_across(logs):
     assert metrics["graph"]["end_xy_m"] < 0.05 and metrics["graph"]["end_yaw_deg"] < 1.5
     assert metrics["ekf"]["ate_rmse_m"] < 0.02 and metrics["graph"]["ate_rmse_m"] < 0.02
     # the heading the gap lost is in the output covariance (the consider term), not claimed known
-    assert results["ekf"].summary["imu_gap_heading_sigma_deg"] > 0.2
+    assert results["ekf"].summary["imu_gap_heading_sigma_deg"] > 1.0
     for name in ("ekf", "graph"):
         nees = metrics[name]["nees"]
         assert 0.3 < nees["position"] < 6.0 and 0.3 < nees["orientation"] < 6.0, (name, nees)

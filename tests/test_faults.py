@@ -102,6 +102,31 @@ def test_the_real_lap_without_foot_sensors_detects_contact_from_the_kinematics(g
     assert out.results["ekf"].summary["contact"]["fallbacks_total"] >= 4
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("setting, value, name", [
+    (("leg_odometry", "encoder_sigma_rad"), 1.0e-4, "ekf"),  # the legs 10x overconfident
+    (("estimators", "ekf", "slip_speed_mps"), 2.5, "graph"),  # the slip test 10x lenient: it flags nothing
+])
+def test_a_setting_10x_off_its_default_does_not_end_worse_than_kin(go1_log, setting, value, name):
+    # kin ends 0.169 m off here. Before: encoder sigma x0.1, ekf 0.182 m (its leg-noise factor took 7 s to
+    # follow, 1972 leg updates rejected meanwhile; now 0.111 m); slip speed x10, graph 0.279 m (it integrated the
+    # leg velocities the ekf's gate rejected; now 0.071 m).
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("default_robustness", CONFIGS.parent / "benchmarks" / "default_robustness.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    overrides = copy.deepcopy(bench.BASE)
+    node = overrides
+    for part in setting[:-1]:
+        node = node.setdefault(part, {})
+    node[setting[-1]] = value
+    cfg = load_config(overrides=overrides)
+    out = pipeline.run(go1_log, cfg, [name])
+    m = evaluate(out.truth.trajectory(), {name: out.results[name].trajectory()}, None, cfg.eval)["estimators"][name]
+    assert m["end_xy_m"] < 0.169 and m["ate_rmse_m"] < 0.15, m
+
+
 def test_an_imu_noise_set_below_what_the_imu_shows_at_rest_is_raised_to_it(logs):
     # the simulated accelerometer has 0.01 m/s²/√Hz; configured 10x quieter, the estimators use what
     # the static window measured (on the real lap this took the ekf's end from 0.29 to 0.04 m)

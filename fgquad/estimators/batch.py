@@ -109,7 +109,7 @@ class BatchGraph:
         elif isinstance(sample, LegSample) and self._prev is not None:
             if sample.bridge is not None and step.ekf_output is not None:  # the legs' bridge over an IMU stall
                 self._on_imu(sample.bridge)
-            self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor())
+            self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
             self._collect(sample.stamp_s)
         return None  # nothing until the end
 

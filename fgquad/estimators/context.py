@@ -44,6 +44,7 @@ class FrontEndStep:
         sample: the front end's sample for it, or None.
         ekf_output: the ekf's output for that sample, or None.
         slipping_feet: for a leg sample, the stance feet the ekf's slip test left out.
+        leg_rejected: for a leg sample, whether the ekf's χ² gate left out its velocity.
         lidar: scan results that became available by this measurement's stamp (the ekf
             has applied the scan-to-map poses at their scan times before this sample).
         tags: tag results that became available by this measurement's stamp (the ekf has
@@ -56,6 +57,7 @@ class FrontEndStep:
     slipping_feet: frozenset[str] = frozenset()
     lidar: tuple[LidarResult, ...] = ()
     tags: tuple[TagResult, ...] = ()
+    leg_rejected: bool = False
 
 
 class SharedFrontEnd:
@@ -116,16 +118,17 @@ class SharedFrontEnd:
             self.ekf.expect_late_poses()  # its results will come late: the ekf keeps a replay history from now
         out = None
         slipping: frozenset[str] = frozenset()
+        rejected = False
         if sample is not None and not isinstance(sample, (LidarScan, ImageArrived)):
             out = self.ekf.process(sample)  # 3.
             if isinstance(sample, LegSample):
-                slipping = self.ekf.latest_slipping_feet()
+                slipping, rejected = self.ekf.latest_slipping_feet(), self.ekf.latest_leg_rejected()
             if out is not None:  # 4.
                 if lidar is not None:
                     lidar.on_state(out)
                 if tags is not None:
                     tags.on_state(out)
-        self._last = FrontEndStep(m, sample, out, slipping, results, tag_results)
+        self._last = FrontEndStep(m, sample, out, slipping, results, tag_results, rejected)
         return self._last
 
     def process(self, m: Measurement) -> None:

@@ -183,7 +183,7 @@ class FixedLagGraph:
             if sample.bridge is not None:  # the IMU stalled: the ekf's output while the legs bridge it
                 return self._on_bridge(step.ekf_output)
             if self._prev is not None:
-                self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor())
+                self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
                 self._update_ready(sample.stamp_s)
             return None
         elif isinstance(sample, StaticInit):

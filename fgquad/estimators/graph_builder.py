@@ -463,9 +463,17 @@ class KeyframeBuilder:
 
     # ------------------------------------------------------------------ joints
 
-    def on_leg(self, leg_sample: LegSample, slipping_feet: frozenset[str], leg_noise_factor: float = 1.0) -> None:
-        """Take the front end's result of one joint sample, with the feet the ekf's slip test left out
-        and the ekf's online leg-noise factor (``LegOdometryEkf.leg_noise_factor``).
+    def on_leg(self, leg_sample: LegSample, slipping_feet: frozenset[str], leg_noise_factor: float = 1.0,
+               velocity_rejected: bool = False) -> None:
+        """Take the front end's result of one joint sample, with the feet the ekf's slip test left out,
+        the ekf's online leg-noise factor (``LegOdometryEkf.leg_noise_factor``) and whether the ekf's
+        χ² gate left out its velocity.
+
+        A gated-out velocity is left out here too, as if every stance foot slipped (the leg
+        odometry bridges it from its neighbours): the gate saw it disagree with the state beyond
+        both covariances, the evidence the slip test uses per foot. With the slip test made 10x
+        lenient (2.5 m/s) on the real lap, the ekf's gate still rejected 2426 leg samples but the
+        graph integrated them, and ended 0.28 m off (ATE 0.33 m); leaving them out: 0.10 m.
 
         A keyframe takes the kinematics and the leg velocity of its own time t_k,
         interpolated linearly between the samples either side of it (the samples are
@@ -491,7 +499,8 @@ class KeyframeBuilder:
         if leg is not None and leg is not self._seen_leg:
             self._seen_leg = leg
             t = leg.stamp_s - leg.delay_s
-            before, self._seen_fused = self._seen_fused, (t, _fuse_without(leg, slipping_feet if self.slip_handling else frozenset()))
+            fused = None if velocity_rejected else _fuse_without(leg, slipping_feet if self.slip_handling else frozenset())
+            before, self._seen_fused = self._seen_fused, (t, fused)
             if self.use_leg_odometry:
                 self._integrate_leg(t, self._seen_fused[1])
             for kf in self.pending:

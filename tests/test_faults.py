@@ -144,7 +144,9 @@ def test_the_graphs_leg_odometry_takes_its_weight_from_the_ekfs_leg_noise(go1_lo
     # The real lap with the library defaults (the default-robustness benchmark's base: the Go1's
     # foot thresholds and the static window): the ekf learns that the legs are worth ~7x their
     # encoder covariance here, and the graph's leg odometry follows it (2x that factor). With the
-    # old fixed 10x it ended 0.153 m off (ATE 0.091 m); measured now: 0.107 m (ATE 0.089 m).
+    # old fixed 10x it ended 0.153 m off (ATE 0.091 m) against 0.107 m (ATE 0.089 m) adaptive. Since the
+    # graph leaves out the leg velocities the ekf's gate rejects, both are better and closer: fixed 0.076 m,
+    # adaptive 0.065 m (ATE 0.077 m).
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("default_robustness", CONFIGS.parent / "benchmarks" / "default_robustness.py")
@@ -157,5 +159,5 @@ def test_the_graphs_leg_odometry_takes_its_weight_from_the_ekfs_leg_noise(go1_lo
         if name == "adaptive":
             assert out.results["graph"].summary["ekf"]["leg_noise_adaptive_scale"] > 3.0
         scores[name] = evaluate(out.truth.trajectory(), {"graph": out.results["graph"].trajectory()}, None, cfg.eval)["estimators"]["graph"]
-    assert scores["adaptive"]["end_xy_m"] < 0.8 * scores["fixed"]["end_xy_m"]
+    assert scores["adaptive"]["end_xy_m"] < scores["fixed"]["end_xy_m"] and scores["adaptive"]["end_xy_m"] < 0.1
     assert scores["adaptive"]["ate_rmse_m"] < 1.5 * 0.067  # the issue's 1.5x of the tuned graph's ATE

@@ -184,7 +184,10 @@ def test_graph_and_batch_on_the_real_lap(go1_log):
         assert m[name]["ate_rmse_m"] < 0.15, (name, m[name])
         assert m[name]["end_xy_pct"] < 2.0, (name, m[name])
         assert abs(m[name]["ddt_pct"]["z"]) < 0.3, (name, m[name])  # flat ground (the config's terrain factor)
-    assert m["graph"]["ate_rmse_m"] <= 0.85 * m["ekf"]["ate_rmse_m"], (m["graph"], m["ekf"])
+    # The ekf's faster leg-noise adaptation (NIS cap 30 -> 100) took it from 0.082 to 0.073 m and the graph,
+    # leaving out the leg velocities the ekf's gate rejects, went 0.065 -> 0.067 m: the lead is 9 % now.
+    assert m["graph"]["ate_rmse_m"] <= 0.95 * m["ekf"]["ate_rmse_m"], (m["graph"], m["ekf"])
+    assert m["graph"]["ate_rmse_m"] < 0.075, m["graph"]
     assert m["batch"]["ate_rmse_m"] <= m["graph"]["ate_rmse_m"], (m["batch"], m["graph"])
     assert out.results["graph"].summary["fallbacks"] == 0
     assert out.results["graph"].summary["terrain_factors"] == out.results["graph"].summary["footholds"]

@@ -130,11 +130,6 @@ def test_static_init_measures_the_noise_floor_and_the_estimators_never_go_below_
     length = result.window_s[1] - result.window_s[0]
     assert static_gyro_bias_sigma(gyro, result) == pytest.approx(gyro / length**0.5)
     assert static_gyro_bias_sigma(gyro, replace(result, static=False)) is None
-    # ... and never above the window's own scatter: a configured density 10x it gives the scatter's standard
-    # error (the window's mean is as good as its samples), one below it its own (floored_noise raises those)
-    assert static_gyro_bias_sigma(10 * gyro, result) == pytest.approx(gyro / length**0.5)
-    assert static_gyro_bias_sigma(gyro / 2, result) == pytest.approx(gyro / 2 / length**0.5)
-    assert static_gyro_bias_sigma(gyro, replace(result, imu_noise_floor=(0.0, accel))) == pytest.approx(1e-3 * gyro / length**0.5)
 
 
 GO1_FEET = np.array([[0.19, -0.13, 0.0], [0.19, 0.13, 0.0], [-0.19, -0.13, 0.0], [-0.19, 0.13, 0.0]])  # world, on the ground

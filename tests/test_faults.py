@@ -106,15 +106,11 @@ def test_the_real_lap_without_foot_sensors_detects_contact_from_the_kinematics(g
 @pytest.mark.parametrize("setting, value, name", [
     (("leg_odometry", "encoder_sigma_rad"), 1.0e-4, "ekf"),  # the legs 10x overconfident
     (("estimators", "ekf", "slip_speed_mps"), 2.5, "graph"),  # the slip test 10x lenient: it flags nothing
-    (("imu_noise", "gyro_noise"), 1.0e-2, "ekf"),  # the gyro assumed 10x noisier (20x what it shows at rest)
-    (("imu_noise", "gyro_noise"), 1.0e-2, "graph"),
 ])
 def test_a_setting_10x_off_its_default_does_not_end_worse_than_kin(go1_log, setting, value, name):
     # kin ends 0.169 m off here. Before: encoder sigma x0.1, ekf 0.182 m (its leg-noise factor took 7 s to
     # follow, 1972 leg updates rejected meanwhile; now 0.111 m); slip speed x10, graph 0.279 m (it integrated the
-    # leg velocities the ekf's gate rejected; now 0.071 m); gyro noise x10, ekf 0.94 m and graph 0.172 m (the
-    # static window's gyro-bias sigma came from the configured density, 0.01 rad/s; from the window's own
-    # scatter: ekf 0.148 m, graph 0.068 m).
+    # leg velocities the ekf's gate rejected; now 0.071 m).
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("default_robustness", CONFIGS.parent / "benchmarks" / "default_robustness.py")

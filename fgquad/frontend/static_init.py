@@ -115,22 +115,11 @@ def floored_noise(gyro: float, accel: float, init: InitialState | None) -> tuple
 
 
 def static_gyro_bias_sigma(gyro_noise: float, init: InitialState | None) -> float | None:
-    """What a static start determines of the gyro bias [rad/s]: σ_g / √T over the window's length T; None
-    when the start was not static (the estimator's configured prior then stands).
-
-    σ_g is the white gyro noise density the window itself showed when it is below the one an
-    estimator uses (after :func:`floored_noise`): the window's mean has the standard error of its
-    own scatter, and a larger configured density (right for a trotting robot, which vibrates
-    more than a standing one) says nothing about how well the standing window fixed the bias.
-    With the gyro noise assumed 10x (0.01 rad/s/√Hz) on the real Go1 lap, the configured density
-    made the bias's σ 0.01 rad/s; the heading it integrates (5.7° after 10 s) sat in the ekf's
-    covariance, whose correlations let the leg updates move its velocity in every turn: ATE
-    0.35 m, end 0.94 m. From the window's 5e-4: 0.088 m and 0.148 m.
-    """
+    """What a static start determines of the gyro bias [rad/s]: σ_g / √T over the window's length T, for the
+    white gyro noise density σ_g an estimator uses (after :func:`floored_noise`); None when the start was
+    not static (the estimator's configured prior then stands)."""
     if init is None or not init.static:
         return None
-    if init.imu_noise_floor is not None:  # (a noise-free simulated IMU: a small σ, not a zero one)
-        gyro_noise = min(gyro_noise, max(init.imu_noise_floor[0], 1e-3 * gyro_noise))
     length = init.window_s[1] - init.window_s[0]
     return gyro_noise / math.sqrt(length) if length > 0.0 else None
 

@@ -58,7 +58,7 @@ from fgquad.estimators.eskf_core import (
     ErrorStateKalmanFilter,
     ImuNoise,
 )
-from fgquad.estimators.heading_consider import HeadingConsider
+from fgquad.estimators.heading_consider import HeadingConsider, heading_variance
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import (
     InitialState,
@@ -376,7 +376,7 @@ class LegOdometryEkf:
         if dt <= 0.0:
             return None
         if self._heading_before_gap is None:
-            self._heading_before_gap = self._heading_variance()
+            self._heading_before_gap = heading_variance(f.P[6:9, 6:9], f.R)
         omega_imu = bridge.imu_omega - f.b_g
         R = f.R @ so3_exp(omega_imu * dt)
         v_old = f.v
@@ -414,7 +414,7 @@ class LegOdometryEkf:
         f, dt = self.filter, gap.gap_s
         self._counters["imu_gaps"] += 1
         if self._heading_before_gap is None:
-            self._heading_before_gap = self._heading_variance()
+            self._heading_before_gap = heading_variance(f.P[6:9, 6:9], f.R)
         f.p = f.p + f.v * dt
         P = f.P.copy()
         P[0:3, 0:3] += np.eye(3) * (self.gap_accel_sigma * dt * dt / 2.0) ** 2 + P[3:6, 3:6] * dt * dt
@@ -424,11 +424,6 @@ class LegOdometryEkf:
         self._restart_interval(gap.imu, dt)
         self._end_gap()
         return self._output(gap.stamp_s)
-
-    def _heading_variance(self) -> float:
-        """The variance [rad²] of the attitude about gravity."""
-        up = self.filter.R[2]  # world z in the IMU frame
-        return float(up @ self.filter.P[6:9, 6:9] @ up)
 
     def _end_gap(self) -> None:
         """The IMU is back: the heading variance the gap added leaves P for the consider term

@@ -58,7 +58,7 @@ from fgquad.estimators.graph_builder import (
     is_finite_nav,
     prior_from_ekf,
 )
-from fgquad.estimators.heading_consider import shrink_along
+from fgquad.estimators.heading_consider import heading_variance, shrink_along
 from fgquad.frontend.samples import (
     ImageArrived,
     ImuGap,
@@ -262,8 +262,7 @@ class FixedLagGraph:
     def _start_gap(self) -> None:
         self._counters["imu_gaps"] += 1
         if self._healthy and self._kf_cov is not None and self._anchor is not None:  # the heading's variance before the gap
-            up = self._anchor.attitude().matrix()[2]  # world z in the IMU frame
-            self._heading_var_before_gap = float(up @ self._kf_cov[0][0:3, 0:3] @ up)
+            self._heading_var_before_gap = heading_variance(self._kf_cov[0][0:3, 0:3], self._anchor.attitude().matrix())
         self._fail("imu_gap")
 
     def _on_imu(self, sample: ImuSample, ekf_out: StateEstimate | None) -> StateEstimate | None:

@@ -33,6 +33,12 @@ from fgquad.geometry import skew
 _EZ_CROSS = skew(np.array([0.0, 0.0, 1.0]))  # e_z × ·
 
 
+def heading_variance(theta_cov: np.ndarray, world_R_imu: np.ndarray) -> float:
+    """The variance [rad²] of the rotation about gravity in a 3x3 attitude covariance (IMU-frame right perturbation)."""
+    up = world_R_imu[2]  # world z in the IMU frame: the heading's direction in δθ
+    return float(up @ theta_cov @ up)
+
+
 def shrink_along(P: np.ndarray, e: np.ndarray, keep_variance: float) -> tuple[np.ndarray, float, np.ndarray]:
     """``P`` with the variance of eᵀδx brought down to ``keep_variance``, and what it explains of every state with it.
 

@@ -59,6 +59,7 @@ log = logging.getLogger(__name__)
 
 _GYRO_VAR_FLOOR = 1e-4**2  # [rad/s]^2: quantisation-level floor of the within-block variance
 _ACCEL_VAR_FLOOR = 1e-3**2  # [m/s^2]^2
+_VAR_FLOORS = np.array([_GYRO_VAR_FLOOR] * 3 + [_ACCEL_VAR_FLOOR] * 3)
 _CHI2_3DOF_1PCT = 11.345  # the 99 % point of χ² with 3 degrees of freedom
 
 
@@ -186,9 +187,7 @@ class StaticInitializer:
         self.kinematic_gyro_bias = kinematic_gyro_bias
         self.kinematic_fit_tol_m = kinematic_fit_tol_m
         self._feet: list[tuple[float, np.ndarray]] = []
-        self._stamps: list[float] = []
-        self._omega: list[np.ndarray] = []
-        self._f: list[np.ndarray] = []
+        self._buffer = _ImuBuffer()
         self._start = 0  # first index still inside a window ending at the latest sample
         self._best: _Window | None = None
         self.result: InitialState | None = None
@@ -203,11 +202,10 @@ class StaticInitializer:
             return self.result
         if not (np.all(np.isfinite(sample.imu_omega)) and np.all(np.isfinite(sample.imu_f))):
             return None
-        if self._stamps and sample.stamp_s <= self._stamps[-1]:
+        buffer = self._buffer
+        if buffer.n and sample.stamp_s <= buffer.stamps[buffer.n - 1]:
             return None
-        self._stamps.append(sample.stamp_s)
-        self._omega.append(np.asarray(sample.imu_omega, float))
-        self._f.append(np.asarray(sample.imu_f, float))
+        buffer.append(sample.stamp_s, sample.imu_omega, sample.imu_f)
         window = self._latest_window()
         if window is not None:
             if window.score <= self.max_variance_ratio:
@@ -215,7 +213,7 @@ class StaticInitializer:
                 return self.result
             if self._best is None or window.score < self._best.score:
                 self._best = window
-        if self._stamps[-1] - self._stamps[0] >= self.max_wait_s:
+        if buffer.stamps[buffer.n - 1] - buffer.stamps[0] >= self.max_wait_s:
             self.result = self._fallback()
             return self.result
         return None
@@ -270,76 +268,77 @@ class StaticInitializer:
     # ------------------------------------------------------------------ stillness test
 
     def _latest_window(self) -> _Window | None:
-        stamps = self._stamps
-        t_end = stamps[-1]
-        while self._start + 1 < len(stamps) and stamps[self._start + 1] <= t_end - self.window_s:
+        buffer = self._buffer
+        stamps, n_all = buffer.stamps, buffer.n
+        t_end = stamps[n_all - 1]
+        while self._start + 1 < n_all and stamps[self._start + 1] <= t_end - self.window_s:
             self._start += 1
         if t_end - stamps[self._start] < self.window_s:
             return None  # buffer does not yet span a window
-        n = len(stamps) - self._start
+        n = n_all - self._start
         if n < 2 * self.n_blocks:
             return None
-        omega = np.asarray(self._omega[self._start :])
-        f = np.asarray(self._f[self._start :])
-        gyro_mean, f_mean = omega.mean(axis=0), f.mean(axis=0)
-        score = max(_variance_ratio(omega, self.n_blocks, _GYRO_VAR_FLOOR), _variance_ratio(f, self.n_blocks, _ACCEL_VAR_FLOOR))
+        mean, var, score = buffer.window_statistics(self._start, n_all, self.n_blocks, _VAR_FLOORS)
+        gyro_mean, f_mean = mean[:3], mean[3:]
         quiet = (
-            np.linalg.norm(omega.std(axis=0)) <= self.gyro_std_max
-            and np.linalg.norm(f.std(axis=0)) <= self.accel_std_max
-            and abs(np.linalg.norm(f_mean) - self.gravity) <= self.gravity_tol
+            math.sqrt(float(var[:3].sum())) <= self.gyro_std_max
+            and math.sqrt(float(var[3:].sum())) <= self.accel_std_max
+            and abs(float(np.linalg.norm(f_mean)) - self.gravity) <= self.gravity_tol
         )
         if not quiet:
-            score = np.inf
-        return _Window(float(score), self._start, len(stamps) - 1, gyro_mean, f_mean)
+            score = math.inf
+        return _Window(float(score), self._start, n_all - 1, gyro_mean, f_mean)
 
     # ------------------------------------------------------------------ results
 
     def _initial_state(self, window: _Window, static: bool) -> InitialState:
+        b = self._buffer
+        all_stamps, all_omega, all_f = b.stamps[: b.n], b.values[: b.n, :3], b.values[: b.n, 3:]
         gyro_bias = window.gyro_mean.copy() if (static and self.estimate_gyro_bias) else np.zeros(3)
         feet_rate = None
         if static and self.estimate_gyro_bias and self.kinematic_gyro_bias:
-            seen = self._feet_rotation(self._stamps[window.start_index], self._stamps[window.end_index])
+            seen = self._feet_rotation(all_stamps[window.start_index], all_stamps[window.end_index])
             if seen is not None:
                 rotation, s0, s1 = seen
-                stamps = np.asarray(self._stamps[window.start_index : window.end_index + 1])
+                stamps = all_stamps[window.start_index : window.end_index + 1]
                 span = (stamps >= s0) & (stamps <= s1)
                 feet_rate = self.imu_R_base @ rotation / (s1 - s0)
-                gyro_bias = np.asarray(self._omega[window.start_index : window.end_index + 1])[span].mean(axis=0) - feet_rate
+                gyro_bias = all_omega[window.start_index : window.end_index + 1][span].mean(axis=0) - feet_rate
         world_R_imu = tilt_from_specific_force(window.f_mean)
         # carry the attitude from the window's end to the latest sample (fallback only)
-        for k in range(window.end_index + 1, len(self._stamps)):
-            dt = self._stamps[k] - self._stamps[k - 1]
-            omega = 0.5 * (self._omega[k] + self._omega[k - 1]) - gyro_bias
+        for k in range(window.end_index + 1, b.n):
+            dt = all_stamps[k] - all_stamps[k - 1]
+            omega = 0.5 * (all_omega[k] + all_omega[k - 1]) - gyro_bias
             world_R_imu = world_R_imu @ so3_exp(omega * dt)
         world_R_base = remove_yaw(world_R_imu @ self.imu_R_base)
         noise_floor = None
         n = window.end_index - window.start_index
         if static and n >= 2:
-            dt = (self._stamps[window.end_index] - self._stamps[window.start_index]) / n
-            omega = np.asarray(self._omega[window.start_index : window.end_index + 1])
-            f = np.asarray(self._f[window.start_index : window.end_index + 1])
+            dt = float(all_stamps[window.end_index] - all_stamps[window.start_index]) / n
+            omega = all_omega[window.start_index : window.end_index + 1]
+            f = all_f[window.start_index : window.end_index + 1]
             rms = lambda x: float(np.sqrt(np.mean(x.var(axis=0))))
             noise_floor = (rms(omega) * dt**0.5, rms(f) * dt**0.5)
         state = InitialState(
-            stamp_s=self._stamps[-1],
+            stamp_s=float(all_stamps[-1]),
             world_R_base=world_R_base,
             world_p_base=np.zeros(3),
             world_v_base=np.zeros(3),
             imu_gyro_bias=gyro_bias,
             imu_accel_bias=np.zeros(3),
             static=static,
-            window_s=(self._stamps[window.start_index], self._stamps[window.end_index]),
+            window_s=(float(all_stamps[window.start_index]), float(all_stamps[window.end_index])),
             imu_f_mean=window.f_mean.copy(),
             imu_feet_rate=feet_rate,
             imu_noise_floor=noise_floor,
         )
-        self._stamps, self._omega, self._f, self._feet = [], [], [], []
+        self._buffer, self._feet = _ImuBuffer(), []
         return state
 
     def _fallback(self) -> InitialState:
         if self._best is None or not np.isfinite(self._best.score):
             log.warning("no quiet IMU window within %.1f s: initialising from the latest window", self.max_wait_s)
-            window = self._latest_window() or _Window(np.inf, 0, len(self._stamps) - 1, np.zeros(3), np.mean(self._f, axis=0))
+            window = self._latest_window() or _Window(np.inf, 0, b.n - 1, np.zeros(3), np.mean(self._f, axis=0))
         else:
             window = self._best
             log.warning(
@@ -356,13 +355,56 @@ def _rotation_scatter(samples: np.ndarray, mean: np.ndarray) -> np.ndarray:
     return rotations.var(axis=0, ddof=1)
 
 
-def _variance_ratio(x: np.ndarray, n_blocks: int, var_floor: float) -> float:
-    """Largest per-axis ratio of between-block to within-block variance of ``x`` (N, 3)."""
-    m = len(x) // n_blocks
-    blocks = x[: m * n_blocks].reshape(n_blocks, m, x.shape[1])
-    between = m * blocks.mean(axis=1).var(axis=0, ddof=1)
-    within = np.maximum(blocks.var(axis=1, ddof=1).mean(axis=0), var_floor)
-    return float(np.max(between / within))
+class _ImuBuffer:
+    """The buffered IMU samples as growing arrays: stamps (N,) and values (N, 6), gyro then specific force.
+
+    Beside them, prefix sums of the values less the first sample and of their squares, so that
+    the stillness test of the window ending at each new sample costs O(blocks), not O(window)
+    (the values less the first sample keep the sums' cancellation at the deviations' scale).
+    """
+
+    def __init__(self, capacity: int = 1024) -> None:
+        self.n = 0
+        self.stamps = np.empty(capacity)
+        self.values = np.empty((capacity, 6))
+        self._sum = np.zeros((capacity + 1, 6))  # row k: sum of the first k (values - reference)
+        self._sum_sq = np.zeros((capacity + 1, 6))
+        self._reference: np.ndarray | None = None
+
+    def append(self, stamp_s: float, omega: np.ndarray, f: np.ndarray) -> None:
+        n = self.n
+        if n == len(self.stamps):
+            grow = lambda a, rows: np.concatenate([a, np.empty((rows,) + a.shape[1:])])
+            self.stamps, self.values = grow(self.stamps, n), grow(self.values, n)
+            self._sum, self._sum_sq = grow(self._sum, n), grow(self._sum_sq, n)
+        x = self.values[n]
+        x[:3], x[3:] = omega, f
+        self.stamps[n] = stamp_s
+        if self._reference is None:
+            self._reference = x.copy()
+        d = x - self._reference
+        np.add(self._sum[n], d, out=self._sum[n + 1])
+        np.add(self._sum_sq[n], d * d, out=self._sum_sq[n + 1])
+        self.n = n + 1
+
+    def window_statistics(self, start: int, end: int, n_blocks: int, var_floor: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Per value of samples [start, end): the mean, the variance (ddof 0), and the stillness score.
+
+        The score is the largest over the values of the between-block over the within-block variance
+        (a one-way ANOVA F ratio) of ``n_blocks`` equal blocks from ``start`` (the samples that do not
+        fill a block left out), the within-block variance floored at ``var_floor`` (6,).
+        """
+        n = end - start
+        total, total_sq = self._sum[end] - self._sum[start], self._sum_sq[end] - self._sum_sq[start]
+        mean_d = total / n
+        var = np.maximum(total_sq / n - mean_d * mean_d, 0.0)
+        m = n // n_blocks
+        edges = start + m * np.arange(n_blocks + 1)
+        block, block_sq = np.diff(self._sum[edges], axis=0), np.diff(self._sum_sq[edges], axis=0)
+        block_mean = block / m
+        within = np.maximum(((block_sq - block * block_mean) / (m - 1)).mean(axis=0), var_floor)
+        between = m * block_mean.var(axis=0, ddof=1)
+        return self._reference + mean_d, var, float(np.max(between / within))
 
 
 def initial_base_position(world_R_base: np.ndarray, base_p_feet: np.ndarray | None) -> np.ndarray:

@@ -130,6 +130,10 @@ def test_static_init_measures_the_noise_floor_and_the_estimators_never_go_below_
     length = result.window_s[1] - result.window_s[0]
     assert static_gyro_bias_sigma(gyro, result) == pytest.approx(gyro / length**0.5)
     assert static_gyro_bias_sigma(gyro, replace(result, static=False)) is None
+    # ... and never above what was known of the bias before the window (a density configured 10x too large)
+    prior = 0.5 * gyro / length**0.5
+    assert static_gyro_bias_sigma(gyro, result, prior) == prior
+    assert static_gyro_bias_sigma(gyro, result, 1e3) == pytest.approx(gyro / length**0.5)
 
 
 GO1_FEET = np.array([[0.19, -0.13, 0.0], [0.19, 0.13, 0.0], [-0.19, -0.13, 0.0], [-0.19, 0.13, 0.0]])  # world, on the ground

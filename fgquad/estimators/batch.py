@@ -8,9 +8,12 @@ the ekf's state at its time:
     stream    1. the front end's sample and the ekf's output for every measurement
               2. keyframes and their factors are collected (IMU, contact, slip, leg velocity,
                  LiDAR and tag poses; priors from the ekf at the first keyframe)
+              an IMU gap, or a stall the legs bridge, ends a segment: the next starts at the
+              IMU's return with priors from the ekf (nothing is integrated across it)
     finish    3. Levenberg–Marquardt over the whole graph
               4. output: the smoothed keyframes and, between them, the IMU propagation from
-                 each smoothed keyframe (so the output rate is the IMU's)
+                 each smoothed keyframe (so the output rate is the IMU's); over a stall, the
+                 ekf's outputs
 """
 
 from __future__ import annotations
@@ -89,6 +92,8 @@ class BatchGraph:
         self._info: dict[str, Any] = {}
         self._counters: Counter[str] = Counter()
         self._late = gtsam.NonlinearFactorGraph()  # LiDAR factors of keyframes already collected
+        self._bridging = False  # the IMU has stalled and the front end bridges it on the legs
+        self._bridged: list[StateEstimate] = []  # the ekf's outputs over the stalls (no covariance: the batch has none)
 
     # ------------------------------------------------------------------ 1.-2. the stream
 
@@ -107,22 +112,38 @@ class BatchGraph:
             if step.ekf_output is not None:
                 self._on_imu(sample)
         elif isinstance(sample, LegSample) and self._prev is not None:
-            if sample.bridge is not None and step.ekf_output is not None:  # the legs' bridge over an IMU stall
-                self._on_imu(sample.bridge)
-            self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
-            self._collect(sample.stamp_s)
+            if sample.bridge is not None:  # the IMU stalled: the legs bridge it in the ekf; the graph pauses
+                self._on_bridge(step.ekf_output)
+            else:
+                self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
+                self._collect(sample.stamp_s)
         return None  # nothing until the end
+
+    def _on_bridge(self, ekf_out: StateEstimate | None) -> None:
+        """A joint sample while the IMU has stalled: no factor; the output there is the ekf's.
+
+        As in ``graph``: the legs' virtual IMU sample has no acceleration, and preintegrated with
+        the IMU's noise it makes the leg factors explain the trot's accelerations as heading. The
+        segment after the stall starts from the ekf, as after an :class:`ImuGap`.
+        """
+        if not self._bridging:
+            self._bridging = True
+            self._counters["imu_gaps"] += 1
+            self._collect(float("inf"))
+        if ekf_out is not None and self.imu_rate_output:
+            self._bridged.append(StateEstimate(ekf_out.stamp_s, ekf_out.world_p_base, ekf_out.world_q_base_xyzw, ekf_out.world_v_base))
 
     def _on_imu(self, item: ImuSample | StaticInit | ImuGap) -> None:
         sample = item if isinstance(item, ImuSample) else item.imu
-        if self._prev is None or isinstance(item, ImuGap):
-            # the start, or a new segment after an IMU gap (never integrated across): priors from the ekf
+        bridged, self._bridging = self._bridging, False
+        if self._prev is None or bridged or isinstance(item, ImuGap):
+            # the start, or a new segment after an IMU gap or stall (never integrated across): priors from the ekf
             static_sigma = None
             if self._prev is None:
                 init = self.ekf.initial_state()
                 self.builder.floor_imu_noise(init)
-                static_sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init)
-            else:
+                static_sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init, self.ekf.gyro_bias_prior_sigma())
+            elif not bridged:
                 self._counters["imu_gaps"] += 1
                 self._collect(float("inf"))
             guess, prior = prior_from_ekf(self.ekf.nav_state(), static_sigma)
@@ -220,7 +241,10 @@ class BatchGraph:
         ]
         if not self.imu_rate_output:
             return [base_estimate(t, nav, np.zeros(3), self.imu_R_base, self.imu_p_base, None, None) for t, nav, _ in states]
-        return self._imu_rate(states)
+        out = self._imu_rate(states)
+        if self._bridged:
+            out = sorted(out + self._bridged, key=lambda e: e.stamp_s)
+        return out
 
     def _imu_rate(self, states: list[tuple[float, gtsam.NavState, gtsam.imuBias.ConstantBias]]) -> list[StateEstimate]:
         """Every IMU sample: the preceding smoothed keyframe propagated by the IMU (mean-value samples)."""

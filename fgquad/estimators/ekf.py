@@ -312,6 +312,10 @@ class LegOdometryEkf:
         f = self.filter
         return ImuNavState(f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy())
 
+    def gyro_bias_prior_sigma(self) -> float:
+        """The configured standard deviation of the gyro bias before any static window [rad/s]."""
+        return self.initial_sigmas[5]
+
     def leg_noise_factor(self) -> float:
         """The online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)."""
         return self.adaptive_scale
@@ -454,7 +458,7 @@ class LegOdometryEkf:
             log.warning("ekf: IMU noise below what the IMU shows at rest (gyro %.2g -> %.2g rad/s/sqrt(Hz), accel %.2g -> "
                         "%.2g m/s^2/sqrt(Hz)): using the latter", self.noise.gyro, gyro, self.noise.accel, accel)
             self.noise = replace(self.noise, gyro=gyro, accel=accel)
-        s_static = static_gyro_bias_sigma(self.noise.gyro, init)  # the graph's and batch's prior too
+        s_static = static_gyro_bias_sigma(self.noise.gyro, init, s_bg)  # the graph's and batch's prior too
         if s_static is not None:
             s_bg = s_static
         P0 = np.diag(np.r_[[s_p**2] * 3, [s_v**2] * 3, [s_tilt**2, s_tilt**2, s_yaw**2], [s_ba**2] * 3, [s_bg**2] * 3])

@@ -296,7 +296,8 @@ class FixedLagGraph:
         self._new_smoother()
         init = self.ekf.initial_state()
         self.builder.floor_imu_noise(init)
-        guess, prior = prior_from_ekf(self.ekf.nav_state(), static_gyro_bias_sigma(self.builder.gyro_noise, init))
+        sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init, self.ekf.gyro_bias_prior_sigma())
+        guess, prior = prior_from_ekf(self.ekf.nav_state(), sigma)
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     def _new_smoother(self) -> None:

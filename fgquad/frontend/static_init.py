@@ -115,14 +115,25 @@ def floored_noise(gyro: float, accel: float, init: InitialState | None) -> tuple
     return (g if raise_g else gyro), (a if raise_a else accel), raise_g or raise_a
 
 
-def static_gyro_bias_sigma(gyro_noise: float, init: InitialState | None) -> float | None:
+def static_gyro_bias_sigma(gyro_noise: float, init: InitialState | None, prior_sigma: float | None = None) -> float | None:
     """What a static start determines of the gyro bias [rad/s]: σ_g / √T over the window's length T, for the
-    white gyro noise density σ_g an estimator uses (after :func:`floored_noise`); None when the start was
-    not static (the estimator's configured prior then stands)."""
+    white gyro noise density σ_g an estimator uses (after :func:`floored_noise`), and never more than
+    ``prior_sigma``, what was known of the bias before the window; None when the start was not static (the
+    estimator's configured prior then stands).
+
+    The window adds to what was known: with σ_g configured 10x too large (0.01 rad/s/√Hz on the real Go1,
+    T = 1 s), σ_g / √T alone is 0.01 rad/s, five times the configured 2e-3 prior of a start without a
+    window, and the leg updates then took the legs' systematic errors into the gyro bias and the attitude
+    (the ekf ended 0.94 m off, kin 0.17 m). The mean stays the window's (the prior's zero is not blended
+    in), so the smaller σ rather than the two's combination.
+    """
     if init is None or not init.static:
         return None
     length = init.window_s[1] - init.window_s[0]
-    return gyro_noise / math.sqrt(length) if length > 0.0 else None
+    if length <= 0.0:
+        return None
+    sigma = gyro_noise / math.sqrt(length)
+    return sigma if prior_sigma is None else min(sigma, prior_sigma)
 
 
 # A configured density is raised only when it is below this fraction of the measured one: the

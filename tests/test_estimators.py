@@ -217,6 +217,18 @@ def test_static_init_gives_up_after_max_wait_on_a_moving_imu(rng: np.random.Gene
     assert np.arccos(np.clip(up_est @ up_true, -1.0, 1.0)) < 0.1
 
 
+def test_static_init_gives_up_after_max_wait_when_the_imu_never_fills_a_window() -> None:
+    # an IMU that drops out during the wait: no window is ever long enough to test, and the
+    # fallback initialises from what was buffered (the prefix-sum rewrite raised NameError here)
+    up = np.array([0.0, 0.0, G])
+    init = initializer(max_wait_s=10.0)
+    assert init.add(ImuSample(0.0, np.zeros(3), up)) is None
+    result = init.add(ImuSample(11.0, np.zeros(3), up))
+    assert result is not None and not result.static and result.stamp_s == 11.0
+    np.testing.assert_allclose(result.world_R_base, np.eye(3), atol=1e-12)
+    np.testing.assert_array_equal(result.imu_gyro_bias, 0.0)
+
+
 def test_initial_base_position_puts_the_ground_at_zero() -> None:
     feet = np.array([[0.2, 0.1, -0.3], [0.2, -0.1, -0.32], [-0.2, 0.1, -0.3], [-0.2, -0.1, -0.28]])
     p = initial_base_position(np.eye(3), feet)

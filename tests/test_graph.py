@@ -281,3 +281,22 @@ def test_a_gap_in_the_leg_velocities_is_bridged_with_the_accelerometers_shape():
     np.testing.assert_allclose(_integrate_piecewise_linear(ts, us, t0, 0.1) + _integrate_piecewise_linear(ts, us, 0.1, t1),
                                _integrate_piecewise_linear(ts, us, t0, t1), atol=1e-15)
     assert imu_shaped_bridge(hist, 0.0, 0.1, u(0.0), u(0.1)) is None  # before the history
+
+
+def test_a_scan_announced_inside_an_imu_gap_gets_no_keyframe(go1_robot):
+    # After an IMU gap or stall the builder restarts at the IMU's return; a sweep or image that ended
+    # inside the gap has no keyframe at its time and must not be tied to the restart keyframe (its
+    # pose would constrain the state speed x offset away from where it was taken).
+    from fgquad.estimators.graph import make_keyframe_builder
+    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
+
+    builder = make_keyframe_builder(load_config(), go1_robot)
+    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
+    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
+    builder.restart(1.0, guess, prior, np.zeros(3))
+    builder.on_scan(1.2)  # announced, then the IMU stalls until 1.5 s
+    builder.on_scan(1.5)  # at the IMU's return: the restart keyframe is at its time
+    builder.restart(1.5, guess, prior, np.zeros(3))
+    assert builder.keyframe_index_of(1.2) is None
+    assert builder.counters["keyframe_requests_dropped"] == 1
+    assert builder.keyframe_index_of(1.5) == builder.next_index - 1

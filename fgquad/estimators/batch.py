@@ -112,39 +112,39 @@ class BatchGraph:
             if step.ekf_output is not None:
                 self._on_imu(sample)
         elif isinstance(sample, LegSample) and self._prev is not None:
-            if sample.bridge is not None:  # the IMU stalled: the legs bridge it in the ekf; the graph pauses
+            if sample.bridge is not None:  # the IMU stalled: the legs bridge it in the ekf; no keyframe closes
                 self._on_bridge(step.ekf_output)
-            else:
-                self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
-                self._collect(sample.stamp_s)
+            self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
+            self._collect(sample.stamp_s)
         return None  # nothing until the end
 
     def _on_bridge(self, ekf_out: StateEstimate | None) -> None:
-        """A joint sample while the IMU has stalled: no factor; the output there is the ekf's.
+        """A joint sample while the IMU has stalled: the output there is the ekf's.
 
-        As in ``graph``: the legs' virtual IMU sample has no acceleration, and preintegrated with
-        the IMU's noise it makes the leg factors explain the trot's accelerations as heading. The
-        segment after the stall starts from the ekf, as after an :class:`ImuGap`.
+        As in ``graph``: the legs' virtual IMU sample is not preintegrated (it has no acceleration,
+        and with the IMU's noise it made the leg factors explain the trot's accelerations as
+        heading). The leg samples still reach the keyframes that wait for their delayed leg
+        velocities; the segment after the stall starts from the ekf, as after an :class:`ImuGap`.
         """
         if not self._bridging:
             self._bridging = True
             self._counters["imu_gaps"] += 1
-            self._collect(float("inf"))
         if ekf_out is not None and self.imu_rate_output:
             self._bridged.append(StateEstimate(ekf_out.stamp_s, ekf_out.world_p_base, ekf_out.world_q_base_xyzw, ekf_out.world_v_base))
 
     def _on_imu(self, item: ImuSample | StaticInit | ImuGap) -> None:
         sample = item if isinstance(item, ImuSample) else item.imu
         bridged, self._bridging = self._bridging, False
-        if self._prev is None or bridged or isinstance(item, ImuGap):
+        gap = isinstance(item, ImuGap)
+        if self._prev is None or bridged or gap:
             # the start, or a new segment after an IMU gap or stall (never integrated across): priors from the ekf
             static_sigma = None
             if self._prev is None:
                 init = self.ekf.initial_state()
                 self.builder.floor_imu_noise(init)
                 static_sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init, self.ekf.gyro_bias_prior_sigma())
-            elif not bridged:
-                self._counters["imu_gaps"] += 1
+            else:
+                self._counters["imu_gaps"] += gap  # a stall was counted where it began
                 self._collect(float("inf"))
             guess, prior = prior_from_ekf(self.ekf.nav_state(), static_sigma)
             self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())

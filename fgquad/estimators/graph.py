@@ -255,6 +255,7 @@ class FixedLagGraph:
         if ekf_out is None or self._prev is None:
             return ekf_out
         self._start_gap()
+        self._bridging = False  # a stall that ended in this gap: restarted here, not again at the next sample
         self._prev = gap.imu
         self._rebuild(gap.imu)
         return self._fallback_output(ekf_out, "fallback")

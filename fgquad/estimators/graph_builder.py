@@ -288,6 +288,7 @@ class KeyframeBuilder:
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
             "standstill_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
             "terrain_factors": 0, "lidar_pose_factors": 0, "lidar_between_factors": 0, "lidar_results_without_keyframe": 0,
+            "keyframe_requests_dropped": 0,  # scans and images announced at a time no keyframe has (an IMU gap, stall)
         }  # and tag_pose_factors, tag_results_without_keyframe once there are tag results
 
     # ------------------------------------------------------------------ IMU
@@ -319,6 +320,9 @@ class KeyframeBuilder:
         self._slipped = [False] * self.n_feet
         self._open_displacement = LegDisplacement()
         self._scan_keyframes.clear()
+        while self._scan_ends and self._scan_ends[0] < stamp_s - 1e-9:  # in the IMU gap or stall (or before the start):
+            self._scan_ends.popleft()  # no keyframe has its time; the result will count as without a keyframe
+            self.counters["keyframe_requests_dropped"] += 1
         self._landmarks.clear()
         self._landmark_segment += 1
         self._close(stamp_s, guess, imu_omega, pim=None, prior=prior)

@@ -349,7 +349,8 @@ class StaticInitializer:
     def _fallback(self) -> InitialState:
         if self._best is None or not np.isfinite(self._best.score):
             log.warning("no quiet IMU window within %.1f s: initialising from the latest window", self.max_wait_s)
-            window = self._latest_window() or _Window(np.inf, 0, b.n - 1, np.zeros(3), np.mean(self._f, axis=0))
+            b = self._buffer
+            window = self._latest_window() or _Window(np.inf, 0, b.n - 1, np.zeros(3), b.values[: b.n, 3:].mean(axis=0))
         else:
             window = self._best
             log.warning(

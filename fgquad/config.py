@@ -447,11 +447,7 @@ class GraphConfig(_Model):
     ``recover_updates`` good updates.
     """
 
-    # 20, chosen on the standard sweep (which it is also scored on): graph mean ATE 0.818 -> 0.769 cm (53 of 72
-    # cells better), batch 0.585 -> 0.520 cm, graph <= ekf 35 -> 45. Outside it, split: the real lap 0.0671 ->
-    # 0.0655 m (go1_square.yaml) but 0.0768 -> 0.0775 m (library defaults); default.yaml seed 2 1.52 -> 1.39 cm,
-    # seed 3 0.82 -> 0.94 cm. The graph's cost doubles (real lap 4.1x -> 2.2x real time). docs/sweep.md.
-    keyframe_rate_hz: float = Field(20.0, gt=0.0)
+    keyframe_rate_hz: float = Field(10.0, gt=0.0)
     keyframe_on_contact_events: bool = False
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"

@@ -202,7 +202,7 @@ class KeyframeBuilder:
         self,
         robot: RobotModel,
         pim_params: gtsam.PreintegrationCombinedParams,
-        keyframe_rate_hz: float = 20.0,
+        keyframe_rate_hz: float = 10.0,
         keyframe_on_contact_events: bool = False,
         wait_s: float = 0.1,
         encoder_sigma_rad: float = 1.0e-3,

@@ -42,7 +42,6 @@ from fgquad.frontend.samples import (
     LidarScan,
     StaticInit,
 )
-from fgquad.frontend.static_init import static_gyro_bias_sigma
 from fgquad.measurements import ImuSample, Measurement
 
 if TYPE_CHECKING:
@@ -138,15 +137,12 @@ class BatchGraph:
         gap = isinstance(item, ImuGap)
         if self._prev is None or bridged or gap:
             # the start, or a new segment after an IMU gap or stall (never integrated across): priors from the ekf
-            static_sigma = None
             if self._prev is None:
-                init = self.ekf.initial_state()
-                self.builder.floor_imu_noise(init)
-                static_sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init, self.ekf.gyro_bias_prior_sigma())
+                guess, prior = self.builder.start_prior(self.ekf.nav_state(), self.ekf.initial_state(), self.ekf.gyro_bias_prior_sigma())
             else:
                 self._counters["imu_gaps"] += gap  # a stall was counted where it began
                 self._collect(float("inf"))
-            guess, prior = prior_from_ekf(self.ekf.nav_state(), static_sigma)
+                guess, prior = prior_from_ekf(self.ekf.nav_state())
             self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
         else:
             prev = self._prev

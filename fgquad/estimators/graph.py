@@ -69,7 +69,6 @@ from fgquad.frontend.samples import (
     StaticInit,
     TagResult,
 )
-from fgquad.frontend.static_init import static_gyro_bias_sigma
 from fgquad.geometry import skew
 from fgquad.measurements import ImuSample, Measurement
 
@@ -295,10 +294,7 @@ class FixedLagGraph:
     def _start(self, sample: ImuSample) -> None:
         self._prev = sample
         self._new_smoother()
-        init = self.ekf.initial_state()
-        self.builder.floor_imu_noise(init)
-        sigma = static_gyro_bias_sigma(self.builder.gyro_noise, init, self.ekf.gyro_bias_prior_sigma())
-        guess, prior = prior_from_ekf(self.ekf.nav_state(), sigma)
+        guess, prior = self.builder.start_prior(self.ekf.nav_state(), self.ekf.initial_state(), self.ekf.gyro_bias_prior_sigma())
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     def _new_smoother(self) -> None:

@@ -57,7 +57,11 @@ import factors
 from fgquad.estimators.base import StateEstimate
 from fgquad.frontend.leg_velocity import KinematicSample, LegVelocity
 from fgquad.frontend.samples import LidarPose, TagPose, TagSighting
-from fgquad.frontend.static_init import InitialState, floored_noise
+from fgquad.frontend.static_init import (
+    InitialState,
+    floored_noise,
+    static_gyro_bias_sigma,
+)
 from fgquad.geometry import quat_xyzw_from_matrix
 
 if TYPE_CHECKING:
@@ -311,6 +315,15 @@ class KeyframeBuilder:
             p.setAccelerometerCovariance(np.eye(3) * accel_f**2)
             self.counters["imu_noise_floored"] = 1
         return floored
+
+    def start_prior(
+        self, state: ImuNavState, init: InitialState | None, gyro_bias_prior_sigma: float
+    ) -> tuple[NavGuess, NavPriorCovariance]:
+        """The first keyframe's guess and priors (``graph`` and ``batch``): the preintegration's noise floored at
+        what the IMU showed at rest, then the ekf's state and marginals with the gyro bias's σ what the static
+        window determined, never more than ``gyro_bias_prior_sigma`` (:func:`static_gyro_bias_sigma`)."""
+        self.floor_imu_noise(init)
+        return prior_from_ekf(state, static_gyro_bias_sigma(self.gyro_noise, init, gyro_bias_prior_sigma))
 
     def restart(self, stamp_s: float, guess: NavGuess, prior: NavPriorCovariance, imu_omega: np.ndarray) -> None:
         """Start (or start again) with a first keyframe at ``stamp_s`` carrying priors."""

@@ -22,7 +22,7 @@ retraction).
 """
 
 from factors.contact import make_contact_factor, make_foothold_prior, make_slip_factor, make_terrain_height_factor
-from factors.imu import make_imu_factor, make_preintegration_params
+from factors.imu import make_imu_factor, make_preintegration_params, make_zero_rate_factor
 from factors.leg_odometry import make_leg_odometry_factor
 from factors.leg_kinematic import foot_point_covariance, leg_kinematic_residual, make_leg_kinematic_factor
 from factors.leg_velocity import leg_velocity_residual, make_leg_velocity_factor
@@ -45,6 +45,7 @@ __all__ = [
     "make_preintegration_params",
     "make_slip_factor",
     "make_terrain_height_factor",
+    "make_zero_rate_factor",
     "pose_covariance_to_gtsam",
     "robust",
 ]

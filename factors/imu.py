@@ -44,3 +44,19 @@ def make_imu_factor(
 ) -> gtsam.CombinedImuFactor:
     """Bind a preintegrated interval: keys (X_i, V_i, X_j, V_j, B_i, B_j)."""
     return gtsam.CombinedImuFactor(*keys, pim)
+
+
+def make_zero_rate_factor(key: int, imu_omega_mean: np.ndarray, variance: float) -> gtsam.CustomFactor:
+    """The robot stood still while the gyro read ``imu_omega_mean`` on average (IMU frame [rad/s]): the gyro
+    part of bias ``key`` is that mean, with ``variance`` [rad²/s²] per axis (σ_g² / T for a white density
+    σ_g over T seconds). The graph's counterpart of the ekf's zero-rate update; 3-dof, the accelerometer
+    bias is left free."""
+    measured = np.array(imu_omega_mean, float)
+    H = np.hstack([np.zeros((3, 3)), np.eye(3)])  # ConstantBias tangent (δb_a, δb_g)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
+        if jacobians is not None:
+            jacobians[0] = H
+        return np.asarray(values.atConstantBias(this.keys()[0]).gyroscope(), float) - measured
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, float(np.sqrt(variance))), [key], error)

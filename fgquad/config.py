@@ -482,7 +482,11 @@ class GraphConfig(_Model):
     leg_odometry_noise_scale: float = Field(2.0, gt=0.0)
     leg_odometry_adaptive: bool = True  # the leg odometry's covariance also times the ekf's online leg-noise factor
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
-    standstill_sigmas: list[PositiveFloat] = Field(default_factory=lambda: [1.0e-4, 1.0e-3])  # rotation [rad], translation [m]
+    # rotation [rad], translation [m] per keyframe interval. The rotation's 1e-5 rad is the ekf's zero-rate
+    # floor (1e-4 rad/s) over a 0.1 s interval; it was 1e-4 rad, which with a good gyro (1e-4 rad/s/sqrt(Hz):
+    # 3e-5 rad over an interval) took most of the standing intervals' weight off the gyro bias (its z sigma
+    # 0.100 -> 0.093 mrad/s over a second of standing, the ekf's 0.100 -> 0.074; docs/sweep.md)
+    standstill_sigmas: list[PositiveFloat] = Field(default_factory=lambda: [1.0e-5, 1.0e-3])
     terrain: Literal["flat"] | None = None  # "flat": flat, level ground; every foothold at the first footholds' height
     terrain_sigma_m: float = Field(0.02, gt=0.0)  # robust (contact_kernel) standard deviation of that height [m]
     integration_sigma: float = Field(1.0e-4, ge=0.0)  # preintegration discretisation noise [m/sqrt(s)]

@@ -300,3 +300,54 @@ def test_a_scan_announced_inside_an_imu_gap_gets_no_keyframe(go1_robot):
     assert builder.keyframe_index_of(1.2) is None
     assert builder.counters["keyframe_requests_dropped"] == 1
     assert builder.keyframe_index_of(1.5) == builder.next_index - 1
+
+
+# ----------------------------------------------------------------------------- with a good gyro
+
+
+@pytest.fixture(scope="module")
+def good_gyro_laps(tmp_path_factory) -> dict[float, dict]:
+    """The standard sweep's Go1 trot at 0.6 m/s (one lap of the 2 m square, seed 0) with a 10x better gyro
+    (1e-4 rad/s/sqrt(Hz), the estimators told so), the walk started 0, 25, 50 and 75 ms later: the
+    touchdowns then meet the 10 Hz keyframes at four phases. With the standard gyro the heading drift
+    from the standing start's gyro-bias estimate (~0.8 mrad/s RMS over the sweep) dominates every
+    estimator's error and hides the rest (docs/sweep.md)."""
+    import dataclasses
+
+    from conftest import simulate_and_score
+
+    from fgquad.config import deep_merge
+    from fgquad.sweep import load_grid
+    from fgquad.sweep.cell import cell_config
+
+    spec = {s.name: s for s in load_grid(CONFIGS / "sweeps" / "standard.yaml").cells}["go1-trot-fast-seed0"]
+    out = {}
+    for standing_s in (2.0, 2.025, 2.05, 2.075):
+        extra = {"sim": {"imu": {"gyro_noise": 1.0e-4}, "standing_s": standing_s}, "imu_noise": {"gyro_noise": 1.0e-4}}
+        config = cell_config(dataclasses.replace(spec, overrides=deep_merge(spec.overrides, extra)))
+        out[standing_s] = simulate_and_score(config, tmp_path_factory.mktemp("gyro") / "lap.mcap", ("ekf", "graph"),
+                                             label=f"standing {standing_s} s")["estimators"]
+    return out
+
+
+@pytest.mark.slow
+def test_with_a_good_gyro_the_graph_keeps_the_ekfs_heading(good_gyro_laps):
+    """The standstill factor's rotation sigma was 1e-4 rad per interval, ten times the ekf's zero-rate floor,
+    so the standing intervals hardly corrected the gyro bias: the graph ended 0.10-0.15 deg off where the
+    ekf ended 0.01-0.05 deg (measured: graph 0.103 / 0.132 / 0.151 / 0.122, ekf 0.008 / 0.017 / 0.045 / 0.041).
+    Now 0.007 / 0.012 / 0.038 / 0.041."""
+    for standing_s, m in good_gyro_laps.items():
+        assert m["graph"]["end_yaw_deg"] <= m["ekf"]["end_yaw_deg"] + 0.01, (standing_s, m["graph"]["end_yaw_deg"], m["ekf"]["end_yaw_deg"])
+
+
+@pytest.mark.slow
+def test_with_a_good_gyro_the_graphs_leg_odometry_holds_at_every_gait_phase(good_gyro_laps):
+    """A gap in the leg velocities longer than ``MAX_GAP_S`` (no foot qualified around a touchdown) that
+    took 15 % of a keyframe interval left the interval's leg-odometry factor 9 mm short at 20 sigma, as long
+    as 80 % was covered; and a keyframe inside such a gap got a leg velocity interpolated straight across
+    it. Which intervals meet the gaps depends on the gait's phase against the keyframes. Graph ATE [cm]
+    at the four phases, ekf 0.11 / 0.13 / 0.17 / 0.19: before 0.35 / 0.84 / 0.49 / 0.39, now 0.30 /
+    0.28 / 0.19 / 0.36. The graph is still behind the ekf here (docs/sweep.md)."""
+    ate = {s: m["graph"]["ate_rmse_m"] for s, m in good_gyro_laps.items()}
+    assert max(ate.values()) < 0.0045, ate
+    assert sum(ate.values()) / len(ate) < 0.0035, ate

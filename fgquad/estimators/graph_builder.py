@@ -13,7 +13,9 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
                terrain (optional, flat ground): z of L(e) at the first footholds' height
                leg velocity on (X(k), V(k))
                standstill: X(k−1) → X(k) no motion, when the robot stood still in between
-                 (the interval's last joint sample and ``STANDSTILL_FRACTION`` of them at a standstill)
+                 (the interval's last joint sample and ``STANDSTILL_FRACTION`` of them at a standstill);
+                 else zero rate: the mean gyro over the interval's joint samples at a standstill is
+                 the gyro part of B(k−1), as the ekf's zero-rate update takes it per joint sample
                priors on X, V, B at the first keyframe (or a rebuild), from the EKF
                LiDAR: the scan-to-map pose as a robust prior on X(k) at the scan's time;
                without a map, the scan-to-scan increment as a between on X(k') → X(k)
@@ -77,6 +79,7 @@ log = logging.getLogger(__name__)
 # default simulation read above 0.02 m/s), and requiring all of them left 3 of the 10 standing
 # intervals before the walk, so the gyro bias the static window left was barely corrected.
 STANDSTILL_FRACTION = 0.8
+ZERO_RATE_FLOOR = 1.0e-4  # [rad/s] under the zero-rate factor's standard deviation (the ekf's, ``LegOdometryEkf._standstill``)
 
 
 @dataclass
@@ -139,6 +142,7 @@ class Keyframe:
     start_gyro_R: np.ndarray | None = None  # ... and at t_(k-1)
     displacement: LegDisplacement | None = None  # the preintegrated leg odometry of the interval into t_k
     standstill: bool = False  # the robot stood still over the whole interval into this keyframe
+    zero_rate: tuple[np.ndarray, float] | None = None  # (mean gyro [rad/s], seconds) over the interval's standstill joint samples
     episode_flags: tuple[list[bool], list[bool]] | None = None  # (broken, slipped) per foot since the previous keyframe
 
 
@@ -188,7 +192,10 @@ class KeyframeBuilder:
             correlated over the differentiator window, so their independent sum is optimistic).
         leg_odometry_adaptive: also times the ekf's online leg-noise factor (``on_leg``'s
             ``leg_noise_factor``: what the innovations say the legs are worth on this robot and log).
-        leg_odometry_min_coverage: the fraction of the interval the leg velocities must cover.
+        leg_odometry_min_coverage: the fraction of the interval the leg velocities must cover (the
+            displacement of an uncovered part is missing from the factor, not in its covariance: a
+            gap in the leg velocities longer than ``MAX_GAP_S`` over 15 ms of an interval at 0.6 m/s
+            left it 9 mm short, 20σ; so nearly all of it).
         standstill_sigmas: (rotation [rad], translation [m]) of the zero-motion factor between
             keyframes when the robot stood still over the interval (the graph's version of
             the ekf's zero-rate update); None: off.
@@ -216,12 +223,12 @@ class KeyframeBuilder:
         slip_sigma_m: float = 0.05,
         leg_velocity: bool = True,
         leg_velocity_noise_scale: float = 1.0,
-        standstill_sigmas: tuple[float, float] | None = (1.0e-4, 1.0e-3),
+        standstill_sigmas: tuple[float, float] | None = (1.0e-5, 1.0e-3),
         slip_handling: bool = True,
         leg_odometry: bool = True,
         leg_odometry_noise_scale: float = 2.0,
         leg_odometry_adaptive: bool = True,
-        leg_odometry_min_coverage: float = 0.8,
+        leg_odometry_min_coverage: float = 0.99,
         terrain_sigma_m: float | None = None,
         lidar_kernel: str | None = "huber",
         lidar_kernel_k: float = 1.345,
@@ -273,6 +280,8 @@ class KeyframeBuilder:
         self._broken = [True] * self.n_feet  # left stance (or history restarted) since the last keyframe's sample
         self._slipped = [False] * self.n_feet  # flagged slipping since the last keyframe's sample
         self._still = [0, 0, False]  # since the last keyframe closed: joint samples at a standstill, all of them, the latest's flag
+        self._rate = [np.zeros(3), 0.0]  # gyro sum · dt and seconds since the last joint sample
+        self._still_rate = [np.zeros(3), 0.0]  # ... over the joint samples at a standstill since the last keyframe closed
         self._seen_sample: KinematicSample | None = None
         self._seen_leg: LegVelocity | None = None
         self._seen_fused: tuple[float, tuple[np.ndarray, np.ndarray] | None] | None = None
@@ -290,7 +299,7 @@ class KeyframeBuilder:
         self.counters: dict[str, int] = {
             "keyframes": 0, "contact_factors": 0, "footholds": 0, "slip_splits": 0,
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
-            "standstill_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
+            "standstill_factors": 0, "zero_rate_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
             "terrain_factors": 0, "lidar_pose_factors": 0, "lidar_between_factors": 0, "lidar_results_without_keyframe": 0,
             "keyframe_requests_dropped": 0,  # scans and images announced at a time no keyframe has (an IMU gap, stall)
         }  # and tag_pose_factors, tag_results_without_keyframe once there are tag results
@@ -333,6 +342,7 @@ class KeyframeBuilder:
         self._slipped = [False] * self.n_feet
         self._open_displacement = LegDisplacement()
         self._scan_keyframes.clear()
+        self._rate = [np.zeros(3), 0.0]
         while self._scan_ends and self._scan_ends[0] < stamp_s - 1e-9:  # in the IMU gap or stall (or before the start):
             self._scan_ends.popleft()  # no keyframe has its time; the result will count as without a keyframe
             self.counters["keyframe_requests_dropped"] += 1
@@ -344,6 +354,9 @@ class KeyframeBuilder:
         """One IMU interval of mean-value samples (IMU frame) ending at ``stamp_s`` into the open interval;
         ``omega`` is the gyro sample at ``stamp_s``."""
         self.pim.integrateMeasurement(f_mean, omega_mean, dt)
+        rate = self._rate
+        rate[0] = rate[0] + omega_mean * dt
+        rate[1] += dt
         if self.use_leg_odometry:
             self._gyro_R = self._gyro_R @ gtsam.Rot3.Expmap((omega_mean - self._bias_gyro) * dt).matrix()
             hist = self._gyro
@@ -471,6 +484,9 @@ class KeyframeBuilder:
         flagged, total, latest = self._still
         kf.standstill = pim is not None and latest and total > 0 and flagged >= STANDSTILL_FRACTION * total
         self._still = [0, 0, False]
+        rate_sum, rate_s = self._still_rate
+        kf.zero_rate = (rate_sum / rate_s, rate_s) if pim is not None and rate_s > 0.0 else None
+        self._still_rate = [np.zeros(3), 0.0]
         self.pending.append(kf)
         self.pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, guess.bias)
         self.last_stamp_s = stamp_s
@@ -503,6 +519,10 @@ class KeyframeBuilder:
         still[0] += leg_sample.standstill
         still[1] += 1
         still[2] = leg_sample.standstill
+        if leg_sample.standstill:  # the gyro since the previous joint sample read the bias alone
+            self._still_rate[0] = self._still_rate[0] + self._rate[0]
+            self._still_rate[1] += self._rate[1]
+        self._rate = [np.zeros(3), 0.0]
         sample = leg_sample.kinematics
         if sample is not None and sample is not self._seen_sample:
             before, self._seen_sample = self._seen_sample, sample
@@ -522,7 +542,10 @@ class KeyframeBuilder:
                 self._integrate_leg(t, self._seen_fused[1])
             for kf in self.pending:
                 if kf.leg is None and _near_after(t, kf.stamp_s, self.period_s):
-                    kf.leg = _interpolate_velocity(before, self._seen_fused, kf.stamp_s)
+                    if before is not None and self._leg_dt is not None and t - before[0] > 1.5 * self._leg_dt:
+                        kf.leg = _ACROSS_GAP  # a straight line across a gap misses the touchdown's fall and rise
+                    else:
+                        kf.leg = _interpolate_velocity(before, self._seen_fused, kf.stamp_s)
                     break
 
     def _integrate_leg(self, t: float, fused: tuple[np.ndarray, np.ndarray] | None) -> None:
@@ -643,6 +666,12 @@ class KeyframeBuilder:
             # the base did not move: no rotation (this observes the gyro bias, yaw's included) and no translation
             kf.factors.add(factors.make_pose_between_factor((X(k - 1), X(k)), gtsam.Pose3(), np.diag(self.standstill_sigmas) ** 2))
             self.counters["standstill_factors"] += 1
+        elif kf.zero_rate is not None and kf.pim is not None and self.standstill_sigmas is not None:
+            # part of the interval at a standstill (its start or end, or a flicker of the speed test): those
+            # samples' gyro mean is the bias (white noise σ_g²/T, and the ekf's 1e-4 rad/s floor)
+            mean, seconds = kf.zero_rate
+            kf.factors.add(factors.make_zero_rate_factor(B(k - 1), mean, self.gyro_noise**2 / seconds + ZERO_RATE_FLOOR**2))
+            self.counters["zero_rate_factors"] += 1
         self._add_contacts(kf)
         self._add_leg_velocity(kf)
         self._add_leg_odometry(kf)
@@ -706,7 +735,7 @@ class KeyframeBuilder:
     def _add_leg_velocity(self, kf: Keyframe) -> None:
         if not self.use_leg_velocity:
             return
-        if kf.leg is None:
+        if kf.leg is None or kf.leg is _ACROSS_GAP:
             self.counters["keyframes_without_leg_velocity"] += 1
             return
         base_v, cov = kf.leg
@@ -714,6 +743,14 @@ class KeyframeBuilder:
         cov_imu = self.leg_velocity_scale * (self.imu_R_base @ cov @ self.imu_R_base.T)
         kf.factors.add(factors.make_leg_velocity_factor((X(kf.index), V(kf.index)), imu_v, cov_imu))
         self.counters["leg_velocity_factors"] += 1
+
+
+# A keyframe whose time falls in a gap of the leg velocities (no foot qualified around a touchdown): it
+# gets no leg-velocity factor (the leg odometry bridges the gap with the accelerometer's shape). Linear
+# interpolation across the gap was biased the same way at every touchdown that met a keyframe: with the
+# gait's events on the keyframe grid (a 0.3 s trot phase, keyframes at 10 Hz) the graph ended 2-3x the
+# ekf's error on a lap with a good gyro.
+_ACROSS_GAP = (np.zeros(3), np.eye(3))
 
 
 def _first(entry: tuple) -> float:

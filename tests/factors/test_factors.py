@@ -246,3 +246,20 @@ def test_imu_factor_zero_at_true_motion_and_jacobians(rng):
     wrong.update(V(1), state.velocity() + 0.1)
     assert factor.error(wrong) > 100.0 * max(factor.error(values), 1e-6)
     assert_jacobians_match(factor, wrong, atol=1e-4)
+
+
+def test_zero_rate_factor_weighs_the_gyro_bias_only(rng):
+    """The mean gyro at a standstill is the gyro part of the bias; the accelerometer part stays free."""
+    for _ in range(N_DRAWS):
+        bias = gtsam.imuBias.ConstantBias(rng.normal(0.0, 0.05, 3), rng.normal(0.0, 0.003, 3))
+        values = gtsam.Values()
+        values.insert(B(1), bias)
+        factor = factors.make_zero_rate_factor(B(1), bias.gyroscope(), 1.0e-8)
+        assert np.allclose(factor.unwhitenedError(values), 0.0, atol=1e-15)
+        off = factors.make_zero_rate_factor(B(1), bias.gyroscope() + np.array([1e-4, 0.0, -2e-4]), 1.0e-8)
+        np.testing.assert_allclose(off.unwhitenedError(values), [-1e-4, 0.0, 2e-4], atol=1e-12)
+        assert off.error(values) == pytest.approx(0.5 * (1e-8 + 4e-8) / 1e-8)
+        assert_jacobians_match(off, values)
+        moved = gtsam.Values()
+        moved.insert(B(1), gtsam.imuBias.ConstantBias(bias.accelerometer() + 1.0, bias.gyroscope()))
+        assert off.error(moved) == pytest.approx(off.error(values))  # the accelerometer bias is not its business

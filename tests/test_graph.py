@@ -302,6 +302,53 @@ def test_a_scan_announced_inside_an_imu_gap_gets_no_keyframe(go1_robot):
     assert builder.keyframe_index_of(1.5) == builder.next_index - 1
 
 
+def _factors(keyframe) -> list:
+    graph = keyframe.factors
+    return [graph.at(i) for i in range(graph.size()) if graph.exists(i)]
+
+
+def test_the_standstill_samples_of_a_partly_still_interval_give_a_zero_rate_factor(go1_robot):
+    """An interval that misses the whole-interval standstill test still gives the gyro bias what its
+    standstill joint samples saw: the mean gyro over just those samples (not over the moving ones), on
+    B(k-1), with variance sigma_g^2 / T; an interval still throughout gets the zero-motion factor instead."""
+    from gtsam.symbol_shorthand import B
+
+    from fgquad.estimators.graph import make_keyframe_builder
+    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
+    from fgquad.frontend.samples import LegSample
+
+    builder = make_keyframe_builder(load_config(), go1_robot)
+    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
+    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
+    builder.restart(1.0, guess, prior, np.zeros(3))
+    still_rate, moving_rate = np.array([1e-3, -2e-3, 3e-3]), np.array([0.0, 0.0, 0.5])
+    feet = np.zeros((len(go1_robot.foot_names), 3))
+
+    def run(t0: float, still_from: float) -> None:
+        for i in range(1, 41):  # 400 Hz IMU, a joint sample every fourth (100 Hz)
+            t = t0 + i * 0.0025
+            omega = still_rate if t > still_from + 1e-9 else moving_rate
+            builder.integrate(t, omega, np.array([0.0, 0.0, 9.81]), 0.0025, omega)
+            if i % 4 == 0:
+                builder.on_leg(LegSample(t, {}, None, None, feet, np.zeros(3), standstill=t > still_from + 1e-9), frozenset())
+        builder.close_keyframe(t0 + 0.1, guess, np.zeros(3))
+
+    run(1.0, still_from=1.05)  # moving, then still for the second half
+    run(1.1, still_from=0.0)  # still throughout
+    built = builder.ready(10.0)
+    assert [kf.index for kf in built] == [0, 1, 2]
+    zero_rate = [f for f in _factors(built[1]) if list(f.keys()) == [B(0)] and f.dim() == 3]
+    assert len(zero_rate) == 1 and builder.counters["zero_rate_factors"] == 1
+    values = gtsam.Values()
+    values.insert(B(0), gtsam.imuBias.ConstantBias())
+    np.testing.assert_allclose(-zero_rate[0].unwhitenedError(values), still_rate, atol=1e-12)  # the still half only
+    sigma_g = builder.gyro_noise
+    expected_sigma = np.sqrt(sigma_g**2 / 0.05 + 1e-4**2)
+    np.testing.assert_allclose(zero_rate[0].unwhitenedError(values) / zero_rate[0].whitenedError(values), expected_sigma, rtol=1e-9)
+    assert builder.counters["standstill_factors"] == 1  # the second interval
+    assert not [f for f in _factors(built[2]) if list(f.keys()) == [B(1)] and f.dim() == 3]
+
+
 # ----------------------------------------------------------------------------- with a good gyro
 
 

@@ -79,7 +79,10 @@ log = logging.getLogger(__name__)
 # default simulation read above 0.02 m/s), and requiring all of them left 3 of the 10 standing
 # intervals before the walk, so the gyro bias the static window left was barely corrected.
 STANDSTILL_FRACTION = 0.8
-ZERO_RATE_FLOOR = 1.0e-4  # [rad/s] under the zero-rate factor's standard deviation (the ekf's, ``LegOdometryEkf._standstill``)
+ZERO_RATE_FLOOR = 1.0e-4  # [rad/s] under the zero-rate factor's standard deviation (the ekf's, ``LegOdometryEkf._standstill``),
+# and times the interval under the standstill factor's rotation sigma (an interval longer than 0.1 s)
+GAP_SPACINGS = 2.5  # a keyframe's leg velocity is across a gap when its neighbours are this many usual spacings apart
+# (two samples or more missing: jittered stamps and one lost sample stay under it)
 
 
 @dataclass
@@ -301,6 +304,7 @@ class KeyframeBuilder:
             "leg_velocity_factors": 0, "keyframes_without_kinematics": 0, "keyframes_without_leg_velocity": 0,
             "standstill_factors": 0, "zero_rate_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
             "terrain_factors": 0, "lidar_pose_factors": 0, "lidar_between_factors": 0, "lidar_results_without_keyframe": 0,
+            "leg_velocity_across_gap": 0,  # keyframes in a gap of the leg velocities: no velocity factor (of keyframes_without_leg_velocity)
             "keyframe_requests_dropped": 0,  # scans and images announced at a time no keyframe has (an IMU gap, stall)
         }  # and tag_pose_factors, tag_results_without_keyframe once there are tag results
 
@@ -542,8 +546,9 @@ class KeyframeBuilder:
                 self._integrate_leg(t, self._seen_fused[1])
             for kf in self.pending:
                 if kf.leg is None and _near_after(t, kf.stamp_s, self.period_s):
-                    if before is not None and self._leg_dt is not None and t - before[0] > 1.5 * self._leg_dt:
+                    if before is not None and self._leg_dt is not None and t - before[0] > GAP_SPACINGS * self._leg_dt:
                         kf.leg = _ACROSS_GAP  # a straight line across a gap misses the touchdown's fall and rise
+                        self.counters["leg_velocity_across_gap"] += 1
                     else:
                         kf.leg = _interpolate_velocity(before, self._seen_fused, kf.stamp_s)
                     break
@@ -664,7 +669,9 @@ class KeyframeBuilder:
             kf.factors.add(factors.make_imu_factor((X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k)), kf.pim))
         if kf.standstill and self.standstill_sigmas is not None:
             # the base did not move: no rotation (this observes the gyro bias, yaw's included) and no translation
-            kf.factors.add(factors.make_pose_between_factor((X(k - 1), X(k)), gtsam.Pose3(), np.diag(self.standstill_sigmas) ** 2))
+            sigmas = list(self.standstill_sigmas)
+            sigmas[:3] = [max(s, ZERO_RATE_FLOOR * (t - kf.prev_stamp_s)) for s in sigmas[:3]]  # the ekf's rate floor over the interval
+            kf.factors.add(factors.make_pose_between_factor((X(k - 1), X(k)), gtsam.Pose3(), np.diag(sigmas) ** 2))
             self.counters["standstill_factors"] += 1
         elif kf.zero_rate is not None and kf.pim is not None and self.standstill_sigmas is not None:
             # part of the interval at a standstill (its start or end, or a flicker of the speed test): those

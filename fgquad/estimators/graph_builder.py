@@ -673,7 +673,7 @@ class KeyframeBuilder:
             sigmas[:3] = [max(s, ZERO_RATE_FLOOR * (t - kf.prev_stamp_s)) for s in sigmas[:3]]  # the ekf's rate floor over the interval
             kf.factors.add(factors.make_pose_between_factor((X(k - 1), X(k)), gtsam.Pose3(), np.diag(sigmas) ** 2))
             self.counters["standstill_factors"] += 1
-        elif kf.zero_rate is not None and kf.pim is not None and self.standstill_sigmas is not None:
+        elif kf.zero_rate is not None and self.standstill_sigmas is not None:  # (only set on an interval with IMU)
             # part of the interval at a standstill (its start or end, or a flicker of the speed test): those
             # samples' gyro mean is the bias (white noise σ_g²/T, and the ekf's 1e-4 rad/s floor)
             mean, seconds = kf.zero_rate

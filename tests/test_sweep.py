@@ -1,9 +1,10 @@
-"""fgquad sweep: grid expansion and naming, cell durations, failing cells reported by name,
+"""fgquad sweep: grid expansion and naming, grids that extend others, cell durations, failing cells reported by name,
 and a tiny sweep end to end on a local Dask cluster (two cells, ekf and graph)."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import subprocess
@@ -15,6 +16,7 @@ import pytest
 import yaml
 from conftest import CONFIGS
 
+from fgquad.config import deep_merge
 from fgquad.sim.path import make_path
 from fgquad.sim.simulator import RAMP_S, Simulator
 from fgquad.sweep import GridError, load_grid, run_sweep
@@ -75,6 +77,90 @@ def test_a_bad_grid_is_one_error_naming_what_is_wrong(tmp_path, grid, needle):
     with pytest.raises(GridError, match=needle):
         load_grid(write_grid(tmp_path, grid))
 
+
+
+def write_yaml(path: Path, data: dict) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_extends_merges_the_file_over_its_base_dicts_by_key_and_lists_whole(tmp_path):
+    write_yaml(tmp_path / "root.yaml", {
+        "estimators": ["ekf", "graph", "batch"],
+        "overrides": {"sim": {"path": {"size_m": 2.0, "laps": 1.0}, "imu": {"gyro_noise": 1e-3}}},
+        "axes": {"speed": {"slow": {"sim": {"path": {"speed_mps": 0.2}}}, "fast": {"sim": {"path": {"speed_mps": 0.5}}}}},
+        "seed": [0, 1],
+        "rules": [{"when": {"speed": "fast"}, "set": {"sim": {"gait": {"swing_s": 0.25}}}}],
+        "logs": [{"name": "lap", "log": "{data}/go1_square/go1_square.mcap"}],
+    })
+    write_yaml(tmp_path / "mid.yaml", {"extends": "root.yaml", "estimators": ["ekf"], "seed": 3,
+                                       "overrides": {"sim": {"imu": {"gyro_noise": 1e-4}}}})
+    g = load_grid(write_yaml(tmp_path / "top.yaml", {
+        "extends": "mid.yaml",  # a chain: top over mid over root
+        "axes": {"speed": {"fast": {"sim": {"path": {"speed_mps": 0.6}}}, "medium": {"sim": {"path": {"speed_mps": 0.35}}}}},
+        "rules": [],
+        "logs": [],  # the base's real logs dropped
+    }))
+    assert g.config.estimators == ["ekf"] and g.config.seed == [3]  # a list given replaces the base's
+    assert g.axis_names == ["speed", "seed"]
+    assert [c.name for c in g.cells] == ["slow-seed3", "fast-seed3", "medium-seed3"]  # an axis merges value by value
+    by_name = {c.name: c for c in g.cells}
+    assert by_name["fast-seed3"].overrides == {"sim": {"path": {"size_m": 2.0, "laps": 1.0, "speed_mps": 0.6},
+                                                       "imu": {"gyro_noise": 1e-4}, "seed": 3}}  # no rule left
+    assert load_grid(tmp_path / "mid.yaml").cells[-1].name == "lap"  # mid keeps root's log and rules
+    assert load_grid(tmp_path / "mid.yaml").cells[1].overrides["sim"]["gait"] == {"swing_s": 0.25}
+
+
+def test_a_base_grids_paths_stay_relative_to_its_own_folder(tmp_path):
+    robot = {"name": "tiny", "urdf": "tiny.urdf"}
+    write_yaml(tmp_path / "base" / "robots" / "tiny.yaml", robot)
+    write_yaml(tmp_path / "other" / "robots" / "tiny.yaml", {**robot, "name": "other_tiny"})
+    write_yaml(tmp_path / "base" / "grid.yaml", {
+        "base": "scenario.yaml",
+        "overrides": {"robot_file": "robots/tiny.yaml"},
+        "axes": {"robot": {"go1": {"scenario": "go1.yaml"}, "tiny": {"robot_file": "robots/tiny.yaml"}}},
+        "logs": [{"name": "lap", "log": "lap.mcap", "config": "lap.yaml", "overrides": {"robot_file": "robots/tiny.yaml"}},
+                 {"name": "shared", "log": "{data}/go1_square/go1_square.mcap"}],
+    })
+    g = load_grid(write_yaml(tmp_path / "other" / "grid.yaml", {
+        "extends": "../base/grid.yaml",
+        "axes": {"robot": {"mine": {"scenario": "mine.yaml"}}},
+        "rules": [{"when": {"robot": "mine"}, "set": {"robot_file": "robots/tiny.yaml"}}],  # the extending file's own
+    }))
+    base, other = tmp_path / "base", tmp_path / "other"
+    go1, tiny, mine, lap, shared = g.cells
+    assert go1.scenario == str(base / "go1.yaml") and tiny.scenario == str(base / "scenario.yaml")
+    assert mine.scenario == str(other / "mine.yaml")
+    assert go1.overrides["robot"] == {"name": "tiny", "urdf": str(base / "robots" / "tiny.urdf")}
+    assert mine.overrides["robot"]["name"] == "other_tiny"
+    assert (lap.log, lap.scenario) == (str(base / "lap.mcap"), str(base / "lap.yaml")) and lap.overrides["robot"]["name"] == "tiny"
+    assert shared.log.endswith("go1_square/go1_square.mcap") and "{data}" not in shared.log and "base" not in shared.log
+
+
+@pytest.mark.parametrize(("files", "needle"), [
+    ({"a.yaml": {"extends": "b.yaml"}, "b.yaml": {"extends": "a.yaml"}}, r"extends makes a cycle: .*a\.yaml -> .*b\.yaml -> .*a\.yaml"),
+    ({"a.yaml": {"extends": "a.yaml"}}, r"extends makes a cycle: .*a\.yaml -> .*a\.yaml"),
+    ({"a.yaml": {"extends": "none.yaml"}}, r"grid file not found: .*none\.yaml \(extended by .*a\.yaml\)"),
+    ({"a.yaml": {"extends": "b.yaml"}, "b.yaml": {"axes": {"robot": {"go1": {}}}, "estimator": ["ekf"]}},
+     r"b\.yaml: estimator: unknown key \(extended by .*a\.yaml\)"),
+    ({"a.yaml": {"extends": ["b.yaml"]}}, r"a\.yaml: extends: the path of another grid file"),
+])
+def test_an_extends_cycle_or_a_bad_base_is_one_error_naming_the_files(tmp_path, files, needle):
+    for name, grid in files.items():
+        write_yaml(tmp_path / name, grid)
+    with pytest.raises(GridError, match=needle):
+        load_grid(tmp_path / "a.yaml")
+
+
+def test_the_good_gyro_grid_is_the_standard_simulated_cells_with_a_better_gyro():
+    standard = load_grid(CONFIGS / "sweeps" / "standard.yaml")
+    good = load_grid(CONFIGS / "sweeps" / "good_gyro.yaml")
+    gyro = {"sim": {"imu": {"gyro_noise": 1.0e-4}}, "imu_noise": {"gyro_noise": 1.0e-4}}
+    simulated = [c for c in standard.cells if c.log is None]
+    assert len(simulated) == 72 and len(standard.cells) == 73
+    assert good.cells == [dataclasses.replace(c, overrides=deep_merge(c.overrides, gyro)) for c in simulated]
+    assert good.config.estimators == ["ekf", "graph", "batch"] and good.axis_names == standard.axis_names
 
 def test_a_cell_lasts_its_standing_its_path_at_its_speed_its_last_steps_and_a_tail(tmp_path):
     grid = write_grid(tmp_path, {

@@ -4,7 +4,9 @@ A grid is a base scenario, named axes whose values are config overrides (deep-me
 dicts, in axis order), a ``seed`` axis, rules that patch the cells they match, and real
 logs with their configs. ``expand`` turns it into :class:`CellSpec` s, the product of the
 axes then the logs, each named by its labels (``go1-trot-0.2-seed0``). Paths in the file
-are relative to it; ``{data}`` in a log path is the shared data folder. See docs/sweep.md.
+are relative to it; ``{data}`` in a log path is the shared data folder. ``extends: OTHER.yaml``
+deep-merges the file over another grid (lists replaced whole), whose own paths stay relative
+to that grid. See docs/sweep.md.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ class DurationConfig(ConfigModel):
 
 
 class GridConfig(ConfigModel):
-    """The grid file (docs/sweep.md)."""
+    """The grid file (docs/sweep.md); its ``extends`` key is read, and merged, before this model."""
 
     base: str | None = None  # scenario YAML under every simulated cell; None: the code defaults
     estimators: list[str] = Field(default_factory=lambda: ["ekf", "graph"])
@@ -113,32 +115,87 @@ class Grid:
 
 
 def load_grid(path: str | Path) -> Grid:
-    """Read and expand a grid file.
+    """Read and expand a grid file, merged over the grids it ``extends``.
 
     Raises:
-        GridError: unreadable file, unknown key, clashing cell names, a rule naming an unknown axis.
+        GridError: unreadable file, unknown key, clashing cell names, a rule naming an unknown axis,
+            an ``extends`` cycle or a base grid that cannot be read (each naming the file).
     """
     path = Path(path)
+    config = _validate(_read_grid(path, ()), path)
+    axis_names = [*config.axes, *([SEED_AXIS] if config.seed else [])]
+    cells = expand(config, path.parent)
+    return Grid(path, config, axis_names, cells)
+
+
+def _read_grid(path: Path, extended_by: tuple[Path, ...]) -> dict[str, Any]:
+    """The file's settings, validated, its paths absolute, deep-merged over the grid it extends.
+
+    Args:
+        path: the grid file.
+        extended_by: the files that extend it, nearest last (empty for the grid being loaded).
+    """
+    by = f" (extended by {extended_by[-1]})" if extended_by else ""
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
-        raise GridError(f"grid file not found: {path}") from None
+        raise GridError(f"grid file not found: {path}{by}") from None
     except yaml.YAMLError as exc:
-        raise GridError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+        raise GridError(f"{path}: not valid YAML ({exc.__class__.__name__}){by}") from None
     if not isinstance(data, dict):
-        raise GridError(f"{path}: top level must be a mapping")
+        raise GridError(f"{path}: top level must be a mapping{by}")
     if isinstance(data.get("seed"), int):
         data["seed"] = [data["seed"]]
+    extends = data.pop("extends", None)
+    _validate(data, path, by)
+    _make_paths_absolute(data, path.parent)
+    if extends is None:
+        return data
+    if not isinstance(extends, str):
+        raise GridError(f"{path}: extends: the path of another grid file")
+    base = (path.parent / extends).resolve()
+    chain = (*extended_by, path)
+    if base in {p.resolve() for p in chain}:
+        files = " -> ".join(str(p) for p in (*chain, base))
+        raise GridError(f"extends makes a cycle: {files}")
+    return deep_merge(_read_grid(base, chain), data)
+
+
+def _validate(data: dict[str, Any], path: Path, by: str = "") -> GridConfig:
     try:
-        config = GridConfig.model_validate(data)
+        return GridConfig.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
         where = ".".join(str(p) for p in err["loc"]) or "<root>"
         what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-        raise GridError(f"{path}: {where}: {what}") from None
-    axis_names = [*config.axes, *([SEED_AXIS] if config.seed else [])]
-    cells = expand(config, path.parent)
-    return Grid(path, config, axis_names, cells)
+        raise GridError(f"{path}: {where}: {what}{by}") from None
+
+
+def _make_paths_absolute(data: dict[str, Any], folder: Path) -> None:
+    """A validated grid's relative paths resolved against its folder, in place, so that they keep
+    their meaning when the grid is merged under a file elsewhere. ``{data}`` log paths are left as
+    they are (the shared data folder is nobody's relative path)."""
+
+    def robot_file(overrides: dict[str, Any]) -> None:
+        if "robot_file" in overrides:
+            overrides["robot_file"] = _path(str(overrides["robot_file"]), folder)
+
+    if data.get("base") is not None:
+        data["base"] = _path(data["base"], folder)
+    robot_file(data.get("overrides", {}))
+    for values in data.get("axes", {}).values():
+        for value in values.values():
+            if "scenario" in value:
+                value["scenario"] = _path(str(value["scenario"]), folder)
+            robot_file(value)
+    for rule in data.get("rules", []):
+        robot_file(rule["set"])
+    for entry in data.get("logs", []):
+        if "{data}" not in entry["log"]:
+            entry["log"] = _path(entry["log"], folder)
+        if entry.get("config") is not None:
+            entry["config"] = _path(entry["config"], folder)
+        robot_file(entry.get("overrides", {}))
 
 
 def expand(grid: GridConfig, folder: Path) -> list[CellSpec]:

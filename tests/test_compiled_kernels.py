@@ -465,6 +465,31 @@ def test_jacobian_velocity_kernel_matches_the_equations(rng, rolling):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.parametrize("lag", [0, 2, 4])
+def test_slope_derivative_kernel_is_the_differentiators_line_on_a_ring(rng, lag):
+    """q̇ and Σ c² from the window's rows of a ring that wraps inside the window: the first-order
+    least-squares weights (LeastSquaresDifferentiator.weights) on the same stamps."""
+    from fgquad.frontend.differentiator import LeastSquaresDifferentiator
+
+    H, n, nq = 13, 5, 12
+    stamps = np.cumsum(rng.uniform(0.0015, 0.0035, size=40))  # jittered stamps
+    q = rng.normal(size=(40, nq))
+    for last in (39, 38, 27):  # the window 35..39 wraps the ring (rows 9..12, 0)
+        ring_t, ring_q = np.zeros(H), np.zeros((H, nq))
+        for k in range(last + 1):  # sample k in row k % H, up to the newest
+            ring_t[k % H], ring_q[k % H] = stamps[k], q[k]
+        qd, gain = leg_kernels.slope_derivative_kernel(ring_t, ring_q, last, n, lag)
+        c = LeastSquaresDifferentiator(n, 1, lag).weights(stamps[last - n + 1 : last + 1])
+        np.testing.assert_allclose(qd, c @ q[last - n + 1 : last + 1], rtol=1e-12, atol=1e-9)
+        assert gain == pytest.approx(float(c @ c), rel=1e-12)
+        t_eval = stamps[last - lag]
+        line = rng.normal(size=nq)  # exact on a line through any offset
+        ring_line = ring_q.copy()
+        for k in range(last - n + 1, last + 1):
+            ring_line[k % H] = 3.0 + line * (stamps[k] - t_eval)
+        np.testing.assert_allclose(leg_kernels.slope_derivative_kernel(ring_t, ring_line, last, n, lag)[0], line, rtol=1e-9)
+
+
 def test_roll_kernel_matches_the_equations(rng):
     """s ← s − dθ × s + r (dφ × u), dφ = dθ + ½ (J_ω(k−1) + J_ω(k)) Δq; anchors a = c − s; feet not in stance at both: s = 0."""
     F, n, nq = 4, 3, 12

@@ -538,10 +538,9 @@ class LegOdometryEkf:
         if not feet:
             self._counters["leg_updates_all_slipping"] += 1
             return
-        per_v, per_cov = leg.per_foot_v, leg.per_foot_cov
         status, slipping, p, v, R, b_a, b_g, P = leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, lx, ly, lz,
-            np.array([per_v[ft] for ft in feet]), np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
+            leg.foot_v, leg.foot_cov, self.base_R_imu, self._B_is_identity,
             self.leg_noise_scale * self.adaptive_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
             not self.leg_heading_update,
         )
@@ -601,16 +600,13 @@ class LegOdometryEkf:
         the legs instead of locking itself out."""
         f = self.filter
         hx, hy, hz = (0.0, 0.0, 0.0) if past is None else past
-        feet = leg.feet
-        per_v, per_cov = leg.per_foot_v, leg.per_foot_cov
-        zs = np.array([per_v[ft] for ft in feet])
         disagreement = float(np.linalg.norm(leg.base_v - (f.R.T @ f.v)))
         P = f.P.copy()
         P[3:6, 3:6] += np.eye(3) * max(disagreement, self.slip_speed) ** 2
         f.P = P
         status, _, p, v, R, b_a, b_g, P = leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, *lever,
-            zs, np.array([per_cov[ft] for ft in feet]), self.base_R_imu, self._B_is_identity,
+            leg.foot_v, leg.foot_cov, self.base_R_imu, self._B_is_identity,
             self.leg_noise_scale * self.adaptive_scale, self.slip_speed, False, f.gate(3), False,
         )
         if status == UPDATE_ACCEPTED:

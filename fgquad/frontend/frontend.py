@@ -195,7 +195,7 @@ class FrontEnd:
             omega_base, world_R_base = self._imu.imu_omega - gyro_bias, world_R_imu
         else:
             omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
-        leg = self.leg.update(js, omega_base, stance, world_R_base)
+        leg = self.leg.update(js, omega_base, stance, world_R_base, self._q)
         feet_now = (self.leg.base_p_feet, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
         feet_before, self._prev_feet = self._prev_feet, feet_now
         bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base, world_R_imu, gyro_bias) if bridging else None

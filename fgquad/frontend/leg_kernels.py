@@ -48,6 +48,37 @@ def roll_kernel(stance1, stance0, contact, J1, J0, q1, q0, cols, w0, w1, u0, u1,
 
 
 @njit(cache=True)
+def slope_derivative_kernel(stamps, q, last, n, lag):  # noqa: ANN001, ANN202
+    """q̇ at sample ``last − lag`` from the line fitted to the ``n`` samples ending at ``last``, and Σ c_i².
+
+    The first-order :meth:`fgquad.frontend.differentiator.LeastSquaresDifferentiator.weights`
+    (c_i = d_i / Σ d_j², d_i the stamps' deviations from their mean, relative to the
+    evaluation stamp) on rings: row ``k % len(stamps)`` of ``stamps`` (H,) and ``q`` (H, nq)
+    holds sample k. Returns (q̇ (nq,), Σ c_i²), var(q̇_j) = σ_q² Σ c_i².
+    """
+    H, nq = q.shape
+    first = last - n + 1
+    ref = stamps[(last - lag) % H]
+    mean = 0.0
+    for i in range(n):
+        mean += stamps[(first + i) % H] - ref
+    mean /= n
+    dd = 0.0
+    for i in range(n):
+        d = stamps[(first + i) % H] - ref - mean
+        dd += d * d
+    qd = np.zeros(nq)
+    gain = 0.0
+    for i in range(n):
+        row = (first + i) % H
+        c = (stamps[row] - ref - mean) / dd
+        gain += c * c
+        for j in range(nq):
+            qd[j] += c * q[row, j]
+    return qd, gain
+
+
+@njit(cache=True)
 def jacobian_velocity_kernel(feet, jac, contact, up, radius, rolling, cols, qd, omega, qd_var, floor, gyro_var):  # noqa: ANN001, ANN202
     """−(J_c q̇ + ω × c) and σ² J_c J_cᵀ per stance foot, fused (:func:`_fuse_kernel`): (v, cov, per_v, per_cov)."""
     m, n = feet.shape[0], cols.shape[1]

@@ -75,6 +75,7 @@ from fgquad.frontend.leg_kernels import (
     fuse_kernel,
     jacobian_velocity_kernel,
     roll_kernel,
+    slope_derivative_kernel,
 )
 from fgquad.measurements import JointState, all_finite
 from fgquad.robot.kinematics import chain_kinematics
@@ -114,8 +115,9 @@ class LegVelocity:
         base_v: base linear velocity in the base frame [m/s], fused over ``feet``.
         covariance: (3, 3) of ``base_v``.
         feet: the stance feet used.
-        per_foot_v: each stance foot's own estimate of ``base_v`` (base frame) [m/s].
-        per_foot_cov: (3, 3) covariance of each, gyro noise included.
+        foot_v: (m, 3) each stance foot's own estimate of ``base_v`` (base frame), rows in
+            ``feet`` order [m/s] (:attr:`per_foot_v` by name).
+        foot_cov: (m, 3, 3) the covariance of each, gyro noise included (:attr:`per_foot_cov`).
         method: ``"jacobian"`` or ``"window"``.
         delay_s: the velocity is that of ``stamp_s − delay_s`` (the differentiator's lag,
             half the window for eq. 3) [s].
@@ -125,10 +127,20 @@ class LegVelocity:
     base_v: np.ndarray
     covariance: np.ndarray
     feet: tuple[str, ...]
-    per_foot_v: dict[str, np.ndarray]
-    per_foot_cov: dict[str, np.ndarray]
+    foot_v: np.ndarray
+    foot_cov: np.ndarray
     method: str
     delay_s: float = 0.0
+
+    @property
+    def per_foot_v(self) -> dict[str, np.ndarray]:
+        """Each stance foot's own base velocity, by foot name."""
+        return dict(zip(self.feet, self.foot_v))
+
+    @property
+    def per_foot_cov(self) -> dict[str, np.ndarray]:
+        """Each stance foot's base-velocity covariance, by foot name."""
+        return dict(zip(self.feet, self.foot_cov))
 
 
 @dataclass(slots=True)
@@ -166,6 +178,7 @@ class _Sample:
     stance: list[bool]  # (F,)
     qd: np.ndarray | None  # logged joint velocities, pinocchio order
     world_R_base: np.ndarray | None = None
+    stance_array: np.ndarray | None = None  # ``stance`` as an (F,) bool array, for the kernels
 
 
 class LegOdometry:
@@ -266,6 +279,10 @@ class LegOdometry:
         self.still_window_s = float(still_window_s)
         self.still_tol = max(float(still_tolerance_rad), STILL_NOISE_SIGMAS * float(encoder_sigma_rad))
         self._history: deque[_Sample] = deque(maxlen=max(self.diff.window, self.window_samples + 1) + self.guard)
+        # the stamps and positions of the history's samples as rings (sample k in row k % H), for the differentiator
+        self._ring_t = np.zeros(self._history.maxlen)
+        self._ring_q = np.zeros((self._history.maxlen, robot.nq))
+        self._pushed = 0
         self._still: deque[tuple[float, np.ndarray]] = deque()
         n_feet = len(self.foot_names)
         self._no_roll = np.zeros((n_feet, 3))
@@ -293,6 +310,7 @@ class LegOdometry:
         feet = np.zeros(1, dtype=np.int64)
         if self.method == "jacobian":
             jacobian_velocity_kernel(feet, b.jac, b.contact, b.up, self.radius, self.rolling, self._cols_array, q, b.omega, 1.0, 1.0, 1.0)
+            slope_derivative_kernel(np.arange(2.0), np.zeros((2, self.robot.nq)), 1, 2, 0)
         else:
             fuse_kernel(np.zeros((1, 3)), np.array([(1.0, 0.0, 0.0, 1.0, 0.0, 1.0)]), np.zeros((1, 3)), 1.0, 1.0)
 
@@ -304,6 +322,7 @@ class LegOdometry:
         base_omega: np.ndarray,
         stance: dict[str, bool],
         world_R_base: np.ndarray | None = None,
+        q: np.ndarray | None = None,
     ) -> LegVelocity | None:
         """Consume one joint sample; return the base velocity or None.
 
@@ -314,13 +333,15 @@ class LegOdometry:
             stance: foot name -> in stance; feet not named are in swing.
             world_R_base: current base orientation, for world up in the base frame (rolling
                 feet); None: up is taken as the base z axis.
+            q: ``joints.positions`` in pinocchio order when the caller has it already
+                (``robot.q_from_named``); None: computed here.
 
         Returns:
             None when no foot qualifies, the history is too short, or the sample was
             rejected (see :meth:`summary`).
         """
         self.last_sample = None
-        sample = self._accept(joints, base_omega, stance, world_R_base)
+        sample = self._accept(joints, base_omega, stance, world_R_base, q)
         if sample is None:
             return None
         self._counters["samples"] += 1
@@ -348,7 +369,8 @@ class LegOdometry:
     # ------------------------------------------------------------------ 1. accept, kinematics, anchors
 
     def _accept(
-        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None
+        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
+        q: np.ndarray | None = None,
     ) -> _Sample | None:
         t = float(joints.stamp_s)
         positions = np.asarray(joints.positions, float)
@@ -368,7 +390,8 @@ class LegOdometry:
             self._counters["joint_gaps"] += 1
             self._restart = True
         self._last_stamp = t
-        q = self.robot.q_from_named(joints.names, positions)
+        if q is None:
+            q = self.robot.q_from_named(joints.names, positions)
         qd = None
         if joints.velocities is not None and all_finite(joints.velocities):
             qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
@@ -377,6 +400,7 @@ class LegOdometry:
         stance_mask = [bool(stance.get(f, False)) for f in self.foot_names]
         sample = self._kinematics(t, q, np.array(omega_list), up, stance_mask, qd)
         sample.world_R_base = R
+        sample.stance_array = np.array(stance_mask)
         if self._restart:
             self._history.clear()
             self._run = [0] * len(self._run)
@@ -385,6 +409,10 @@ class LegOdometry:
         self._roll(sample)
         self._run = [r + 1 if s else 0 for r, s in zip(self._run, stance_mask)]
         self._history.append(sample)
+        row = self._pushed % self._ring_t.shape[0]
+        self._ring_t[row] = t
+        self._ring_q[row] = q
+        self._pushed += 1
         self._still.append((t, q))
         while self._still and t - self._still[0][0] > self.still_window_s + 1e-9:
             self._still.popleft()
@@ -462,7 +490,7 @@ class LegOdometry:
             sample.anchors = sample.contact
             return
         sample.anchors, self._rolled = roll_kernel(
-            np.array(sample.stance), np.array(prev.stance), sample.contact, sample.jac, prev.jac, sample.q, prev.q, self._cols_array,
+            sample.stance_array, prev.stance_array, sample.contact, sample.jac, prev.jac, sample.q, prev.q, self._cols_array,
             prev.omega, sample.omega, prev.up, sample.up, self._rolled, self.radius, sample.stamp_s - prev.stamp_s,
         )
 
@@ -482,11 +510,15 @@ class LegOdometry:
             if len(hist) < n + G:
                 self._counters["warming_up"] += 1
                 return None
-            window = [hist[j] for j in range(len(hist) - G - n, len(hist) - G)]
-            c = self.diff.weights([s.stamp_s for s in window])
-            qd = c @ np.array([s.q for s in window])
-            qd_var = self.sigma_q**2 * float(c @ c)
-            at, need = window[-1 - self.diff.lag_samples], n
+            lag = self.diff.lag_samples
+            if self.diff.order == 1:  # the window's line, on the rings (the newest sample is number _pushed - 1)
+                qd, gain = slope_derivative_kernel(self._ring_t, self._ring_q, self._pushed - 1 - G, n, lag)
+            else:
+                window = [hist[j] for j in range(len(hist) - G - n, len(hist) - G)]
+                c = self.diff.weights([s.stamp_s for s in window])
+                qd, gain = c @ np.array([s.q for s in window]), float(c @ c)
+            qd_var = self.sigma_q**2 * gain
+            at, need = hist[len(hist) - 1 - G - lag], n
         min_run = need + G + self.skip_touchdown
         feet = [i for i, r in enumerate(self._run) if r >= min_run]
         if not feet:
@@ -542,16 +574,7 @@ class LegOdometry:
         delay_s: float, method: str,
     ) -> LegVelocity:
         names = tuple(self.foot_names[i] for i in feet)
-        return LegVelocity(
-            stamp_s=stamp_s,
-            base_v=v,
-            covariance=cov,
-            feet=names,
-            per_foot_v=dict(zip(names, per_v)),
-            per_foot_cov=dict(zip(names, per_cov)),
-            method=method,
-            delay_s=float(delay_s),
-        )
+        return LegVelocity(stamp_s, v, cov, names, per_v, per_cov, method, float(delay_s))
 
 
 _UP = np.array([0.0, 0.0, 1.0])

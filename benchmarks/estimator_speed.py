@@ -10,6 +10,14 @@ foot-sensor and plan messages between two IMU samples included), the real-time f
 ``gtsam_inekf`` (a C++ filter behind a thin Python adapter): on a noisy shared machine the
 ratios are what to compare between versions, not the absolute times.
 
+Then the steady state, which a busy machine disturbs less: every estimator is run over the
+first 30 % of the stream (the static start, the warm-up), and the rest is cut into slices of
+``--slice`` messages, each timed for every estimator in turn; per estimator the median time per
+IMU sample over the slices and the median over the slices of its ratio to ``gtsam_inekf`` in
+the same slice. Whole passes a few seconds apart can land in different speeds of a shared
+machine (the ekf's ratio over whole passes moved between 1.18 and 1.52 for the same code in
+one afternoon); slices a few milliseconds apart rarely do (1.35-1.39).
+
 It also prints how long each estimator took to build the first time in the process:
 the ekf compiles its numba kernels there (or, once they are in numba's on-disk cache next
 to the modules, loads them), so that none of it falls on the first ``process`` calls.
@@ -84,6 +92,49 @@ def time_estimators(names: list[str], stream: list, config_path: Path, repeat: i
     return best, first_build
 
 
+def time_slices(names: list[str], stream: list, config_path: Path, slice_messages: int,
+                warm_fraction: float = 0.3) -> tuple[dict[str, float], dict[str, float], int]:
+    """Steady-state time per IMU sample [µs], median over slices of the stream after ``warm_fraction``
+    of it, per estimator; the median per-slice ratio to :data:`REFERENCE` (when it runs); the slice count.
+
+    Every estimator is built once and fed the first ``warm_fraction`` of the stream untimed; each
+    later slice of ``slice_messages`` messages is then timed for every estimator in turn.
+    """
+    from statistics import median
+
+    from fgquad.config import load_config
+    from fgquad.estimators.base import load_all, make_estimator
+    from fgquad.measurements import ImuSample
+    from fgquad.robot import load_robot
+
+    config = load_config(config_path)
+    robot = load_robot(config.robot)
+    load_all()
+    start = int(warm_fraction * len(stream))
+    processes = {}
+    for name in names:
+        process = make_estimator(name, config, robot).process
+        for m in stream[:start]:
+            process(m)
+        processes[name] = process
+    per_sample: dict[str, list[float]] = {name: [] for name in names}
+    clock = time.perf_counter
+    for i in range(start, len(stream) - slice_messages + 1, slice_messages):
+        part = stream[i : i + slice_messages]
+        n_imu = sum(isinstance(m, ImuSample) for m in part)
+        for name, process in processes.items():
+            t0 = clock()
+            for m in part:
+                process(m)
+            per_sample[name].append((clock() - t0) / n_imu * 1e6)
+    n_slices = len(per_sample[names[0]])
+    if n_slices == 0:
+        return {}, {}, 0
+    ref = per_sample.get(REFERENCE)
+    ratios = {name: median(a / b for a, b in zip(times, ref)) for name, times in per_sample.items()} if ref else {}
+    return {name: median(times) for name, times in per_sample.items()}, ratios, n_slices
+
+
 def time_cli(log_path: Path, config_path: Path, duration_s: float, repeat: int) -> tuple[float | None, float]:
     """``fgquad run ... --estimators ekf``, best of ``repeat`` runs: its printed real-time factor and its wall-clock one."""
     printed: float | None = None
@@ -106,6 +157,7 @@ def main() -> None:
     parser.add_argument("--config", default=str(DEFAULT_CONFIG))
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS))
+    parser.add_argument("--slice", type=int, default=1200, help="messages per slice of the steady-state timing")
     parser.add_argument("--no-cli", action="store_true", help="skip the fgquad run subprocess")
     args = parser.parse_args()
     log_path, config_path = Path(args.log), Path(args.config)
@@ -120,6 +172,13 @@ def main() -> None:
     for name, t in times.items():
         ratio = f"{t / ref:14.2f}" if ref else f"{'-':>14}"
         print(f"{name:>15}  {t / n_imu * 1e6:13.1f}  {duration_s / t:8.1f}x  {ratio}  {first_build[name]:10.2f}s")
+    steady, ratios, n_slices = time_slices(names, stream, config_path, args.slice)
+    if n_slices:
+        print(f"steady state, {n_slices} slices of {args.slice} messages after the first 30 % (medians):")
+        print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'/ ' + REFERENCE:>14}")
+        for name, t in steady.items():
+            ratio = f"{ratios[name]:14.2f}" if ratios else f"{'-':>14}"
+            print(f"{name:>15}  {t:13.1f}  {ratio}")
     if not args.no_cli:
         printed, wall = time_cli(log_path, config_path, duration_s, args.repeat)
         shown = f"{printed:.1f}x" if printed is not None else "?"

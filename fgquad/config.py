@@ -434,7 +434,8 @@ class GraphConfig(_Model):
     """``graph``: the iSAM2 fixed-lag smoother over keyframes, with the ``ekf`` as front end and fallback.
 
     Keyframes every 1/``keyframe_rate_hz`` s of IMU time (and, with
-    ``keyframe_on_contact_events``, at a touchdown or lift-off). A keyframe's factors
+    ``keyframe_on_contact_events``, at a touchdown or lift-off), each interval optionally
+    jittered by ``keyframe_jitter`` (docs/sweep.md, "Keyframe rate and jitter"). A keyframe's factors
     enter the smoother once its delayed leg measurements have arrived (at most
     ``measurement_wait_s`` later). Kinematic noise: ``encoder_sigma_rad`` (None: the
     ``leg_odometry`` value) through the foot Jacobian plus ``kinematic_floor_m`` per axis;
@@ -449,6 +450,7 @@ class GraphConfig(_Model):
 
     keyframe_rate_hz: float = Field(10.0, gt=0.0)
     keyframe_on_contact_events: bool = False
+    keyframe_jitter: float = Field(0.0, ge=0.0, lt=1.0)  # each interval 1/rate times 1 + jitter u, u in [-1, 1) (graph_builder)
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"
     relinearize_threshold: float = Field(0.01, gt=0.0)

@@ -349,6 +349,35 @@ def test_the_standstill_samples_of_a_partly_still_interval_give_a_zero_rate_fact
     assert not [f for f in _factors(built[2]) if list(f.keys()) == [B(1)] and f.dim() == 3]
 
 
+@pytest.mark.parametrize("jitter", [0.0, 0.2])
+def test_keyframe_intervals_are_the_period_with_a_jitter_that_never_repeats(go1_robot, jitter):
+    """With ``keyframe_jitter`` j each interval is the period times 1 + j u, u spread evenly over [-1, 1)
+    (never periodic, so the keyframes cannot lock onto a periodic gait); j = 0 is the fixed period."""
+    from fgquad.estimators.graph import make_keyframe_builder
+    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
+
+    config = load_config(overrides={"estimators": {"graph": {"keyframe_jitter": jitter}}})
+    builder = make_keyframe_builder(config, go1_robot)
+    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
+    builder.restart(0.0, guess, NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6)), np.zeros(3))
+    stamps = [0.0]
+    for i in range(1, 40001):  # 100 s at 400 Hz
+        t = i * 0.0025
+        if builder.keyframe_due(t):
+            builder.close_keyframe(t, guess, np.zeros(3))
+            stamps.append(t)
+    intervals = np.diff(stamps)
+    period = 1.0 / config.estimators.graph.keyframe_rate_hz
+    assert intervals.min() >= (1.0 - jitter) * period - 1e-9
+    assert intervals.max() <= (1.0 + jitter) * period + 0.0025 + 1e-9  # due at the first IMU sample after it
+    assert np.mean(intervals) == pytest.approx(period, rel=0.02)
+    if jitter == 0.0:
+        np.testing.assert_allclose(intervals, period, atol=1e-9)
+    else:  # the intervals' phase against a 0.3 s gait cycle covers the cycle, it does not come back to a few values
+        phases = np.mod(np.array(stamps), 0.3) / 0.3
+        assert np.histogram(phases, bins=12, range=(0.0, 1.0))[0].min() > 0.5 * len(phases) / 12
+
+
 # ----------------------------------------------------------------------------- with a good gyro
 
 

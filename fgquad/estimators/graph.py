@@ -517,6 +517,7 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBu
         robot, params,
         keyframe_rate_hz=c.keyframe_rate_hz,
         keyframe_on_contact_events=c.keyframe_on_contact_events,
+        keyframe_jitter=c.keyframe_jitter,
         wait_s=c.measurement_wait_s,
         encoder_sigma_rad=c.encoder_sigma_rad if c.encoder_sigma_rad is not None else config.leg_odometry.encoder_sigma_rad,
         kinematic_floor_m=c.kinematic_floor_m,

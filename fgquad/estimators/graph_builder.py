@@ -180,6 +180,8 @@ class KeyframeBuilder:
         pim_params: IMU preintegration parameters (``factors.make_preintegration_params``).
         keyframe_rate_hz: keyframes per second of IMU time.
         keyframe_on_contact_events: also a keyframe when a foot's stance changes.
+        keyframe_jitter: each interval is the period times 1 + jitter · u, u in [−1, 1) never repeating
+            (:meth:`_interval`); 0: the fixed period.
         wait_s: how long a closed keyframe waits for its leg measurements [s].
         encoder_sigma_rad: encoder noise for the kinematic covariance.
         kinematic_floor_m: per-axis model-error standard deviation of a foot position [m].
@@ -218,6 +220,7 @@ class KeyframeBuilder:
         pim_params: gtsam.PreintegrationCombinedParams,
         keyframe_rate_hz: float = 10.0,
         keyframe_on_contact_events: bool = False,
+        keyframe_jitter: float = 0.0,
         wait_s: float = 0.1,
         encoder_sigma_rad: float = 1.0e-3,
         kinematic_floor_m: float = 0.003,
@@ -243,6 +246,10 @@ class KeyframeBuilder:
         self.robot = robot
         self.pim_params = pim_params
         self.period_s = 1.0 / keyframe_rate_hz
+        if not 0.0 <= keyframe_jitter < 1.0:
+            raise ValueError("keyframe_jitter must be in [0, 1)")
+        self.jitter = keyframe_jitter
+        self._interval_s = self._interval(0)  # the open interval's length: the next keyframe is due after it
         self.on_contact_events = keyframe_on_contact_events
         self.wait_s = wait_s
         self.encoder_sigma = encoder_sigma_rad
@@ -377,7 +384,7 @@ class KeyframeBuilder:
         if scans and scans[0] <= stamp_s + 1e-9:
             return True
         elapsed = stamp_s - self.last_stamp_s
-        if elapsed >= self.period_s - 1e-9:
+        if elapsed >= self._interval_s - 1e-9:
             return not (scans and scans[0] <= stamp_s + 0.5 * self.period_s)  # a scan's keyframe is due soon: wait for it
         return self._contact_event and elapsed >= 0.25 * self.period_s
 
@@ -494,9 +501,21 @@ class KeyframeBuilder:
         self.pending.append(kf)
         self.pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, guess.bias)
         self.last_stamp_s = stamp_s
+        self._interval_s = self._interval(kf.index + 1)
         self._contact_event = False
         self.counters["keyframes"] += 1
         return kf
+
+    def _interval(self, k: int) -> float:
+        """The length of the interval after keyframe ``k``: the period times 1 + jitter · u_k, u_k in [−1, 1) from
+        the golden-ratio sequence (deterministic, evenly spread, never periodic).
+
+        Periodic keyframes lock onto a periodic gait: with the trot's pair switch every 0.3 s and a keyframe
+        every 0.1 s, every touchdown falls at the same place in its interval, and whatever error the factors
+        make at that gait phase adds up instead of averaging over the phases.
+        """
+        u = 2.0 * ((k * _GOLDEN) % 1.0) - 1.0
+        return self.period_s * (1.0 + self.jitter * u)
 
     # ------------------------------------------------------------------ joints
 
@@ -762,6 +781,9 @@ _ACROSS_GAP = (np.zeros(3), np.eye(3))
 
 def _first(entry: tuple) -> float:
     return entry[0]
+
+
+_GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)  # 1/φ: k/φ mod 1 spreads evenly over [0, 1) and never repeats
 
 
 def _near_after(t: float, stamp_s: float, period_s: float) -> bool:

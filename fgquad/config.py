@@ -450,7 +450,7 @@ class GraphConfig(_Model):
 
     keyframe_rate_hz: float = Field(10.0, gt=0.0)
     keyframe_on_contact_events: bool = False
-    keyframe_jitter: float = Field(0.0, ge=0.0, lt=1.0)  # each interval 1/rate times 1 + jitter u, u in [-1, 1) (graph_builder)
+    keyframe_jitter: float = Field(0.0, ge=0.0, lt=0.5)  # each interval 1/rate times 1 + jitter u, u in [-1, 1) (graph_builder)
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"
     relinearize_threshold: float = Field(0.01, gt=0.0)

@@ -181,7 +181,8 @@ class KeyframeBuilder:
         keyframe_rate_hz: keyframes per second of IMU time.
         keyframe_on_contact_events: also a keyframe when a foot's stance changes.
         keyframe_jitter: each interval is the period times 1 + jitter · u, u in [−1, 1) never repeating
-            (:meth:`_interval`); 0: the fixed period.
+            (:meth:`_interval`); 0: the fixed period; below 0.5, so that an interval stays longer than the
+            half period within which a measurement is matched to a keyframe.
         wait_s: how long a closed keyframe waits for its leg measurements [s].
         encoder_sigma_rad: encoder noise for the kinematic covariance.
         kinematic_floor_m: per-axis model-error standard deviation of a foot position [m].
@@ -246,8 +247,8 @@ class KeyframeBuilder:
         self.robot = robot
         self.pim_params = pim_params
         self.period_s = 1.0 / keyframe_rate_hz
-        if not 0.0 <= keyframe_jitter < 1.0:
-            raise ValueError("keyframe_jitter must be in [0, 1)")
+        if not 0.0 <= keyframe_jitter < 0.5:  # an interval stays longer than the half period _near_after matches within
+            raise ValueError("keyframe_jitter must be in [0, 0.5)")
         self.jitter = keyframe_jitter
         self._interval_s = self._interval(0)  # the open interval's length: the next keyframe is due after it
         self.on_contact_events = keyframe_on_contact_events
@@ -507,7 +508,7 @@ class KeyframeBuilder:
         return kf
 
     def _interval(self, k: int) -> float:
-        """The length of the interval after keyframe ``k``: the period times 1 + jitter · u_k, u_k in [−1, 1) from
+        """The length of the interval that keyframe ``k`` closes: the period times 1 + jitter · u_k, u_k in [−1, 1) from
         the golden-ratio sequence (deterministic, evenly spread, never periodic).
 
         Periodic keyframes lock onto a periodic gait: with the trot's pair switch every 0.3 s and a keyframe
@@ -868,8 +869,9 @@ def _fuse_without(leg: LegVelocity, left_out: frozenset[str]) -> tuple[np.ndarra
     feet = [f for f in leg.feet if f not in left_out]
     if not feet:
         return None
-    info = sum(np.linalg.inv(leg.per_foot_cov[f]) for f in feet)
-    vec = sum(np.linalg.solve(leg.per_foot_cov[f], leg.per_foot_v[f]) for f in feet)
+    per_v, per_cov = leg.per_foot_v, leg.per_foot_cov  # each a new dict: built once
+    info = sum(np.linalg.inv(per_cov[f]) for f in feet)
+    vec = sum(np.linalg.solve(per_cov[f], per_v[f]) for f in feet)
     cov = np.linalg.inv(info)
     return cov @ vec, cov
 

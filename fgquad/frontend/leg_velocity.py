@@ -334,7 +334,8 @@ class LegOdometry:
             world_R_base: current base orientation, for world up in the base frame (rolling
                 feet); None: up is taken as the base z axis.
             q: ``joints.positions`` in pinocchio order when the caller has it already
-                (``robot.q_from_named``); None: computed here.
+                (``robot.q_from_named``); None: computed here. Kept, not copied: the caller must
+                not write into it afterwards.
 
         Returns:
             None when no foot qualifies, the history is too short, or the sample was

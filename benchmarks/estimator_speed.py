@@ -63,6 +63,17 @@ def load_stream(log_path: Path, config_path: Path) -> tuple[list, float, int]:
     return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
 
 
+def _config_and_robot(config_path: Path) -> tuple:
+    """The config and robot model, with every estimator module imported (their imports are not the build)."""
+    from fgquad.config import load_config
+    from fgquad.estimators.base import load_all
+    from fgquad.robot import load_robot
+
+    config = load_config(config_path)
+    load_all()
+    return config, load_robot(config.robot)
+
+
 def time_estimators(names: list[str], stream: list, config_path: Path, repeat: int) -> tuple[dict[str, float], dict[str, float]]:
     """Best processing time [s] per estimator over ``repeat`` passes of the stream, each by a freshly built one,
     and the time [s] its first build took (kernel compilation or cache loading included).
@@ -70,13 +81,9 @@ def time_estimators(names: list[str], stream: list, config_path: Path, repeat: i
     The passes alternate between the estimators, so that a slow spell of the machine does
     not fall on one of them only.
     """
-    from fgquad.config import load_config
-    from fgquad.estimators.base import load_all, make_estimator
-    from fgquad.robot import load_robot
+    from fgquad.estimators.base import make_estimator
 
-    config = load_config(config_path)
-    robot = load_robot(config.robot)
-    load_all()  # the estimator modules' imports are not the build
+    config, robot = _config_and_robot(config_path)
     best = dict.fromkeys(names, float("inf"))
     first_build: dict[str, float] = {}
     clock = time.perf_counter
@@ -102,14 +109,10 @@ def time_slices(names: list[str], stream: list, config_path: Path, slice_message
     """
     from statistics import median
 
-    from fgquad.config import load_config
-    from fgquad.estimators.base import load_all, make_estimator
+    from fgquad.estimators.base import make_estimator
     from fgquad.measurements import ImuSample
-    from fgquad.robot import load_robot
 
-    config = load_config(config_path)
-    robot = load_robot(config.robot)
-    load_all()
+    config, robot = _config_and_robot(config_path)
     start = int(warm_fraction * len(stream))
     processes = {}
     for name in names:
@@ -122,6 +125,8 @@ def time_slices(names: list[str], stream: list, config_path: Path, slice_message
     for i in range(start, len(stream) - slice_messages + 1, slice_messages):
         part = stream[i : i + slice_messages]
         n_imu = sum(isinstance(m, ImuSample) for m in part)
+        if n_imu == 0:  # a --slice shorter than the messages between two IMU samples
+            continue
         for name, process in processes.items():
             t0 = clock()
             for m in part:

@@ -992,15 +992,33 @@ def _expand(path: Path) -> dict[str, Any]:
         sim = data.get("sim") if isinstance(data.get("sim"), dict) else {}
         sim["world"] = deep_merge(world, sim.get("world") or {})
         data["sim"] = sim
-    robot_file = data.pop("robot_file", None)
-    if robot_file is not None:
-        robot_path = (path.parent / str(robot_file)).resolve()
-        robot = _read_yaml(robot_path)
-        urdf = robot.get("urdf")
-        if isinstance(urdf, str) and ("/" in urdf or urdf.endswith(".urdf")):
-            robot["urdf"] = str((robot_path.parent / urdf).resolve())
-        data["robot"] = deep_merge(robot, data.get("robot") or {})
-    return data
+    return include_robot_file(data, path.parent)
+
+
+def include_robot_file(data: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """``data`` with its ``robot_file: PATH`` read into ``robot:``, under ``data``'s own ``robot:`` overrides.
+
+    A URDF path in the robot YAML (one with a ``/`` or ending in ``.urdf``) resolves against
+    that YAML's folder; any other ``urdf`` is an example-robot-data name and stays as it is.
+
+    Args:
+        data: a config dict; not changed.
+        folder: what a relative ``robot_file`` is relative to.
+
+    Raises:
+        ConfigError: the robot YAML cannot be read.
+    """
+    out = dict(data)
+    robot_file = out.pop("robot_file", None)
+    if robot_file is None:
+        return out
+    robot_path = (folder / str(robot_file)).resolve()
+    robot = _read_yaml(robot_path)
+    urdf = robot.get("urdf")
+    if isinstance(urdf, str) and ("/" in urdf or urdf.endswith(".urdf")):
+        robot["urdf"] = str((robot_path.parent / urdf).resolve())
+    out["robot"] = deep_merge(robot, out.get("robot") or {})
+    return out
 
 
 def _format_validation_error(exc: ValidationError, source: str) -> str:

@@ -138,6 +138,40 @@ def test_a_base_grids_paths_stay_relative_to_its_own_folder(tmp_path):
     assert shared.log.endswith("go1_square/go1_square.mcap") and "{data}" not in shared.log and "base" not in shared.log
 
 
+
+def test_a_grid_loaded_by_a_relative_path_keeps_each_files_paths_relative_to_that_file(tmp_path, monkeypatch):
+    write_yaml(tmp_path / "sweeps" / "base" / "robots" / "tiny.yaml", {"name": "tiny", "urdf": "urdf/tiny.urdf"})
+    write_yaml(tmp_path / "sweeps" / "base" / "grid.yaml", {"base": "scenario.yaml",
+                                                             "axes": {"robot": {"tiny": {"robot_file": "robots/tiny.yaml"}}}})
+    write_yaml(tmp_path / "sweeps" / "top" / "grid.yaml", {"extends": "../base/grid.yaml",
+                                                            "logs": [{"name": "lap", "log": "lap.mcap", "config": "lap.yaml"}]})
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")  # neither grid's folder
+    tiny, lap = load_grid(Path("..") / "sweeps" / "top" / "grid.yaml").cells
+    base, top = tmp_path / "sweeps" / "base", tmp_path / "sweeps" / "top"
+    assert tiny.scenario == str(base / "scenario.yaml")
+    assert tiny.overrides == {"robot": {"name": "tiny", "urdf": str(base / "robots" / "urdf" / "tiny.urdf")}}
+    assert (lap.log, lap.scenario) == (str(top / "lap.mcap"), str(top / "lap.yaml"))
+
+
+def test_a_grid_built_in_memory_takes_relative_paths_against_the_working_directory(tmp_path, monkeypatch):
+    from fgquad.sweep.grid import GridConfig, expand
+
+    write_yaml(tmp_path / "robots" / "tiny.yaml", {"name": "tiny", "urdf": "tiny.urdf"})
+    monkeypatch.chdir(tmp_path)
+    grid = GridConfig.model_validate({"base": "scenario.yaml", "overrides": {"robot_file": "robots/tiny.yaml"},
+                                      "axes": {"robot": {"tiny": {}}}})
+    (cell,) = expand(grid)
+    assert cell.overrides == {"robot": {"name": "tiny", "urdf": str(tmp_path / "robots" / "tiny.urdf")}}
+    assert cell.scenario == "scenario.yaml"  # read by load_config, from the working directory
+    assert grid.overrides == {"robot_file": "robots/tiny.yaml"}  # the grid itself is not changed
+
+
+def test_an_unreadable_robot_file_is_a_grid_error_naming_it(tmp_path):
+    grid = write_grid(tmp_path, {"axes": {"robot": {"tiny": {"robot_file": "robots/none.yaml"}}}})
+    with pytest.raises(GridError, match=r"robot_file: config file not found: .*robots/none\.yaml"):
+        load_grid(grid)
+
 @pytest.mark.parametrize(("files", "needle"), [
     ({"a.yaml": {"extends": "b.yaml"}, "b.yaml": {"extends": "a.yaml"}}, r"extends makes a cycle: .*a\.yaml -> .*b\.yaml -> .*a\.yaml"),
     ({"a.yaml": {"extends": "a.yaml"}}, r"extends makes a cycle: .*a\.yaml -> .*a\.yaml"),

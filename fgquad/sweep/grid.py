@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import yaml
 from pydantic import Field, ValidationError, field_validator
 
-from fgquad.config import deep_merge
+from fgquad.config import deep_merge, include_robot_file
 from fgquad.config_base import ConfigModel
 from fgquad.errors import ConfigError
 
@@ -90,9 +91,9 @@ class CellSpec:
     Attributes:
         name: unique, folder-safe (``go1-trot-0.2-seed0``, or a log's name).
         labels: axis -> label (``seed`` included); a log cell's own, if any.
-        scenario: the YAML under the overrides (absolute), or None for the code defaults.
+        scenario: the YAML under the overrides (absolute from ``load_grid``), or None for the code defaults.
         overrides: nested dict deep-merged over it, ``robot_file`` already read into ``robot``.
-        log: a real log to score (absolute); None: simulate.
+        log: a real log to score (absolute from ``load_grid``); None: simulate.
         auto_duration: find ``sim.duration_s`` from the path (the cell does not set it).
     """
 
@@ -124,7 +125,7 @@ def load_grid(path: str | Path) -> Grid:
     path = Path(path)
     config = _validate(_read_grid(path, ()), path)
     axis_names = [*config.axes, *([SEED_AXIS] if config.seed else [])]
-    cells = expand(config, path.parent)
+    cells = expand(config)
     return Grid(path, config, axis_names, cells)
 
 
@@ -171,39 +172,43 @@ def _validate(data: dict[str, Any], path: Path, by: str = "") -> GridConfig:
         raise GridError(f"{path}: {where}: {what}{by}") from None
 
 
+def _path_fields(data: dict[str, Any]) -> Iterator[tuple[dict[str, Any], str]]:
+    """Every place a validated grid dict names a file, as (the dict holding it, its key): the one list of them."""
+    yield data, "base"
+    axis_values = [value for values in data.get("axes", {}).values() for value in values.values()]
+    logs = data.get("logs", [])
+    for overrides in (data.get("overrides", {}), *axis_values, *(rule["set"] for rule in data.get("rules", [])),
+                      *(entry.get("overrides", {}) for entry in logs)):
+        yield overrides, "robot_file"
+    for value in axis_values:
+        yield value, "scenario"
+    for entry in logs:
+        yield entry, "log"
+        yield entry, "config"
+
+
 def _make_paths_absolute(data: dict[str, Any], folder: Path) -> None:
     """A validated grid's relative paths resolved against its folder, in place, so that they keep
     their meaning when the grid is merged under a file elsewhere. ``{data}`` log paths are left as
-    they are (the shared data folder is nobody's relative path)."""
-
-    def robot_file(overrides: dict[str, Any]) -> None:
-        if "robot_file" in overrides:
-            overrides["robot_file"] = _path(str(overrides["robot_file"]), folder)
-
-    if data.get("base") is not None:
-        data["base"] = _path(data["base"], folder)
-    robot_file(data.get("overrides", {}))
-    for values in data.get("axes", {}).values():
-        for value in values.values():
-            if "scenario" in value:
-                value["scenario"] = _path(str(value["scenario"]), folder)
-            robot_file(value)
-    for rule in data.get("rules", []):
-        robot_file(rule["set"])
-    for entry in data.get("logs", []):
-        if "{data}" not in entry["log"]:
-            entry["log"] = _path(entry["log"], folder)
-        if entry.get("config") is not None:
-            entry["config"] = _path(entry["config"], folder)
-        robot_file(entry.get("overrides", {}))
+    they are (the shared data folder is nobody's relative path; ``expand`` fills it in)."""
+    for holder, key in _path_fields(data):
+        path = holder.get(key)
+        if path is not None and not (key == "log" and "{data}" in path):
+            holder[key] = str((folder / str(path)).resolve())
 
 
-def expand(grid: GridConfig, folder: Path) -> list[CellSpec]:
+def expand(grid: GridConfig) -> list[CellSpec]:
     """The product of the axes (in their order, then the seeds), then the logs, as named cells.
+
+    The grid's paths are used as they are (``load_grid`` has made a grid file's paths absolute);
+    in a grid built in memory, a relative path is relative to the current working directory.
 
     Args:
         grid: the grid's settings.
-        folder: what the grid's relative paths are relative to.
+
+    Raises:
+        GridError: a rule naming an unknown axis value, clashing cell names, a bad log name or an
+            unreadable ``robot_file``.
     """
     axes = {name: dict(values) for name, values in grid.axes.items()}
     for rule in grid.rules:
@@ -218,8 +223,8 @@ def expand(grid: GridConfig, folder: Path) -> list[CellSpec]:
         seeds: list[int | None] = list(grid.seed) or [None]
         for combo in itertools.product(*[list(v.items()) for v in axes.values()]):
             for seed in seeds:
-                cells.append(_sim_cell(grid, folder, dict(zip(axes, combo)), seed))
-    cells += [_log_cell(entry, folder) for entry in grid.logs]
+                cells.append(_sim_cell(grid, dict(zip(axes, combo)), seed))
+    cells += [_log_cell(entry) for entry in grid.logs]
     names = [c.name for c in cells]
     clash = sorted({n for n in names if names.count(n) > 1})
     if clash:
@@ -227,20 +232,20 @@ def expand(grid: GridConfig, folder: Path) -> list[CellSpec]:
     return cells
 
 
-def _sim_cell(grid: GridConfig, folder: Path, picks: dict[str, tuple[str, dict[str, Any]]], seed: int | None) -> CellSpec:
+def _sim_cell(grid: GridConfig, picks: dict[str, tuple[str, dict[str, Any]]], seed: int | None) -> CellSpec:
     labels = {axis: label for axis, (label, _) in picks.items()}
     if seed is not None:
         labels[SEED_AXIS] = str(seed)
-    scenario = _path(grid.base, folder) if grid.base is not None else None
-    overrides = _with_robot(grid.overrides, folder)
+    scenario = grid.base
+    overrides = _with_robot(grid.overrides)
     for _label, values in picks.values():
         values = dict(values)
         if "scenario" in values:  # this axis value brings its own base scenario
-            scenario = _path(str(values.pop("scenario")), folder)
-        overrides = deep_merge(overrides, _with_robot(values, folder))
+            scenario = values.pop("scenario")
+        overrides = deep_merge(overrides, _with_robot(values))
     for rule in grid.rules:
         if all(labels.get(axis) in ([w] if isinstance(w, str) else w) for axis, w in rule.when.items()):
-            overrides = deep_merge(overrides, _with_robot(rule.set, folder))
+            overrides = deep_merge(overrides, _with_robot(rule.set))
     if seed is not None:
         overrides = deep_merge(overrides, {"sim": {"seed": seed}})
     sets_duration = "duration_s" in (overrides.get("sim") or {})
@@ -248,32 +253,20 @@ def _sim_cell(grid: GridConfig, folder: Path, picks: dict[str, tuple[str, dict[s
     return CellSpec(name, labels, scenario, overrides, None, grid.duration.auto and not sets_duration)
 
 
-def _log_cell(entry: LogCellConfig, folder: Path) -> CellSpec:
+def _log_cell(entry: LogCellConfig) -> CellSpec:
     if not _LABEL.match(entry.name):
         raise GridError(f"log '{entry.name}': the name is a folder name (letters, digits, '.', '_', '+' only)")
-    from fgquad.datasets import shared_data_dir
+    log = entry.log
+    if "{data}" in log:
+        from fgquad.datasets import shared_data_dir
 
-    log = entry.log.replace("{data}", str(shared_data_dir()))
-    config = _path(entry.config, folder) if entry.config is not None else None
-    return CellSpec(entry.name, dict(entry.labels), config, _with_robot(entry.overrides, folder), _path(log, folder), False)
-
-
-def _path(path: str, folder: Path) -> str:
-    return str((folder / path).resolve())
+        log = str(Path(log.replace("{data}", str(shared_data_dir()))).resolve())
+    return CellSpec(entry.name, dict(entry.labels), entry.config, _with_robot(entry.overrides), log, False)
 
 
-def _with_robot(overrides: dict[str, Any], folder: Path) -> dict[str, Any]:
-    """``robot_file: PATH`` (relative to the grid) read into ``robot:``, as a scenario's include is."""
-    if "robot_file" not in overrides:
-        return overrides
-    out = dict(overrides)
-    robot_path = Path(_path(str(out.pop("robot_file")), folder))
+def _with_robot(overrides: dict[str, Any]) -> dict[str, Any]:
+    """``robot_file: PATH`` read into ``robot:``, as a scenario's include is (a relative path: the working directory's)."""
     try:
-        robot = yaml.safe_load(robot_path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise GridError(f"robot_file {robot_path}: cannot be read ({exc.__class__.__name__})") from None
-    urdf = robot.get("urdf")
-    if isinstance(urdf, str) and ("/" in urdf or urdf.endswith(".urdf")):
-        robot["urdf"] = str((robot_path.parent / urdf).resolve())
-    out["robot"] = deep_merge(robot, out.get("robot") or {})
-    return out
+        return include_robot_file(overrides, Path.cwd())
+    except ConfigError as exc:
+        raise GridError(f"robot_file: {exc}") from None

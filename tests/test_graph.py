@@ -283,6 +283,47 @@ def test_a_gap_in_the_leg_velocities_is_bridged_with_the_accelerometers_shape():
     assert imu_shaped_bridge(hist, 0.0, 0.1, u(0.0), u(0.1)) is None  # before the history
 
 
+def test_a_leg_velocity_span_across_a_keyframe_is_split_by_its_own_velocities(go1_robot):
+    """Joint samples off the IMU's stamps (another clock, another rate): the span between two leg
+    velocities that a keyframe falls inside is split there, each part the trapezoid of the velocities
+    at its own ends. With the span's end velocities on both parts, the part before the keyframe took
+    some of the after's acceleration, and the one after gave it back."""
+    from fgquad.estimators.graph import make_keyframe_builder
+    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
+    from fgquad.frontend.leg_velocity import LegVelocity
+    from fgquad.frontend.samples import LegSample
+
+    builder = make_keyframe_builder(load_config(), go1_robot)
+    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
+    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
+    builder.restart(1.0, guess, prior, np.zeros(3))
+
+    def v(t: float) -> np.ndarray:  # base velocity, base frame: accelerating at 2 m/s^2, sideways at -1
+        return np.array([0.3 + 2.0 * (t - 1.0), -1.0 * (t - 1.0), 0.0])
+
+    feet = np.zeros((len(go1_robot.foot_names), 3))
+    cov = 1e-4 * np.eye(3)
+    legs = [1.0 + (j + 0.5) / 300.0 for j in range(60)]  # 300 Hz, none on a 400 Hz IMU stamp
+    imu = [1.0 + i * 0.0025 for i in range(1, 81)]
+    for t, kind in sorted([(t, "leg") for t in legs] + [(t, "imu") for t in imu]):
+        if kind == "imu":
+            builder.integrate(t, np.zeros(3), np.array([0.0, 0.0, 9.81]), 0.0025, np.zeros(3))
+            if abs(t - 1.1) < 1e-9:
+                builder.close_keyframe(t, guess, np.zeros(3))
+        else:
+            leg = LegVelocity(t, v(t), cov, ("FL",), v(t)[None], cov[None], "jacobian")
+            builder.on_leg(LegSample(t, {}, leg, None, feet, np.zeros(3), standstill=False), frozenset())
+    kf = builder.pending[-1]  # after the restart's
+    assert kf.prev_stamp_s == 1.0 and abs(kf.stamp_s - 1.1) < 1e-9
+
+    def integral(a: float, b: float) -> np.ndarray:  # of the (linear) velocity, IMU frame (the Go1's: the base's axes)
+        return builder.imu_R_base @ (0.5 * (v(a) + v(b)) * (b - a))
+
+    # from the second leg velocity: the first came before any IMU sample, with no rotation to rotate it by
+    np.testing.assert_allclose(kf.displacement.delta_p, integral(legs[1], kf.stamp_s), atol=1e-12)
+    np.testing.assert_allclose(builder._open_displacement.delta_p, integral(kf.stamp_s, legs[-1]), atol=1e-12)
+
+
 def test_a_scan_announced_inside_an_imu_gap_gets_no_keyframe(go1_robot):
     # After an IMU gap or stall the builder restarts at the IMU's return; a sweep or image that ended
     # inside the gap has no keyframe at its time and must not be tied to the restart keyframe (its

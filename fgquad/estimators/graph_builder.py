@@ -611,7 +611,12 @@ class KeyframeBuilder:
             start_R = self._last_closed_gyro_R if kf is None else kf.start_gyro_R
             R0, R1 = start_R.T @ R_prev, start_R.T @ R_t
             if bridge is None:
-                acc.add(R0, R1, v_prev, imu_v, cov, hi - lo)
+                if lo == t_prev and hi == t:
+                    acc.add(R0, R1, v_prev, imu_v, cov, hi - lo)
+                else:  # the part of a span on one side of a keyframe: the trapezoid of its own ends' velocities
+                    u0, u1 = R0 @ v_prev, R1 @ imu_v
+                    w = (0.5 * (lo + hi) - t_prev) / span_dt  # the mean of the two ends' interpolation weights
+                    acc.add_displacement((u0 + w * (u1 - u0)) * (hi - lo), R0, R1, cov, hi - lo)
             else:  # the gap's displacement from the bridged velocities; the covariance as one trapezoid's
                 acc.add_displacement(start_R.T @ _integrate_piecewise_linear(*bridge, lo, hi), R0, R1, cov, hi - lo)
 

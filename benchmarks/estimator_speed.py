@@ -3,8 +3,9 @@
     python benchmarks/estimator_speed.py [LOG.mcap] [--config FILE] [--repeat N] [--estimators a,b] [--no-cli]
 
 The log is read once into memory (``LogReader``, ground truth dropped); then, in the same
-process, every estimator is built afresh and fed the whole stream ``--repeat`` times, and
-the best pass counts. Per estimator it prints the time per IMU sample [µs] (the joint,
+process, every estimator is built afresh, with the config ``fgquad run`` makes for the log
+(``pipeline.for_log``: no LiDAR stage on a log without ``/points``), and fed the whole stream
+``--repeat`` times, and the best pass counts. Per estimator it prints the time per IMU sample [µs] (the joint,
 foot-sensor and plan messages between two IMU samples included), the real-time factor
 (log duration / processing time, as ``fgquad run`` reports it) and the time relative to
 ``gtsam_inekf`` (a C++ filter behind a thin Python adapter): on a noisy shared machine the
@@ -37,6 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from fgquad.datasets import go1_square_log
 
@@ -51,30 +53,36 @@ def load_stream(log_path: Path, config_path: Path) -> tuple[list, float, int]:
 
     The duration is the whole log's (ground truth included), as ``fgquad run`` divides by it.
     """
-    from fgquad.config import load_config
-    from fgquad.io.reader import LogReader
     from fgquad.measurements import ImuSample
+
+    _, _, reader = _config_robot_reader(log_path, config_path)
+    stream = list(reader)
+    return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
+
+
+def _config_robot_reader(log_path: Path, config_path: Path) -> tuple:
+    """The config as ``fgquad run`` makes it for the log (no LiDAR stage without ``/points``: ``pipeline.for_log``),
+    the robot model and the log's reader, with every estimator module imported (their imports are not the build)."""
+    from fgquad.config import load_config
+    from fgquad.estimators.base import load_all
+    from fgquad.io.reader import LogReader
+    from fgquad.pipeline import for_log
     from fgquad.robot import load_robot
 
     config = load_config(config_path)
     robot = load_robot(config.robot)
     reader = LogReader(log_path, config.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False)
-    stream = list(reader)
-    return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
-
-
-def _config_and_robot(config_path: Path) -> tuple:
-    """The config and robot model, with every estimator module imported (their imports are not the build)."""
-    from fgquad.config import load_config
-    from fgquad.estimators.base import load_all
-    from fgquad.robot import load_robot
-
-    config = load_config(config_path)
     load_all()
-    return config, load_robot(config.robot)
+    return for_log(config, reader), robot, reader
 
 
-def time_estimators(names: list[str], stream: list, config_path: Path, repeat: int) -> tuple[dict[str, float], dict[str, float]]:
+def run_config(log_path: Path, config_path: Path) -> tuple:
+    """The config for the log and the robot model (:func:`_config_robot_reader`)."""
+    config, robot, _ = _config_robot_reader(log_path, config_path)
+    return config, robot
+
+
+def time_estimators(names: list[str], stream: list, config: Any, robot: Any, repeat: int) -> tuple[dict[str, float], dict[str, float]]:
     """Best processing time [s] per estimator over ``repeat`` passes of the stream, each by a freshly built one,
     and the time [s] its first build took (kernel compilation or cache loading included).
 
@@ -83,7 +91,6 @@ def time_estimators(names: list[str], stream: list, config_path: Path, repeat: i
     """
     from fgquad.estimators.base import make_estimator
 
-    config, robot = _config_and_robot(config_path)
     best = dict.fromkeys(names, float("inf"))
     first_build: dict[str, float] = {}
     clock = time.perf_counter
@@ -99,7 +106,7 @@ def time_estimators(names: list[str], stream: list, config_path: Path, repeat: i
     return best, first_build
 
 
-def time_slices(names: list[str], stream: list, config_path: Path, slice_messages: int,
+def time_slices(names: list[str], stream: list, config: Any, robot: Any, slice_messages: int,
                 warm_fraction: float = 0.3) -> tuple[dict[str, float], dict[str, float], int]:
     """Steady-state time per IMU sample [µs], median over slices of the stream after ``warm_fraction``
     of it, per estimator; the median per-slice ratio to :data:`REFERENCE` (when it runs); the slice count.
@@ -112,7 +119,6 @@ def time_slices(names: list[str], stream: list, config_path: Path, slice_message
     from fgquad.estimators.base import make_estimator
     from fgquad.measurements import ImuSample
 
-    config, robot = _config_and_robot(config_path)
     start = int(warm_fraction * len(stream))
     processes = {}
     for name in names:
@@ -171,13 +177,14 @@ def main() -> None:
     t0 = time.perf_counter()
     stream, duration_s, n_imu = load_stream(log_path, config_path)
     print(f"{log_path.name}: {len(stream)} messages, {n_imu} IMU samples, {duration_s:.1f} s (read in {time.perf_counter() - t0:.1f} s)")
-    times, first_build = time_estimators(names, stream, config_path, args.repeat)
+    config, robot = run_config(log_path, config_path)
+    times, first_build = time_estimators(names, stream, config, robot, args.repeat)
     ref = times.get(REFERENCE)
     print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'real time':>9}  {'/ ' + REFERENCE:>14}  {'first build':>11}   (best of {args.repeat})")
     for name, t in times.items():
         ratio = f"{t / ref:14.2f}" if ref else f"{'-':>14}"
         print(f"{name:>15}  {t / n_imu * 1e6:13.1f}  {duration_s / t:8.1f}x  {ratio}  {first_build[name]:10.2f}s")
-    steady, ratios, n_slices = time_slices(names, stream, config_path, args.slice)
+    steady, ratios, n_slices = time_slices(names, stream, config, robot, args.slice)
     if n_slices:
         print(f"steady state, {n_slices} slices of {args.slice} messages after the first 30 % (medians):")
         print(f"{'estimator':>15}  {'us/IMU sample':>13}  {'/ ' + REFERENCE:>14}")

@@ -83,10 +83,7 @@ def run(
     robot = load_robot(config.robot)
     required = ("imu", "joint_states") + (("ground_truth_pose",) if require_ground_truth else ())
     reader = LogReader(log_path, config.topics, robot.foot_names, required=required)
-    if config.lidar.enabled and not reader.has("points"):  # no /points: every estimator exactly as without a LiDAR
-        config = config.model_copy(update={"lidar": config.lidar.model_copy(update={"enabled": False})})
-    if config.camera.enabled and not reader.has("image"):  # no images: every estimator exactly as without a camera
-        config = config.model_copy(update={"camera": config.camera.model_copy(update={"enabled": False})})
+    config = for_log(config, reader)
     names = _runnable(names, config, reader)
     estimators, context = make_estimators(names, config, robot)  # one front end and one ekf for all of them
     summary = reader.summary
@@ -103,6 +100,17 @@ def run(
         context.close()
     results = {**{n: results[n] for n in names if n in results}, **results}  # the requested order first
     return RunOutput(Path(log_path), results, truth, reader.stats.as_dict(), summary.duration_s)
+
+
+def for_log(config: FgquadConfig, reader: Any) -> FgquadConfig:
+    """``config`` with the LiDAR off when the log has no ``/points`` and the camera off when it has no
+    images: every estimator then runs exactly as without them (no LiDAR stage, worker process or tag
+    stage on every message for sensors the log does not have)."""
+    if config.lidar.enabled and not reader.has("points"):
+        config = config.model_copy(update={"lidar": config.lidar.model_copy(update={"enabled": False})})
+    if config.camera.enabled and not reader.has("image"):
+        config = config.model_copy(update={"camera": config.camera.model_copy(update={"enabled": False})})
+    return config
 
 
 def _runnable(names: list[str], config: FgquadConfig, reader: Any) -> list[str]:

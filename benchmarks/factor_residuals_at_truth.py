@@ -8,7 +8,9 @@ logs none) and at the solution. Per factor type and keyframe phase (index mod ``
 10 Hz keyframes for a gait switching pairs every 0.3 s) it prints the count, the mean of twice
 the factor's error (the squared whitened residual, its dof on average when the factor is honest),
 and the mean of the unwhitened residual's last three entries in mm (mm/s for a velocity), where a
-bias the gait phase sets would show. Contact factors tie a keyframe to a foothold, which has no
+bias the gait phase sets would show; last, the leg odometry's measured and solved relative translations
+summed over the log against the truth's (what the leg odometry gets wrong in all, and what the
+solution adds to it). Contact factors tie a keyframe to a foothold, which has no
 truth here: they are evaluated at the solution's footholds, so their "truth" row means little.
 Run from the repository root::
 
@@ -123,6 +125,24 @@ def residuals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, index: di
     return out
 
 
+def leg_odometry_sums(graph: gtsam.NonlinearFactorGraph, solution: gtsam.Values, truth: gtsam.Values,
+                      index: dict[int, int]) -> tuple[int, np.ndarray, np.ndarray]:
+    """Over the leg-odometry factors (pose-between factors): their count, the sum of (measured − true)
+    relative translations and of (solution's − true) ones [m], each in its interval's first IMU frame."""
+    measured, solved = np.zeros(3), np.zeros(3)
+    n = 0
+    for i in range(graph.size()):
+        factor = graph.at(i)
+        if not isinstance(factor, gtsam.BetweenFactorPose3) or not all(key in index for key in factor.keys()):
+            continue
+        a, b = factor.keys()
+        true = truth.atPose3(a).between(truth.atPose3(b)).translation()
+        measured += factor.measured().translation() - true
+        solved += solution.atPose3(a).between(solution.atPose3(b)).translation() - true
+        n += 1
+    return n, measured, solved
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--grid", default=str(ROOT / "configs" / "sweeps" / "good_gyro.yaml"))
@@ -146,6 +166,9 @@ def main() -> None:
                     chi2 = np.mean([c for _, c in items])
                     cells.append(f"ph{phase} n {len(items):3d} {chi2:6.2f} [{' '.join(f'{x:+.2f}' for x in mean)}]")
             print(f"{kind:24s} {label:8s} " + " | ".join(cells))
+    n, measured, solved = leg_odometry_sums(graph, solution, truth, index)
+    print(f"{n} leg-odometry factors (IMU frame x, y, z [mm]): sum of measured - true {np.round(measured * 1e3, 2)}, "
+          f"of solution - true {np.round(solved * 1e3, 2)}")
 
 
 if __name__ == "__main__":

@@ -451,6 +451,10 @@ class GraphConfig(_Model):
     keyframe_rate_hz: float = Field(10.0, gt=0.0)
     keyframe_on_contact_events: bool = False
     keyframe_jitter: float = Field(0.0, ge=0.0, lt=0.5)  # each interval 1/rate times 1 + jitter u, u in [-1, 1) (graph_builder)
+    # states per keyframe interval: n - 1 light keyframes between two keyframes with only the IMU, leg-odometry and
+    # standstill factors (built-in GTSAM factors), so that the leg odometry is cut n times finer (docs/sweep.md,
+    # "Leg-odometry sub-keyframes"); 1: none
+    leg_odometry_substeps: int = Field(1, ge=1)
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"
     relinearize_threshold: float = Field(0.01, gt=0.0)
@@ -507,6 +511,8 @@ class BatchConfig(_Model):
     max_iterations: int = Field(50, ge=1)
     relative_error_tol: float = Field(1.0e-6, gt=0.0)
     imu_rate_output: bool = True  # also output between keyframes (IMU propagation from the smoothed keyframes)
+    # the graph's leg_odometry_substeps for the batch (offline: no latency budget); None: the graph's
+    leg_odometry_substeps: int | None = Field(1, ge=1)
 
 
 class EstimatorsConfig(_Model):

@@ -390,6 +390,57 @@ def test_the_standstill_samples_of_a_partly_still_interval_give_a_zero_rate_fact
     assert not [f for f in _factors(built[2]) if list(f.keys()) == [B(1)] and f.dim() == 3]
 
 
+def _walk_builder(robot, substeps: int):
+    """A builder fed 0.3 s of a base walking forward at a constant 0.4 m/s (400 Hz IMU, a leg velocity
+    with every second IMU sample, no kinematics), keyframes closed when due; its keyframes, built."""
+    from fgquad.estimators.graph import make_keyframe_builder
+    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
+    from fgquad.frontend.leg_velocity import LegVelocity
+    from fgquad.frontend.samples import LegSample
+
+    config = load_config(overrides={"estimators": {"graph": {"leg_odometry_substeps": substeps}}})
+    builder = make_keyframe_builder(config, robot)
+    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
+    builder.restart(0.0, guess, NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6)), np.zeros(3))
+    v, cov = np.array([0.4, 0.0, 0.0]), 1e-4 * np.eye(3)
+    feet = np.zeros((len(robot.foot_names), 3))
+    for i in range(1, 121):
+        t = i * 0.0025
+        builder.integrate(t, np.zeros(3), np.array([0.0, 0.0, 9.81]), 0.0025, np.zeros(3))
+        if builder.keyframe_due(t):
+            builder.close_keyframe(t, guess, np.zeros(3))
+        if i % 2 == 0:
+            leg = LegVelocity(t, v, cov, ("FL",), v[None], cov[None], "jacobian")
+            builder.on_leg(LegSample(t, {}, leg, None, feet, np.zeros(3), standstill=False), frozenset())
+    return builder, builder.ready(10.0)
+
+
+def test_light_keyframes_carry_only_the_imu_and_the_leg_odometry_between_keyframes(go1_robot):
+    """With ``leg_odometry_substeps`` 2 a light keyframe sits halfway between two keyframes: its interval
+    has the IMU and the leg-odometry factors, no leg velocity (nor contacts); the keyframes keep theirs at
+    the keyframe rate, and the two light intervals' leg odometry adds up to the full interval's."""
+    full_builder, full = _walk_builder(go1_robot, 1)
+    builder, built = _walk_builder(go1_robot, 2)
+    assert [kf.light for kf in full] == [False] * 4
+    assert [kf.light for kf in built] == [False, True, False, True, False, True, False]
+    np.testing.assert_allclose([kf.stamp_s for kf in built], np.arange(7) * 0.05, atol=1e-9)
+    assert builder.counters["light_keyframes"] == 3
+
+    def kinds(kf) -> list[str]:
+        return sorted(type(f).__name__ for f in _factors(kf))
+
+    for kf in built[2:]:  # (the first interval's leg velocities start too late to cover it: no leg odometry)
+        if kf.light:
+            assert kinds(kf) == ["BetweenFactorPose3", "CombinedImuFactor"], kinds(kf)
+        else:
+            assert len(kinds(kf)) == 3 and kf.leg is not None, kinds(kf)  # and the leg velocity's
+    assert builder.counters["leg_velocity_factors"] == full_builder.counters["leg_velocity_factors"] == 4  # 0, 0.1, 0.2, 0.3 s
+    for k in (2, 3):  # each full interval's leg odometry: its two halves' sum
+        halves = built[2 * k - 1].displacement.delta_p + built[2 * k].displacement.delta_p
+        np.testing.assert_allclose(halves, full[k].displacement.delta_p, atol=1e-12)
+    np.testing.assert_allclose(full[2].displacement.delta_p, full_builder.imu_R_base @ (0.1 * np.array([0.4, 0, 0])), atol=1e-9)
+
+
 @pytest.mark.parametrize("jitter", [0.0, 0.2])
 def test_keyframe_intervals_are_the_period_with_a_jitter_that_never_repeats(go1_robot, jitter):
     """With ``keyframe_jitter`` j each interval is the period times 1 + j u, u spread evenly over [-1, 1)

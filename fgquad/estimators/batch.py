@@ -279,7 +279,7 @@ def make_batch(config: FgquadConfig, robot: RobotModel, context: BuildContext) -
     """Factory: the shared front end and ekf, the graph's keyframe builder, the LM settings."""
     c = config.estimators.batch
     return BatchGraph(
-        robot, context.shared_front_end(), make_keyframe_builder(config, robot),
+        robot, context.shared_front_end(), make_keyframe_builder(config, robot, c.leg_odometry_substeps),
         max_iterations=c.max_iterations,
         relative_error_tol=c.relative_error_tol,
         imu_rate_output=c.imu_rate_output,

@@ -156,6 +156,7 @@ class FixedLagGraph:
         self._counters: Counter[str] = Counter()
         self._fallbacks: Counter[str] = Counter()
         self._late = gtsam.NonlinearFactorGraph()  # LiDAR factors for keyframes already in the smoother
+        self._held: list[Keyframe] = []  # ready light keyframes, for the next keyframe's update
         self._bridging = False  # the IMU has stalled and the front end bridges it on the legs
         self._heading_var_before_gap: float | None = None  # the smoother's, when the IMU stalled [rad²]
 
@@ -302,6 +303,7 @@ class FixedLagGraph:
         self._finalize(list(self._window))  # as last estimated by the smoother being replaced
         self._window.clear()
         self._late = gtsam.NonlinearFactorGraph()
+        self._held = []
         self._smoothed_index = None
         self._anchor = None
         self._kf_cov = None
@@ -328,22 +330,39 @@ class FixedLagGraph:
     # ------------------------------------------------------------------ 5. smoother updates
 
     def _update_ready(self, now_s: float) -> None:
+        nav = None
         for kf in self.builder.ready(now_s):
             if self._rebuild_pending:
+                self._held.clear()
                 continue  # the failed smoother's keyframes are dropped
-            self._update(kf)
+            if kf.light:  # a leg-odometry sub-keyframe: into the smoother with the next keyframe, one update for both
+                self._held.append(kf)
+                continue
+            nav = self._update(kf)
+        if nav is not None and self._held and not self._rebuild_pending:  # light keyframes ready after the update
+            self._anchor = self._propagate_to_open(nav)
 
-    def _update(self, kf: Keyframe) -> None:
+    def _update(self, kf: Keyframe) -> NavGuess | None:
+        """One smoother update with ``kf`` (and the light keyframes held before it); its estimate, or None
+        when the update failed."""
+        held, self._held = self._held, []
         timestamps = gtsam.FixedLagSmootherKeyTimestampMap()
-        for key, t in kf.timestamps.items():
-            timestamps.insert((key, t))
+        factors_, values = kf.factors, kf.values
+        if held:
+            factors_, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+            for part in (*held, kf):
+                factors_.push_back(part.factors)
+                values.insert(part.values)
+        for part in (*held, kf):
+            for key, t in part.timestamps.items():
+                timestamps.insert((key, t))
         t0 = time.perf_counter()
         try:
             self._record_leaving(kf.stamp_s)
             if self._late.size():  # results of scans whose keyframes are already in the smoother
-                kf.factors.push_back(self._late)
+                factors_.push_back(self._late)
                 self._late = gtsam.NonlinearFactorGraph()
-            self.smoother.update(kf.factors, kf.values, timestamps)
+            self.smoother.update(factors_, values, timestamps)
             k = kf.index
             pose = self.smoother.calculateEstimatePose3(X(k))
             vel = np.asarray(self.smoother.calculateEstimateVector(V(k)), float)
@@ -366,20 +385,27 @@ class FixedLagGraph:
             reason = "diverged" if isinstance(e, Diverged) else "nonfinite" if isinstance(e, SmootherFailure) else "exception"
             log.warning("graph: smoother update at keyframe %d (t=%.3f) failed (%s): %s", kf.index, kf.stamp_s, reason, e)
             self._fail(reason)
-            return
+            return None
         elapsed = time.perf_counter() - t0
         self.update_times_s.append(elapsed)
+        for part in held:  # as first estimated (re-read from the smoother when they leave the window)
+            i = part.index
+            self._window[i] = part.stamp_s
+            self._smoothed[i] = (part.stamp_s, self.smoother.calculateEstimatePose3(X(i)),
+                                 np.asarray(self.smoother.calculateEstimateVector(V(i)), float),
+                                 np.asarray(self.smoother.calculateEstimateConstantBias(B(i)).gyroscope(), float))
         self._window[kf.index] = kf.stamp_s
         self._smoothed[kf.index] = (kf.stamp_s, pose, vel, np.asarray(bias.gyroscope(), float))
         if elapsed > self.max_update_s:
             log.warning("graph: smoother update took %.3f s (limit %.3f s)", elapsed, self.max_update_s)
             self._fail("behind")
-            return
+            return None
         self._smoothed_index, self._bias, self._kf_cov = kf.index, bias, cov
         self._anchor = self._propagate_to_open(nav)
         self._good_updates += 1
         if not self._healthy and self._good_updates >= (self.recover_updates if self._fallbacks else 1):
             self._healthy = True
+        return nav
 
     def _velocity_disagreement(self, nav: NavGuess) -> float:
         """|body-frame velocity of the newest keyframe − the ekf's now| [m/s].
@@ -395,9 +421,10 @@ class FixedLagGraph:
         return float(np.linalg.norm(np.asarray(ours, float) - theirs))
 
     def _propagate_to_open(self, nav: NavGuess) -> gtsam.NavState:
-        """The smoothed keyframe's state carried through the keyframes still waiting, to the open interval's start."""
+        """The smoothed keyframe's state carried through the keyframes after it (light ones held for the next
+        update, then those still waiting), to the open interval's start."""
         state = nav.nav_state()
-        for waiting in self.builder.pending:
+        for waiting in (*self._held, *self.builder.pending):
             state = waiting.pim.predict(state, nav.bias)
         return state
 
@@ -501,8 +528,9 @@ def make_isam_params(factorization: str, relinearize_threshold: float, relineari
     return p
 
 
-def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBuilder:
-    """The builder from the ``graph`` config (shared by ``batch``)."""
+def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, leg_odometry_substeps: int | None = None) -> KeyframeBuilder:
+    """The builder from the ``graph`` config (shared by ``batch``, which may cut the leg odometry finer:
+    ``leg_odometry_substeps``, None: the graph's)."""
     c = config.estimators.graph
     n = config.imu_noise.overridden(c.gyro_noise, c.accel_noise)
     params = factors.make_preintegration_params(
@@ -518,6 +546,7 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel) -> KeyframeBu
         keyframe_rate_hz=c.keyframe_rate_hz,
         keyframe_on_contact_events=c.keyframe_on_contact_events,
         keyframe_jitter=c.keyframe_jitter,
+        leg_odometry_substeps=c.leg_odometry_substeps if leg_odometry_substeps is None else leg_odometry_substeps,
         wait_s=c.measurement_wait_s,
         encoder_sigma_rad=c.encoder_sigma_rad if c.encoder_sigma_rad is not None else config.leg_odometry.encoder_sigma_rad,
         kinematic_floor_m=c.kinematic_floor_m,

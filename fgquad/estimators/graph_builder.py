@@ -147,6 +147,7 @@ class Keyframe:
     standstill: bool = False  # the robot stood still over the whole interval into this keyframe
     zero_rate: tuple[np.ndarray, float] | None = None  # (mean gyro [rad/s], seconds) over the interval's standstill joint samples
     episode_flags: tuple[list[bool], list[bool]] | None = None  # (broken, slipped) per foot since the previous keyframe
+    light: bool = False  # a leg-odometry sub-keyframe: IMU, leg odometry and standstill factors only (no kinematics or leg velocity)
 
 
 class LegDisplacement:
@@ -179,6 +180,10 @@ class KeyframeBuilder:
         robot: kinematics and the IMU mount.
         pim_params: IMU preintegration parameters (``factors.make_preintegration_params``).
         keyframe_rate_hz: keyframes per second of IMU time.
+        leg_odometry_substeps: states per keyframe interval: ``n - 1`` light keyframes between two keyframes
+            carry only the IMU, the leg odometry and the standstill factors (built-in GTSAM factors: no
+            kinematics, no leg velocity), so that the leg odometry is cut at ``n`` times the keyframe rate;
+            1: none.
         keyframe_on_contact_events: also a keyframe when a foot's stance changes.
         keyframe_jitter: each interval is the period times 1 + jitter · u, u in [−1, 1) never repeating
             (:meth:`_interval`); 0: the fixed period; below 0.5, so that an interval stays longer than the
@@ -221,6 +226,7 @@ class KeyframeBuilder:
         pim_params: gtsam.PreintegrationCombinedParams,
         keyframe_rate_hz: float = 10.0,
         keyframe_on_contact_events: bool = False,
+        leg_odometry_substeps: int = 1,
         keyframe_jitter: float = 0.0,
         wait_s: float = 0.1,
         encoder_sigma_rad: float = 1.0e-3,
@@ -246,7 +252,12 @@ class KeyframeBuilder:
     ) -> None:
         self.robot = robot
         self.pim_params = pim_params
-        self.period_s = 1.0 / keyframe_rate_hz
+        if leg_odometry_substeps < 1:
+            raise ValueError("leg_odometry_substeps must be at least 1")
+        self.full_period_s = 1.0 / keyframe_rate_hz  # between keyframes with kinematics and leg velocity
+        self.substeps = int(leg_odometry_substeps)
+        self.period_s = self.full_period_s / self.substeps  # between states (light keyframes included)
+        self._last_full_s = -math.inf  # the last keyframe that was not light
         if not 0.0 <= keyframe_jitter < 0.5:  # an interval stays longer than the half period _near_after matches within
             raise ValueError("keyframe_jitter must be in [0, 0.5)")
         self.jitter = keyframe_jitter
@@ -313,6 +324,7 @@ class KeyframeBuilder:
             "standstill_factors": 0, "zero_rate_factors": 0, "leg_odometry_factors": 0, "keyframes_without_leg_odometry": 0,
             "terrain_factors": 0, "lidar_pose_factors": 0, "lidar_between_factors": 0, "lidar_results_without_keyframe": 0,
             "leg_velocity_across_gap": 0,  # keyframes in a gap of the leg velocities: no velocity factor (of keyframes_without_leg_velocity)
+            "light_keyframes": 0,  # leg-odometry sub-keyframes (of keyframes)
             "keyframe_requests_dropped": 0,  # scans and images announced at a time no keyframe has (an IMU gap, stall)
         }  # and tag_pose_factors, tag_results_without_keyframe once there are tag results
 
@@ -486,8 +498,15 @@ class KeyframeBuilder:
         pim: gtsam.PreintegratedCombinedMeasurements | None, prior: NavPriorCovariance | None,
     ) -> Keyframe:
         kf = Keyframe(self.next_index, stamp_s, guess, pim, np.asarray(imu_omega, float), prior)
+        requested = False
         while self._scan_ends and self._scan_ends[0] <= stamp_s + 1e-9:
             self._scan_keyframes[self._scan_ends.popleft()] = kf.index
+            requested = True
+        # light: between keyframes, neither the first nor one a scan, an image or a contact event asked for
+        kf.light = (pim is not None and not requested and not self._contact_event
+                    and stamp_s - self._last_full_s < self.full_period_s - 0.5 * self.period_s)
+        if not kf.light:
+            self._last_full_s = stamp_s
         kf.prev_stamp_s, kf.gyro_R = self.last_stamp_s if pim is not None else None, self._gyro_R
         kf.start_gyro_R, self._last_closed_gyro_R = self._last_closed_gyro_R, self._gyro_R
         kf.displacement, self._open_displacement = self._open_displacement, LegDisplacement()
@@ -552,7 +571,7 @@ class KeyframeBuilder:
             before, self._seen_sample = self._seen_sample, sample
             self._track_episodes(sample, slipping_feet)
             for kf in self.pending:
-                if kf.kinematics is None and _near_after(sample.stamp_s, kf.stamp_s, self.period_s):
+                if not kf.light and kf.kinematics is None and _near_after(sample.stamp_s, kf.stamp_s, self.full_period_s):
                     kf.kinematics = _interpolate_kinematics(before, sample, kf.stamp_s)
                     self._freeze_episode_flags(kf)
                     break
@@ -565,7 +584,7 @@ class KeyframeBuilder:
             if self.use_leg_odometry:
                 self._integrate_leg(t, self._seen_fused[1])
             for kf in self.pending:
-                if kf.leg is None and _near_after(t, kf.stamp_s, self.period_s):
+                if not kf.light and kf.leg is None and _near_after(t, kf.stamp_s, self.full_period_s):
                     if before is not None and self._leg_dt is not None and t - before[0] > GAP_SPACINGS * self._leg_dt:
                         kf.leg = _ACROSS_GAP  # a straight line across a gap misses the touchdown's fall and rise
                         self.counters["leg_velocity_across_gap"] += 1
@@ -660,7 +679,7 @@ class KeyframeBuilder:
         out = []
         while self.pending:
             kf = self.pending[0]
-            complete = (kf.kinematics is not None and (kf.leg is not None or not self.use_leg_velocity)
+            complete = ((kf.light or (kf.kinematics is not None and (kf.leg is not None or not self.use_leg_velocity)))
                         and (not self.use_leg_odometry or self._leg_odometry_reached(kf.stamp_s)))
             if not complete and now_s - kf.stamp_s < self.wait_s:
                 break
@@ -704,8 +723,11 @@ class KeyframeBuilder:
             mean, seconds = kf.zero_rate
             kf.factors.add(factors.make_zero_rate_factor(B(k - 1), mean, self.gyro_noise**2 / seconds + ZERO_RATE_FLOOR**2))
             self.counters["zero_rate_factors"] += 1
-        self._add_contacts(kf)
-        self._add_leg_velocity(kf)
+        if kf.light:
+            self.counters["light_keyframes"] += 1
+        else:
+            self._add_contacts(kf)
+            self._add_leg_velocity(kf)
         self._add_leg_odometry(kf)
 
     def _add_contacts(self, kf: Keyframe) -> None:

@@ -80,15 +80,45 @@ def test_graph_on_the_simulated_lap(short_run):
     assert metrics["graph_keyframes"]["ate_rmse_m"] < 0.02
 
 
-def test_batch_reoptimises_the_same_factors(short_run):
+def test_batch_reoptimises_the_graphs_factors_with_the_leg_odometry_cut_finer(short_run):
+    """The batch has the graph's keyframes and factors, and (``estimators.batch.leg_odometry_substeps``, 4)
+    three light keyframes in each keyframe interval: only the IMU and the leg odometry between them."""
     metrics, results = short_run
     s = results["batch"].summary
     assert s["error_final"] < 1e-2 * s["error_initial"]  # initialised from the ekf, LM brings the error down
-    assert s["keyframes"] == pytest.approx(results["graph"].summary["keyframes"], abs=2)
+    full = s["keyframes"] - s["light_keyframes"]
+    assert full == pytest.approx(results["graph"].summary["keyframes"], abs=2)
+    assert results["graph"].summary["light_keyframes"] == 0
+    assert s["light_keyframes"] == pytest.approx(3 * full, abs=6)
     assert metrics["batch"]["ate_rmse_m"] <= 1.05 * metrics["graph"]["ate_rmse_m"]
     assert metrics["batch"]["rmse_rpy_deg"]["roll"] <= metrics["graph"]["rmse_rpy_deg"]["roll"] + 0.01
     assert metrics["batch"]["ate_rmse_m"] < 0.02
     assert len(results["batch"].estimates) == pytest.approx(len(results["ekf"].estimates), rel=0.01)  # IMU-rate output
+
+
+def test_the_batch_damps_a_gauss_newton_step_it_cannot_eliminate():
+    """A system GTSAM finds indeterminate at the Gauss–Newton step (here a point with only its x measured;
+    on a 10-minute simulated log a keyframe near the end, every variable constrained) is solved damped
+    (Levenberg), not raised: the batch failed on that log after the whole run."""
+    from collections import Counter
+
+    from fgquad.estimators.batch import BatchGraph
+
+    key = gtsam.symbol("l", 0)
+
+    def x_is_one(_, values, jacobians):
+        if jacobians is not None:
+            jacobians[0] = np.array([[1.0, 0.0, 0.0]])
+        return np.array([values.atPoint3(key)[0] - 1.0])
+
+    batch = BatchGraph.__new__(BatchGraph)  # the optimiser alone: no robot, no stream
+    batch.graph, batch.initial = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    batch.graph.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, 0.01), [key], x_is_one))
+    batch.initial.insert(key, np.array([0.0, 2.0, 3.0]))
+    batch.keyframes, batch._counters, batch.max_iterations, batch.relative_error_tol = [], Counter(), 20, 1e-9
+    result = batch._optimise()
+    np.testing.assert_allclose(result.atPoint3(key), [1.0, 2.0, 3.0], atol=1e-4)
+    assert batch._counters["indeterminate_steps"] >= 1
 
 
 def test_graph_slip_handling(short_run, slip_log):

@@ -184,16 +184,26 @@ class BatchGraph:
         ``NonlinearFactorGraph.linearize`` called here. So the loop is ours and the
         elimination GTSAM's: each iteration solves the (damped) linear system with
         ``GaussianFactorGraph.optimize``; a step that raises the error is retried with
-        10x the damping, an accepted one lowers it 10x (λ = 0 is the Gauss–Newton step).
+        10x the damping, an accepted one lowers it 10x (λ = 0 is the Gauss–Newton step). A
+        Gauss–Newton system too poorly conditioned to eliminate (GTSAM's indeterminate linear
+        system: on a 10-minute simulated log, near its end, with every variable constrained) is
+        retried damped the same way, and counted (``indeterminate_steps``).
         """
         values = gtsam.Values(self.initial)
         e0 = error = self.graph.error(values)
-        lam, iterations = 0.0, 0
+        lam, floor, iterations = 0.0, 0.0, 0
         for iterations in range(1, self.max_iterations + 1):
             linear = self.graph.linearize(values)
             accepted = False
             for _ in range(10):
-                delta = self._damped(linear, values, lam).optimize()
+                try:
+                    delta = self._damped(linear, values, lam).optimize()
+                except RuntimeError as e:  # gtsam::IndeterminantLinearSystemException, wrapped
+                    if "Indeterminate linear system" not in str(e):
+                        raise
+                    self._counters["indeterminate_steps"] += 1
+                    floor, lam = 1e-6, max(1e-6, 10.0 * lam)  # and no Gauss–Newton step after it
+                    continue
                 trial = values.retract(delta)
                 trial_error = self.graph.error(trial)
                 if np.isfinite(trial_error) and trial_error <= error:
@@ -204,7 +214,7 @@ class BatchGraph:
                 break
             decrease = error - trial_error
             values, error = trial, trial_error
-            lam = lam / 10.0 if lam > 1e-6 else 0.0
+            lam = lam / 10.0 if lam > max(1e-6, floor) else floor
             if decrease <= self.relative_error_tol * max(error, 1e-12):
                 break
         self._info = {

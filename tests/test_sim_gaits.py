@@ -170,20 +170,33 @@ def test_the_trot_schedule_and_sway_are_the_pre_gait_ones_exactly():
             np.testing.assert_array_equal(a, b)
 
 
-# sha256 of default.yaml's first 8 s, recorded before the gaits (at 4180ba8) and unchanged by
-# them; a deliberate change of what the simulator writes re-records it. Re-recorded at this stop
-# for the libraries a fresh install gets now (numpy 2.4.6, mcap 1.6.0, ...): the code of 1dad2bf,
-# which matched the old value in its CI, writes these same bytes today. Re-recorded at 436ef4a, where
-# the LogWriter began to own its mcap Writer: the header's library field reads "fgquad <version>"
-# instead of mcap-ros2-support's; every message (topic, times, bytes), channel and schema is the same.
-DEFAULT_8S_SHA256 = "9597ac428eb82c63aff81eb324c2b699750b5c5df7a848c919f6a752a3a7d845"
+# sha256 of default.yaml's first 8 s: every message's topic, schema, log and publish time and data
+# bytes, in log order. A deliberate change of what the simulator writes re-records it. It was the
+# file's sha256 (recorded at 4180ba8, re-recorded twice for library and header changes) until a fresh
+# install of this stop's day wrote other bytes from the same code (ef719cf, whose CI had matched):
+# the chunks' compressed bytes follow the compression library's build, the messages do not. Recorded
+# from the messages at this stop, on the code of ef719cf and of this stop alike.
+DEFAULT_8S_MESSAGES_SHA256 = "dff2d8cc23423ae6cba84b5df3526e5588ee6f80cfeb4a4782c97f962659ba33"
+
+
+def _messages_sha256(path) -> str:
+    from mcap.reader import make_reader
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            for part in (channel.topic.encode(), (schema.name if schema else "").encode(),
+                         message.log_time.to_bytes(8, "little"), message.publish_time.to_bytes(8, "little"), message.data):
+                digest.update(len(part).to_bytes(8, "little"))
+                digest.update(part)
+    return digest.hexdigest()
 
 
 def test_the_default_scenario_log_is_unchanged(tmp_path):
     config = load_config(CONFIGS / "scenarios" / "default.yaml", {"sim": {"duration_s": 8.0}})
     assert config.sim.gait.pattern == "trot"
     simulate(config, tmp_path / "default.mcap")
-    assert hashlib.sha256((tmp_path / "default.mcap").read_bytes()).hexdigest() == DEFAULT_8S_SHA256
+    assert _messages_sha256(tmp_path / "default.mcap") == DEFAULT_8S_MESSAGES_SHA256
 
 
 # ----------------------------------------------------------------------------- sway and loads

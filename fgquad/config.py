@@ -452,9 +452,14 @@ class GraphConfig(_Model):
     keyframe_on_contact_events: bool = False
     keyframe_jitter: float = Field(0.0, ge=0.0, lt=0.5)  # each interval 1/rate times 1 + jitter u, u in [-1, 1) (graph_builder)
     # states per keyframe interval: n - 1 light keyframes between two keyframes with only the IMU, leg-odometry and
-    # standstill factors (built-in GTSAM factors), so that the leg odometry is cut n times finer (docs/sweep.md,
-    # "Leg-odometry sub-keyframes"); 1: none
-    leg_odometry_substeps: int = Field(1, ge=1)
+    # standstill factors (built-in GTSAM factors), so that the leg odometry is cut n times finer; 1: none. 4, eliminated
+    # (below): good-gyro grid graph mean ATE 0.274 -> 0.198 cm, standard sweep 0.825 -> 0.803, real lap 0.0672 ->
+    # 0.0647 m (library defaults 0.0766 -> 0.0739), latency p99 on the real lap 4-6 -> 6-7 ms (docs/sweep.md,
+    # "Leg-odometry sub-keyframes")
+    leg_odometry_substeps: int = Field(4, ge=1)
+    # "eliminated": the light keyframes' states eliminated before the smoother (one state per keyframe
+    # interval in it, to first order what the states would give); "states": states of the smoother
+    light_keyframes: Literal["eliminated", "states"] = "eliminated"
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"
     relinearize_threshold: float = Field(0.01, gt=0.0)

@@ -105,6 +105,9 @@ class FixedLagGraph:
             than this from the ekf's counts as diverged (a finite but broken smoother).
         max_jump_m: ... and so does one that an update moves further than this from its
             prediction (a healthy update corrects it by millimetres to centimetres).
+        eliminate_light: the builder's light keyframes (``leg_odometry_substeps`` above 1) are
+            eliminated before they reach the smoother (:meth:`_eliminated`); False: they are
+            states of the smoother.
     """
 
     name = "graph"
@@ -121,6 +124,7 @@ class FixedLagGraph:
         recover_updates: int = 3,
         max_velocity_disagreement_mps: float = 0.5,
         max_jump_m: float = 0.3,
+        eliminate_light: bool = True,
     ) -> None:
         self.robot = robot
         self.shared = shared
@@ -133,6 +137,7 @@ class FixedLagGraph:
         self.recover_updates = recover_updates
         self.max_velocity_disagreement_mps = max_velocity_disagreement_mps
         self.max_jump_m = max_jump_m
+        self.eliminate_light = eliminate_light
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -348,7 +353,11 @@ class FixedLagGraph:
         held, self._held = self._held, []
         timestamps = gtsam.FixedLagSmootherKeyTimestampMap()
         factors_, values = kf.factors, kf.values
-        if held:
+        t0 = time.perf_counter()
+        if held and self.eliminate_light:
+            factors_ = self._eliminated(held, kf)
+            held = []
+        elif held:
             factors_, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
             for part in (*held, kf):
                 factors_.push_back(part.factors)
@@ -356,7 +365,6 @@ class FixedLagGraph:
         for part in (*held, kf):
             for key, t in part.timestamps.items():
                 timestamps.insert((key, t))
-        t0 = time.perf_counter()
         try:
             self._record_leaving(kf.stamp_s)
             if self._late.size():  # results of scans whose keyframes are already in the smoother
@@ -406,6 +414,48 @@ class FixedLagGraph:
         if not self._healthy and self._good_updates >= (self.recover_updates if self._fallbacks else 1):
             self._healthy = True
         return nav
+
+    def _eliminated(self, held: list[Keyframe], kf: Keyframe) -> gtsam.NonlinearFactorGraph:
+        """``kf``'s factors with the light keyframes before it eliminated: the factors on their states
+        (the IMU and the leg odometry from the previous keyframe through them to ``kf``, their standstill
+        factors) linearised at the guesses (the previous keyframe at the smoother's estimate), the light
+        states eliminated, and what is left on the two keyframes' states kept as one linear factor
+        (``LinearContainerFactor``, fixed at that point as the smoother's own marginals are). To first
+        order the keyframes get what the light states would have given them, and the smoother keeps
+        one state per keyframe interval."""
+        light = {key for part in held for key in part.values.keys()}
+        local, out = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+        for part in (*held, kf):
+            graph = part.factors
+            for i in range(graph.size()):
+                if graph.exists(i):
+                    factor = graph.at(i)
+                    (local if any(key in light for key in factor.keys()) else out).push_back(factor)
+        point = gtsam.Values()
+        for part in held:
+            point.insert(part.values)
+        for key in {key for i in range(local.size()) for key in local.at(i).keys()} - light:
+            if kf.values.exists(key):
+                continue
+            kind = chr(gtsam.Symbol(key).chr())
+            if kind == "x":
+                point.insert(key, self.smoother.calculateEstimatePose3(key))
+            elif kind == "v":
+                point.insert(key, np.asarray(self.smoother.calculateEstimateVector(key), float))
+            else:
+                point.insert(key, self.smoother.calculateEstimateConstantBias(key))
+        point.insert(kf.values)
+        ordering = gtsam.Ordering()
+        for key in sorted(light):
+            ordering.push_back(key)
+        # QR: the marginal is a relative one (rank-deficient: no absolute position or yaw in it), which a
+        # Cholesky (a HessianFactor's, the default) cannot hand to the smoother as rows
+        _, marginal = local.linearize(point).eliminatePartialSequential(ordering, gtsam.EliminateQR)
+        for i in range(marginal.size()):
+            if marginal.exists(i):
+                out.push_back(gtsam.LinearContainerFactor(marginal.at(i), point))
+        self._counters["light_keyframes_eliminated"] += len(held)
+        return out
 
     def _velocity_disagreement(self, nav: NavGuess) -> float:
         """|body-frame velocity of the newest keyframe − the ekf's now| [m/s].
@@ -581,5 +631,6 @@ def make_graph(config: FgquadConfig, robot: RobotModel, context: BuildContext) -
         recover_updates=c.recover_updates,
         max_velocity_disagreement_mps=c.max_velocity_disagreement_mps,
         max_jump_m=c.max_jump_m,
+        eliminate_light=c.light_keyframes == "eliminated",
     )
 

@@ -516,9 +516,9 @@ class BatchConfig(_Model):
     max_iterations: int = Field(50, ge=1)
     relative_error_tol: float = Field(1.0e-6, gt=0.0)
     imu_rate_output: bool = True  # also output between keyframes (IMU propagation from the smoothed keyframes)
-    # the graph's leg_odometry_substeps for the batch (offline: no latency budget); None: the graph's. 4: over the
-    # standard sweep's 72 cells batch mean ATE 0.578 -> 0.564 cm, on the good-gyro grid 0.255 -> 0.172 (docs/sweep.md,
-    # "Leg-odometry sub-keyframes"); the online graph stays at 1 for its latency
+    # the graph's leg_odometry_substeps for the batch, whose light keyframes are states (it relinearises everything);
+    # None: the graph's. 4: over the standard sweep's 72 cells batch mean ATE 0.578 -> 0.564 cm, on the good-gyro
+    # grid 0.255 -> 0.172 (docs/sweep.md, "Leg-odometry sub-keyframes")
     leg_odometry_substeps: int | None = Field(4, ge=1)
 
 

@@ -339,20 +339,28 @@ def test_a_gap_in_the_leg_velocities_is_bridged_with_the_accelerometers_shape():
     assert imu_shaped_bridge(hist, 0.0, 0.1, u(0.0), u(0.1)) is None  # before the history
 
 
+def _restarted_builder(robot, config=None, t0: float = 1.0):
+    """The graph's keyframe builder for ``config`` (the defaults: None), restarted at ``t0`` at rest at the
+    origin with a tight prior; the builder, that guess and that prior."""
+    from fgquad.estimators.graph import make_keyframe_builder
+    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
+
+    builder = make_keyframe_builder(config or load_config(), robot)
+    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
+    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
+    builder.restart(t0, guess, prior, np.zeros(3))
+    return builder, guess, prior
+
+
 def test_a_leg_velocity_span_across_a_keyframe_is_split_by_its_own_velocities(go1_robot):
     """Joint samples off the IMU's stamps (another clock, another rate): the span between two leg
     velocities that a keyframe falls inside is split there, each part the trapezoid of the velocities
     at its own ends. With the span's end velocities on both parts, the part before the keyframe took
     some of the after's acceleration, and the one after gave it back."""
-    from fgquad.estimators.graph import make_keyframe_builder
-    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
     from fgquad.frontend.leg_velocity import LegVelocity
     from fgquad.frontend.samples import LegSample
 
-    builder = make_keyframe_builder(load_config(), go1_robot)
-    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
-    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
-    builder.restart(1.0, guess, prior, np.zeros(3))
+    builder, guess, _ = _restarted_builder(go1_robot)
 
     def v(t: float) -> np.ndarray:  # base velocity, base frame: accelerating at 2 m/s^2, sideways at -1
         return np.array([0.3 + 2.0 * (t - 1.0), -1.0 * (t - 1.0), 0.0])
@@ -384,13 +392,7 @@ def test_a_scan_announced_inside_an_imu_gap_gets_no_keyframe(go1_robot):
     # After an IMU gap or stall the builder restarts at the IMU's return; a sweep or image that ended
     # inside the gap has no keyframe at its time and must not be tied to the restart keyframe (its
     # pose would constrain the state speed x offset away from where it was taken).
-    from fgquad.estimators.graph import make_keyframe_builder
-    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
-
-    builder = make_keyframe_builder(load_config(), go1_robot)
-    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
-    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
-    builder.restart(1.0, guess, prior, np.zeros(3))
+    builder, guess, prior = _restarted_builder(go1_robot)
     builder.on_scan(1.2)  # announced, then the IMU stalls until 1.5 s
     builder.on_scan(1.5)  # at the IMU's return: the restart keyframe is at its time
     builder.restart(1.5, guess, prior, np.zeros(3))
@@ -410,14 +412,9 @@ def test_the_standstill_samples_of_a_partly_still_interval_give_a_zero_rate_fact
     B(k-1), with variance sigma_g^2 / T; an interval still throughout gets the zero-motion factor instead."""
     from gtsam.symbol_shorthand import B
 
-    from fgquad.estimators.graph import make_keyframe_builder
-    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
     from fgquad.frontend.samples import LegSample
 
-    builder = make_keyframe_builder(load_config(), go1_robot)
-    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
-    prior = NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6))
-    builder.restart(1.0, guess, prior, np.zeros(3))
+    builder, guess, _ = _restarted_builder(go1_robot)
     still_rate, moving_rate = np.array([1e-3, -2e-3, 3e-3]), np.array([0.0, 0.0, 0.5])
     feet = np.zeros((len(go1_robot.foot_names), 3))
 
@@ -449,15 +446,11 @@ def test_the_standstill_samples_of_a_partly_still_interval_give_a_zero_rate_fact
 def _walk_builder(robot, substeps: int):
     """A builder fed 0.3 s of a base walking forward at a constant 0.4 m/s (400 Hz IMU, a leg velocity
     with every second IMU sample, no kinematics), keyframes closed when due; its keyframes, built."""
-    from fgquad.estimators.graph import make_keyframe_builder
-    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
     from fgquad.frontend.leg_velocity import LegVelocity
     from fgquad.frontend.samples import LegSample
 
     config = load_config(overrides={"estimators": {"graph": {"leg_odometry_substeps": substeps}}})
-    builder = make_keyframe_builder(config, robot)
-    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
-    builder.restart(0.0, guess, NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6)), np.zeros(3))
+    builder, guess, _ = _restarted_builder(robot, config, t0=0.0)
     v, cov = np.array([0.4, 0.0, 0.0]), 1e-4 * np.eye(3)
     feet = np.zeros((len(robot.foot_names), 3))
     for i in range(1, 121):
@@ -501,13 +494,8 @@ def test_light_keyframes_carry_only_the_imu_and_the_leg_odometry_between_keyfram
 def test_keyframe_intervals_are_the_period_with_a_jitter_that_never_repeats(go1_robot, jitter):
     """With ``keyframe_jitter`` j each interval is the period times 1 + j u, u spread evenly over [-1, 1)
     (never periodic, so the keyframes cannot lock onto a periodic gait); j = 0 is the fixed period."""
-    from fgquad.estimators.graph import make_keyframe_builder
-    from fgquad.estimators.graph_builder import NavGuess, NavPriorCovariance
-
     config = load_config(overrides={"estimators": {"graph": {"keyframe_jitter": jitter, "leg_odometry_substeps": 1}}})
-    builder = make_keyframe_builder(config, go1_robot)
-    guess = NavGuess(gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias())
-    builder.restart(0.0, guess, NavPriorCovariance(1e-4 * np.eye(6), 1e-4 * np.eye(3), 1e-4 * np.eye(6)), np.zeros(3))
+    builder, guess, _ = _restarted_builder(go1_robot, config, t0=0.0)
     stamps = [0.0]
     for i in range(1, 40001):  # 100 s at 400 Hz
         t = i * 0.0025

@@ -312,7 +312,8 @@ class KeyframeBuilder:
         self.lidar_kernel, self.lidar_kernel_k = lidar_kernel, lidar_kernel_k
         self.tag_kernel, self.tag_kernel_k = tag_kernel, tag_kernel_k
         self.tag_landmarks = tag_landmarks
-        self._landmarks: set[int] = set()  # tag ids with a landmark variable in the current segment
+        # tag id -> the keyframe whose values hold its landmark variable, in the current segment
+        self._landmarks: dict[int, int] = {}
         self._landmark_segment = 0  # a new segment (restart) gets new landmark keys: batch keeps the old ones
         self._scan_ends: deque[float] = deque()  # announced sweep ends without a keyframe yet
         self._scan_keyframes: dict[float, int] = {}  # sweep end -> keyframe index
@@ -468,14 +469,17 @@ class KeyframeBuilder:
         """X(k) → T(i) for an unmapped tag seen at keyframe k; a new landmark is started only on a pending keyframe."""
         k = self._scan_keyframes.get(sighting.stamp_s)
         pending = next((kf for kf in self.pending if kf.index == k), None)
-        if k is None or (sighting.tag_id not in self._landmarks and pending is None):
+        holder = self._landmarks.get(sighting.tag_id)
+        # (a sighting before the keyframe that brings its landmark, arrived after it: a factor on a variable
+        # the smoother would not have yet)
+        if k is None or (holder is None and pending is None) or (holder is not None and holder > k):
             self.counters["tag_sightings_unused"] = self.counters.get("tag_sightings_unused", 0) + 1
             return None
         key = self.landmark_key(sighting.tag_id)
         imu_T_tag = self._imu_T_camera.compose(gtsam.Pose3(sighting.camera_T_tag))
-        if sighting.tag_id not in self._landmarks:
+        if holder is None:
             pending.values.insert(key, pending.guess.pose.compose(imu_T_tag))
-            self._landmarks.add(sighting.tag_id)
+            self._landmarks[sighting.tag_id] = pending.index
             self.counters["tag_landmarks"] = self.counters.get("tag_landmarks", 0) + 1
         graph = gtsam.NonlinearFactorGraph()
         graph.add(factors.make_pose_between_factor((X(k), key), imu_T_tag, sighting.covariance, self.tag_kernel, self.tag_kernel_k))
@@ -703,8 +707,9 @@ class KeyframeBuilder:
         kf.values.insert(V(k), g.velocity)
         kf.values.insert(B(k), g.bias)
         kf.timestamps.update({X(k): t, V(k): t, B(k): t})
-        for tag_id in self._landmarks:  # the landmarks stay in the window
-            kf.timestamps[self.landmark_key(tag_id)] = t
+        for tag_id, holder in self._landmarks.items():  # the landmarks stay in the window
+            if holder <= k:  # (a landmark a later keyframe brings is not in the smoother before it)
+                kf.timestamps[self.landmark_key(tag_id)] = t
         if kf.prior is not None:
             kf.factors.add(gtsam.PriorFactorPose3(X(k), g.pose, factors.gaussian(kf.prior.pose)))
             kf.factors.add(gtsam.PriorFactorVector(V(k), g.velocity, factors.gaussian(kf.prior.velocity)))

@@ -107,6 +107,9 @@ def test_ekf_beats_the_gtsam_peer_on_the_real_lap(go1_log):
     assert ekf["ate_rmse_m"] < peer["ate_rmse_m"] and ekf["end_xy_m"] < peer["end_xy_m"]
     assert ekf["ate_rmse_m"] <= 0.15  # the aim
     assert ekf["end_xy_pct"] <= 1.0
+    # the standing start after the static window (~0.9 s): 179 zero-rate updates; 0 while jittered joint
+    # stamps kept the joints from ever reading still
+    assert out.results["ekf"].summary.get("standstill_updates", 0) >= 100, out.results["ekf"].summary
 
 
 def test_a_static_start_sets_the_gyro_bias_covariance_from_its_window(tmp_path):

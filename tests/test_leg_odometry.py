@@ -428,6 +428,22 @@ def test_encoder_noise_alone_does_not_read_as_joint_motion(go1_robot, walk: Trut
         lo.update(JointState(k * 0.01, names, q + rng.normal(0.0, 1.0e-3, q0.shape)), np.zeros(3), walk.stance[0])
     assert not lo.joints_still()
 
+def test_standing_joints_read_still_whatever_the_stamps_jitter(go1_robot, walk: TruthLog) -> None:
+    """The real Go1 log's joint stamps are 2.4-2.6 ms apart, not on a grid: the samples kept within the
+    last 0.1 s then spanned less than 0.1 s most of the time, and the joints never read still (no
+    standstill update or factor on the real lap at all, its standing start included)."""
+    names, q0 = walk.joints[0].names, np.asarray(walk.joints[0].positions, float)
+    rng = np.random.default_rng(5)
+    lo = LegOdometry(go1_robot)
+    t, still = 0.0, []
+    for k in range(400):
+        t += rng.uniform(2.4e-3, 2.6e-3)
+        lo.update(JointState(t, names, q0), np.zeros(3), walk.stance[0])
+        if t > 0.11:
+            still.append(lo.joints_still())
+    assert all(still), np.mean(still)
+
+
 def test_non_finite_and_out_of_order_joint_samples_are_dropped(go1_robot, walk: TruthLog) -> None:
     lo = LegOdometry(go1_robot)
     js = walk.joints[10]

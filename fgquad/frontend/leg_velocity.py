@@ -356,7 +356,8 @@ class LegOdometry:
         return out
 
     def joints_still(self) -> bool:
-        """True if no joint moved more than ``still_tolerance_rad`` over the last ``still_window_s``."""
+        """True if no joint moved more than ``still_tolerance_rad`` over the last ``still_window_s`` (from the newest
+        sample at least that old)."""
         if len(self._still) < 2 or self._still[-1][0] - self._still[0][0] < self.still_window_s - 1e-9:
             return False
         q = np.array([s[1] for s in self._still])
@@ -414,9 +415,12 @@ class LegOdometry:
         self._ring_t[row] = t
         self._ring_q[row] = q
         self._pushed += 1
-        self._still.append((t, q))
-        while self._still and t - self._still[0][0] > self.still_window_s + 1e-9:
-            self._still.popleft()
+        still = self._still
+        still.append((t, q))
+        # the oldest sample kept is the newest one at least the window old, so that the samples span the window
+        # whatever the stamps' jitter (kept only within the window, jittered stamps rarely spanned all of it)
+        while len(still) > 2 and t - still[1][0] >= self.still_window_s - 1e-9:
+            still.popleft()
         self.base_p_feet = sample.anchors
         G = self.guard
         if len(self._history) > G:

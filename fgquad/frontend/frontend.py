@@ -123,7 +123,10 @@ class FrontEnd:
 
     def process(self, m: Measurement) -> FrontendSample | None:
         if isinstance(m, FootForce):  # the most frequent: one per foot per cycle
-            self.on_force(m)
+            if math.isfinite(m.value):
+                self.contact.on_force(m)
+            else:
+                self._counters["rejected_nonfinite_force"] += 1
         elif isinstance(m, ImuSample):
             return self._on_imu(m)
         elif isinstance(m, JointState):
@@ -131,13 +134,6 @@ class FrontEnd:
         elif isinstance(m, GaitPlan):
             self.contact.on_plan(m)
         return None
-
-    def on_force(self, m: FootForce) -> None:
-        """A foot-sensor reading: it only moves the contact machine (never a sample of its own)."""
-        if math.isfinite(m.value):
-            self.contact.on_force(m)
-        else:
-            self._counters["rejected_nonfinite_force"] += 1
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = dict(self._counters)

@@ -16,7 +16,7 @@ from typing import Any
 
 from fgquad.config import FgquadConfig, write_resolved
 from fgquad.errors import EstimatorError, EvalError
-from fgquad.estimators.runner import GroundTruth, RunResult, run_estimators
+from fgquad.estimators.runner import GroundTruth, RunResult, run_estimators, startup_heap_frozen
 from fgquad.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -91,7 +91,7 @@ def run(
     bar = progress or null_progress
     sink = None if stream_to is None else _StreamingOutputs(stream_to)
     try:
-        with bar(summary.duration_s, f"running {', '.join(names)}") as tick:
+        with bar(summary.duration_s, f"running {', '.join(names)}") as tick, startup_heap_frozen():
             results, truth = run_estimators(reader, estimators, on_measurement=lambda t: tick(t - start), sink=sink,
                                             front_ends=context.front_ends())
     finally:

@@ -10,8 +10,10 @@ would cost on the robot alone.
 
 from __future__ import annotations
 
+import gc
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -26,6 +28,25 @@ from fgquad.measurements import (
     Measurement,
 )
 from fgquad.trajectory import Trajectory
+
+
+@contextmanager
+def startup_heap_frozen() -> Iterator[None]:
+    """Leave the objects alive now out of the cyclic collector's passes until the block ends.
+
+    Before a run, ~190 000 objects are alive (numba's dispatchers and types, pinocchio's model,
+    gtsam, the config) and stay so: every full collection during the run traversed them all. On
+    the real lap (``fgquad run --estimators ekf``) its two full collections took 0.29 s, about a
+    sixth of the estimator's time, each a pause of ~0.15 s in the middle of the stream. Frozen,
+    they took 0.016 s. Unfrozen at the end, so that a process running many logs (the sweep's
+    workers, the tests) collects them again; nothing is collected that would not be (objects
+    that die are freed by their reference counts, frozen or not).
+    """
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 class LatencyHistogram:

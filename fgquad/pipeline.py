@@ -16,7 +16,12 @@ from typing import Any
 
 from fgquad.config import FgquadConfig, write_resolved
 from fgquad.errors import EstimatorError, EvalError
-from fgquad.estimators.runner import GroundTruth, RunResult, run_estimators, startup_heap_frozen
+from fgquad.estimators.runner import (
+    GroundTruth,
+    RunResult,
+    run_estimators,
+    startup_heap_frozen,
+)
 from fgquad.trajectory import Trajectory
 
 log = logging.getLogger(__name__)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -70,3 +72,25 @@ def test_in_memory_run_keeps_outputs_and_end_of_stream_trajectories():
     assert len(results["echo"].estimates) == 11 and results["echo"].estimates[-1].stamp_s == 99.0
     assert len(results["echo_smoothed"].estimates) == 2
     assert len(truth.poses) == 10
+
+
+def test_the_startup_heap_is_frozen_while_streaming_and_only_then(go1_log, monkeypatch):
+    """pipeline.run streams with the objects alive before it out of the collector's passes (on the real
+    lap its full collections took 0.29 s of the run, 0.016 s frozen), and unfreezes them after."""
+    import gc
+
+    from fgquad import pipeline
+    from fgquad.config import load_config
+
+    seen = []
+    real = pipeline.run_estimators
+
+    def spy(*args, **kwargs):
+        seen.append(gc.get_freeze_count())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "run_estimators", spy)
+    before = gc.get_freeze_count()
+    pipeline.run(go1_log, load_config(Path(__file__).parents[1] / "configs" / "go1_square.yaml"), ["dead_reckoning"])
+    assert seen and seen[0] > 10_000, seen  # numba, pinocchio, gtsam, the config
+    assert gc.get_freeze_count() == before

@@ -1,9 +1,11 @@
-"""The shipped robot YAMLs beyond the Go1 (A1, ANYmal C, Solo12): they load, stand as configured,
-and the ekf and the graph track a simulated trot of each.
+"""The shipped robot YAMLs beyond the Go1 (A1, ANYmal C, Solo12, and the held-out Go2 and HyQ, added
+after the library defaults were set and never tuned for): they load, stand as configured, and the ekf
+and the graph track a simulated trot of each.
 
 Every robot YAML names its feet FL, FR, RL, RR whatever the URDF calls them; the scenarios
 ``configs/scenarios/default_<robot>.yaml`` are default.yaml with the robot (and, for ANYmal C
-and Solo12, the foot sensors scaled by weight as the thresholds are).
+Solo12, Go2 and HyQ, the foot sensors scaled by weight as the thresholds are; for HyQ the corners
+widened to 0.6 m).
 """
 
 from __future__ import annotations
@@ -18,14 +20,16 @@ from fgquad.measurements import GroundTruthPose, JointState
 from fgquad.robot import load_robot
 from fgquad.sim import simulate
 
-ROBOTS = ("a1", "anymal_c", "solo12")
+ROBOTS = ("a1", "anymal_c", "solo12", "go2", "hyq")
 FOOT_NAMES = ("FL", "FR", "RL", "RR")
 URDF_FEET = {  # the URDF frames behind FL, FR, RL, RR
     "a1": ("FL_foot", "FR_foot", "RL_foot", "RR_foot"),
     "anymal_c": ("LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"),
     "solo12": ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"),
+    "go2": ("FL_foot", "FR_foot", "RL_foot", "RR_foot"),
+    "hyq": ("lf_foot", "rf_foot", "lh_foot", "rh_foot"),
 }
-URDF_MASS_KG = {"go1": 13.10, "a1": 13.74, "anymal_c": 52.13, "solo12": 2.50}
+URDF_MASS_KG = {"go1": 13.10, "a1": 13.74, "anymal_c": 52.13, "solo12": 2.50, "go2": 16.09, "hyq": 86.77}
 
 
 def _config(robot: str, duration_s: float) -> FgquadConfig:
@@ -72,6 +76,9 @@ def test_imu_mounts_come_from_the_urdf_where_it_has_one():
     solo = _config("solo12", 10.0).robot
     assert solo.imu.frame is None  # not in the URDF: explicit
     np.testing.assert_allclose(load_robot(solo).base_R_imu, np.eye(3))
+    hyq = load_robot(_config("hyq", 10.0).robot)  # upside down and facing back: x and z flipped
+    np.testing.assert_allclose(hyq.base_p_imu, [0.29, 0.0, 0.0999], atol=1e-4)
+    np.testing.assert_allclose(hyq.base_R_imu, np.diag([-1.0, 1.0, -1.0]), atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -127,16 +134,23 @@ def scored(request, tmp_path_factory) -> tuple[str, dict]:
 #   a1:       ekf 0.25 / 0.27, graph 0.56 / 0.27
 #   anymal_c: ekf 0.50 / 0.37, graph 0.45 / 0.15
 #   solo12:   ekf 0.29 / 0.50, graph 0.43 / 0.01
+# and at 3da0399, for the held-out robots (never tuned for):
+#   go2:      ekf 0.23 / 0.04, graph 0.24 / 0.14
+#   hyq:      ekf 0.29 / 0.08, graph 0.43 / 0.09
 # bounds: about 2x each (the logs are deterministic: only a change of the estimators moves them)
 ATE_BOUND_M = {
     "a1": {"ekf": 0.005, "graph": 0.012},
     "anymal_c": {"ekf": 0.01, "graph": 0.009},
     "solo12": {"ekf": 0.006, "graph": 0.009},
+    "go2": {"ekf": 0.005, "graph": 0.005},
+    "hyq": {"ekf": 0.006, "graph": 0.009},
 }
 END_YAW_BOUND_DEG = {
     "a1": {"ekf": 0.55, "graph": 0.55},
     "anymal_c": {"ekf": 0.75, "graph": 0.3},
     "solo12": {"ekf": 1.0, "graph": 0.1},
+    "go2": {"ekf": 0.1, "graph": 0.3},
+    "hyq": {"ekf": 0.2, "graph": 0.2},
 }
 
 

@@ -94,3 +94,10 @@ def test_the_startup_heap_is_frozen_while_streaming_and_only_then(go1_log, monke
     pipeline.run(go1_log, load_config(Path(__file__).parents[1] / "configs" / "go1_square.yaml"), ["dead_reckoning"])
     assert seen and seen[0] > 10_000, seen  # numba, pinocchio, gtsam, the config
     assert gc.get_freeze_count() == before
+    gc.freeze()  # a process that froze its heap itself keeps it frozen
+    try:
+        frozen = gc.get_freeze_count()
+        pipeline.run(go1_log, load_config(Path(__file__).parents[1] / "configs" / "go1_square.yaml"), ["dead_reckoning"])
+        assert gc.get_freeze_count() > 0.9 * frozen > 0  # (frozen objects that die leave the count)
+    finally:
+        gc.unfreeze()

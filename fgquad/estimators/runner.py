@@ -36,12 +36,16 @@ def startup_heap_frozen() -> Iterator[None]:
 
     Before a run, ~190 000 objects are alive (numba's dispatchers and types, pinocchio's model,
     gtsam, the config) and stay so: every full collection during the run traversed them all. On
-    the real lap (``fgquad run --estimators ekf``) its two full collections took 0.29 s, about a
-    sixth of the estimator's time, each a pause of ~0.15 s in the middle of the stream. Frozen,
-    they took 0.016 s. Unfrozen at the end, so that a process running many logs (the sweep's
+    the real lap (``fgquad run --estimators ekf``, ~1.5 s of estimator time and as much of log
+    decoding) its two full collections took 0.29 s, each a pause of ~0.15 s in the middle of the
+    stream; frozen, 0.016 s. Unfrozen at the end, so that a process running many logs (the sweep's
     workers, the tests) collects them again; nothing is collected that would not be (objects
-    that die are freed by their reference counts, frozen or not).
+    that die are freed by their reference counts, frozen or not). A process that has frozen its
+    heap itself is left as it is.
     """
+    if gc.get_freeze_count():
+        yield
+        return
     gc.freeze()
     try:
         yield

@@ -32,6 +32,7 @@ its wall-clock time (reading the log, loading the robot and writing the outputs 
 from __future__ import annotations
 
 import argparse
+import importlib
 import re
 import subprocess
 import sys
@@ -55,30 +56,31 @@ def load_stream(log_path: Path, config_path: Path) -> tuple[list, float, int]:
     """
     from fgquad.measurements import ImuSample
 
-    _, _, reader = _config_robot_reader(log_path, config_path)
+    _, _, reader = config_robot_reader(log_path, config_path)
     stream = list(reader)
     return stream, reader.summary.duration_s, sum(isinstance(m, ImuSample) for m in stream)
 
 
-def _config_robot_reader(log_path: Path, config_path: Path) -> tuple:
+def config_robot_reader(log_path: Path, config_path: Path, package: str = "fgquad") -> tuple:
     """The config as ``fgquad run`` makes it for the log (no LiDAR stage without ``/points``: ``pipeline.for_log``),
-    the robot model and the log's reader, with every estimator module imported (their imports are not the build)."""
-    from fgquad.config import load_config
-    from fgquad.estimators.base import load_all
-    from fgquad.io.reader import LogReader
-    from fgquad.pipeline import for_log
-    from fgquad.robot import load_robot
+    the robot model and the log's reader, with every estimator module imported (their imports are not the build).
 
-    config = load_config(config_path)
-    robot = load_robot(config.robot)
-    reader = LogReader(log_path, config.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False)
-    load_all()
-    return for_log(config, reader), robot, reader
+    ``package``: the fgquad package to do it with (``benchmarks/speed_ab.py`` passes another revision's copy).
+    """
+    def mod(name: str) -> Any:
+        return importlib.import_module(f"{package}.{name}")
+
+    config = mod("config").load_config(config_path)
+    robot = mod("robot").load_robot(config.robot)
+    reader = mod("io.reader").LogReader(log_path, config.topics, robot.foot_names, required=("imu", "joint_states"),
+                                        ground_truth=False)
+    mod("estimators.base").load_all()
+    return mod("pipeline").for_log(config, reader), robot, reader
 
 
 def run_config(log_path: Path, config_path: Path) -> tuple:
-    """The config for the log and the robot model (:func:`_config_robot_reader`)."""
-    config, robot, _ = _config_robot_reader(log_path, config_path)
+    """The config for the log and the robot model (:func:`config_robot_reader`)."""
+    config, robot, _ = config_robot_reader(log_path, config_path)
     return config, robot
 
 

@@ -36,6 +36,8 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+from estimator_speed import config_robot_reader  # this script's folder is on sys.path
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE = "fgquad_base"
 
@@ -55,15 +57,9 @@ def extract_revision(rev: str, into: Path) -> None:
 def setup(package: str, log: Path, config_path: Path) -> tuple[Callable[[str], Any], list]:
     """The package's estimator factory (name -> process) with the config ``fgquad run`` makes for the log, and the
     log's measurements as the package's own reader gives them (ground truth dropped)."""
-    mod = lambda name: importlib.import_module(f"{package}.{name}")
-    config = mod("config").load_config(config_path)
-    robot = mod("robot").load_robot(config.robot)
-    reader = mod("io.reader").LogReader(log, config.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False)
-    estimators = mod("estimators.base")
-    estimators.load_all()
-    config = mod("pipeline").for_log(config, reader)
-    stream = list(reader)
-    return lambda name: estimators.make_estimator(name, config, robot).process, stream
+    config, robot, reader = config_robot_reader(log, config_path, package)
+    make_estimator = importlib.import_module(f"{package}.estimators.base").make_estimator
+    return lambda name: make_estimator(name, config, robot).process, list(reader)
 
 
 def one_pass(runs: dict[str, tuple[Callable, list]], slice_messages: int, warm_fraction: float = 0.3) -> dict[str, list[float]]:

@@ -272,7 +272,9 @@ def test_standing_still_gives_standstill_factors_despite_encoder_noise(tmp_path)
     """A robot standing still (1 mrad encoders, 100 Hz): nearly every keyframe interval after the static
     initialisation gets its zero-motion factor (3 of 10 did while one noisy sample spoilt an interval).
     Keyframe intervals only: with the light keyframes (the default 4 per interval, 25 ms, 2-3 joint samples
-    each) 102 of 120 intervals got it, not yet looked into."""
+    each) 102 of 120 intervals got it. The misses are mostly the interval's last joint sample failing the front
+    end's speed test (a flicker); counting the flags over the last full keyframe period instead of the
+    interval left it at 102."""
     over = {"sim": {"duration_s": 4.0, "standing_s": 10.0}, "estimators": {"graph": {"leg_odometry_substeps": 1}}}
     log = tmp_path / "standing.mcap"
     simulate(load_config(CONFIGS / "scenarios" / "default.yaml", overrides=over), log)

@@ -933,6 +933,11 @@ class FrontendConfig(_Model):
     # An IMU interval longer than this many typical intervals (learnt from the stream, so
     # any rate works) is a gap: reported as a fault, never integrated across.
     max_imu_gap_samples: float = Field(10.0, gt=1.0)
+    # While the IMU works, learn what the stance feet's yaw rate reads over the gyro's while
+    # the robot steps (slip, kinematic error: about -2.6 deg/s on the real Go1 lap), and take
+    # out as much of it as stands out of its noise when the legs bridge an IMU stall
+    # (``frontend/bridge.py``, ``LegYawBias``).
+    learn_leg_yaw_bias: bool = True
 
 
 # ----------------------------------------------------------------------------- root

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fgquad.frontend.bridge import StanceYaw
+from fgquad.frontend.bridge import LegYawBias, StanceYaw
 
 NOMINAL = np.array([[0.19, 0.13, -0.3], [0.19, -0.13, -0.3], [-0.19, 0.13, -0.3], [-0.19, -0.13, -0.3]])  # FL FR RL RR
 PAIRS = ((0, 3), (1, 2))  # the trot's diagonals
@@ -81,3 +81,75 @@ def test_a_slipping_pair_is_dropped_not_followed():
             feet[0] += [0.0, 0.02 * (k % 10), 0.0]
         yaw += tracker.update(t, feet, stance)
     assert math.degrees(abs(yaw - truth)) < 0.5
+
+
+def _twisted(samples, offset_radps: float):
+    """The samples with the base-frame feet turned by −offset·t about z: the legs read the yaw
+    ``offset_radps`` ahead of the truth, as slipping feet or a kinematic error make them."""
+    out = []
+    for t, feet, stance in samples:
+        out.append((t, feet @ _rz(-offset_radps * t).T, stance))
+    return out
+
+
+def _gyro_rate(t: float) -> float:
+    return 0.2 + 0.3 * t  # d/dt of _yaw
+
+
+def test_the_legs_yaw_offset_is_learnt_while_stepping_and_taken_out():
+    offset = math.radians(-3.0)
+    samples = _twisted(_trot(10.0, 200.0, stance_s=0.27, flight_s=0.04, noise_m=1e-4), offset)
+    bias = LegYawBias()
+    for t, feet, stance in samples:
+        bias.update(t, feet, stance, _gyro_rate(t))
+    # 10 s of stepping in 0.5 s chunks, forgetting over 20 s
+    assert abs(bias.stepping_s - 20.0 * (1.0 - math.exp(-9.5 / 20.0))) < 0.5
+    b, sigma = bias.offset()
+    assert abs(b - offset) < math.radians(0.2) and sigma < 0.2 * abs(offset), (math.degrees(b), math.degrees(sigma))
+    assert abs(bias.rate_radps - offset) < math.radians(0.3)
+    # the next 2 s, on the legs alone: with the offset taken out the yaw is within a fraction of what it loses without
+    later = [(t + 10.0, feet, stance) for t, feet, stance in _twisted(_trot(2.0, 200.0, 0.27, 0.04, 1e-4, seed=1), offset)]
+    legs = StanceYaw(_gyro_rate(0.0))
+    raw = sum(legs.update(t, f, s) for t, f, s in later)
+    corrected = raw - bias.rate_radps * (later[-1][0] - later[0][0])
+    truth = _yaw(2.0) - _yaw(0.0)
+    assert abs(raw - truth - offset * 2.0) < math.radians(0.5)  # the legs alone lose the offset's 6 deg
+    assert abs(corrected - truth) < 0.25 * abs(raw - truth)
+
+
+def test_the_offsets_noise_is_what_it_scatters_by_and_an_offset_inside_it_is_not_taken_out():
+    # 1 mm of foot noise and no offset: the legs' yaw is noisy, its learnt offset scatters about zero
+    learnt, sigmas, taken = [], [], []
+    for seed in range(12):
+        bias = LegYawBias()
+        for t, feet, stance in _trot(10.0, 200.0, stance_s=0.27, flight_s=0.04, noise_m=1e-3, seed=seed):
+            bias.update(t, feet, stance, _gyro_rate(t))
+        b, sigma = bias.offset()
+        learnt.append(b)
+        sigmas.append(sigma)
+        taken.append(bias.rate_radps)
+    scatter = float(np.std(learnt))
+    assert 0.6 < scatter / np.mean(sigmas) < 1.6, (math.degrees(scatter), math.degrees(np.mean(sigmas)))  # measured 1.0
+    # measured 0.34 (taken as learnt: 1)
+    assert np.mean(np.abs(taken)) < 0.4 * np.mean(np.abs(learnt)), (np.degrees(taken), np.degrees(learnt))
+
+
+def test_nothing_is_learnt_while_the_robot_stands():
+    feet = NOMINAL.copy()
+    bias = LegYawBias()
+    for k in range(2000):  # 10 s standing, the legs reading a yaw the gyro does not
+        t = k / 200.0
+        bias.update(t, feet @ _rz(0.05 * t).T, [True] * 4, 0.0)
+    assert bias.stepping_s == 0.0 and bias.rate_radps == 0.0
+
+
+def test_a_hole_in_the_joints_restarts_the_legs_yaw_instead_of_holding_its_rate_across_it():
+    offset = math.radians(-3.0)
+    samples = _twisted(_trot(6.0, 200.0, stance_s=0.27, flight_s=0.04, noise_m=1e-4), offset)
+    kept = [s for s in samples if not 3.0 < s[0] < 3.5]  # 0.5 s without joints
+    bias = LegYawBias()
+    for t, feet, stance in kept:
+        bias.update(t, feet, stance, _gyro_rate(t))
+    assert bias.stepping_s < 5.5  # the hole is not stepping time
+    b, _ = bias.offset()
+    assert abs(b - offset) < math.radians(0.3), math.degrees(b)

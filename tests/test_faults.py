@@ -107,6 +107,29 @@ def test_the_real_lap_without_foot_sensors_detects_contact_from_the_kinematics(g
 
 
 @pytest.mark.slow
+def test_the_legs_yaw_offset_learnt_on_the_real_lap_shortens_what_an_imu_stall_there_costs(go1_log, tmp_path):
+    # The real Go1's stance feet read its yaw about 3 deg/s behind the gyro while it trots
+    # (frontend/bridge.py, LegYawBias). A 2 s stall from 10 s into the lap, through a turn.
+    from fgquad.io.reader import read_summary
+
+    gap = tmp_path / "gap.mcap"
+    assert imu_gap(go1_log, gap, start_s=read_summary(go1_log).start_s + 10.0, duration_s=2.0) > 700
+    ends = {}
+    for learn in (True, False):
+        cfg = load_config(CONFIGS / "go1_square.yaml", overrides={"frontend": {"learn_leg_yaw_bias": learn}})
+        out = pipeline.run(gap, cfg, ["ekf"])
+        m = evaluate(out.truth.trajectory(), {"ekf": out.results["ekf"].trajectory()}, None, cfg.eval)["estimators"]["ekf"]
+        ends[learn] = (m["end_xy_m"], m["end_yaw_deg"])
+        if learn:
+            summary = out.results["ekf"].summary
+            assert summary["imu_gaps"] == 1
+            offset, sigma = summary["leg_yaw_offset_dps"], summary["leg_yaw_offset_sigma_dps"]
+            assert -5.0 < offset < -2.0 and sigma < 0.5 * abs(offset), (offset, sigma)  # measured -3.6 +- 0.9 deg/s
+    # measured: end 0.48 m / 11.4 deg learning, 0.77 m / 16.2 deg without (clean: 0.05 m / 3.3 deg)
+    assert ends[True][0] < 0.75 * ends[False][0] and ends[True][1] < ends[False][1] - 2.0, ends
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("setting, value, name", [
     (("leg_odometry", "encoder_sigma_rad"), 1.0e-4, "ekf"),  # the legs 10x overconfident
     (("estimators", "ekf", "slip_speed_mps"), 2.5, "graph"),  # the slip test 10x lenient: it flags nothing

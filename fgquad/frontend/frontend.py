@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from fgquad.frontend.bridge import StanceYaw
+from fgquad.frontend.bridge import LegYawBias, StanceYaw
 from fgquad.frontend.samples import FrontendSample, ImuGap, LegSample, StaticInit
 from fgquad.measurements import (
     FootForce,
@@ -83,6 +83,8 @@ class FrontEnd:
         standstill_speed_mps: fused leg speed at or below which the robot may be still.
         max_imu_gap_samples: an IMU interval longer than this many typical intervals is a
             gap (a fault), not an interval; the typical interval is learnt from the stream.
+        leg_yaw_bias: learns, while the IMU works, the stance feet's yaw-rate offset against the
+            gyro, which the bridge takes out of the legs' rate (None: the legs' rate as it is).
     """
 
     def __init__(
@@ -94,6 +96,7 @@ class FrontEnd:
         standstill_speed_mps: float = 0.02,
         max_imu_gap_samples: float = 10.0,
         gravity_mps2: float = 9.81,
+        leg_yaw_bias: LegYawBias | None = None,
     ) -> None:
         self.robot = robot
         self.initializer = initializer
@@ -106,6 +109,7 @@ class FrontEnd:
         self._bridging = False  # the IMU has stalled and the legs bridge it
         self._bridge_rate: np.ndarray | None = None  # the latest base rate the legs gave while bridging [rad/s]
         self._yaw: StanceYaw | None = None  # the stance feet's yaw while bridging
+        self.leg_yaw_bias = leg_yaw_bias  # what the stance feet's yaw reads over the gyro's, learnt while the IMU works
         self._prev_feet: tuple[np.ndarray, list[bool], float] | None = None  # (foot anchors, stance, stamp) of the previous joint sample
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
@@ -139,6 +143,11 @@ class FrontEnd:
         out: dict[str, Any] = dict(self._counters)
         out["contact"] = self.contact.summary()
         out["leg_odometry"] = self.leg.summary()
+        if self.leg_yaw_bias is not None:
+            b, sigma = self.leg_yaw_bias.offset()
+            out["leg_yaw_offset_dps"] = math.degrees(b)
+            out["leg_yaw_offset_sigma_dps"] = math.degrees(sigma)
+            out["leg_yaw_offset_taken_dps"] = math.degrees(self.leg_yaw_bias.rate_radps)
         return out
 
     # ------------------------------------------------------------------ IMU: 1.-2.
@@ -198,7 +207,12 @@ class FrontEnd:
         leg = self.leg.update(js, omega_base, stance, world_R_base, self._q)
         feet_now = (self.leg.base_p_feet, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
         feet_before, self._prev_feet = self._prev_feet, feet_now
-        bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base, world_R_imu, gyro_bias) if bridging else None
+        if bridging:
+            bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base, world_R_imu, gyro_bias)
+        else:
+            bridge = None
+            if self.leg_yaw_bias is not None:
+                self.leg_yaw_bias.update(js.stamp_s, feet_now[0], feet_now[1], float(omega_base[2]))
         self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
         standstill = (
             leg is not None and len(leg.feet) == self.n_feet
@@ -229,9 +243,14 @@ class FrontEnd:
         held = self._yaw.held_samples
         increment = self._yaw.update(stamp_s, now[0], now[1])
         self._counters["imu_bridge_rate_held"] += self._yaw.held_samples - held
+        offset = 0.0  # the legs' learnt yaw-rate offset, taken out while the robot steps
+        if self.leg_yaw_bias is not None and self.leg_yaw_bias.stepping(stamp_s, now[1]):
+            offset = self.leg_yaw_bias.rate_radps
+            if before is not None:
+                increment -= offset * (stamp_s - before[2])
         dt = stamp_s - self._imu.stamp_s  # the interval the estimators integrate this sample over
-        base_omega = np.array([0.0, 0.0, increment / dt if dt > 0.0 else self._yaw.rate])
-        self._bridge_rate = np.array([0.0, 0.0, self._yaw.rate])  # the smooth rate, for the next sample's ω × r
+        base_omega = np.array([0.0, 0.0, increment / dt if dt > 0.0 else self._yaw.rate - offset])
+        self._bridge_rate = np.array([0.0, 0.0, self._yaw.rate - offset])  # the smooth rate, for the next sample's ω × r
         imu_omega = self.imu_R_base @ base_omega + gyro_bias
         imu_f = world_R_imu.T @ np.array([0.0, 0.0, self.gravity]) + self.feedback.imu_accel_bias()
         self._imu = ImuSample(stamp_s, imu_omega, imu_f)
@@ -252,4 +271,6 @@ def make_frontend(config: FgquadConfig, robot: RobotModel) -> FrontEnd:
         standstill_speed_mps=config.estimators.ekf.standstill_speed_mps,
         max_imu_gap_samples=config.frontend.max_imu_gap_samples,
         gravity_mps2=config.imu_noise.gravity_mps2,
+        leg_yaw_bias=LegYawBias(max_interval_s=config.leg_odometry.max_joint_gap_s)
+        if config.frontend.learn_leg_yaw_bias else None,
     )

@@ -165,7 +165,7 @@ class LegYawBias:
     The tracker steps at every joint sample, as the bridge's does: stepped at every other one of
     the real log's 400 Hz joints it read the offset 15-25 % larger (its pairs are dropped later
     as they slip), so it would not measure the bridge it corrects. It costs about 5 µs per joint
-    sample, which made the ekf about 8 % slower on the real lap (``benchmarks/speed_ab.py``).
+    sample, which made the ekf about 11 % slower on the real lap (``benchmarks/speed_ab.py``).
 
     Args:
         chunk_s, memory_s, min_chunks, walk_window_s, max_interval_s: see above ([s], a count).

@@ -124,7 +124,8 @@ def test_the_legs_yaw_offset_learnt_on_the_real_lap_shortens_what_an_imu_stall_t
             summary = out.results["ekf"].summary
             assert summary["imu_gaps"] == 1
             offset, sigma = summary["leg_yaw_offset_dps"], summary["leg_yaw_offset_sigma_dps"]
-            assert -5.0 < offset < -2.0 and sigma < 0.5 * abs(offset), (offset, sigma)  # measured -3.6 +- 0.9 deg/s
+            # at the end of the run; measured about -2.5 +- 0.7 deg/s (-3.6 +- 0.9 when the gap starts)
+            assert -5.0 < offset < -2.0 and sigma < 0.5 * abs(offset), (offset, sigma)
     # measured: end 0.48 m / 11.4 deg learning, 0.77 m / 16.2 deg without (clean: 0.05 m / 3.3 deg)
     assert ends[True][0] < 0.75 * ends[False][0] and ends[True][1] < ends[False][1] - 2.0, ends
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -41,7 +42,7 @@ CORRECT_AFTER_S = 0.05  # a stance anchored this long gives its rate to correct 
 MIN_PAIR_XY_M = 0.05  # a pair shorter than this in the base x-y plane measures no yaw [m]
 
 
-def _angle(d0: np.ndarray, d1: np.ndarray) -> float:
+def _angle(d0: Sequence[float], d1: Sequence[float]) -> float:
     """The signed angle [rad] from d0 to d1 about z (their x-y projections)."""
     return math.atan2(d0[0] * d1[1] - d0[1] * d1[0], d0[0] * d1[0] + d0[1] * d1[1])
 
@@ -83,7 +84,7 @@ class StanceYaw:
             if not (stance[i] and stance[j]) or abs(math.sqrt(dx * dx + dy * dy + dz * dz) - length) > self.rigid_tol:
                 del refs[key]
             else:
-                yaws.append(yaw_ref - math.atan2(d_ref[0] * dy - d_ref[1] * dx, d_ref[0] * dx + d_ref[1] * dy))
+                yaws.append(yaw_ref - _angle(d_ref, (dx, dy)))
         if yaws:
             self.yaw = sum(yaws) / len(yaws) + self._offset
             self._anchored.append((stamp_s, self.yaw))
@@ -217,12 +218,10 @@ class LegYawBias:
         """One joint sample with the IMU working: the feet (base frame), their stance, the gyro's base z rate."""
         prev, self._stamp = self._stamp, stamp_s
         stepping = self.stepping(stamp_s, stance)
-        if prev is None or stamp_s - prev > self.max_interval_s:  # (re)start the tracker here
-            self._legs, self._chunk = StanceYaw(0.0), [0.0, 0.0]
-            self._legs.update(stamp_s, base_p_feet, stance)
-            return
+        if prev is not None and stamp_s - prev > self.max_interval_s:  # restart the tracker here
+            self._legs, self._chunk, prev = StanceYaw(0.0), [0.0, 0.0], None
         increment = self._legs.update(stamp_s, base_p_feet, stance)
-        if not stepping:  # standing, the legs and the gyro agree: nothing to learn
+        if prev is None or not stepping:  # a (re)start references the pairs; standing, the legs and the gyro agree
             return
         dt = stamp_s - prev
         chunk = self._chunk

@@ -15,7 +15,9 @@ import numpy as np
 def all_finite(a: np.ndarray) -> bool:
     """np.all(np.isfinite(a)), without the ufunc overhead for the usual small 1-D array (a reading's vector)."""
     if type(a) is np.ndarray and a.ndim == 1:
-        return all(map(math.isfinite, a.tolist()))
+        values = a.tolist()
+        # a NaN or an infinity makes the sum non-finite; a finite sum can overflow only for values near 1e308
+        return math.isfinite(sum(values)) or all(map(math.isfinite, values))
     return bool(np.all(np.isfinite(a)))
 
 

@@ -365,7 +365,7 @@ def test_leg_update_kernel_matches_the_equations(rng, B, case, scale, keep_headi
     gate = f.gate(3)
     want_status, want_slip, want_state = _leg_twin(f, use_past, h_past, lever, zs, covs, B, scale, slip_speed, slip_handling, gate, gated,
                                                    keep_heading)
-    status, slipping, *state = ekf_kernels.leg_update_kernel(
+    status, slipping, *state, no_nis = ekf_kernels.leg_update_kernel(
         f.p, f.v, f.R, f.b_a, f.b_g, f.P, use_past, *h_past, *lever, zs, covs, B, B_is_identity, scale, slip_speed, slip_handling, gate, gated,
         keep_heading,
     )
@@ -373,6 +373,15 @@ def test_leg_update_kernel_matches_the_equations(rng, B, case, scale, keep_headi
     assert slipping.tolist() == want_slip
     assert slipping.tolist() == [k in slip_feet for k in range(len(zs))] or case == "gated-out"
     _assert_state(state, want_state, atol=1e-12, P_rtol=1e-8)
+    # step 7'' on the prior state: the fused base velocity rotated into the IMU frame, its lever arm added
+    base_v, base_cov = zs.mean(axis=0), covs[0]
+    *_, nis = ekf_kernels.leg_update_kernel(
+        f.p, f.v, f.R, f.b_a, f.b_g, f.P, use_past, *h_past, *lever, zs, covs, B, B_is_identity, scale, slip_speed, slip_handling, gate, gated,
+        keep_heading, base_v, base_cov,
+    )
+    want_nis = ekf_kernels.velocity_nis_kernel(f.v, f.R, f.P, use_past, *h_past, B.T @ (base_v + lever), B.T @ base_cov @ B, scale)
+    assert nis == pytest.approx(want_nis, rel=1e-9) and math.isfinite(nis)
+    assert math.isnan(no_nis)  # not asked for
     if keep_heading and status == eskf_core.UPDATE_ACCEPTED:  # neither the attitude nor the gyro bias moved about world z
         dtheta = Rotation.from_matrix(f.R.T @ state[2]).as_rotvec()
         assert abs(f.R[2] @ dtheta) < 1e-12 * max(1.0, np.linalg.norm(dtheta)) + 1e-15
@@ -388,8 +397,8 @@ def test_the_heading_is_a_consider_state_of_the_leg_update(rng):
     f, lever, zs, covs = _leg_case(rng, B)
     f.P[8, 8] += 0.05**2  # an uncertain heading (as after an IMU gap): the optimal gain then turns it
     args = (f.p, f.v, f.R, f.b_a, f.b_g, f.P, False, 0.0, 0.0, 0.0, *lever, zs, covs, B, True, 1.0, 0.25, True, f.gate(3), True)
-    _, _, *opt = ekf_kernels.leg_update_kernel(*args, False)
-    _, _, *kept = ekf_kernels.leg_update_kernel(*args, True)
+    _, _, *opt, _ = ekf_kernels.leg_update_kernel(*args, False)
+    _, _, *kept, _ = ekf_kernels.leg_update_kernel(*args, True)
     u = f.R[2]
     heading_var = lambda P: u @ P[6:9, 6:9] @ u  # noqa: E731
     bias_var = lambda P: u @ P[12:15, 12:15] @ u  # noqa: E731

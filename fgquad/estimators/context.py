@@ -23,7 +23,7 @@ from fgquad.frontend.samples import (
     TagPose,
     TagResult,
 )
-from fgquad.measurements import CameraInfo, Image, Measurement, PointCloud
+from fgquad.measurements import CameraInfo, FootForce, Image, Measurement, PointCloud
 
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
@@ -90,8 +90,12 @@ class SharedFrontEnd:
         last = self._last
         if last is not None and last.measurement is m:
             return last
-        results: tuple[LidarResult, ...] = ()
         lidar, tags = self.lidar, self.tags
+        if type(m) is FootForce and lidar is None and tags is None:  # the most frequent: the front end keeps it, no sample
+            self.frontend.process(m)
+            self._last = FrontEndStep(m, None, None)
+            return self._last
+        results: tuple[LidarResult, ...] = ()
         if lidar is not None:
             results = tuple(lidar.poll(m.stamp_s))  # 1.
             for r in results:

@@ -51,7 +51,6 @@ from fgquad.estimators.ekf_kernels import (
     ALL_SLIPPING,
     leg_update_kernel,
     output_kernel,
-    velocity_nis_kernel,
 )
 from fgquad.estimators.eskf_core import (
     UPDATE_ACCEPTED,
@@ -244,6 +243,7 @@ class LegOdometryEkf:
         leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros((1, 3)), np.eye(3)[None], self.base_R_imu,
             self._B_is_identity, self.leg_noise_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
+            False, zero if self.adapt_leg_noise else None, np.eye(3) if self.adapt_leg_noise else None,
         )
 
     # ------------------------------------------------------------------ the stream
@@ -538,14 +538,15 @@ class LegOdometryEkf:
         if not feet:
             self._counters["leg_updates_all_slipping"] += 1
             return
-        status, slipping, p, v, R, b_a, b_g, P = leg_update_kernel(
+        adapt = self.adapt_leg_noise
+        status, slipping, p, v, R, b_a, b_g, P, nis = leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, lx, ly, lz,
             leg.foot_v, leg.foot_cov, self.base_R_imu, self._B_is_identity,
             self.leg_noise_scale * self.adaptive_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
-            not self.leg_heading_update,
+            not self.leg_heading_update, leg.base_v if adapt else None, leg.covariance if adapt else None,
         )
-        if self.adapt_leg_noise:
-            self._adapt_leg_noise(leg, past, (lx, ly, lz))
+        if adapt:
+            self._adapt_leg_noise(leg.stamp_s, nis)
         if status == UPDATE_ACCEPTED:
             f.p, f.v, f.R, f.b_a, f.b_g, f.P = p, v, R, b_a, b_g, P
         slipping = slipping.tolist()
@@ -564,25 +565,21 @@ class LegOdometryEkf:
             return
         self._counters["leg_updates" if status == UPDATE_ACCEPTED else "leg_updates_rejected"] += 1
 
-    def _adapt_leg_noise(self, leg: LegVelocity, past: list[float] | None, lever: tuple[float, float, float]) -> None:
+    def _adapt_leg_noise(self, stamp_s: float, nis: float) -> None:
         """7''. The leg-velocity noise, estimated online from the innovations.
 
         The normalised innovation squared ν = rᵀ S⁻¹ r of the fused leg velocity (prior, all
-        stance feet, capped at ``ADAPT_NIS_CAP`` so a slip counts once, not without bound)
+        stance feet, capped at ``ADAPT_NIS_CAP`` so a slip counts once, not without bound;
+        :func:`velocity_nis_kernel`, which ``leg_update_kernel`` runs before its update)
         has mean 3 when the assumed noise is right. When its running mean (time constant
         ``ADAPT_WINDOW_S``) exceeds ``ADAPT_NIS_HIGH``, the factor on the leg covariance rises
         towards the one that brings it there; below 3 it falls back; never below 1 (the
         configured noise is a floor: the legs are never trusted more than the config says).
         """
-        f = self.filter
-        z = self.imu_R_base @ (leg.base_v + np.asarray(lever)) if not self._B_is_identity else leg.base_v + np.asarray(lever)
-        C = leg.covariance if self._B_is_identity else self.imu_R_base @ leg.covariance @ self.base_R_imu
-        hx, hy, hz = (0.0, 0.0, 0.0) if past is None else past
-        nis = velocity_nis_kernel(f.v, f.R, f.P, past is not None, hx, hy, hz, z, C, self.leg_noise_scale * self.adaptive_scale)
         if not math.isfinite(nis):
             return
-        dt = leg.stamp_s - self._adapt_stamp if self._adapt_stamp is not None else 0.0
-        self._adapt_stamp = leg.stamp_s
+        dt = stamp_s - self._adapt_stamp if self._adapt_stamp is not None else 0.0
+        self._adapt_stamp = stamp_s
         if not 0.0 < dt < 1.0:
             return
         a = dt / self.ADAPT_WINDOW_S
@@ -604,7 +601,7 @@ class LegOdometryEkf:
         P = f.P.copy()
         P[3:6, 3:6] += np.eye(3) * max(disagreement, self.slip_speed) ** 2
         f.P = P
-        status, _, p, v, R, b_a, b_g, P = leg_update_kernel(
+        status, _, p, v, R, b_a, b_g, P, _ = leg_update_kernel(
             f.p, f.v, f.R, f.b_a, f.b_g, f.P, past is not None, hx, hy, hz, *lever,
             leg.foot_v, leg.foot_cov, self.base_R_imu, self._B_is_identity,
             self.leg_noise_scale * self.adaptive_scale, self.slip_speed, False, f.gate(3), False,

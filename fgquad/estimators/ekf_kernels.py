@@ -87,7 +87,7 @@ ALL_SLIPPING = -1  # leg_update_kernel's status when every foot was left out
 @njit(cache=True)
 def leg_update_kernel(
     p, v, R, b_a, b_g, P, use_past, hx, hy, hz, lx, ly, lz, zs, covs, B, B_is_identity,
-    scale, slip_speed, slip_handling, gate, gated, keep_yaw=False,
+    scale, slip_speed, slip_handling, gate, gated, keep_yaw=False, nis_base_v=None, nis_base_cov=None,
 ):
     """Steps 6-7 of the module docstring for one leg velocity, on the IMU state of the filter.
 
@@ -98,11 +98,24 @@ def leg_update_kernel(
         zs, covs: (m, 3) per-foot base velocities (base frame) and (m, 3, 3) covariances.
         B, B_is_identity: base_R_imu.
         scale, slip_speed, slip_handling, gate, gated: as :class:`LegOdometryEkf` has them.
+        nis_base_v, nis_base_cov: the front end's fused base velocity (base frame) and its
+            covariance, for step 7'' (:func:`velocity_nis_kernel` of it, on the prior state, its
+            lever arm and the scale as above), or None.
 
     Returns:
         (status: an eskf_core ``UPDATE_*`` outcome or ``ALL_SLIPPING``, (m,) slipping flags,
-        p, v, R, b_a, b_g, P), the state unchanged unless accepted.
+        p, v, R, b_a, b_g, P, the NIS of step 7'' or NaN), the state unchanged unless accepted.
     """
+    nis = math.nan
+    if nis_base_v is not None and nis_base_cov is not None:
+        zb = np.empty(3)
+        zb[0], zb[1], zb[2] = nis_base_v[0] + lx, nis_base_v[1] + ly, nis_base_v[2] + lz
+        if B_is_identity:
+            nis = velocity_nis_kernel(v, R, P, use_past, hx, hy, hz, zb, nis_base_cov, scale)
+        else:  # imu_R_base z and imu_R_base C base_R_imu
+            Bt = B.T.copy()
+            nis = velocity_nis_kernel(v, R, P, use_past, hx, hy, hz, matmul(Bt, zb.reshape(3, 1)).ravel(),
+                                      matmul(Bt, matmul(nis_base_cov, B)), scale)
     # h(x) = R̂ᵀ v̂ and H = [0, Rᵀ, [v_body]×, 0, 0] (ErrorStateKalmanFilter.body_velocity_model)
     x = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
     y = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
@@ -159,15 +172,15 @@ def leg_update_kernel(
         kc[0, 0], kc[0, 1], kc[0, 2], kc[1, 0], kc[1, 1], kc[1, 2], kc[2, 0], kc[2, 1], kc[2, 2] = c00, c01, c02, c10, c11, c12, c20, c21, c22
         n_kept += 1
     if n_kept == 0:
-        return ALL_SLIPPING, slipping, p, v, R, b_a, b_g, P
+        return ALL_SLIPPING, slipping, p, v, R, b_a, b_g, P, nis
     # 7. information-weighted fusion of the remaining feet, then one gated update
     (vx, vy, vz), (f00, f01, f02, f10, f11, f12, f20, f21, f22), _ = fuse_information(kept_z, kept_c, n_kept)
     Rn = np.empty((3, 3))
     Rn[0, 0], Rn[0, 1], Rn[0, 2], Rn[1, 0], Rn[1, 1], Rn[1, 2], Rn[2, 0], Rn[2, 1], Rn[2, 2] = f00, f01, f02, f10, f11, f12, f20, f21, f22
     r0, r1, r2 = vx - hx, vy - hy, vz - hz
     cx, cy, cz = (R[2, 0], R[2, 1], R[2, 2]) if keep_yaw else (0.0, 0.0, 0.0)  # world z in the IMU frame
-    status, nis, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz)
-    return status, slipping, p1, v1, R1, ba1, bg1, P1
+    status, _, p1, v1, R1, ba1, bg1, P1 = _update3_kernel(p, v, R, b_a, b_g, P, H, Rn, r0, r1, r2, gate, gated, cx, cy, cz)
+    return status, slipping, p1, v1, R1, ba1, bg1, P1, nis
 
 
 @njit(cache=True)

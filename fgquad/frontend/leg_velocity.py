@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -490,7 +491,7 @@ class LegOdometry:
     def _roll(self, sample: _Sample) -> None:
         """Integrate each stance foot's rolling travel s; anchors a = c − s (:func:`_roll_kernel`)."""
         prev = self._history[-1] if self._history else None
-        if not self.rolling or prev is None or not any(a and b for a, b in zip(sample.stance, prev.stance)):
+        if not self.rolling or prev is None or not any(map(operator.and_, sample.stance, prev.stance)):
             self._rolled = self._no_roll
             sample.anchors = sample.contact
             return

@@ -112,9 +112,9 @@ def floors(label: str, log: Path, config: Path, overrides: dict | None, t0: floa
     offset = float(np.sum(np.where(stepping, dlegs - dgyro, 0.0)) / step_dt.sum())
     # legs − gyro = g · gyro + offset · (stepping time), least squares over 0.5 s chunks of the log
     edges = np.searchsorted(t, np.arange(t[0], t[-1], 0.5))
-    chunk = lambda x: np.add.reduceat(x, edges)  # noqa: E731
-    X = np.column_stack([chunk(np.where(stepping, dgyro, 0.0)), chunk(step_dt)])
-    gain, offset_g = np.linalg.lstsq(X, chunk(np.where(stepping, dlegs - dgyro, 0.0)), rcond=None)[0]
+    X = np.column_stack([np.add.reduceat(np.where(stepping, dgyro, 0.0), edges), np.add.reduceat(step_dt, edges)])
+    y = np.add.reduceat(np.where(stepping, dlegs - dgyro, 0.0), edges)
+    gain, offset_g = np.linalg.lstsq(X, y, rcond=None)[0]
     print(f"{label}: legs' yaw-rate offset over the whole log {math.degrees(offset):+.2f}°/s "
           f"(with a gain: {math.degrees(offset_g):+.2f}°/s, gain {100 * gain:+.1f} %); "
           f"target 2 × clean end = {100 * target:.1f} cm")

@@ -6,6 +6,17 @@ sum of the calls since the previous output (the cost of producing that output). 
 the estimators share a front end (and the ekf beside it), the runner steps it first on
 every measurement and charges its time to each estimator that reads it: what each one
 would cost on the robot alone.
+
+The stream is read ``CHUNK_MESSAGES`` measurements ahead (the reader decodes them
+together, not between the estimators' calls). The estimators that read a shared front
+end run in lockstep with it, one measurement at a time (the graph reads the ekf's current
+state). The others share nothing, so each of them is then fed the chunk's measurements in
+a row. Interleaved one message at a time, every estimator (and the decoding) evicted the
+others' working sets from the cache: on the real lap beside kin, gtsam_inekf, gtsam_fls
+and dead_reckoning the ekf ran at 15.9-17.8x real time interleaved, 18.9-22.5x in chunks
+of 64-512 messages, and the others gained as much. Each estimator still sees every
+measurement in order and its outputs do not change; only the order in which different
+estimators' outputs reach the sink does, by at most a chunk (~0.1 s of the real log).
 """
 
 from __future__ import annotations
@@ -14,6 +25,7 @@ import gc
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from itertools import islice
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -28,6 +40,9 @@ from fgquad.measurements import (
     Measurement,
 )
 from fgquad.trajectory import Trajectory
+
+
+CHUNK_MESSAGES = 256  # measurements fed in a row to each estimator that shares no front end (module docstring)
 
 
 @contextmanager
@@ -200,38 +215,51 @@ def run_estimators(
     stages = [(fe, [n for n in estimators if n in set(deps)]) for fe, deps in front_ends]
     stages = [(fe, names) for fe, names in stages if names]
     front_time = dict.fromkeys(estimators, 0.0)
-    for m in stream:
-        if first is None:
-            first = m.stamp_s
-        last = m.stamp_s
-        if on_measurement is not None:
-            on_measurement(m.stamp_s)
-        if isinstance(m, GROUND_TRUTH_TYPES):
-            if keep:
-                truth.add(m)
-            else:
-                sink.write_truth(m)
-            continue
-        for stage, charged in stages:
-            t0 = clock()
-            stage.process(m)
-            dt = clock() - t0
-            for name in charged:
-                front_time[name] += dt
-                results[name].total_time_s += dt
-                pending[name] += dt
-        for name, est in items:
-            t0 = clock()
-            out = est.process(m)
-            dt = clock() - t0
-            res = results[name]
-            res.total_time_s += dt
-            pending[name] += dt
-            if out is not None:
-                res.add(out, pending[name])
-                pending[name] = 0.0
-                if sink is not None:
-                    sink.write(name, out)
+    in_lockstep = {name for _, names in stages for name in names}
+    lockstep = [(name, est) for name, est in items if name in in_lockstep]
+    alone = [(name, est) for name, est in items if name not in in_lockstep]
+
+    def feed(name: str, est: Estimator, m: Measurement) -> None:
+        t0 = clock()
+        out = est.process(m)
+        dt = clock() - t0
+        res = results[name]
+        res.total_time_s += dt
+        pending[name] += dt
+        if out is not None:
+            res.add(out, pending[name])
+            pending[name] = 0.0
+            if sink is not None:
+                sink.write(name, out)
+
+    messages = iter(stream)
+    while chunk := list(islice(messages, CHUNK_MESSAGES)):  # read (decoded) a chunk ahead of the estimators
+        first = chunk[0].stamp_s if first is None else first
+        last = chunk[-1].stamp_s
+        measurements = []
+        for m in chunk:
+            if on_measurement is not None:
+                on_measurement(m.stamp_s)
+            if isinstance(m, GROUND_TRUTH_TYPES):
+                if keep:
+                    truth.add(m)
+                else:
+                    sink.write_truth(m)
+                continue
+            measurements.append(m)
+            for stage, charged in stages:
+                t0 = clock()
+                stage.process(m)
+                dt = clock() - t0
+                for name in charged:
+                    front_time[name] += dt
+                    results[name].total_time_s += dt
+                    pending[name] += dt
+            for name, est in lockstep:
+                feed(name, est, m)
+        for name, est in alone:
+            for m in measurements:
+                feed(name, est, m)
     duration = (last - first) if first is not None else 0.0
     for name, est in items:
         if isinstance(est, FinishingEstimator):

@@ -47,6 +47,7 @@ from fgquad.measurements import ImuSample, Measurement
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
     from fgquad.estimators.context import BuildContext, SharedFrontEnd
+    from fgquad.estimators.ekf import EkfView
     from fgquad.robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,9 @@ class BatchGraph:
     ) -> None:
         self.robot = robot
         self.shared = shared
-        self.ekf = shared.ekf
+        self.ekf = shared.ekf  # its start (initial_state, gyro_bias_prior_sigma); its state through the steps' views
+        shared.want_views()
+        self._ekf_now: EkfView | None = None  # the ekf as it was at the latest measurement processed
         self.builder = builder
         self.max_iterations = max_iterations
         self.relative_error_tol = relative_error_tol
@@ -98,6 +101,8 @@ class BatchGraph:
 
     def process(self, m: Measurement) -> StateEstimate | None:
         step = self.shared.step(m)
+        if step.ekf_view is not None:
+            self._ekf_now = step.ekf_view
         sample = step.sample
         for result in (*step.lidar, *step.tags):
             late = self.builder.pose_factors(result)
@@ -113,7 +118,7 @@ class BatchGraph:
         elif isinstance(sample, LegSample) and self._prev is not None:
             if sample.bridge is not None:  # the IMU stalled: the legs bridge it in the ekf; no keyframe closes
                 self._on_bridge(step.ekf_output)
-            self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
+            self.builder.on_leg(sample, step.slipping_feet, self._ekf_now.leg_noise_factor, step.leg_rejected)
             self._collect(sample.stamp_s)
         return None  # nothing until the end
 
@@ -138,18 +143,18 @@ class BatchGraph:
         if self._prev is None or bridged or gap:
             # the start, or a new segment after an IMU gap or stall (never integrated across): priors from the ekf
             if self._prev is None:
-                guess, prior = self.builder.start_prior(self.ekf.nav_state(), self.ekf.initial_state(), self.ekf.gyro_bias_prior_sigma())
+                guess, prior = self.builder.start_prior(self._ekf_now.nav_state(), self.ekf.initial_state(), self.ekf.gyro_bias_prior_sigma())
             else:
                 self._counters["imu_gaps"] += gap  # a stall was counted where it began
                 self._collect(float("inf"))
-                guess, prior = prior_from_ekf(self.ekf.nav_state())
+                guess, prior = prior_from_ekf(self._ekf_now.nav_state())
             self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
         else:
             prev = self._prev
             dt = sample.stamp_s - prev.stamp_s
             self.builder.integrate(sample.stamp_s, 0.5 * (prev.imu_omega + sample.imu_omega), 0.5 * (prev.imu_f + sample.imu_f), dt, sample.imu_omega)
             if self.builder.keyframe_due(sample.stamp_s):
-                guess = guess_from_ekf(self.ekf.nav_state())
+                guess = guess_from_ekf(self._ekf_now.nav_state())
                 self.builder.close_keyframe(sample.stamp_s, guess, sample.imu_omega - guess.bias.gyroscope())
         self._prev = sample
         if self.imu_rate_output:

@@ -28,7 +28,7 @@ from fgquad.measurements import CameraInfo, FootForce, Image, Measurement, Point
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
     from fgquad.estimators.base import StateEstimate
-    from fgquad.estimators.ekf import LegOdometryEkf
+    from fgquad.estimators.ekf import EkfView, LegOdometryEkf
     from fgquad.frontend.frontend import FrontEnd
     from fgquad.frontend.lidar_stage import LidarStage
     from fgquad.frontend.tag_stage import TagStage
@@ -49,6 +49,9 @@ class FrontEndStep:
             has applied the scan-to-map poses at their scan times before this sample).
         tags: tag results that became available by this measurement's stamp (the ekf has
             applied the tag poses at their image times before this sample).
+        ekf_view: the ekf's state after this measurement, by reference, when an estimator of
+            the run reads it (:meth:`SharedFrontEnd.want_views`) and it may have changed
+            (None on a foot-force reading, which the ekf does not see, and before the start).
     """
 
     measurement: Measurement
@@ -58,6 +61,7 @@ class FrontEndStep:
     lidar: tuple[LidarResult, ...] = ()
     tags: tuple[TagResult, ...] = ()
     leg_rejected: bool = False
+    ekf_view: EkfView | None = None
 
 
 class SharedFrontEnd:
@@ -83,13 +87,32 @@ class SharedFrontEnd:
         if lidar is not None or tags is not None:
             ekf.defer_replay_history()  # until the first scan or image arrives
         self._last: FrontEndStep | None = None
+        self._views = False  # whether the steps carry the ekf's state (want_views)
+        self._retaining = False  # whether process() keeps its steps until release()
+        self._retained: dict[int, FrontEndStep] = {}  # id(measurement) -> its step, while retaining
         self._tag_updates = {"tag_updates": 0, "tag_updates_rejected": 0}
+
+    def want_views(self) -> None:
+        """An estimator reads the ekf's state: every step that may change it carries an :class:`EkfView`."""
+        self._views = True
+
+    def retain(self) -> None:
+        """Keep the steps :meth:`process` makes until :meth:`release` (the runner steps a chunk of
+        measurements first, then feeds them to the estimators, which ask for each step in turn)."""
+        self._retaining = True
+
+    def release(self) -> None:
+        """Drop the retained steps."""
+        self._retained.clear()
 
     def step(self, m: Measurement) -> FrontEndStep:
         """The results for ``m`` (computed now unless already computed for this very object)."""
         last = self._last
         if last is not None and last.measurement is m:
             return last
+        kept = self._retained.get(id(m)) if self._retained else None
+        if kept is not None and kept.measurement is m:
+            return kept
         lidar, tags = self.lidar, self.tags
         if type(m) is FootForce and lidar is None and tags is None:  # the most frequent: the front end keeps it, no sample
             self.frontend.process(m)
@@ -132,12 +155,15 @@ class SharedFrontEnd:
                     lidar.on_state(out)
                 if tags is not None:
                     tags.on_state(out)
-        self._last = FrontEndStep(m, sample, out, slipping, results, tag_results, rejected)
+        view = self.ekf.view() if self._views else None
+        self._last = FrontEndStep(m, sample, out, slipping, results, tag_results, rejected, view)
         return self._last
 
     def process(self, m: Measurement) -> None:
-        """As a stage of the runner: compute the step, output nothing."""
-        self.step(m)
+        """As a stage of the runner: compute the step (kept for the estimators while retaining), output nothing."""
+        step = self.step(m)
+        if self._retaining:
+            self._retained[id(m)] = step
 
     def summary(self) -> dict[str, Any]:
         out = {**self.ekf.summary(), **self.frontend.summary()}

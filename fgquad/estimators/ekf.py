@@ -97,6 +97,31 @@ class ImuNavState:
     covariance: np.ndarray
 
 
+@dataclass(slots=True)
+class EkfView:
+    """What the graph and the batch read of the ekf, as it was after one measurement.
+
+    The filter never writes into its state arrays (every step makes new ones), and its
+    heading consider term is replaced, not changed, when a gap adds to it: so the view holds
+    references, and :meth:`nav_state` copies them when asked. The runner feeds the graph a
+    chunk of measurements after the shared front end has stepped the ekf through all of them;
+    through the views each reads the ekf as it was at its own measurement.
+    """
+
+    p: np.ndarray
+    v: np.ndarray
+    R: np.ndarray
+    b_a: np.ndarray
+    b_g: np.ndarray
+    P: np.ndarray
+    leg_noise_factor: float  # the online factor on the leg-velocity covariance (7'')
+    heading: HeadingConsider  # the heading IMU gaps lost, out of the covariance
+
+    def nav_state(self) -> ImuNavState:
+        """A copy of the IMU state and its covariance."""
+        return ImuNavState(self.p.copy(), self.v.copy(), self.R.copy(), self.b_a.copy(), self.b_g.copy(), self.P.copy())
+
+
 class LegOdometryEkf:
     """The paper's Kin + EKF leg odometry.
 
@@ -312,6 +337,13 @@ class LegOdometryEkf:
         f = self.filter
         return ImuNavState(f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy())
 
+    def view(self) -> EkfView | None:
+        """The state now, by reference (:class:`EkfView`); None before the start."""
+        f = self.filter
+        if f is None:
+            return None
+        return EkfView(f.p, f.v, f.R, f.b_a, f.b_g, f.P, self.adaptive_scale, self._heading)
+
     def gyro_bias_prior_sigma(self) -> float:
         """The configured standard deviation of the gyro bias before any static window [rad/s]."""
         return self.initial_sigmas[5]
@@ -436,6 +468,7 @@ class LegOdometryEkf:
         if self._heading_observed:
             return
         f = self.filter
+        self._heading = self._heading.copy()  # replaced, not changed: views of the ekf hold the one before
         f.P = self._heading.split(f.P, f.R, f.p, before)
         self._info["imu_gap_heading_sigma_deg"] = self._heading.degrees
 

@@ -75,6 +75,7 @@ from fgquad.measurements import ImuSample, Measurement
 if TYPE_CHECKING:
     from fgquad.config import FgquadConfig
     from fgquad.estimators.context import BuildContext, SharedFrontEnd
+    from fgquad.estimators.ekf import EkfView
     from fgquad.robot import RobotModel
 
 log = logging.getLogger(__name__)
@@ -128,7 +129,9 @@ class FixedLagGraph:
     ) -> None:
         self.robot = robot
         self.shared = shared
-        self.ekf = shared.ekf
+        self.ekf = shared.ekf  # its start (initial_state, gyro_bias_prior_sigma); its state through the steps' views
+        shared.want_views()
+        self._ekf_now: EkfView | None = None  # the ekf as it was at the latest measurement processed
         self.builder = builder
         self.lag_s = lag_s
         self.isam_params = isam_params
@@ -169,6 +172,8 @@ class FixedLagGraph:
 
     def process(self, m: Measurement) -> StateEstimate | None:
         step = self.shared.step(m)  # 1.
+        if step.ekf_view is not None:
+            self._ekf_now = step.ekf_view
         sample = step.sample
         for result in step.lidar:  # scan results that became available now, for keyframes at their scan times
             self._on_result(result)
@@ -188,7 +193,7 @@ class FixedLagGraph:
             if sample.bridge is not None:  # the IMU stalled: the ekf's output while the legs bridge it
                 return self._on_bridge(step.ekf_output)
             if self._prev is not None:
-                self.builder.on_leg(sample, step.slipping_feet, self.ekf.leg_noise_factor(), step.leg_rejected)
+                self.builder.on_leg(sample, step.slipping_feet, self._ekf_now.leg_noise_factor, step.leg_rejected)
                 self._update_ready(sample.stamp_s)
             return None
         elif isinstance(sample, StaticInit):
@@ -290,7 +295,7 @@ class FixedLagGraph:
             if self._healthy:
                 guess = NavGuess(self._anchor.pose(), np.asarray(self._anchor.velocity(), float), self._bias)
             else:
-                guess = guess_from_ekf(self.ekf.nav_state())
+                guess = guess_from_ekf(self._ekf_now.nav_state())
             self.builder.close_keyframe(t, guess, sample.imu_omega - guess.bias.gyroscope())
         self._update_ready(t)  # 5.
         if not self._healthy or self._anchor is None:
@@ -300,7 +305,7 @@ class FixedLagGraph:
     def _start(self, sample: ImuSample) -> None:
         self._prev = sample
         self._new_smoother()
-        guess, prior = self.builder.start_prior(self.ekf.nav_state(), self.ekf.initial_state(), self.ekf.gyro_bias_prior_sigma())
+        guess, prior = self.builder.start_prior(self._ekf_now.nav_state(), self.ekf.initial_state(), self.ekf.gyro_bias_prior_sigma())
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
     def _new_smoother(self) -> None:
@@ -319,16 +324,16 @@ class FixedLagGraph:
         self._rebuild_pending = False
         self._counters["rebuilds"] += 1
         self._new_smoother()
-        guess, prior = prior_from_ekf(self.ekf.nav_state())
+        guess, prior = prior_from_ekf(self._ekf_now.nav_state())
         before, self._heading_var_before_gap = self._heading_var_before_gap, None
-        if before is not None and self.ekf.heading_consider().variance > 0.0:
+        if before is not None and self._ekf_now.heading.variance > 0.0:
             # after an IMU gap the ekf's heading is back at its own pre-gap variance (the gap's is its consider term);
             # the smoother's heading was known better than that (a loose heading prior lets it turn the heading to
             # absorb the other factors' residuals: 0.27° at the first update after a 2 s stall on the simulated square)
             e = np.zeros(6)
             e[0:3] = guess.pose.rotation().matrix()[2]
             ev = np.cross([0.0, 0.0, 1.0], guess.velocity)
-            vel = prior.velocity + self.ekf.heading_consider().variance * np.outer(ev, ev)
+            vel = prior.velocity + self._ekf_now.heading.variance * np.outer(ev, ev)
             prior = NavPriorCovariance(shrink_along(prior.pose, e, before)[0], vel, prior.bias)
         self.builder.restart(sample.stamp_s, guess, prior, sample.imu_omega - guess.bias.gyroscope())
 
@@ -465,7 +470,7 @@ class FixedLagGraph:
         keyframe is a few tens of ms older than the ekf's state, which a trot's velocity
         ripple (~0.1 m/s) does not come near the threshold in.
         """
-        f = self.ekf.nav_state()
+        f = self._ekf_now.nav_state()
         ours = nav.pose.rotation().unrotate(nav.velocity)
         theirs = f.world_R_imu.T @ f.world_v_imu
         return float(np.linalg.norm(np.asarray(ours, float) - theirs))
@@ -545,7 +550,7 @@ class FixedLagGraph:
         J[0:3, 0:3] = R @ self._imu_lever
         pose = J @ (pose_kf + _block_diag_rot_pos(C)) @ J.T
         vel = vel_kf + R @ C[6:9, 6:9] @ R.T
-        if (heading := self.ekf.heading_consider()).variance > 0.0:  # the heading IMU gaps lost (the ekf took it out of the covariance)
+        if (heading := self._ekf_now.heading).variance > 0.0:  # the heading IMU gaps lost (the ekf took it out of the covariance)
             world_R_base = R @ self.imu_R_base
             p = np.asarray(nav.position(), float) + R @ self.imu_p_base
             v = np.asarray(nav.velocity(), float)  # the lever arm's velocity is left out

@@ -62,6 +62,11 @@ class HeadingConsider:
         self._m = np.zeros(3)  # Σ s_i q_i
         self._M = np.zeros((3, 3))  # Σ s_i q_i q_iᵀ
 
+    def copy(self) -> HeadingConsider:
+        out = HeadingConsider()
+        out.variance, out._m, out._M = self.variance, self._m.copy(), self._M.copy()
+        return out
+
     def split(self, P: np.ndarray, world_R_imu: np.ndarray, world_p_imu: np.ndarray, keep_variance: float,
               theta: slice = slice(6, 9), position: slice = slice(0, 3)) -> np.ndarray:
         """Take the heading variance above ``keep_variance`` [rad²] out of the ESKF covariance ``P``.

@@ -8,15 +8,17 @@ every measurement and charges its time to each estimator that reads it: what eac
 would cost on the robot alone.
 
 The stream is read ``CHUNK_MESSAGES`` measurements ahead (the reader decodes them
-together, not between the estimators' calls). The estimators that read a shared front
-end run in lockstep with it, one measurement at a time (the graph reads the ekf's current
-state). The others share nothing, so each of them is then fed the chunk's measurements in
-a row. Interleaved one message at a time, every estimator (and the decoding) evicted the
-others' working sets from the cache: on the real lap beside kin, gtsam_inekf, gtsam_fls
-and dead_reckoning the ekf ran at 15.9-17.8x real time interleaved, 18.9-22.5x in chunks
-of 64-512 messages, and the others gained as much. Each estimator still sees every
-measurement in order and its outputs do not change; only the order in which different
-estimators' outputs reach the sink does, by at most a chunk (~0.1 s of the real log).
+together, not between the estimators' calls), the shared front ends step through the
+chunk and keep their steps (the ekf's state after each measurement goes with its step, by
+reference: ``ekf.EkfView``), and then each estimator is fed the chunk's measurements in a
+row, reading the steps of its own measurements. Interleaved one message at a time, every
+estimator (and the decoding) evicted the others' working sets from the cache: on the real
+lap beside kin, gtsam_inekf, gtsam_fls and dead_reckoning the ekf ran at 15.9-17.8x real
+time interleaved, 18.9-22.5x in chunks of 64-512 messages, and the others gained as much.
+Each estimator still sees every measurement in order, and its outputs and update times do
+not change; only the order in which different estimators' outputs reach the sink does, by
+at most a chunk (~0.1 s of the real log). A front end without ``retain`` keeps its
+estimators in lockstep with it, one measurement at a time.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from fgquad.measurements import (
 from fgquad.trajectory import Trajectory
 
 
-CHUNK_MESSAGES = 256  # measurements fed in a row to each estimator that shares no front end (module docstring)
+CHUNK_MESSAGES = 256  # measurements read ahead and fed in a row to each estimator (module docstring)
 
 
 @contextmanager
@@ -215,9 +217,14 @@ def run_estimators(
     stages = [(fe, [n for n in estimators if n in set(deps)]) for fe, deps in front_ends]
     stages = [(fe, names) for fe, names in stages if names]
     front_time = dict.fromkeys(estimators, 0.0)
-    in_lockstep = {name for _, names in stages for name in names}
+    # a shared front end that keeps its steps for a chunk lets its estimators run after it, a chunk at a time
+    retaining = all(hasattr(stage, "retain") for stage, _ in stages)
+    for stage, _ in stages:
+        if retaining:
+            stage.retain()
+    in_lockstep = set() if retaining else {name for _, names in stages for name in names}
     lockstep = [(name, est) for name, est in items if name in in_lockstep]
-    alone = [(name, est) for name, est in items if name not in in_lockstep]
+    in_chunks = [(name, est, [k for k, (_, names) in enumerate(stages) if name in names]) for name, est in items if name not in in_lockstep]
 
     def feed(name: str, est: Estimator, m: Measurement) -> None:
         t0 = clock()
@@ -237,6 +244,7 @@ def run_estimators(
         first = chunk[0].stamp_s if first is None else first
         last = chunk[-1].stamp_s
         measurements = []
+        stage_time: list[list[float]] = [[] for _ in stages]  # per stage, per measurement of the chunk [s]
         for m in chunk:
             if on_measurement is not None:
                 on_measurement(m.stamp_s)
@@ -247,19 +255,26 @@ def run_estimators(
                     sink.write_truth(m)
                 continue
             measurements.append(m)
-            for stage, charged in stages:
+            for k, (stage, charged) in enumerate(stages):
                 t0 = clock()
                 stage.process(m)
                 dt = clock() - t0
+                stage_time[k].append(dt)
                 for name in charged:
                     front_time[name] += dt
                     results[name].total_time_s += dt
-                    pending[name] += dt
+                    if name in in_lockstep:
+                        pending[name] += dt
             for name, est in lockstep:
                 feed(name, est, m)
-        for name, est in alone:
-            for m in measurements:
+        for name, est, charged_by in in_chunks:
+            for i, m in enumerate(measurements):
+                for k in charged_by:  # the front end's time for this measurement is part of this output's cost
+                    pending[name] += stage_time[k][i]
                 feed(name, est, m)
+        for stage, _ in stages:
+            if retaining:
+                stage.release()
     duration = (last - first) if first is not None else 0.0
     for name, est in items:
         if isinstance(est, FinishingEstimator):

@@ -9,7 +9,7 @@ import pytest
 
 from fgquad.estimators.base import StateEstimate
 from fgquad.estimators.runner import LatencyHistogram, run_estimators
-from fgquad.measurements import GroundTruthPose, ImuSample
+from fgquad.measurements import GROUND_TRUTH_TYPES, GroundTruthPose, ImuSample
 
 
 def test_latency_histogram_percentiles_match_numpy_within_a_bin(rng):
@@ -101,3 +101,60 @@ def test_the_startup_heap_is_frozen_while_streaming_and_only_then(go1_log, monke
         assert gc.get_freeze_count() > 0.9 * frozen > 0  # (frozen objects that die leave the count)
     finally:
         gc.unfreeze()
+
+
+@pytest.mark.parametrize("chunk", [7, 256])
+def test_estimators_fed_in_chunks_give_what_they_give_in_lockstep(tmp_path, monkeypatch, chunk):
+    """The runner steps the shared front end through a chunk, then feeds each estimator the chunk in a row;
+    the graph and the batch read the ekf's state of their own measurement through the steps' views. Their
+    outputs must be those of the estimators fed one measurement at a time, each right after the front end,
+    across IMU gaps (the ekf's heading consider term, which the graph reads) and chunk boundaries."""
+    from fgquad.config import load_config
+    from fgquad.estimators import runner
+    from fgquad.estimators.base import make_estimators
+    from fgquad.io.reader import LogReader
+    from fgquad.robot import load_robot
+    from fgquad.sim import simulate
+    from fgquad.sim.faults import imu_gap
+
+    root = Path(__file__).resolve().parents[1]
+    config = load_config(root / "configs" / "scenarios" / "default.yaml",
+                         overrides={"sim": {"duration_s": 9.0, "path": {"kind": "straight", "size_m": 2.0, "laps": 1.0}}})
+    clean, one, log = tmp_path / "clean.mcap", tmp_path / "one_gap.mcap", tmp_path / "gaps.mcap"
+    simulate(config, clean)
+    imu_gap(clean, one, start_s=4.0, duration_s=0.5)
+    imu_gap(one, log, start_s=6.5, duration_s=0.05)  # a second gap, shorter than a chunk: the consider term grows within one
+    robot = load_robot(config.robot)
+    names = ["ekf", "graph", "batch", "kin"]
+
+    def reader():
+        return LogReader(log, config.topics, robot.foot_names, required=("imu", "joint_states"))
+
+    estimators, context = make_estimators(names, config, robot)
+    monkeypatch.setattr(runner, "CHUNK_MESSAGES", chunk)
+    results, _ = runner.run_estimators(reader(), estimators, front_ends=context.front_ends())
+
+    estimators, context = make_estimators(names, config, robot)
+    (stage, _), = context.front_ends()
+    lockstep: dict[str, list] = {n: [] for n in names}
+    for m in reader():
+        if isinstance(m, GROUND_TRUTH_TYPES):
+            continue
+        stage.process(m)
+        for n, est in estimators.items():
+            out = est.process(m)
+            if out is not None:
+                lockstep[n].append(out)
+    for n, est in estimators.items():
+        if hasattr(est, "finish"):
+            lockstep[n].extend(est.finish().get(n, []))
+    assert context.shared.ekf.heading_consider().variance > 0.0  # the gap reached the consider term
+    for n in names:
+        got, want = results[n].trajectory(), lockstep[n]
+        assert len(want) > 100 and len(got.timestamps_s) == len(want)
+        np.testing.assert_array_equal(got.positions_xyz, np.array([e.world_p_base for e in want]))
+        np.testing.assert_array_equal(got.orientations_quat_xyzw, np.array([e.world_q_base_xyzw for e in want]))
+        for a, b in zip(results[n].estimates, want):  # the covariances too (the consider term enters them only)
+            assert (a.pose_covariance is None) == (b.pose_covariance is None)
+            if a.pose_covariance is not None:
+                np.testing.assert_array_equal(a.pose_covariance, b.pose_covariance)

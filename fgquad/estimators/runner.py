@@ -43,7 +43,6 @@ from fgquad.measurements import (
 )
 from fgquad.trajectory import Trajectory
 
-
 CHUNK_MESSAGES = 256  # measurements read ahead and fed in a row to each estimator (module docstring)
 
 

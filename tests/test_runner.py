@@ -103,12 +103,14 @@ def test_the_startup_heap_is_frozen_while_streaming_and_only_then(go1_log, monke
         gc.unfreeze()
 
 
-@pytest.mark.parametrize("chunk", [7, 256])
-def test_estimators_fed_in_chunks_give_what_they_give_in_lockstep(tmp_path, monkeypatch, chunk):
+@pytest.mark.parametrize(("chunk", "named"), [(7, True), (256, True), (256, False)])
+def test_estimators_fed_in_chunks_give_what_they_give_in_lockstep(tmp_path, monkeypatch, chunk, named):
     """The runner steps the shared front end through a chunk, then feeds each estimator the chunk in a row;
     the graph and the batch read the ekf's state of their own measurement through the steps' views. Their
     outputs must be those of the estimators fed one measurement at a time, each right after the front end,
-    across IMU gaps (the ekf's heading consider term, which the graph reads) and chunk boundaries."""
+    across IMU gaps (the ekf's heading consider term, which the graph reads) and chunk boundaries. Without
+    the front ends named, the runner cannot step them ahead and must feed everything in lockstep (chunked,
+    the graph found no step for its measurements and output nothing)."""
     from fgquad.config import load_config
     from fgquad.estimators import runner
     from fgquad.estimators.base import make_estimators
@@ -132,7 +134,7 @@ def test_estimators_fed_in_chunks_give_what_they_give_in_lockstep(tmp_path, monk
 
     estimators, context = make_estimators(names, config, robot)
     monkeypatch.setattr(runner, "CHUNK_MESSAGES", chunk)
-    results, _ = runner.run_estimators(reader(), estimators, front_ends=context.front_ends())
+    results, _ = runner.run_estimators(reader(), estimators, front_ends=context.front_ends() if named else None)
 
     estimators, context = make_estimators(names, config, robot)
     (stage, _), = context.front_ends()

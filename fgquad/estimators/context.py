@@ -92,6 +92,13 @@ class SharedFrontEnd:
         self._retained: dict[int, FrontEndStep] = {}  # id(measurement) -> its step, while retaining
         self._tag_updates = {"tag_updates": 0, "tag_updates_rejected": 0}
 
+    @property
+    def chunkable(self) -> bool:
+        """Whether the runner may step it through a chunk of measurements ahead of its estimators (:meth:`retain`):
+        not with a LiDAR stage, whose worker process registers a scan while the estimators run in lockstep (a chunk
+        ahead, the stage would wait for each result with nothing running beside it)."""
+        return self.lidar is None
+
     def want_views(self) -> None:
         """An estimator reads the ekf's state: every step that may change it carries an :class:`EkfView`."""
         self._views = True

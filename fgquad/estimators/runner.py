@@ -9,7 +9,8 @@ would cost on the robot alone.
 
 The stream is read ``CHUNK_MESSAGES`` measurements ahead (the reader decodes them
 together, not between the estimators' calls), the shared front ends step through the
-chunk and keep their steps (the ekf's state after each measurement goes with its step, by
+chunk and keep their steps (unless one runs a LiDAR worker: its registration overlaps the
+estimators' work only in lockstep) (the ekf's state after each measurement goes with its step, by
 reference: ``ekf.EkfView``), and then each estimator is fed the chunk's measurements in a
 row, reading the steps of its own measurements. Interleaved one message at a time, every
 estimator (and the decoding) evicted the others' working sets from the cache: on the real
@@ -17,8 +18,8 @@ lap beside kin, gtsam_inekf, gtsam_fls and dead_reckoning the ekf ran at 15.9-17
 time interleaved, 18.9-22.5x in chunks of 64-512 messages, and the others gained as much.
 Each estimator still sees every measurement in order, and its outputs and update times do
 not change; only the order in which different estimators' outputs reach the sink does, by
-at most a chunk (~0.1 s of the real log). A front end without ``retain`` keeps its
-estimators in lockstep with it, one measurement at a time.
+at most a chunk (~0.1 s of the real log). Without the front ends named (``front_ends``
+None) every estimator runs in lockstep, one measurement at a time.
 """
 
 from __future__ import annotations
@@ -190,7 +191,7 @@ def run_estimators(
     estimators: dict[str, Estimator],
     on_measurement: Callable[[float], None] | None = None,
     sink: OutputSink | None = None,
-    front_ends: Iterable[tuple[Any, Iterable[str]]] = (),
+    front_ends: Iterable[tuple[Any, Iterable[str]]] | None = None,
 ) -> tuple[dict[str, RunResult], GroundTruth]:
     """Run every estimator over one pass of the stream.
 
@@ -202,6 +203,10 @@ def run_estimators(
         front_ends: the estimators' shared front ends (``process(m)``), each with the
             estimators that read it: stepped first on every measurement, its time counted
             for each of them (variants with and without the LiDAR read different ones).
+            ``BuildContext.front_ends()``, empty when no estimator shares one. None: not
+            known, so every estimator is fed one measurement at a time, in lockstep (estimators
+            built in one context may share a front end that only a listed stage can step
+            a chunk ahead of them).
 
     Returns:
         name -> RunResult, and the ground truth met in the stream (empty with a sink).
@@ -213,15 +218,19 @@ def run_estimators(
     first = last = None
     clock = time.perf_counter
     items = list(estimators.items())
-    stages = [(fe, [n for n in estimators if n in set(deps)]) for fe, deps in front_ends]
+    known = front_ends is not None
+    stages = [(fe, [n for n in estimators if n in set(deps)]) for fe, deps in (front_ends or ())]
     stages = [(fe, names) for fe, names in stages if names]
     front_time = dict.fromkeys(estimators, 0.0)
-    # a shared front end that keeps its steps for a chunk lets its estimators run after it, a chunk at a time
-    retaining = all(hasattr(stage, "retain") for stage, _ in stages)
+    # a shared front end that keeps its steps for a chunk lets its estimators run after it, a chunk at a time;
+    # one with a LiDAR worker does not (its registration would then wait with nothing else running beside it)
+    retaining = all(getattr(stage, "chunkable", False) for stage, _ in stages)
     for stage, _ in stages:
         if retaining:
             stage.retain()
     in_lockstep = set() if retaining else {name for _, names in stages for name in names}
+    if not known:
+        in_lockstep = set(estimators)
     lockstep = [(name, est) for name, est in items if name in in_lockstep]
     in_chunks = [(name, est, [k for k, (_, names) in enumerate(stages) if name in names]) for name, est in items if name not in in_lockstep]
 

@@ -226,11 +226,12 @@ def test_predict_kernel_matches_the_equations(rng):
         Q = np.diag(np.r_[[n.accel**2 * dt**3 / 3] * 3, [n.accel**2 * dt] * 3, [n.gyro**2 * dt] * 3, [n.accel_bias_rw**2 * dt] * 3,
                           [n.gyro_bias_rw**2 * dt] * 3])  # fmt: skip
         P1 = F @ P @ F.T + Q
-        f.predict(w0, a0, w1, a1, dt)
+        assert f.predict(w0, a0, w1, a1, dt) is True and f.is_finite()
         np.testing.assert_allclose(f.R, R1, rtol=0, atol=1e-14)
         np.testing.assert_allclose(f.p, p + v * dt + 0.5 * a * dt * dt, rtol=0, atol=1e-13)
         np.testing.assert_allclose(f.v, v + a * dt, rtol=0, atol=1e-13)
         np.testing.assert_allclose(f.P, 0.5 * (P1 + P1.T), rtol=1e-11, atol=1e-17)
+    assert f.predict(w0, a0 * np.nan, w1, a1, 0.0025) is False and not f.is_finite()  # its finiteness flag is is_finite's
 
 
 def test_inject_kernel_matches_the_equations(rng):

@@ -371,16 +371,17 @@ class LegOdometryEkf:
             return None
         prev = self._imu
         dt = sample.stamp_s - prev.stamp_s
-        self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
+        finite = self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
         if self._heading_before_gap is not None:  # the IMU is back after the legs bridged a stall
             self._end_gap()
+            finite = self.filter.is_finite()
         if self.delay_compensation:
             self._remember_velocity(sample.stamp_s, sample.imu_omega)
         self._gyro_sum += sample.imu_omega
         self._gyro_n += 1
         self._counters["imu_samples"] += 1
-        if not self.filter.is_finite():
+        if not finite:
             self._counters["diverged_restarts"] += 1
             self._restart_from_last_output()
         return self._output(sample.stamp_s)

@@ -104,14 +104,16 @@ class ErrorStateKalmanFilter:
 
     # ------------------------------------------------------------------ prediction
 
-    def predict(self, omega0: np.ndarray, f0: np.ndarray, omega1: np.ndarray, f1: np.ndarray, dt: float) -> None:
-        """Propagate over one IMU interval with the samples at its two ends (mean-value integration)."""
+    def predict(self, omega0: np.ndarray, f0: np.ndarray, omega1: np.ndarray, f1: np.ndarray, dt: float) -> bool:
+        """Propagate over one IMU interval with the samples at its two ends (mean-value integration); returns
+        whether the state and P are finite after it (:meth:`is_finite`, in the same compiled call)."""
         (w0x, w0y, w0z), (w1x, w1y, w1z) = omega0.tolist(), omega1.tolist()
         (a0x, a0y, a0z), (a1x, a1y, a1z) = f0.tolist(), f1.tolist()
-        self.p, self.v, self.R, self.P = _predict_kernel(
+        self.p, self.v, self.R, self.P, finite = _predict_kernel(
             self.p, self.v, self.R, self.b_a, self.b_g, self.P, self.g, self._process_noise(dt),
             w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt,
         )
+        return finite
 
     def transition(
         self, omega0: np.ndarray, f0: np.ndarray, omega1: np.ndarray, f1: np.ndarray, dt: float
@@ -261,7 +263,7 @@ def _transition_entries(R: list[list[float]], E: list[list[float]], fx: float, f
 
 @njit(cache=True)
 def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt):
-    """Steps 1-5 of the module docstring; new (p, v, R, P)."""
+    """Steps 1-5 of the module docstring; new (p, v, R, P) and whether they are all finite."""
     bgx, bgy, bgz = b_g[0], b_g[1], b_g[2]
     bax, bay, baz = b_a[0], b_a[1], b_a[2]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
@@ -316,7 +318,7 @@ def _predict_kernel(p, v, R, b_a, b_g, P, g, q, w0x, w0y, w0z, a0x, a0y, a0z, w1
     for i in range(15):
         for j in range(15):
             P1[i, j] = (M[i, j] + M[j, i]) * 0.5
-    return p1, v1, R1, P1
+    return p1, v1, R1, P1, _all_finite_kernel(p1, v1, R1, P1)
 
 
 @njit(cache=True)

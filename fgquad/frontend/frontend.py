@@ -214,10 +214,10 @@ class FrontEnd:
             if self.leg_yaw_bias is not None:
                 self.leg_yaw_bias.update(js.stamp_s, feet_now[0], feet_now[1], float(omega_base[2]))
         self.contact.on_joints(js.stamp_s, self.leg.base_p_feet, omega_base)
-        standstill = (
-            leg is not None and len(leg.feet) == self.n_feet
-            and math.sqrt(sum(x * x for x in leg.base_v.tolist())) <= self.standstill_speed and self.leg.joints_still()
-        )
+        standstill = False
+        if leg is not None and len(leg.feet) == self.n_feet:
+            vx, vy, vz = leg.base_v.tolist()
+            standstill = math.sqrt(vx * vx + vy * vy + vz * vz) <= self.standstill_speed and self.leg.joints_still()
         return LegSample(js.stamp_s, contacts, leg, self.leg.last_sample, self.leg.base_p_feet, omega_base, standstill, bridge)
 
     def _gap_limit_s(self) -> float:

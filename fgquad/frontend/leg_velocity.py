@@ -401,7 +401,7 @@ class LegOdometry:
         R = None if world_R_base is None else np.asarray(world_R_base, float)
         up = _UP if R is None else R[2].copy()  # = world_R_baseᵀ e_z
         stance_mask = [bool(stance.get(f, False)) for f in self.foot_names]
-        sample = self._kinematics(t, q, np.array(omega_list), up, stance_mask, qd)
+        sample = self._kinematics(t, q, omega.copy(), up, stance_mask, qd)
         sample.world_R_base = R
         sample.stance_array = np.array(stance_mask)
         if self._restart:

@@ -150,7 +150,7 @@ def test_estimators_fed_in_chunks_give_what_they_give_in_lockstep(tmp_path, monk
     for n, est in estimators.items():
         if hasattr(est, "finish"):
             lockstep[n].extend(est.finish().get(n, []))
-    assert context.shared.ekf.heading_consider().variance > 0.0  # the gap reached the consider term
+    assert context.shared.ekf.view().heading.variance > 0.0  # the gap reached the consider term
     for n in names:
         got, want = results[n].trajectory(), lockstep[n]
         assert len(want) > 100 and len(got.timestamps_s) == len(want)

@@ -114,7 +114,7 @@ class EkfView:
     b_a: np.ndarray
     b_g: np.ndarray
     P: np.ndarray
-    leg_noise_factor: float  # the online factor on the leg-velocity covariance (7'')
+    leg_noise_factor: float  # the online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)
     heading: HeadingConsider  # the heading IMU gaps lost, out of the covariance
 
     def nav_state(self) -> ImuNavState:
@@ -334,8 +334,7 @@ class LegOdometryEkf:
 
     def nav_state(self) -> ImuNavState:
         """A copy of the current IMU state and its covariance."""
-        f = self.filter
-        return ImuNavState(f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy())
+        return self.view().nav_state()
 
     def view(self) -> EkfView | None:
         """The state now, by reference (:class:`EkfView`); None before the start."""
@@ -347,14 +346,6 @@ class LegOdometryEkf:
     def gyro_bias_prior_sigma(self) -> float:
         """The configured standard deviation of the gyro bias before any static window [rad/s]."""
         return self.initial_sigmas[5]
-
-    def leg_noise_factor(self) -> float:
-        """The online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)."""
-        return self.adaptive_scale
-
-    def heading_consider(self) -> HeadingConsider:
-        """The heading the IMU gaps lost, taken out of the covariance: to add to an output's covariance."""
-        return self._heading
 
     def latest_leg_rejected(self) -> bool:
         """Whether the χ² gate left out the latest leg sample's velocity (it disagrees with the state beyond both covariances)."""

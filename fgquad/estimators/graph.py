@@ -18,7 +18,7 @@ priors and as the fallback output. Per measurement:
     leg sample   5. as above, once the front end has produced the sample's kinematics
     IMU gap      the output is the ekf's (which bridges it on the legs) and the smoother is
                  rebuilt from the ekf when the IMU is back (never integrated across); the
-                 heading the gap lost is the ekf's consider term (``ekf.heading_consider()``), added to
+                 heading the gap lost is the ekf's consider term (``EkfView.heading``), added to
                  the output covariance
     LiDAR        a scan announced: a keyframe at its sweep end; a scan result (available
                  after its processing time): its factor on that keyframe, with the keyframe's

@@ -8,14 +8,15 @@ every measurement and charges its time to each estimator that reads it: what eac
 would cost on the robot alone.
 
 The stream is read ``CHUNK_MESSAGES`` measurements ahead (the reader decodes them
-together, not between the estimators' calls), the shared front ends step through the
-chunk and keep their steps (unless one runs a LiDAR worker: its registration overlaps the
-estimators' work only in lockstep) (the ekf's state after each measurement goes with its step, by
-reference: ``ekf.EkfView``), and then each estimator is fed the chunk's measurements in a
-row, reading the steps of its own measurements. Interleaved one message at a time, every
-estimator (and the decoding) evicted the others' working sets from the cache: on the real
-lap beside kin, gtsam_inekf, gtsam_fls and dead_reckoning the ekf ran at 15.9-17.8x real
-time interleaved, 18.9-22.5x in chunks of 64-512 messages, and the others gained as much.
+together, not between the estimators' calls). The shared front ends step through the
+chunk and keep their steps, the ekf's state after each measurement going with its step by
+reference (``ekf.EkfView``); then each estimator is fed the chunk's measurements in a row,
+reading the steps of its own measurements. A front end with a LiDAR worker keeps its
+estimators in lockstep instead: its registration overlaps their work only then.
+Interleaved one message at a time, every estimator (and the decoding) evicted the others'
+working sets from the cache: on the real lap beside kin, gtsam_inekf, gtsam_fls and
+dead_reckoning the ekf ran at 15.9-17.8x real time interleaved, 18.9-22.5x in chunks of
+64-512 messages, and the others gained as much.
 Each estimator still sees every measurement in order, and its outputs and update times do
 not change; only the order in which different estimators' outputs reach the sink does, by
 at most a chunk (~0.1 s of the real log). Without the front ends named (``front_ends``
@@ -224,13 +225,15 @@ def run_estimators(
     front_time = dict.fromkeys(estimators, 0.0)
     # a shared front end that keeps its steps for a chunk lets its estimators run after it, a chunk at a time;
     # one with a LiDAR worker does not (its registration would then wait with nothing else running beside it)
-    retaining = all(getattr(stage, "chunkable", False) for stage, _ in stages)
-    for stage, _ in stages:
-        if retaining:
-            stage.retain()
-    in_lockstep = set() if retaining else {name for _, names in stages for name in names}
+    retaining = known and all(getattr(stage, "chunkable", False) for stage, _ in stages)
     if not known:
         in_lockstep = set(estimators)
+    elif retaining:
+        in_lockstep = set()
+        for stage, _ in stages:
+            stage.retain()
+    else:
+        in_lockstep = {name for _, names in stages for name in names}
     lockstep = [(name, est) for name, est in items if name in in_lockstep]
     in_chunks = [(name, est, [k for k, (_, names) in enumerate(stages) if name in names]) for name, est in items if name not in in_lockstep]
 
@@ -280,8 +283,8 @@ def run_estimators(
                 for k in charged_by:  # the front end's time for this measurement is part of this output's cost
                     pending[name] += stage_time[k][i]
                 feed(name, est, m)
-        for stage, _ in stages:
-            if retaining:
+        if retaining:
+            for stage, _ in stages:
                 stage.release()
     duration = (last - first) if first is not None else 0.0
     for name, est in items:

@@ -36,26 +36,25 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from imu_gap_positions import (  # this script's folder is on sys.path; the same logs, gaps and scoring
+    REAL,
+    REAL_CONFIG,
+    REAL_STARTS_S,
+    SHORT,
+    SIM_CONFIG,
+    SIM_STARTS_S,
+    _score,
+)
 
 from fgquad import pipeline
 from fgquad.config import load_config
 from fgquad.estimators.base import load_all, make_estimator
-from fgquad.eval.metrics import evaluate
-from fgquad.frontend.bridge import StanceYaw
+from fgquad.frontend.bridge import LegYawBias, StanceYaw
 from fgquad.frontend.samples import LegSample
 from fgquad.io.reader import LogReader, read_summary
 from fgquad.measurements import GroundTruthPose
 from fgquad.robot import load_robot
 from fgquad.sim import simulate
-
-ROOT = Path(__file__).resolve().parents[1]
-REAL = ROOT.parent / "shared" / "data" / "go1_square" / "go1_square.mcap"
-SIM_CONFIG = ROOT / "configs" / "scenarios" / "default.yaml"
-REAL_CONFIG = ROOT / "configs" / "go1_square.yaml"
-SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}, "imu": {"gyro_noise": 2.0e-4}}}  # imu_gap_positions.py's log
-SIM_STARTS_S = (4.0, 7.0, 10.0, 13.0, 16.0, 19.0, 22.0)  # imu_gap_positions.py's positions
-REAL_STARTS_S = (4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0)
-STEPPING_S = 0.3  # a foot out of stance within this long: the robot steps (LegYawBias's window)
 
 
 def record(log: Path, config_path: Path, overrides: dict | None) -> tuple[np.ndarray, ...]:
@@ -72,7 +71,6 @@ def record(log: Path, config_path: Path, overrides: dict | None) -> tuple[np.nda
         if isinstance(m, GroundTruthPose):
             truth.append((m.stamp_s, *m.world_p_body[:2]))
             continue
-        est.process(m)
         sample = est.shared.step(m).sample
         if isinstance(sample, LegSample):
             stance = [sample.contacts[f].in_contact for f in robot.foot_names]
@@ -85,27 +83,17 @@ def record(log: Path, config_path: Path, overrides: dict | None) -> tuple[np.nda
         legs.update(stamp, feet, stance)
         yaw.append(legs.yaw)
     gyro = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
-    stepping = np.zeros(len(t), bool)
-    last_swing = -math.inf
-    for k, (stamp, _, stance, _) in enumerate(rows):
-        if not all(stance):
-            last_swing = stamp
-        stepping[k] = stamp - last_swing < STEPPING_S
+    tracker = LegYawBias()  # its rule for "the robot steps" (a foot out of stance within its walk window)
+    stepping = np.array([tracker.stepping(stamp, stance) for stamp, _, stance, _ in rows])
     no_pair = np.array([sum(stance) < 2 for _, _, stance, _ in rows])
     truth_a = np.array(truth)
     return t, np.array(yaw), gyro, stepping, no_pair, truth_a[:, 0], truth_a[:, 1:]
 
 
-def clean_end_m(log: Path, config_path: Path, overrides: dict | None) -> float:
-    cfg = load_config(config_path, overrides=copy.deepcopy(overrides) if overrides else None)
-    out = pipeline.run(log, cfg, ["ekf"])
-    return evaluate(out.truth.trajectory(), {"ekf": out.results["ekf"].trajectory()}, None, cfg.eval)["estimators"]["ekf"]["end_xy_m"]
-
-
 def floors(label: str, log: Path, config: Path, overrides: dict | None, t0: float, starts: tuple[float, ...],
            duration: float) -> None:
     t, legs, gyro, stepping, no_pair, tt, txy = record(log, config, overrides)
-    target = 2.0 * clean_end_m(log, config, overrides)
+    target = 2.0 * _score(log, config, overrides, ["ekf"])["ekf"]["end_xy_m"]
     dt = np.diff(t, prepend=t[0])
     dlegs, dgyro = np.diff(legs, prepend=legs[0]), np.diff(gyro, prepend=gyro[0])
     step_dt = np.where(stepping, dt, 0.0)

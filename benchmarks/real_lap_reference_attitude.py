@@ -26,13 +26,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from fgquad.io import tum
+
 SHIFTS_S = np.round(np.arange(-0.10, 0.201, 0.025), 3)  # added to the reference's stamps [s]
 WALK_S = (3.0, 22.0)  # after the first estimate: the trot, not the standing start or the lying end [s]
 
 
 def read_tum(path: Path) -> tuple[np.ndarray, Rotation]:
-    a = np.loadtxt(path)
-    return a[:, 0], Rotation.from_quat(a[:, 4:8])
+    """Stamps [s] and orientations of a TUM file (``fgquad.io.tum.read_tum``)."""
+    traj = tum.read_tum(path)
+    return traj.timestamps_s, Rotation.from_quat(traj.orientations_quat_xyzw)
 
 
 def body_errors(t_est: np.ndarray, R_est: Rotation, truth: Slerp, shift_s: float) -> np.ndarray:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from default_robustness import BASE  # this script's folder is on sys.path
+from imu_gap_positions import REAL, REAL_STARTS_S  # the same real lap and gap positions
 
 from fgquad import pipeline
 from fgquad.config import load_config
@@ -30,8 +31,6 @@ from fgquad.sim import simulate
 from fgquad.sim.faults import imu_gap
 
 ROOT = Path(__file__).resolve().parents[1]
-REAL = ROOT.parent / "shared" / "data" / "go1_square" / "go1_square.mcap"
-REAL_STARTS_S = (4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0)  # as benchmarks/imu_gap_positions.py
 SIM_STARTS_S = (7.0, 13.0, 19.0)
 SHORT = {"sim": {"duration_s": 30.0, "path": {"laps": 1.0}}}
 

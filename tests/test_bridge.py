@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 import pytest
@@ -153,3 +154,159 @@ def test_a_hole_in_the_joints_restarts_the_legs_yaw_instead_of_holding_its_rate_
     assert bias.stepping_s < 5.5  # the hole is not stepping time
     b, _ = bias.offset()
     assert abs(b - offset) < math.radians(0.3), math.degrees(b)
+
+
+# ----------------------------------------------------------------------------- the kernels against plain Python
+
+
+class _PythonStanceYaw:
+    """The stance yaw as plain Python (dict of references, deque of anchored yaws), as it was before the kernels."""
+
+    def __init__(self, rate0: float, rigid_tol: float = 0.005, hold: float = 0.1, correct_after: float = 0.05) -> None:
+        self.rigid_tol, self.hold, self.correct_after = rigid_tol, hold, correct_after
+        self.yaw, self.rate, self.offset, self.held = 0.0, float(rate0), 0.0, 0
+        self.stamp = None
+        self.refs: dict = {}
+        self.anchored: deque = deque()
+        self.gap = None
+
+    def update(self, t: float, feet: np.ndarray, stance: list[bool]) -> float:
+        prev_yaw, prev_stamp, self.stamp = self.yaw, self.stamp, t
+        feet = feet.tolist()
+        if prev_stamp is None:
+            self._reference(feet, stance)
+            return 0.0
+        yaws = []
+        for key, (d_ref, length, yaw_ref) in tuple(self.refs.items()):
+            i, j = key
+            dx, dy, dz = feet[j][0] - feet[i][0], feet[j][1] - feet[i][1], feet[j][2] - feet[i][2]
+            if not (stance[i] and stance[j]) or abs(math.sqrt(dx * dx + dy * dy + dz * dz) - length) > self.rigid_tol:
+                del self.refs[key]
+            else:
+                yaws.append(yaw_ref - math.atan2(d_ref[0] * dy - d_ref[1] * dx, d_ref[0] * dx + d_ref[1] * dy))
+        if yaws:
+            self.yaw = sum(yaws) / len(yaws) + self.offset
+            self.anchored.append((t, self.yaw))
+            if self.gap is not None and not t - self.gap[1] < self.correct_after:
+                start, end, held = self.gap
+                after = [(s, y) for s, y in self.anchored if s >= end]
+                self.gap = None
+                if len(after) >= 2 and after[-1][0] > after[0][0]:
+                    delta = 0.5 * ((after[-1][1] - after[0][1]) / (after[-1][0] - after[0][0]) - held) * (end - start)
+                    self.offset += delta
+                    self.yaw += delta
+                    self.anchored = deque((s, y + delta) for s, y in self.anchored)
+            keep = max(self.hold, self.correct_after) if math.isfinite(self.correct_after) else self.hold
+            while len(self.anchored) > 2 and self.anchored[0][0] < t - keep:
+                self.anchored.popleft()
+            for k, (t0, y0) in enumerate(self.anchored):
+                if t0 >= t - self.hold:
+                    t1, y1 = self.anchored[-1]
+                    if k < len(self.anchored) - 1 and t1 > t0:
+                        self.rate = (y1 - y0) / (t1 - t0)
+                    break
+        else:
+            if self.gap is None or self.gap[1] < prev_stamp:
+                self.gap = [prev_stamp, t, self.rate]
+            self.gap[1] = t
+            self.yaw += self.rate * (t - prev_stamp)
+            self.held += 1
+        self._reference(feet, stance)
+        return self.yaw - prev_yaw
+
+    def _reference(self, feet: list, stance: list[bool]) -> None:
+        on = [i for i, s in enumerate(stance) if s]
+        if len(self.refs) == len(on) * (len(on) - 1) // 2:
+            return
+        for k, i in enumerate(on):
+            for j in on[k + 1:]:
+                d = tuple(feet[j][c] - feet[i][c] for c in range(3))
+                if (i, j) not in self.refs and math.hypot(d[0], d[1]) >= 0.05:
+                    self.refs[(i, j)] = (d, math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), self.yaw - self.offset)
+
+
+class _PythonLegYawBias:
+    def __init__(self) -> None:
+        self.legs, self.stamp, self.chunk, self.sums, self.chunks, self.last_swing = _PythonStanceYaw(0.0), None, [0.0, 0.0], [0.0] * 4, 0, -math.inf
+
+    def update(self, t: float, feet: np.ndarray, stance: list[bool], gyro: float) -> None:
+        prev, self.stamp = self.stamp, t
+        if not all(stance):
+            self.last_swing = t
+        stepping = t - self.last_swing < 0.3
+        if prev is not None and t - prev > 0.05:
+            self.legs, self.chunk, prev = _PythonStanceYaw(0.0), [0.0, 0.0], None
+        increment = self.legs.update(t, feet, stance)
+        if prev is None or not stepping:
+            return
+        self.chunk[0] += increment - gyro * (t - prev)
+        self.chunk[1] += t - prev
+        if self.chunk[1] >= 0.5:
+            e, dt = self.chunk
+            keep = math.exp(-dt / 20.0)
+            a, se, st, n = self.sums
+            self.sums = [a * keep + e * e / dt, se * keep + e, st * keep + dt, n * keep + 1.0]
+            self.chunks += 1
+            self.chunk = [0.0, 0.0]
+
+
+def _walk(duration_s: float, rate_hz: float, noise_m: float, seed: int = 0):
+    """A base turning by ``_yaw`` on three or four world-fixed feet: standing for 0.3 s, then each foot in turn
+    swings for 0.1 s of every 0.5 s (up to six pairs in stance, their yaws averaged)."""
+    rng = np.random.default_rng(seed)
+    anchors = np.array([_rz(_yaw(0.0)) @ f for f in NOMINAL])
+    was = [True] * 4
+    out = []
+    for t in np.arange(0.0, duration_s, 1.0 / rate_hz):
+        R, p = _rz(_yaw(t)), np.array([0.1 * t, 0.0, 0.3])
+        swing = int((t - 0.3) / 0.125) % 4 if t >= 0.3 and (t - 0.3) % 0.5 < 0.4 and (t - 0.3) % 0.125 < 0.1 else None
+        stance = [i != swing for i in range(4)]
+        feet = NOMINAL.copy()
+        for i in range(4):
+            if stance[i] and not was[i]:
+                anchors[i] = p + R @ NOMINAL[i]
+            if stance[i]:
+                feet[i] = R.T @ (anchors[i] - p)
+        was = stance
+        out.append((t, feet + rng.normal(scale=noise_m, size=(4, 3)), stance))
+    return out
+
+
+def _rough(samples, seed: int):
+    """The samples with slips (a foot sliding for a few samples), dropped pairs and a hole in the stamps."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, (t, feet, stance) in enumerate(samples):
+        feet = feet.copy()
+        if k % 97 < 4:
+            feet[k % 4] += rng.normal(scale=0.01, size=3)
+        if 1.0 < t < 1.2:  # the joints stop: the LegYawBias restarts after it
+            continue
+        out.append((t, feet, list(stance)))
+    return out
+
+
+@pytest.mark.parametrize(("rate_hz", "correct_after"), [(200.0, 0.05), (400.0, math.inf), (5000.0, 0.05)])
+def test_the_compiled_stance_yaw_gives_what_the_python_gave_to_the_bit(rate_hz, correct_after):
+    # 5 kHz: ~500 anchored yaws within the window, past the ring's first 256 rows (it grows)
+    duration = 3.0 if rate_hz < 1000 else 1.0
+    samples = _rough(_trot(duration, rate_hz, stance_s=0.2, flight_s=0.05, noise_m=3e-4), seed=int(rate_hz))
+    samples += _rough([(t + duration, f, s) for t, f, s in _walk(3.0, rate_hz, noise_m=3e-4)], seed=1)
+    compiled, python = StanceYaw(0.2, correct_after_s=correct_after), _PythonStanceYaw(0.2, correct_after=correct_after)
+    for t, feet, stance in samples:
+        assert compiled.update(t, feet, stance) == python.update(t, feet, stance)
+        assert (compiled.yaw, compiled.rate, compiled.held_samples) == (python.yaw, python.rate, python.held)
+    assert compiled.held_samples > 0
+
+
+def test_the_compiled_leg_yaw_bias_gives_what_the_python_gave_to_the_bit():
+    samples = _rough(_twisted(_trot(12.0, 400.0, stance_s=0.27, flight_s=0.04, noise_m=1e-3), math.radians(-2.0)), seed=3)
+    compiled, python = LegYawBias(), _PythonLegYawBias()
+    for t, feet, stance in samples:
+        compiled.update(t, feet, stance, _gyro_rate(t))
+        python.update(t, feet, stance, _gyro_rate(t))
+    assert python.chunks >= 10
+    a, e, t, n = python.sums
+    b = e / t
+    assert compiled.offset() == (b, math.sqrt(max(a - 2.0 * b * e + b * b * t, 0.0) / n / t))
+    assert compiled.stepping_s == t and compiled.last_swing_s == python.last_swing

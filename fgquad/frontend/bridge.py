@@ -31,24 +31,23 @@ the turns and the legs see about 82 % of the yaw whichever way it is measured.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
 
+from fgquad.frontend import yaw_kernels as yk
+
 RIGID_TOL_M = 0.005  # a stance pair whose length drifts further from its reference is not world-fixed [m]
 HOLD_WINDOW_S = 0.1  # the anchored yaw's rate over this long runs on between stances [s]
 CORRECT_AFTER_S = 0.05  # a stance anchored this long gives its rate to correct the gap before it [s]
-MIN_PAIR_XY_M = 0.05  # a pair shorter than this in the base x-y plane measures no yaw [m]
-
-
-def _angle(d0: Sequence[float], d1: Sequence[float]) -> float:
-    """The signed angle [rad] from d0 to d1 about z (their x-y projections)."""
-    return math.atan2(d0[0] * d1[1] - d0[1] * d1[0], d0[0] * d1[0] + d0[1] * d1[1])
+RING_ROWS = 256  # anchored yaws held to start with (0.1 s of them at up to 2.5 kHz; grown when full)
 
 
 class StanceYaw:
     """The base yaw [rad] since the bridge started, from the stance feet.
+
+    The state lives in arrays, stepped by :func:`fgquad.frontend.yaw_kernels.stance_yaw_update`
+    (one compiled call per joint sample); they are made at the first sample, for its number of feet.
 
     Args:
         rate0_radps: the yaw rate to hold until a pair is anchored (the last gyro reading).
@@ -57,90 +56,41 @@ class StanceYaw:
 
     def __init__(self, rate0_radps: float, rigid_tol_m: float = RIGID_TOL_M, hold_window_s: float = HOLD_WINDOW_S,
                  correct_after_s: float = CORRECT_AFTER_S) -> None:
-        self.rigid_tol = rigid_tol_m
-        self.hold_window = hold_window_s
-        self.correct_after = correct_after_s
-        self.yaw = 0.0
-        self.rate = float(rate0_radps)  # the smooth rate: anchored, or held [rad/s]
-        self._stamp: float | None = None
-        self._offset = 0.0  # the corrections so far: the anchored yaw is reference - angle + offset
-        self._refs: dict[tuple[int, int], tuple[tuple[float, float, float], float, float]] = {}  # pair -> (reference vector, its length, reference yaw - offset)
-        self._anchored: deque[tuple[float, float]] = deque()  # (stamp, yaw) while some pair is anchored
-        self._gap: list[float] | None = None  # [start, end, held rate] of the latest stretch without a pair
-        self.held_samples = 0
+        self._s = np.zeros(yk.S_SIZE)
+        self._s[yk.S_RIGID_TOL], self._s[yk.S_HOLD_WINDOW], self._s[yk.S_CORRECT_AFTER] = rigid_tol_m, hold_window_s, correct_after_s
+        yk.reset_stance_yaw(self._s, np.zeros((0, 7)), np.zeros(2, dtype=np.int64), float(rate0_radps))
+        self._refs: np.ndarray | None = None  # per foot pair: see yaw_kernels
+        self._pairs: tuple[np.ndarray, np.ndarray] | None = None
+        self._ring = np.zeros((RING_ROWS, 2))  # the anchored (stamp, yaw)
+        self._ring_at = np.zeros(2, dtype=np.int64)
 
-    def update(self, stamp_s: float, base_p_feet: np.ndarray, stance: list[bool]) -> float:
+    @property
+    def yaw(self) -> float:
+        return float(self._s[yk.S_YAW])
+
+    @property
+    def rate(self) -> float:
+        """The smooth rate: anchored, or held [rad/s]."""
+        return float(self._s[yk.S_RATE])
+
+    @property
+    def held_samples(self) -> int:
+        return int(self._s[yk.S_HELD])
+
+    def update(self, stamp_s: float, base_p_feet: np.ndarray, stance: Sequence[bool]) -> float:
         """Advance to ``stamp_s`` with the feet (base frame) and their stance flags; returns the yaw increment [rad]."""
-        prev_yaw, prev_stamp, self._stamp = self.yaw, self._stamp, stamp_s
-        feet = base_p_feet.tolist()  # plain floats: a handful of 3-vectors per sample
-        if prev_stamp is None:  # the first sample references the pairs
-            self._reference(feet, stance)
-            return 0.0
-        refs, yaws = self._refs, []
-        for key, (d_ref, length, yaw_ref) in tuple(refs.items()):
-            i, j = key
-            fi, fj = feet[i], feet[j]
-            dx, dy, dz = fj[0] - fi[0], fj[1] - fi[1], fj[2] - fi[2]
-            if not (stance[i] and stance[j]) or abs(math.sqrt(dx * dx + dy * dy + dz * dz) - length) > self.rigid_tol:
-                del refs[key]
-            else:
-                yaws.append(yaw_ref - _angle(d_ref, (dx, dy)))
-        if yaws:
-            self.yaw = sum(yaws) / len(yaws) + self._offset
-            self._anchored.append((stamp_s, self.yaw))
-            if self._gap is not None:
-                self._correct_gap(stamp_s)
-            self._forget(stamp_s)
-            anchored = self._anchored
-            cutoff = stamp_s - self.hold_window
-            for k, (t0, y0) in enumerate(anchored):  # the oldest within the window (the first, or nearly)
-                if t0 >= cutoff:
-                    t1, y1 = anchored[-1]
-                    if k < len(anchored) - 1 and t1 > t0:
-                        self.rate = (y1 - y0) / (t1 - t0)
-                    break
-        else:
-            if self._gap is None or self._gap[1] < prev_stamp:  # a new stretch without a pair: hold the recent rate
-                self._gap = [prev_stamp, stamp_s, self.rate]
-            self._gap[1] = stamp_s
-            self.yaw += self.rate * (stamp_s - prev_stamp)
-            self.held_samples += 1
-        self._reference(feet, stance)
-        return self.yaw - prev_yaw
+        return yk.stance_yaw_update(*self.kernel_state(len(base_p_feet)), float(stamp_s),
+                                    np.ascontiguousarray(base_p_feet, dtype=float), tuple(stance))
 
-    def _reference(self, feet: list[list[float]], stance: list[bool]) -> None:
-        on = [i for i, s in enumerate(stance) if s]
-        if len(self._refs) == len(on) * (len(on) - 1) // 2:  # every stance pair has its reference (the common case)
-            return
-        for k, i in enumerate(on):
-            fi = feet[i]
-            for j in on[k + 1:]:
-                if (i, j) in self._refs:
-                    continue
-                fj = feet[j]
-                d = (fj[0] - fi[0], fj[1] - fi[1], fj[2] - fi[2])
-                if math.hypot(d[0], d[1]) >= MIN_PAIR_XY_M:
-                    self._refs[(i, j)] = (d, math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), self.yaw - self._offset)
-
-    def _correct_gap(self, stamp_s: float) -> None:
-        """The yaw of the last stretch without a pair, from the mean of the rates either side."""
-        if self._gap is None or stamp_s - self._gap[1] < self.correct_after:
-            return
-        start, end, held = self._gap
-        after = [(t, y) for t, y in self._anchored if t >= end]
-        self._gap = None
-        if len(after) < 2 or after[-1][0] <= after[0][0]:
-            return
-        rate_after = (after[-1][1] - after[0][1]) / (after[-1][0] - after[0][0])
-        delta = 0.5 * (rate_after - held) * (end - start)
-        self._offset += delta
-        self.yaw += delta
-        self._anchored = deque((t, y + delta) for t, y in self._anchored)
-
-    def _forget(self, stamp_s: float) -> None:
-        keep = max(self.hold_window, self.correct_after) if math.isfinite(self.correct_after) else self.hold_window
-        while len(self._anchored) > 2 and self._anchored[0][0] < stamp_s - keep:
-            self._anchored.popleft()
+    def kernel_state(self, n_feet: int) -> tuple[np.ndarray, ...]:
+        """The arrays the kernels step (made at the first sample, the ring grown before it can fill):
+        state, references, pair indices i and j, ring of anchored yaws, its first row and count."""
+        if self._refs is None:
+            self._pairs = yk.foot_pairs(n_feet)
+            self._refs = np.zeros((len(self._pairs[0]), 7))
+        if self._ring_at[1] >= len(self._ring) - 1:
+            self._ring = yk.grown_ring(self._ring, self._ring_at)
+        return self._s, self._refs, self._pairs[0], self._pairs[1], self._ring, self._ring_at
 
 
 class LegYawBias:
@@ -165,8 +115,10 @@ class LegYawBias:
 
     The tracker steps at every joint sample, as the bridge's does: stepped at every other one of
     the real log's 400 Hz joints it read the offset 15-25 % larger (its pairs are dropped later
-    as they slip), so it would not measure the bridge it corrects. It costs about 5 µs per joint
-    sample, which made the ekf about 11 % slower on the real lap (``benchmarks/speed_ab.py``).
+    as they slip), so it would not measure the bridge it corrects. In Python it cost about 5 µs per
+    joint sample, which made the ekf about 11 % slower on the real lap; it is one compiled call now
+    (:mod:`fgquad.frontend.yaw_kernels`), which made the ekf 3-5 % faster than the Python tracker
+    (``benchmarks/speed_ab.py``).
 
     Args:
         chunk_s, memory_s, min_chunks, walk_window_s, max_interval_s: see above ([s], a count).
@@ -180,21 +132,26 @@ class LegYawBias:
         self.walk_window_s = walk_window_s
         self.max_interval_s = max_interval_s
         self._legs = StanceYaw(0.0)
-        self._stamp: float | None = None  # the latest joint sample [s]
-        self._chunk = [0.0, 0.0]  # the open chunk: legs' yaw minus the gyro's [rad], its stepping time [s]
-        self._sums = [0.0, 0.0, 0.0, 0.0]  # over the closed chunks, forgetting: Σ e²/t, Σ e, Σ t, count
-        self._chunks = 0  # closed chunks, not forgetting
-        self.last_swing_s = -math.inf  # the latest stamp with a foot out of stance [s]
+        # the latest joint sample, the open chunk, the closed chunks' forgetting sums, ... (yaw_kernels.B_*)
+        self._b = np.zeros(yk.B_SIZE)
+        self._b[yk.B_STAMP], self._b[yk.B_LAST_SWING] = np.nan, -math.inf
+        self._b[yk.B_CHUNK_S], self._b[yk.B_MEMORY_S], self._b[yk.B_WALK_WINDOW_S], self._b[yk.B_MAX_INTERVAL_S] = (
+            chunk_s, memory_s, walk_window_s, max_interval_s)
 
     @property
     def stepping_s(self) -> float:
         """The (forgetting) stepping time of the closed chunks [s]."""
-        return self._sums[2]
+        return float(self._b[yk.B_SUM_T])
+
+    @property
+    def last_swing_s(self) -> float:
+        """The latest stamp with a foot out of stance [s]."""
+        return float(self._b[yk.B_LAST_SWING])
 
     def offset(self) -> tuple[float, float]:
         """(b̂, σ): the legs' yaw rate minus the gyro's while stepping and its standard error [rad/s]."""
-        a, e, t, n = self._sums
-        if self._chunks < self.min_chunks or t <= 0.0:
+        a, e, t, n = self._b[yk.B_SUM_A : yk.B_SUM_N + 1].tolist()
+        if self._b[yk.B_CHUNKS] < self.min_chunks or t <= 0.0:
             return 0.0, math.inf
         b = e / t
         q = max(a - 2.0 * b * e + b * b * t, 0.0) / n  # Σ (e_k − b t_k)² / t_k over the chunks, per chunk
@@ -208,29 +165,12 @@ class LegYawBias:
             return 0.0
         return b * max(0.0, 1.0 - (sigma / b) ** 2)
 
-    def stepping(self, stamp_s: float, stance: list[bool]) -> bool:
+    def stepping(self, stamp_s: float, stance: Sequence[bool]) -> bool:
         """Whether the robot steps at ``stamp_s`` (updates the latest swing)."""
-        if not all(stance):
-            self.last_swing_s = stamp_s
-        return stamp_s - self.last_swing_s < self.walk_window_s
+        return yk.stepping(self._b, float(stamp_s), tuple(stance))
 
-    def update(self, stamp_s: float, base_p_feet: np.ndarray, stance: list[bool], gyro_yaw_rate_radps: float) -> None:
-        """One joint sample with the IMU working: the feet (base frame), their stance, the gyro's base z rate."""
-        prev, self._stamp = self._stamp, stamp_s
-        stepping = self.stepping(stamp_s, stance)
-        if prev is not None and stamp_s - prev > self.max_interval_s:  # restart the tracker here
-            self._legs, self._chunk, prev = StanceYaw(0.0), [0.0, 0.0], None
-        increment = self._legs.update(stamp_s, base_p_feet, stance)
-        if prev is None or not stepping:  # a (re)start references the pairs; standing, the legs and the gyro agree
-            return
-        dt = stamp_s - prev
-        chunk = self._chunk
-        chunk[0] += increment - gyro_yaw_rate_radps * dt
-        chunk[1] += dt
-        if chunk[1] >= self.chunk_s:
-            e, t = chunk
-            keep = math.exp(-t / self.memory_s)
-            a, se, st, n = self._sums
-            self._sums = [a * keep + e * e / t, se * keep + e, st * keep + t, n * keep + 1.0]
-            self._chunks += 1
-            self._chunk = [0.0, 0.0]
+    def update(self, stamp_s: float, base_p_feet: np.ndarray, stance: Sequence[bool], gyro_yaw_rate_radps: float) -> None:
+        """One joint sample with the IMU working: the feet (base frame), their stance, the gyro's base z rate
+        (:func:`fgquad.frontend.yaw_kernels.leg_yaw_bias_update`)."""
+        yk.leg_yaw_bias_update(self._b, *self._legs.kernel_state(len(base_p_feet)), float(stamp_s),
+                               np.ascontiguousarray(base_p_feet, dtype=float), tuple(stance), float(gyro_yaw_rate_radps))

@@ -452,14 +452,21 @@ class GraphConfig(_Model):
     keyframe_on_contact_events: bool = False
     keyframe_jitter: float = Field(0.0, ge=0.0, lt=0.5)  # each interval 1/rate times 1 + jitter u, u in [-1, 1) (graph_builder)
     # states per keyframe interval: n - 1 light keyframes between two keyframes with only the IMU, leg-odometry and
-    # standstill factors (built-in GTSAM factors), so that the leg odometry is cut n times finer; 1: none. 4, eliminated
-    # (below): good-gyro grid graph mean ATE 0.274 -> 0.198 cm, standard sweep 0.825 -> 0.803, real lap 0.0672 ->
-    # 0.0647 m (library defaults 0.0766 -> 0.0739), latency p99 on the real lap 4-6 -> 6-7 ms (docs/sweep.md,
+    # standstill factors (built-in GTSAM factors), so that the leg odometry is cut n times finer; 1: none. 4 (eliminated,
+    # as they were then): good-gyro grid graph mean ATE 0.274 -> 0.198 cm, standard sweep 0.825 -> 0.803, real lap
+    # 0.0672 -> 0.0647 m (library defaults 0.0766 -> 0.0739), latency p99 on the real lap 4-6 -> 6-7 ms (docs/sweep.md,
     # "Leg-odometry sub-keyframes")
     leg_odometry_substeps: int = Field(4, ge=1)
-    # "eliminated": the light keyframes' states eliminated before the smoother (one state per keyframe
-    # interval in it, to first order what the states would give); "states": states of the smoother
-    light_keyframes: Literal["eliminated", "states"] = "eliminated"
+    # "states": states of the smoother, marginalised by it light_keyframes_lag_s after their time (None: lag_s, as
+    # the keyframes); "eliminated": eliminated before the smoother, linearised once at their guesses (one state per
+    # keyframe interval in it). Eliminated, their fixed linearisation beside the relinearised keyframes made the gyro
+    # bias about the vertical drift while the robot walked (0.24 mrad/s on a 45 s walk; unobservable, the ekf's moved
+    # 0.001) and the heading with it. States for 0.2 s (two keyframe intervals, chosen for the update time: p50 5.8
+    # against 7.9 ms eliminated on that walk; on the real lap a little more, latency p99 7.1 against 5.7 ms): standard
+    # sweep graph 0.803 -> 0.764 cm (better in 52 of 72, yaw RMSE 0.622 -> 0.586 deg), good-gyro grid 0.1977 ->
+    # 0.1973 cm, held-out robots 0.896 -> 0.845 cm (docs/sweep.md, "Light keyframes as short-lived states")
+    light_keyframes: Literal["eliminated", "states"] = "states"
+    light_keyframes_lag_s: float | None = Field(0.2, gt=0.0)
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"
     relinearize_threshold: float = Field(0.01, gt=0.0)

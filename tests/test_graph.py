@@ -62,8 +62,8 @@ def test_graph_on_the_simulated_lap(short_run):
     res = results["graph"]
     s = res.summary
     assert s["fallbacks"] == 0 and s["healthy_at_end"]
-    assert s["smoother_updates"] >= 0.95 * (s["keyframes"] - s["light_keyframes"])  # the light ones eliminated before it
-    assert s["light_keyframes_eliminated"] == pytest.approx(s["light_keyframes"], abs=3)
+    assert s["smoother_updates"] >= 0.95 * (s["keyframes"] - s["light_keyframes"])  # the light ones go in with the next keyframe
+    assert "light_keyframes_eliminated" not in s  # states of the smoother (marginalised after light_keyframes_lag_s)
     assert s["light_keyframes"] > 2 * s["smoother_updates"]
     assert s["keyframes_without_kinematics"] <= 2
     assert s["footholds"] > 100 and s["contact_factors"] > 2 * s["footholds"]
@@ -85,7 +85,7 @@ def test_graph_on_the_simulated_lap(short_run):
 def test_batch_reoptimises_the_graphs_factors_with_the_leg_odometry_cut_finer(short_run):
     """The batch has the graph's keyframes and factors, and (``estimators.batch.leg_odometry_substeps``, 4, as
     the graph's) three light keyframes in each keyframe interval, only the IMU and the leg odometry between
-    them, as states (the graph eliminates its own)."""
+    them, as states (the graph's are states too, marginalised sooner: ``estimators.graph.light_keyframes_lag_s``)."""
     metrics, results = short_run
     s = results["batch"].summary
     assert s["error_final"] < 1e-2 * s["error_initial"]  # initialised from the ekf, LM brings the error down
@@ -102,9 +102,10 @@ def test_batch_reoptimises_the_graphs_factors_with_the_leg_odometry_cut_finer(sh
 
 @pytest.mark.slow
 def test_light_keyframes_eliminated_give_what_their_states_would(short_log):
-    """Light keyframes (``leg_odometry_substeps`` 2) eliminated before the smoother (the default) or kept as its
-    states: the same accuracy to first order, with one state per keyframe interval in the smoother; both
-    better than without them (measured on this lap: graph ATE 0.49 cm at 1, 0.21 with light keyframes)."""
+    """Light keyframes (``leg_odometry_substeps`` 2) eliminated before the smoother or kept as its states (the
+    default, marginalised ``light_keyframes_lag_s`` after their time): the same accuracy to first order on this
+    lap, the eliminated ones with one state per keyframe interval in the smoother; both better than without them
+    (measured on this lap: graph ATE 0.49 cm at 1, 0.21 with light keyframes)."""
     def graph(light: dict) -> tuple[float, dict]:
         metrics, results = _run(short_log, ["graph"], {"estimators": {"graph": {**light, **NO_TIMING_FALLBACK["estimators"]["graph"]}}})
         return metrics["graph"]["ate_rmse_m"], results["graph"].summary
@@ -118,6 +119,40 @@ def test_light_keyframes_eliminated_give_what_their_states_would(short_log):
     assert "light_keyframes_eliminated" not in s_s
     assert abs(eliminated - states) <= 0.1 * states + 2e-4, (eliminated, states)
     assert max(eliminated, states) <= 0.8 * none, (none, eliminated, states)
+
+
+def _walking_gyro_bias_z(log: Path, light: dict) -> np.ndarray:
+    """The graph's z gyro bias [rad/s] (its newest smoothed keyframe's) at every IMU sample while the robot walks
+    (5-25 s of the short lap; it stands before and after)."""
+    from fgquad.estimators.base import make_estimators
+    from fgquad.io.reader import LogReader
+    from fgquad.measurements import ImuSample
+    from fgquad.robot import load_robot
+
+    cfg = load_config(CONFIGS / "scenarios" / "default.yaml",
+                      overrides={**SHORT, "estimators": {"graph": {**light, **NO_TIMING_FALLBACK["estimators"]["graph"]}}})
+    robot = load_robot(cfg.robot)
+    estimators, _ = make_estimators(["graph"], cfg, robot)
+    graph = estimators["graph"]
+    out = []
+    for m in LogReader(log, cfg.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False):
+        graph.process(m)
+        if isinstance(m, ImuSample) and 5.0 <= m.stamp_s <= 25.0:
+            out.append(graph._bias.gyroscope()[2])  # the bias the online output is carried by
+    return np.array(out)
+
+
+def test_light_keyframes_as_short_lived_states_leave_the_heading_bias_where_the_standing_start_put_it(short_log):
+    """While the robot walks nothing observes the gyro bias about the vertical (the legs measure no heading).
+    Light keyframes eliminated before the smoother are fixed at their first linearisation point; the smoother's
+    keyframes are relinearised beside them, and the mismatch gave that unobservable bias information that is not
+    there: on the standard sweep's slow walks it drifted 0.24 mrad/s (a1-walk-slow-seed0; the ekf's stayed
+    within 0.001) and turned the heading. As states of the smoother, marginalised by it ``light_keyframes_lag_s``
+    after their time (the default), they are relinearised too and the bias stays."""
+    states = _walking_gyro_bias_z(short_log, {"light_keyframes": "states", "light_keyframes_lag_s": 0.2})
+    eliminated = _walking_gyro_bias_z(short_log, {"light_keyframes": "eliminated"})
+    assert np.ptp(states) < 4e-5, np.ptp(states)  # measured 2.6e-5 rad/s (without light keyframes: 3.0e-5)
+    assert np.ptp(eliminated) > 8e-5, np.ptp(eliminated)  # measured 1.2e-4
 
 
 def test_the_batch_damps_a_gauss_newton_step_it_cannot_eliminate():

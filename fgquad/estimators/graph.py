@@ -109,6 +109,12 @@ class FixedLagGraph:
         eliminate_light: the builder's light keyframes (``leg_odometry_substeps`` above 1) are
             eliminated before they reach the smoother (:meth:`_eliminated`); False: they are
             states of the smoother.
+        light_lag_s: as states, how long after their time the smoother keeps them before it
+            marginalises them (None: ``lag_s``, as the keyframes). Eliminated, they are fixed at
+            their first linearisation point, beside keyframes the smoother relinearises, and that
+            mismatch gave the gyro bias about the vertical information the data do not hold (it
+            drifted while the robot walked, and turned the heading); marginalised a few keyframe
+            intervals after their time, they are relinearised with the keyframes meanwhile.
     """
 
     name = "graph"
@@ -126,6 +132,7 @@ class FixedLagGraph:
         max_velocity_disagreement_mps: float = 0.5,
         max_jump_m: float = 0.3,
         eliminate_light: bool = True,
+        light_lag_s: float | None = None,
     ) -> None:
         self.robot = robot
         self.shared = shared
@@ -141,6 +148,7 @@ class FixedLagGraph:
         self.max_velocity_disagreement_mps = max_velocity_disagreement_mps
         self.max_jump_m = max_jump_m
         self.eliminate_light = eliminate_light
+        self.light_lag_s = lag_s if light_lag_s is None else min(light_lag_s, lag_s)
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -368,8 +376,9 @@ class FixedLagGraph:
                 factors_.push_back(part.factors)
                 values.insert(part.values)
         for part in (*held, kf):
+            aged = self.lag_s - self.light_lag_s if part.light else 0.0  # marginalised light_lag_s after their time
             for key, t in part.timestamps.items():
-                timestamps.insert((key, t))
+                timestamps.insert((key, t - aged))
         try:
             self._record_leaving(kf.stamp_s)
             if self._late.size():  # results of scans whose keyframes are already in the smoother
@@ -401,12 +410,8 @@ class FixedLagGraph:
             return None
         elapsed = time.perf_counter() - t0
         self.update_times_s.append(elapsed)
-        for part in held:  # as first estimated (re-read from the smoother when they leave the window)
-            i = part.index
-            self._window[i] = part.stamp_s
-            self._smoothed[i] = (part.stamp_s, self.smoother.calculateEstimatePose3(X(i)),
-                                 np.asarray(self.smoother.calculateEstimateVector(V(i)), float),
-                                 np.asarray(self.smoother.calculateEstimateConstantBias(B(i)).gyroscope(), float))
+        # the keyframe as first estimated (re-read from the smoother when it leaves the window); the light ones
+        # between are not in the keyframe trajectory (graph_keyframes): the smoother marginalises them sooner
         self._window[kf.index] = kf.stamp_s
         self._smoothed[kf.index] = (kf.stamp_s, pose, vel, np.asarray(bias.gyroscope(), float))
         if elapsed > self.max_update_s:
@@ -637,5 +642,6 @@ def make_graph(config: FgquadConfig, robot: RobotModel, context: BuildContext) -
         max_velocity_disagreement_mps=c.max_velocity_disagreement_mps,
         max_jump_m=c.max_jump_m,
         eliminate_light=c.light_keyframes == "eliminated",
+        light_lag_s=c.light_keyframes_lag_s,
     )
 

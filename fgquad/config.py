@@ -466,7 +466,7 @@ class GraphConfig(_Model):
     # sweep graph 0.803 -> 0.764 cm (better in 52 of 72, yaw RMSE 0.622 -> 0.586 deg), good-gyro grid 0.1977 ->
     # 0.1973 cm, held-out robots 0.896 -> 0.845 cm (docs/sweep.md, "Light keyframes as short-lived states")
     light_keyframes: Literal["eliminated", "states"] = "states"
-    light_keyframes_lag_s: float | None = Field(0.2, gt=0.0)
+    light_keyframes_lag_s: float | None = Field(0.2, gt=0.0)  # at least a keyframe interval, at most lag_s (checked)
     lag_s: float = Field(2.0, gt=0.0)
     factorization: Literal["QR", "CHOLESKY"] = "QR"
     relinearize_threshold: float = Field(0.01, gt=0.0)
@@ -515,6 +515,17 @@ class GraphConfig(_Model):
     max_velocity_disagreement_mps: float = Field(0.5, gt=0.0)  # body-frame velocity vs the ekf's: beyond it the graph has diverged
     max_jump_m: float = Field(0.3, gt=0.0)  # an update moving the newest keyframe further than this from its prediction: diverged
     recover_updates: int = Field(3, ge=1)
+
+    @model_validator(mode="after")
+    def _light_lag(self) -> GraphConfig:
+        # a light keyframe is up to a keyframe interval old when it goes in with the next keyframe: marginalised sooner,
+        # it would leave the smoother in the update that adds it (GTSAM refuses, and every update would fail)
+        interval = (1.0 + self.keyframe_jitter) / self.keyframe_rate_hz
+        lag = self.light_keyframes_lag_s
+        if lag is not None and not interval <= lag <= self.lag_s:
+            raise ValueError(f"light_keyframes_lag_s {lag:g} s must be at least a keyframe interval ({interval:.3g} s with "
+                             f"keyframe_rate_hz and keyframe_jitter) and at most lag_s ({self.lag_s:g} s); null: lag_s")
+        return self
 
 
 class BatchConfig(_Model):

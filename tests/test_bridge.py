@@ -301,11 +301,16 @@ def test_the_compiled_stance_yaw_gives_what_the_python_gave_to_the_bit(rate_hz, 
 
 def test_the_compiled_leg_yaw_bias_gives_what_the_python_gave_to_the_bit():
     samples = _rough(_twisted(_trot(12.0, 400.0, stance_s=0.27, flight_s=0.04, noise_m=1e-3), math.radians(-2.0)), seed=3)
+    walk = _twisted(_walk(8.0, 400.0, noise_m=1e-3, seed=4), math.radians(1.0))  # up to six pairs averaged
+    samples += _rough([(t + 12.0, f, s) for t, f, s in walk], seed=5)
     compiled, python = LegYawBias(), _PythonLegYawBias()
-    for t, feet, stance in samples:
+    for k, (t, feet, stance) in enumerate(samples):
         compiled.update(t, feet, stance, _gyro_rate(t))
         python.update(t, feet, stance, _gyro_rate(t))
-    assert python.chunks >= 10
+        if k % 97 == 0 and python.chunks >= 4:
+            a, e, st, n = python.sums
+            assert compiled.offset() == (e / st, math.sqrt(max(a - 2.0 * (e / st) * e + (e / st) ** 2 * st, 0.0) / n / st))
+    assert python.chunks >= 20
     a, e, t, n = python.sums
     b = e / t
     assert compiled.offset() == (b, math.sqrt(max(a - 2.0 * b * e + b * b * t, 0.0) / n / t))

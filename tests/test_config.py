@@ -135,3 +135,13 @@ def test_values_with_a_meaning_at_zero_or_none_are_accepted():
         "init": {"max_wait_s": 0.0},
     })
     assert cfg.estimators.ekf.gate_probability is None and cfg.sim.imu.gyro_noise == 0.0
+
+
+@pytest.mark.parametrize("graph", [{"light_keyframes_lag_s": 0.05}, {"light_keyframes_lag_s": 0.2, "keyframe_rate_hz": 3.0},
+                                   {"light_keyframes_lag_s": 3.0}])
+def test_the_light_keyframes_lag_is_checked_against_the_keyframe_interval_and_the_lag(graph):
+    """Marginalised sooner than a keyframe interval, a light keyframe would leave the smoother in the update that adds it
+    (GTSAM refuses the update, and every one would fail); longer than the lag means nothing."""
+    with pytest.raises(ConfigError, match="light_keyframes_lag_s"):
+        load_config(overrides={"estimators": {"graph": graph}})
+    load_config(overrides={"estimators": {"graph": {"light_keyframes_lag_s": None}}})  # null: the lag

@@ -121,9 +121,9 @@ def test_light_keyframes_eliminated_give_what_their_states_would(short_log):
     assert max(eliminated, states) <= 0.8 * none, (none, eliminated, states)
 
 
-def _walking_gyro_bias_z(log: Path, light: dict) -> np.ndarray:
+def _walking_gyro_bias_z(log: Path, light: dict) -> tuple[np.ndarray, int]:
     """The graph's z gyro bias [rad/s] (its newest smoothed keyframe's) at every IMU sample while the robot walks
-    (5-25 s of the short lap; it stands before and after)."""
+    (5-25 s of the short lap; it stands before and after), and how many pose states its smoother holds at the end."""
     from fgquad.estimators.base import make_estimators
     from fgquad.io.reader import LogReader
     from fgquad.measurements import ImuSample
@@ -132,16 +132,24 @@ def _walking_gyro_bias_z(log: Path, light: dict) -> np.ndarray:
     cfg = load_config(CONFIGS / "scenarios" / "default.yaml",
                       overrides={**SHORT, "estimators": {"graph": {**light, **NO_TIMING_FALLBACK["estimators"]["graph"]}}})
     robot = load_robot(cfg.robot)
-    estimators, _ = make_estimators(["graph"], cfg, robot)
+    reader = LogReader(log, cfg.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False)
+    estimators, context = make_estimators(["graph"], pipeline.for_log(cfg, reader), robot)
     graph = estimators["graph"]
     out = []
-    for m in LogReader(log, cfg.topics, robot.foot_names, required=("imu", "joint_states"), ground_truth=False):
-        graph.process(m)
-        if isinstance(m, ImuSample) and 5.0 <= m.stamp_s <= 25.0:
-            out.append(graph._bias.gyroscope()[2])  # the bias the online output is carried by
-    return np.array(out)
+    try:
+        for m in reader:
+            graph.process(m)
+            if isinstance(m, ImuSample) and 5.0 <= m.stamp_s <= 25.0:
+                out.append(graph._bias.gyroscope()[2])  # the bias the online output is carried by
+        s = graph.summary()
+        assert s["fallbacks"] == 0 and s["smoother_updates"] > 250, s  # every update went in (a failing one keeps the bias)
+        poses = sum(chr(gtsam.Symbol(key).chr()) == "x" for key in graph.smoother.calculateEstimate().keys())
+    finally:
+        context.close()
+    return np.array(out), poses
 
 
+@pytest.mark.slow
 def test_light_keyframes_as_short_lived_states_leave_the_heading_bias_where_the_standing_start_put_it(short_log):
     """While the robot walks nothing observes the gyro bias about the vertical (the legs measure no heading).
     Light keyframes eliminated before the smoother are fixed at their first linearisation point; the smoother's
@@ -149,10 +157,12 @@ def test_light_keyframes_as_short_lived_states_leave_the_heading_bias_where_the_
     there: on the standard sweep's slow walks it drifted 0.24 mrad/s (a1-walk-slow-seed0; the ekf's stayed
     within 0.001) and turned the heading. As states of the smoother, marginalised by it ``light_keyframes_lag_s``
     after their time (the default), they are relinearised too and the bias stays."""
-    states = _walking_gyro_bias_z(short_log, {"light_keyframes": "states", "light_keyframes_lag_s": 0.2})
-    eliminated = _walking_gyro_bias_z(short_log, {"light_keyframes": "eliminated"})
+    states, poses = _walking_gyro_bias_z(short_log, {"light_keyframes": "states", "light_keyframes_lag_s": 0.2})
+    eliminated, poses_eliminated = _walking_gyro_bias_z(short_log, {"light_keyframes": "eliminated"})
     assert np.ptp(states) < 4e-5, np.ptp(states)  # measured 2.6e-5 rad/s (without light keyframes: 3.0e-5)
     assert np.ptp(eliminated) > 8e-5, np.ptp(eliminated)  # measured 1.2e-4
+    # the 2 s lag's 20 keyframes in the smoother, and only the light keyframes of the last 0.2 s (~6) beside them
+    assert poses_eliminated <= 22 and poses <= poses_eliminated + 9, (poses, poses_eliminated)
 
 
 def test_the_batch_damps_a_gauss_newton_step_it_cannot_eliminate():

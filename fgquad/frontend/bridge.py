@@ -117,7 +117,7 @@ class LegYawBias:
     the real log's 400 Hz joints it read the offset 15-25 % larger (its pairs are dropped later
     as they slip), so it would not measure the bridge it corrects. In Python it cost about 5 µs per
     joint sample, which made the ekf about 11 % slower on the real lap; it is one compiled call now
-    (:mod:`fgquad.frontend.yaw_kernels`), which made the ekf 3-5 % faster than the Python tracker
+    (:mod:`fgquad.frontend.yaw_kernels`), which made the ekf 1.5-5 % faster than the Python tracker
     (``benchmarks/speed_ab.py``).
 
     Args:
@@ -174,3 +174,14 @@ class LegYawBias:
         (:func:`fgquad.frontend.yaw_kernels.leg_yaw_bias_update`)."""
         yk.leg_yaw_bias_update(self._b, *self._legs.kernel_state(len(base_p_feet)), float(stamp_s),
                                np.ascontiguousarray(base_p_feet, dtype=float), tuple(stance), float(gyro_yaw_rate_radps))
+
+
+def warm_up_yaw_kernels(n_feet: int) -> None:
+    """Compile the kernels for ``n_feet`` feet (or load them from numba's disk cache) now, not at the first joint
+    sample or the first IMU stall (cold, the first ``LegYawBias.update`` took 2.8 s; cached, ~13 ms)."""
+    feet, stance = np.zeros((n_feet, 3)), [True] * n_feet
+    bias, legs = LegYawBias(), StanceYaw(0.0)
+    for t in (0.0, 0.01):
+        bias.update(t, feet, stance, 0.0)
+        legs.update(t, feet, stance)
+    bias.stepping(0.0, stance)

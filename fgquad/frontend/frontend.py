@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from fgquad.frontend.bridge import LegYawBias, StanceYaw
+from fgquad.frontend.bridge import LegYawBias, StanceYaw, warm_up_yaw_kernels
 from fgquad.frontend.samples import FrontendSample, ImuGap, LegSample, StaticInit
 from fgquad.measurements import (
     FootForce,
@@ -115,6 +115,7 @@ class FrontEnd:
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self.imu_R_base = self.base_R_imu.T
         self.n_feet = len(robot.foot_names)
+        warm_up_yaw_kernels(self.n_feet)  # the learnt yaw offset's tracker and the bridge's
         self.feedback: StateFeedback | None = None
         self.started = False
         self._imu: ImuSample | None = None  # the latest accepted IMU sample after the start

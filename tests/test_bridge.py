@@ -23,6 +23,18 @@ def _rz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _feet_in_base(R: np.ndarray, p: np.ndarray, stance: list[bool], was: list[bool], anchors: np.ndarray) -> np.ndarray:
+    """The feet in the base frame of a base at (R, p): a stance foot fixed in the world where it landed (``anchors``,
+    updated at its touchdown), a swing foot at its nominal place in the base."""
+    feet = NOMINAL.copy()
+    for i in range(4):
+        if stance[i] and not was[i]:  # touchdown: the foot is fixed where it lands
+            anchors[i] = p + R @ NOMINAL[i]
+        if stance[i]:
+            feet[i] = R.T @ (anchors[i] - p)
+    return feet
+
+
 def _trot(duration_s: float, rate_hz: float, stance_s: float, flight_s: float, noise_m: float, seed: int = 0):
     """(stamps, base-frame feet, stance flags) of a base at 0.3 m/s turning by ``_yaw`` whose
     diagonal pairs alternate, world-fixed while in stance, with ``flight_s`` between them."""
@@ -38,12 +50,7 @@ def _trot(duration_s: float, rate_hz: float, stance_s: float, flight_s: float, n
         phase = t % period
         active = 0 if phase < stance_s else 1 if stance_s + flight_s <= phase < 2 * stance_s + flight_s else None
         stance = [active is not None and i in PAIRS[active] for i in range(4)]
-        feet = NOMINAL.copy()  # swing feet: at their nominal place in the base
-        for i in range(4):
-            if stance[i] and not was[i]:  # touchdown: the foot is fixed where it lands
-                anchors[i] = p + R @ NOMINAL[i]
-            if stance[i]:
-                feet[i] = R.T @ (anchors[i] - p)
+        feet = _feet_in_base(R, p, stance, was, anchors)
         was = stance
         out.append((t, feet + rng.normal(scale=noise_m, size=(4, 3)), stance))
     return out
@@ -261,12 +268,7 @@ def _walk(duration_s: float, rate_hz: float, noise_m: float, seed: int = 0):
         R, p = _rz(_yaw(t)), np.array([0.1 * t, 0.0, 0.3])
         swing = int((t - 0.3) / 0.125) % 4 if t >= 0.3 and (t - 0.3) % 0.5 < 0.4 and (t - 0.3) % 0.125 < 0.1 else None
         stance = [i != swing for i in range(4)]
-        feet = NOMINAL.copy()
-        for i in range(4):
-            if stance[i] and not was[i]:
-                anchors[i] = p + R @ NOMINAL[i]
-            if stance[i]:
-                feet[i] = R.T @ (anchors[i] - p)
+        feet = _feet_in_base(R, p, stance, was, anchors)
         was = stance
         out.append((t, feet + rng.normal(scale=noise_m, size=(4, 3)), stance))
     return out

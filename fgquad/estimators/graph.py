@@ -377,9 +377,10 @@ class FixedLagGraph:
                 values.insert(part.values)
         for part in (*held, kf):
             # a light keyframe's own states marginalised light_lag_s after its time (the landmarks it holds keep theirs)
-            aged = (X(part.index), V(part.index), B(part.index)) if part.light and self.light_lag_s < self.lag_s else ()
+            shift = self.lag_s - self.light_lag_s if part.light else 0.0
+            own = (X(part.index), V(part.index), B(part.index))
             for key, t in part.timestamps.items():
-                timestamps.insert((key, t - (self.lag_s - self.light_lag_s) if key in aged else t))
+                timestamps.insert((key, t - shift if key in own else t))
         try:
             self._record_leaving(kf.stamp_s)
             if self._late.size():  # results of scans whose keyframes are already in the smoother

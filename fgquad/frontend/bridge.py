@@ -126,17 +126,29 @@ class LegYawBias:
 
     def __init__(self, chunk_s: float = 0.5, memory_s: float = 20.0, min_chunks: int = 4, walk_window_s: float = 0.3,
                  max_interval_s: float = 0.05) -> None:
-        self.chunk_s = chunk_s
-        self.memory_s = memory_s
         self.min_chunks = min_chunks
-        self.walk_window_s = walk_window_s
-        self.max_interval_s = max_interval_s
         self._legs = StanceYaw(0.0)
-        # the latest joint sample, the open chunk, the closed chunks' forgetting sums, ... (yaw_kernels.B_*)
+        # the latest joint sample, the open chunk, the closed chunks' forgetting sums, the settings (yaw_kernels.B_*)
         self._b = np.zeros(yk.B_SIZE)
         self._b[yk.B_STAMP], self._b[yk.B_LAST_SWING] = np.nan, -math.inf
         self._b[yk.B_CHUNK_S], self._b[yk.B_MEMORY_S], self._b[yk.B_WALK_WINDOW_S], self._b[yk.B_MAX_INTERVAL_S] = (
             chunk_s, memory_s, walk_window_s, max_interval_s)
+
+    @property
+    def chunk_s(self) -> float:
+        return float(self._b[yk.B_CHUNK_S])
+
+    @property
+    def memory_s(self) -> float:
+        return float(self._b[yk.B_MEMORY_S])
+
+    @property
+    def walk_window_s(self) -> float:
+        return float(self._b[yk.B_WALK_WINDOW_S])
+
+    @property
+    def max_interval_s(self) -> float:
+        return float(self._b[yk.B_MAX_INTERVAL_S])
 
     @property
     def stepping_s(self) -> float:

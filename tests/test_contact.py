@@ -475,3 +475,89 @@ def test_contact_config_defaults_overrides_and_errors() -> None:
         load_config(overrides={"contact": {"auto": {"on_fraction": 0.1, "off_fraction": 0.2}}})
     with pytest.raises(ConfigError, match="foot 'XX'"):
         make_contact_detector(config, ["FR", "XX"])
+
+
+# ----------------------------------------------------------------------------- the compiled kinematic fallback
+
+
+class _PythonKinematics:
+    """The kinematic fallback as plain Python, the code ``contact_kernels.kinematic_contacts`` replaced: a height
+    history per foot, the reference foot picked from the supporting feet (or all), the two hystereses."""
+
+    def __init__(self, n_feet: int, window_s: float, tol: tuple[float, float, float, float]) -> None:
+        from collections import deque
+
+        self.hist = [deque() for _ in range(n_feet)]
+        self.x, self.y, self.z, self.vz = [0.0] * n_feet, [0.0] * n_feet, [0.0] * n_feet, [0.0] * n_feet
+        self.contact = [False] * n_feet
+        self.window_s = window_s
+        self.height_tol, self.height_off, self.velocity_tol, self.rise_off = tol
+
+    def step(self, t: float, p: np.ndarray, support: list[bool], wx: float, wy: float) -> bool:
+        if not np.all(np.isfinite(p)):
+            return False
+        since = t - self.window_s
+        for i, (x, y, z) in enumerate(p.tolist()):
+            hist = self.hist[i]
+            hist.append((t, z))
+            while len(hist) > 2 and hist[1][0] <= since:
+                hist.popleft()
+            t0, z0 = hist[0]
+            self.vz[i] = (z - z0) / (t - t0) if t > t0 else 0.0
+            self.x[i], self.y[i], self.z[i] = x, y, z
+        feet = list(range(len(p)))
+        if len(feet) < 2:
+            return True
+        on = [g for g in feet if support[g]]
+        for f in feet:
+            others = on if (len(on) > 1 or (on and on[0] != f)) else feet
+            ref = None
+            for g in others:
+                if g != f and (ref is None or self.z[g] < self.z[ref]):
+                    ref = g
+            dz = self.z[f] - self.z[ref]
+            dv = self.vz[f] - self.vz[ref] + (wx * (self.y[f] - self.y[ref]) - wy * (self.x[f] - self.x[ref]))
+            if self.contact[f]:
+                self.contact[f] = dz <= self.height_off and dv <= self.rise_off
+            else:
+                self.contact[f] = dz <= self.height_tol and abs(dv) <= self.velocity_tol
+        return True
+
+
+@pytest.mark.parametrize(("n_feet", "rate_hz"), [(4, 400.0), (2, 100.0), (6, 5000.0), (1, 400.0)])
+def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n_feet: int, rate_hz: float) -> None:
+    """Feet stepping up and down with jittered stamps, random supports and base rates, a non-finite row now and then,
+    and (at 5 kHz) more samples in the velocity window than the ring first holds: every state equal with ``==``."""
+    from fgquad.frontend.contact_kernels import K_CONTACT, K_SIZE, K_VZ, K_X, K_Y, K_Z, grown_ring, kinematic_contacts
+
+    rng = np.random.default_rng(n_feet)
+    tol = (0.02, 0.03, 0.3, 0.3)
+    window_s = 0.02
+    twin = _PythonKinematics(n_feet, window_s, tol)
+    kin = np.zeros((n_feet, K_SIZE))
+    ring_t, ring_z, ring_at = np.zeros(16), np.zeros((16, n_feet)), np.zeros(2, dtype=np.int64)
+    base = np.column_stack([rng.uniform(-0.3, 0.3, n_feet), rng.uniform(-0.2, 0.2, n_feet), np.full(n_feet, -0.3)])
+    phase = rng.uniform(0.0, 2.0 * np.pi, n_feet)
+    t, n_in_contact, n_rejected = 0.0, 0, 0
+    for k in range(3000):
+        t += (1.0 + rng.uniform(-0.3, 0.3)) / rate_hz
+        p = base + rng.normal(0.0, 0.002, base.shape)
+        p[:, 2] += np.maximum(0.0, 0.06 * np.sin(2.0 * np.pi * 2.0 * t + phase))  # the feet swing half the time
+        if k % 397 == 5:
+            p[rng.integers(n_feet), rng.integers(3)] = np.nan
+        support = rng.random(n_feet) < 0.6
+        wx, wy = rng.normal(0.0, 0.5, 2)
+        if ring_at[1] == len(ring_t):
+            ring_t, ring_z = grown_ring(ring_t, ring_z, ring_at)
+        ok = kinematic_contacts(kin, ring_t, ring_z, ring_at, t, p, support, wx, wy, window_s, *tol)
+        assert ok == twin.step(t, p, support.tolist(), wx, wy)
+        n_rejected += not ok
+        for i in range(n_feet):
+            assert (kin[i, K_X], kin[i, K_Y], kin[i, K_Z], kin[i, K_VZ]) == (twin.x[i], twin.y[i], twin.z[i], twin.vz[i])
+            assert (kin[i, K_CONTACT] != 0.0) == twin.contact[i]
+        n_in_contact += int(np.count_nonzero(kin[:, K_CONTACT]))
+    assert n_rejected >= 7
+    if n_feet > 1:  # both hystereses exercised
+        assert 0.2 * 3000 * n_feet < n_in_contact < 0.9 * 3000 * n_feet
+    if rate_hz > 1000.0:
+        assert len(ring_t) > 16  # the ring grew

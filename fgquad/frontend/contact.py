@@ -52,8 +52,8 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import Counter, deque
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -61,6 +61,14 @@ import numpy as np
 from fgquad.config import FgquadConfig
 from fgquad.errors import ConfigError
 from fgquad.frontend.contact_calibration import ThresholdCalibrator
+from fgquad.frontend.contact_kernels import (
+    K_CONTACT,
+    K_SIZE,
+    K_X,
+    K_Z,
+    grown_ring,
+    kinematic_contacts,
+)
 from fgquad.frontend.contact_modes import (
     CONFIDENCE_AGREE,
     CONFIDENCE_EDGE,
@@ -116,15 +124,9 @@ class _Foot:
     stuck: bool = False
     transitions_since_stuck: int = 0
     reason: str | None = None  # why the sensor is implausible now
-    # kinematics
-    z_hist: deque[tuple[float, float]] = field(default_factory=deque)
-    x: float = math.nan  # base_p_foot [m]
-    y: float = math.nan
-    z: float = math.nan
-    vz: float = 0.0  # d/dt of z [m/s]
-    kin_s: float = -math.inf
-    kin_contact: bool = False
-    kin_dirty: bool = False  # kinematics changed since the last evaluation
+    # kinematics: in the detector's arrays (:mod:`fgquad.frontend.contact_kernels`), row ``index``
+    index: int = 0
+    kin_seen: int = 0  # the joint samples the last evaluation had seen (fewer than the detector's: kinematics changed since)
     # output
     out: FootContact | None = None
     fallback: str | None = None
@@ -209,16 +211,22 @@ class ContactDetector:
         self.joints_timeout_s = float(joints_timeout_s)
         cal = dict(calibration or {})
         self._feet = [
-            _Foot(name, float(on), float(off), ThresholdCalibrator(**cal) if self.auto_thresholds else None)
-            for name, on, off in zip(self.feet, thresholds_on, thresholds_off)
+            _Foot(name, float(on), float(off), ThresholdCalibrator(**cal) if self.auto_thresholds else None, index=i)
+            for i, (name, on, off) in enumerate(zip(self.feet, thresholds_on, thresholds_off))
         ]
+        n_feet = len(self._feet)
+        self._kin = np.zeros((n_feet, K_SIZE))  # every foot's kinematic state (contact_kernels)
+        self._kin[:, K_X:K_Z + 1] = math.nan
+        self._ring_t, self._ring_z, self._ring_at = np.zeros(16), np.zeros((16, n_feet)), np.zeros(2, dtype=np.int64)
+        self._kin_s = -math.inf  # the latest joint sample's stamp
+        self._kin_n = 0  # joint samples taken
+        self._support = np.zeros(n_feet, dtype=np.bool_)  # in contact by a source other than kinematics
         self._index = {name: i for i, name in enumerate(self.feet)}
         self._plan_index: dict[tuple[str, ...], list[int | None]] = {}
         self._standing_check_s = -math.inf
         self._standing_every_s = float(cal.get("update_every_s", 0.5))
         self._first_s: float | None = None
         self._changed = False
-        self._omega_xy = (0.0, 0.0)
         self._contacts: dict[str, FootContact] = {}
         # counters
         self._fallbacks = {name: Counter() for name in self.feet}
@@ -300,22 +308,17 @@ class ContactDetector:
         p = np.asarray(base_p_feet, dtype=float)
         if p.shape != (len(self._feet), 3):
             return
-        rows = p.tolist()
-        if not math.isfinite(sum(map(sum, rows))) and not np.all(np.isfinite(p)):  # a finite sum: all finite
-            return
-        omega = (0.0, 0.0) if base_omega is None else (float(base_omega[0]), float(base_omega[1]))
-        self._omega_xy = omega if math.isfinite(omega[0]) and math.isfinite(omega[1]) else (0.0, 0.0)
-        since = t - self.kin_velocity_window_s
-        for f, (x, y, z) in zip(self._feet, rows):
-            hist = f.z_hist
-            hist.append((t, z))
-            while len(hist) > 2 and hist[1][0] <= since:
-                hist.popleft()
-            t0, z0 = hist[0]
-            f.vz = (z - z0) / (t - t0) if t > t0 else 0.0
-            f.x, f.y, f.z, f.kin_s = x, y, z, t
-            f.kin_dirty = True
-        self._update_kinematic_contacts()
+        wx, wy = (0.0, 0.0) if base_omega is None else (float(base_omega[0]), float(base_omega[1]))
+        if not (math.isfinite(wx) and math.isfinite(wy)):
+            wx, wy = 0.0, 0.0
+        if self._ring_at[1] == len(self._ring_t):
+            self._ring_t, self._ring_z = grown_ring(self._ring_t, self._ring_z, self._ring_at)
+        if not kinematic_contacts(self._kin, self._ring_t, self._ring_z, self._ring_at, t, p, self._support, wx, wy,
+                                  self.kin_velocity_window_s, self.kin_height_tol_m, self.kin_height_off_m,
+                                  self.kin_velocity_tol_mps, self.kin_rise_off_mps):
+            return  # a position not finite
+        self._kin_s = t
+        self._kin_n += 1
         for f in self._feet:
             if f.fallback == "kinematics" or f.reason is not None:
                 self._evaluate(f, t)
@@ -344,7 +347,7 @@ class ContactDetector:
         always re-evaluated.
         """
         e = f.eval_s
-        if (f.kin_dirty and f.reason is not None) or f.value_s == -math.inf:
+        if (f.kin_seen != self._kin_n and f.reason is not None) or f.value_s == -math.inf:
             return False
         if t - f.frozen_since_s >= self.frozen_s or e - f.frozen_since_s >= self.frozen_s:
             return False
@@ -355,7 +358,7 @@ class ContactDetector:
         if f.plan_stance is not None and (t - f.plan_s <= timeout) != (e - f.plan_s <= timeout):
             return False
         timeout = self.joints_timeout_s
-        if (t - f.kin_s <= timeout) != (e - f.kin_s <= timeout):
+        if (t - self._kin_s <= timeout) != (e - self._kin_s <= timeout):
             return False
         f.eval_s = t
         return True
@@ -507,39 +510,13 @@ class ContactDetector:
     # ------------------------------------------------------------------ kinematics
 
     def _kinematics_fresh(self, f: _Foot, t: float) -> bool:
-        return t - f.kin_s <= self.joints_timeout_s
-
-    def _update_kinematic_contacts(self) -> None:
-        """In contact when near the lowest other feet in contact and not moving vertically relative to them.
-
-        The reference of a foot is the lowest (first lowest, in ``feet`` order) of the other
-        feet in contact by a source other than kinematics, or of all other feet if there
-        is none: the lowest such foot, or for that foot itself the lowest of the rest.
-        """
-        feet = self._feet
-        if len(feet) < 2:
-            return
-        support = [g for g in feet if g.out is not None and g.out.in_contact and g.out.source != "kinematics"]
-        wx, wy = self._omega_xy
-        for f in feet:
-            others = support if (len(support) > 1 or (support and support[0] is not f)) else feet
-            ref = None
-            for g in others:
-                if g is not f and (ref is None or g.z < ref.z):
-                    ref = g
-            dz = f.z - ref.z
-            # relative z velocity beyond what the base rotation gives two fixed points: -(omega x (p_f - p_ref))_z
-            dv = f.vz - ref.vz + (wx * (f.y - ref.y) - wy * (f.x - ref.x))
-            if f.kin_contact:
-                f.kin_contact = dz <= self.kin_height_off_m and dv <= self.kin_rise_off_mps
-            else:
-                f.kin_contact = dz <= self.kin_height_tol_m and abs(dv) <= self.kin_velocity_tol_mps
+        return t - self._kin_s <= self.joints_timeout_s
 
     # ------------------------------------------------------------------ 2./3. decide
 
     def _evaluate(self, f: _Foot, t: float) -> FootContact:
         f.eval_s = t
-        f.kin_dirty = False
+        f.kin_seen = self._kin_n
         # _implausible_reason, with its common outcomes first
         if f.value_s == -math.inf or f.stuck or not t - f.frozen_since_s < self.frozen_s:
             reason = self._implausible_reason(f, t)
@@ -570,7 +547,7 @@ class ContactDetector:
             in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"
         elif self._kinematics_fresh(f, t):
             fallback = "kinematics"
-            in_contact, mode, confidence, source = f.kin_contact, None, CONFIDENCE_KINEMATICS, "kinematics"
+            in_contact, mode, confidence, source = bool(self._kin[f.index, K_CONTACT]), None, CONFIDENCE_KINEMATICS, "kinematics"
         else:
             fallback = "none"
             in_contact, mode, confidence, source = f.raw, None, CONFIDENCE_UNAVAILABLE, "sensor"
@@ -627,6 +604,7 @@ class ContactDetector:
     def _replace(self, f: _Foot, prev: FootContact | None, out: FootContact) -> None:
         f.out = out
         self._contacts[f.name] = out
+        self._support[f.index] = out.in_contact and out.source != "kinematics"  # the kinematic references
         if prev is None:
             return
         if prev.in_contact != out.in_contact:

@@ -566,3 +566,80 @@ def test_chain_kinematics_matches_transforms_on_every_axis_kind(rng):
             for k in range(n):
                 np.testing.assert_allclose(jac[f, k, 3:6], omegas[k], rtol=0, atol=1e-14)
                 np.testing.assert_allclose(jac[f, k, 0:3], np.cross(origins[k] - p, omegas[k]), rtol=0, atol=1e-14)
+
+
+# ----------------------------------------------------------------------------- the ekf's velocity history
+
+
+class _PythonVelocityHistory:
+    """The deque of (stamp, R̂ᵀ v̂, gyro sample) and its interpolated lookup that ``VelocityHistory`` replaced."""
+
+    def __init__(self, history_s: float) -> None:
+        from collections import deque
+
+        self.history_s = history_s
+        self.hist = deque()
+
+    def remember(self, stamp_s, R, v, imu_omega) -> None:
+        self.hist.append((stamp_s, R.T @ v, imu_omega))
+        while len(self.hist) > 2 and stamp_s - self.hist[1][0] > self.history_s:
+            self.hist.popleft()
+
+    def body_velocity_at(self, stamp_s, b_g, lever):
+        from bisect import bisect_left
+
+        hist = self.hist
+        if not hist or stamp_s >= hist[-1][0]:
+            return None
+        k = bisect_left(hist, stamp_s, key=lambda e: e[0])
+        if k == 0:
+            (hx, hy, hz), (wx, wy, wz) = hist[0][1].tolist(), hist[0][2].tolist()
+        else:
+            (t0, h0, w0), (t1, h1, w1) = hist[k - 1], hist[k]
+            w = (stamp_s - t0) / (t1 - t0)
+            u = 1.0 - w
+            (x0, y0, z0), (x1, y1, z1) = h0.tolist(), h1.tolist()
+            hx, hy, hz = u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1
+            (x0, y0, z0), (x1, y1, z1) = w0.tolist(), w1.tolist()
+            wx, wy, wz = u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1
+        bx, by, bz = b_g.tolist()
+        wx, wy, wz = wx - bx, wy - by, wz - bz
+        rx, ry, rz = lever.tolist()
+        return [hx - (wy * rz - wz * ry), hy - (wz * rx - wx * rz), hz - (wx * ry - wy * rx)]
+
+
+@pytest.mark.parametrize("rate_hz", [400.0, 5000.0])
+def test_the_compiled_velocity_history_gives_what_the_deque_gave_to_the_bit(rng, rate_hz: float) -> None:
+    """Jittered IMU stamps with stalls longer than the history (at 5 kHz the ring must grow), lookups before, inside and after the kept span, at a
+    sample's own stamp, after a clear, and on a copy that the original then runs ahead of: every answer equal."""
+    from fgquad.estimators.velocity_history import VelocityHistory
+
+    history_s = 0.1
+    new, old = VelocityHistory(history_s, capacity=8), _PythonVelocityHistory(history_s)
+    lever = rng.normal(0.0, 0.1, 3)
+    t, stamps, n_found = 0.0, [], 0
+    for k in range(2000):
+        t += (1.0 + rng.uniform(-0.4, 0.4)) / rate_hz + (0.3 if k % 500 == 250 else 0.0)  # now and then a stall
+        stamps.append(t)
+        R, v, w = so3_exp(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3)
+        new.remember(t, R, v, w)
+        old.remember(t, R, v, w)
+        assert len(new) == len(old.hist)
+        b_g = rng.normal(0.0, 1e-3, 3)
+        queries = [t - rng.uniform(0.0, 1.5 * history_s), t, t + 1e-3, stamps[max(0, k - 3)], t - 2.0 * history_s]
+        for q in queries:
+            got, want = new.body_velocity_at(q, b_g, lever), old.body_velocity_at(q, b_g, lever)
+            assert got == want, (k, q)
+            n_found += got is not None
+        if k == 700:
+            snapshot_new, snapshot_old = new.copy(), list(old.hist)
+        if k == 1300:
+            new.clear()
+            old.hist.clear()
+            assert new.body_velocity_at(t - 0.01, b_g, lever) is None
+    assert n_found > 3000
+    q = stamps[690]
+    from collections import deque
+
+    old.hist = deque(snapshot_old)
+    assert snapshot_new.body_velocity_at(q, np.zeros(3), lever) == old.body_velocity_at(q, np.zeros(3), lever) is not None

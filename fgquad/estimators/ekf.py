@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import logging
 import math
-from bisect import bisect_left, bisect_right
+from bisect import bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -58,6 +58,7 @@ from fgquad.estimators.eskf_core import (
     ImuNoise,
 )
 from fgquad.estimators.heading_consider import HeadingConsider, heading_variance
+from fgquad.estimators.velocity_history import VelocityHistory
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
 from fgquad.frontend.static_init import (
     InitialState,
@@ -225,13 +226,13 @@ class LegOdometryEkf:
         self.ground_z: float | None = None  # the first stance episode's foot height (terrain)
         self._on_ground: set[str] = set()  # feet whose current stance episode has had its terrain update
         self.history_s = history_s
-        self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, R̂ᵀ v̂, gyro sample) over history_s
+        self._history = VelocityHistory(history_s)  # (t, R̂ᵀ v̂, gyro sample) over history_s
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
         # the per-sample algebra runs in compiled kernels, or on floats (numpy's call overhead is many times the arithmetic)
         self._p_imu = self.base_p_imu.tolist()
-        self._imu_lever = (self.imu_R_base @ self.base_p_imu).tolist()  # base_p_imu in IMU axes
+        self._imu_lever = self.imu_R_base @ self.base_p_imu  # base_p_imu in IMU axes
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self._lever_skew_B = skew(self.base_p_imu) @ self.base_R_imu
         # a base pose's right-perturbation covariance moved to the IMU frame (9.): Ad(imu_T_base)
@@ -270,6 +271,10 @@ class LegOdometryEkf:
             self._B_is_identity, self.leg_noise_scale, self.slip_speed, self.slip_handling, f.gate(3), self.gate_probability is not None,
             False, zero if self.adapt_leg_noise else None, np.eye(3) if self.adapt_leg_noise else None,
         )
+        history = VelocityHistory(1.0)
+        history.remember(0.0, f.R, f.v, zero)
+        history.remember(0.01, f.R, f.v, zero)
+        history.body_velocity_at(0.005, f.b_g, self._imu_lever)
 
     # ------------------------------------------------------------------ the stream
 
@@ -381,10 +386,7 @@ class LegOdometryEkf:
         """R̂ᵀ v̂ and the gyro sample now: a delayed leg velocity is compared with the base velocity of its own
         time, the lever arm taken at that time too (:meth:`_past_body_velocity`)."""
         f = self.filter
-        hist = self._history
-        hist.append((stamp_s, f.R.T @ f.v, imu_omega))  # the bias is taken out at lookup (it moves slowly)
-        while len(hist) > 2 and stamp_s - hist[1][0] > self.history_s:
-            hist.popleft()
+        self._history.remember(stamp_s, f.R, f.v, imu_omega)  # the bias is taken out at lookup (it moves slowly)
 
     def _on_bridge(self, sample: LegSample) -> StateEstimate | None:
         """2'. The IMU has stalled: leg odometry carries the state to the sample's stamp.
@@ -663,24 +665,7 @@ class LegOdometryEkf:
         delay it); it is compared with the nominal state of that time, and the correction
         is applied to the current error state (H ≈ that of now over a few tens of ms).
         """
-        hist = self._history
-        if not hist or stamp_s >= hist[-1][0]:
-            return None
-        k = bisect_left(hist, stamp_s, key=_stamp)
-        if k == 0:
-            (hx, hy, hz), (wx, wy, wz) = hist[0][1].tolist(), hist[0][2].tolist()
-        else:
-            (t0, h0, w0), (t1, h1, w1) = hist[k - 1], hist[k]
-            w = (stamp_s - t0) / (t1 - t0)
-            u = 1.0 - w
-            (x0, y0, z0), (x1, y1, z1) = h0.tolist(), h1.tolist()
-            hx, hy, hz = u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1
-            (x0, y0, z0), (x1, y1, z1) = w0.tolist(), w1.tolist()
-            wx, wy, wz = u * x0 + w * x1, u * y0 + w * y1, u * z0 + w * z1
-        bx, by, bz = self.filter.b_g.tolist()
-        wx, wy, wz = wx - bx, wy - by, wz - bz
-        rx, ry, rz = self._imu_lever  # ω × lever: the IMU point's velocity about the base's, IMU axes
-        return [hx - (wy * rz - wz * ry), hy - (wz * rx - wx * rz), hz - (wx * ry - wy * rx)]
+        return self._history.body_velocity_at(stamp_s, self.filter.b_g, self._imu_lever)
 
     def _standstill(self) -> None:
         """8. All feet planted and the base not moving (the front end's standstill): the mean gyro reading is its bias."""
@@ -764,7 +749,7 @@ class LegOdometryEkf:
         f = self.filter
         snapshot = (
             f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy(), self._imu, self._dt,
-            self._last_leg_accept_s, tuple(self._history), self._gyro_sum.copy(), self._gyro_n,
+            self._last_leg_accept_s, self._history.copy(), self._gyro_sum.copy(), self._gyro_n,
             self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, frozenset(self._on_ground),
         )
         hist = self._replay
@@ -778,7 +763,7 @@ class LegOdometryEkf:
         (f.p, f.v, f.R, f.b_a, f.b_g, f.P, self._imu, self._dt, self._last_leg_accept_s, history, gyro_sum, self._gyro_n,
          self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, on_ground) = snapshot
         f.p, f.v, f.R, f.b_a, f.b_g, f.P = f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy()
-        self._history = deque(history)
+        self._history = history.copy()
         self._gyro_sum = gyro_sum.copy()
         self._on_ground = set(on_ground)
 
@@ -790,10 +775,6 @@ def _stamp_of_entry(entry: tuple[float, tuple, Any]) -> float:
 def _cross3(a: list[float], b: list[float]) -> tuple[float, float, float]:
     """a × b for two 3-vectors given as floats (:func:`fgquad.kernels.cross3`)."""
     return cross3(a[0], a[1], a[2], b[0], b[1], b[2])
-
-
-def _stamp(entry: tuple[float, np.ndarray]) -> float:
-    return entry[0]
 
 
 def make_ekf_filter(config: FgquadConfig, robot: RobotModel, replay_history_s: float = 0.0) -> LegOdometryEkf:

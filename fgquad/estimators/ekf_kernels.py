@@ -220,3 +220,49 @@ def velocity_nis_kernel(v, R, P, use_past, hx, hy, hz, z, C, scale):
         return math.nan
     return (r0 * (i00 * r0 + i01 * r1 + i02 * r2) + r1 * (i10 * r0 + i11 * r1 + i12 * r2)
             + r2 * (i20 * r0 + i21 * r1 + i22 * r2))
+
+
+@njit(cache=True)
+def remember_kernel(ring_t, ring_h, ring_w, at, stamp, R, v, omega, history_s):
+    """Step 7's history (:class:`fgquad.estimators.velocity_history.VelocityHistory`): append (stamp, Rᵀ v, ω); drop the oldest while the second oldest is more than ``history_s`` old."""
+    size = ring_t.shape[0]
+    head, count = at[0], at[1]
+    row = (head + count) % size
+    ring_t[row] = stamp
+    for i in range(3):
+        ring_h[row, i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
+        ring_w[row, i] = omega[i]
+    count += 1
+    while count > 2 and stamp - ring_t[(head + 1) % size] > history_s:
+        head = (head + 1) % size
+        count -= 1
+    at[0], at[1] = head, count
+
+
+@njit(cache=True)
+def past_velocity_kernel(ring_t, ring_h, ring_w, at, stamp, b_g, lever):
+    """The history's (found, h − (ω − b_g) × lever) at ``stamp``, h and ω interpolated between the samples around it."""
+    size = ring_t.shape[0]
+    head, count = at[0], at[1]
+    if count == 0 or stamp >= ring_t[(head + count - 1) % size]:
+        return False, 0.0, 0.0, 0.0
+    lo, hi = 0, count  # the first sample at or after stamp (bisect_left)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if ring_t[(head + mid) % size] < stamp:
+            lo = mid + 1
+        else:
+            hi = mid
+    r1 = (head + lo) % size
+    if lo == 0:
+        hx, hy, hz = ring_h[r1, 0], ring_h[r1, 1], ring_h[r1, 2]
+        wx, wy, wz = ring_w[r1, 0], ring_w[r1, 1], ring_w[r1, 2]
+    else:
+        r0 = (head + lo - 1) % size
+        w = (stamp - ring_t[r0]) / (ring_t[r1] - ring_t[r0])
+        u = 1.0 - w
+        hx, hy, hz = u * ring_h[r0, 0] + w * ring_h[r1, 0], u * ring_h[r0, 1] + w * ring_h[r1, 1], u * ring_h[r0, 2] + w * ring_h[r1, 2]
+        wx, wy, wz = u * ring_w[r0, 0] + w * ring_w[r1, 0], u * ring_w[r0, 1] + w * ring_w[r1, 1], u * ring_w[r0, 2] + w * ring_w[r1, 2]
+    wx, wy, wz = wx - b_g[0], wy - b_g[1], wz - b_g[2]
+    rx, ry, rz = lever[0], lever[1], lever[2]
+    return True, hx - (wy * rz - wz * ry), hy - (wz * rx - wx * rz), hz - (wx * ry - wy * rx)

@@ -643,3 +643,35 @@ def test_the_compiled_velocity_history_gives_what_the_deque_gave_to_the_bit(rng,
 
     old.hist = deque(snapshot_old)
     assert snapshot_new.body_velocity_at(q, np.zeros(3), lever) == old.body_velocity_at(q, np.zeros(3), lever) is not None
+
+
+@pytest.mark.parametrize("B", MOUNTS)
+@pytest.mark.parametrize("remember", [True, False])
+def test_the_fused_imu_step_is_the_prediction_the_history_and_the_output_in_turn(rng, B: np.ndarray, remember: bool) -> None:
+    """``imu_step_kernel`` gives, to the bit, what the filter's ``predict``, ``VelocityHistory.remember`` and
+    ``output_kernel`` give called one after the other (the ekf's path after an IMU stall still calls them so)."""
+    from fgquad.estimators.velocity_history import VelocityHistory
+
+    base_p_imu = rng.normal(0.0, 0.05, 3)
+    lever_skew_B = skew(base_p_imu) @ B
+    fused, apart = VelocityHistory(0.1, capacity=4), VelocityHistory(0.1, capacity=4)
+    gyro_fused, gyro_apart = np.zeros(3), np.zeros(3)
+    for k in range(12):  # the history's ring grows on the way
+        f = _filter(rng)
+        w0, w1 = rng.normal(size=3), rng.normal(size=3)
+        a0, a1 = rng.normal(size=3) + [0, 0, 9.81], rng.normal(size=3) + [0, 0, 9.81]
+        dt, stamp = 0.0025, 0.0025 * k
+        p, v, R, P, finite, *out = ekf_kernels.imu_step_kernel(
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P, f.g, f.process_noise(dt), w0, a0, w1, a1, dt, remember, *fused.buffers(),
+            stamp, 0.1, gyro_fused, B, bool(np.array_equal(B, np.eye(3))), base_p_imu, lever_skew_B,
+        )
+        assert f.predict(w0, a0, w1, a1, dt) == finite
+        if remember:
+            apart.remember(stamp, f.R, f.v, w1)
+        gyro_apart += w1
+        want = ekf_kernels.output_kernel(f.p, f.v, f.R, f.b_g, w1, B, bool(np.array_equal(B, np.eye(3))), base_p_imu, lever_skew_B, f.P)
+        for got, exp in zip((p, v, R, P, *out), (f.p, f.v, f.R, f.P, *want)):
+            assert np.array_equal(got, exp)
+        assert np.array_equal(gyro_fused, gyro_apart)
+        assert len(fused) == len(apart) == (k + 1 if remember else 0)
+        assert fused.body_velocity_at(stamp - 0.001, f.b_g, base_p_imu) == apart.body_velocity_at(stamp - 0.001, f.b_g, base_p_imu)

@@ -49,6 +49,7 @@ import numpy as np
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.ekf_kernels import (
     ALL_SLIPPING,
+    imu_step_kernel,
     leg_update_kernel,
     output_kernel,
 )
@@ -273,7 +274,9 @@ class LegOdometryEkf:
         )
         history = VelocityHistory(1.0)
         history.remember(0.0, f.R, f.v, zero)
-        history.remember(0.01, f.R, f.v, zero)
+        imu_step_kernel(f.p, f.v, f.R, f.b_a, f.b_g, f.P, f.g, f.process_noise(self._dt), zero, zero, zero, zero, self._dt, True,
+                        *history.buffers(), 0.01, 1.0, np.zeros(3), self.base_R_imu, self._B_is_identity, self.base_p_imu,
+                        self._lever_skew_B)  # fmt: skip
         history.body_velocity_at(0.005, f.b_g, self._imu_lever)
 
     # ------------------------------------------------------------------ the stream
@@ -367,6 +370,21 @@ class LegOdometryEkf:
             return None
         prev = self._imu
         dt = sample.stamp_s - prev.stamp_s
+        if self._heading_before_gap is None:  # the usual case: 1.-3. in one compiled call
+            f = self.filter
+            f.p, f.v, f.R, f.P, finite, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = imu_step_kernel(
+                f.p, f.v, f.R, f.b_a, f.b_g, f.P, f.g, f.process_noise(dt), prev.imu_omega, prev.imu_f, sample.imu_omega,
+                sample.imu_f, dt, self.delay_compensation, *self._history.buffers(), sample.stamp_s, self.history_s,
+                self._gyro_sum, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B,
+            )
+            self._imu, self._dt = sample, dt
+            self._gyro_n += 1
+            self._counters["imu_samples"] += 1
+            if finite:
+                return self._estimate(sample.stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
+            self._counters["diverged_restarts"] += 1
+            self._restart_from_last_output()
+            return self._output(sample.stamp_s)
         finite = self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
         if self._heading_before_gap is not None:  # the IMU is back after the legs bridged a stall
@@ -524,6 +542,12 @@ class LegOdometryEkf:
         world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = output_kernel(
             f.p, f.v, f.R, f.b_g, self._imu.imu_omega, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B, f.P
         )
+        return self._estimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
+
+    def _estimate(self, stamp_s: float, world_p_base: np.ndarray, world_q_base: np.ndarray, world_v_base: np.ndarray,
+                  pose_cov: np.ndarray, vel_cov: np.ndarray) -> StateEstimate:
+        """The output of ``output_kernel``'s results, with the heading IMU gaps lost (if any) in its covariance."""
+        f = self.filter
         if self._heading.variance > 0.0:  # the heading IMU gaps lost
             pose_cov, vel_cov = self._heading.apply(pose_cov, vel_cov, world_p_base, f.R @ self.base_R_imu.T, world_v_base)
         out = StateEstimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fgquad.estimators.eskf_core import _update3_kernel
+from fgquad.estimators.eskf_core import _predict_kernel, _update3_kernel
 from fgquad.kernels import (
     cross3,
     fuse_information,
@@ -79,6 +79,28 @@ def output_kernel(p, v, R, b_g, imu_omega, B, B_is_identity, base_p_imu, lever_s
     q = np.empty(4)
     q[0], q[1], q[2], q[3] = x, y, z, w
     return world_p, q, world_v, pose_cov, vel_cov
+
+
+@njit(cache=True)
+def imu_step_kernel(p, v, R, b_a, b_g, P, g, q, omega0, f0, omega1, f1, dt, remember, ring_t, ring_h, ring_w, ring_at,
+                    stamp, history_s, gyro_sum, B, B_is_identity, base_p_imu, lever_skew_B):  # fmt: skip
+    """One IMU sample's steps in one call: the prediction over the interval (``eskf_core._predict_kernel``),
+    the state's velocity into the history (:func:`remember_kernel`, when ``remember``), the gyro sample
+    added to ``gyro_sum`` (in place), and the output (:func:`output_kernel`) of the predicted state.
+
+    Returns:
+        the predicted p, v, R, P, whether they are finite, and :func:`output_kernel`'s five outputs.
+    """
+    p1, v1, R1, P1, finite = _predict_kernel(
+        p, v, R, b_a, b_g, P, g, q, omega0[0], omega0[1], omega0[2], f0[0], f0[1], f0[2],
+        omega1[0], omega1[1], omega1[2], f1[0], f1[1], f1[2], dt,
+    )
+    if remember:
+        remember_kernel(ring_t, ring_h, ring_w, ring_at, stamp, R1, v1, omega1, history_s)
+    for i in range(3):
+        gyro_sum[i] += omega1[i]
+    world_p, world_q, world_v, pose_cov, vel_cov = output_kernel(p1, v1, R1, b_g, omega1, B, B_is_identity, base_p_imu, lever_skew_B, P1)
+    return p1, v1, R1, P1, finite, world_p, world_q, world_v, pose_cov, vel_cov
 
 
 ALL_SLIPPING = -1  # leg_update_kernel's status when every foot was left out

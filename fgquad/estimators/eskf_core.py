@@ -110,7 +110,7 @@ class ErrorStateKalmanFilter:
         (w0x, w0y, w0z), (w1x, w1y, w1z) = omega0.tolist(), omega1.tolist()
         (a0x, a0y, a0z), (a1x, a1y, a1z) = f0.tolist(), f1.tolist()
         self.p, self.v, self.R, self.P, finite = _predict_kernel(
-            self.p, self.v, self.R, self.b_a, self.b_g, self.P, self.g, self._process_noise(dt),
+            self.p, self.v, self.R, self.b_a, self.b_g, self.P, self.g, self.process_noise(dt),
             w0x, w0y, w0z, a0x, a0y, a0z, w1x, w1y, w1z, a1x, a1y, a1z, dt,
         )
         return finite
@@ -123,9 +123,9 @@ class ErrorStateKalmanFilter:
         f_mean = 0.5 * (f0 + f1) - self.b_a
         F = np.eye(15)
         F.flat[_F_ENTRIES] = _transition_entries(self.R.tolist(), so3_exp_rows(*w.tolist()), *f_mean.tolist(), dt)
-        return F, np.diag(self._process_noise(dt))
+        return F, np.diag(self.process_noise(dt))
 
-    def _process_noise(self, dt: float) -> np.ndarray:
+    def process_noise(self, dt: float) -> np.ndarray:
         """The diagonal of Q (step 5)."""
         n = self.noise
         key = (dt, n.accel, n.gyro, n.accel_bias_rw, n.gyro_bias_rw)

@@ -34,9 +34,14 @@ class VelocityHistory:
 
     def remember(self, stamp_s: float, R: np.ndarray, v: np.ndarray, imu_omega: np.ndarray) -> None:
         """The sample at ``stamp_s``: R̂ᵀ v̂ of the state (R, v) and the gyro sample [rad/s]."""
+        remember_kernel(*self.buffers(), stamp_s, R, v, imu_omega, self.history_s)
+
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The ring (stamps, R̂ᵀ v̂, gyro samples, [head, count]) with room for one more sample, for a kernel
+        that appends to it (``remember_kernel``, which ``ekf_kernels.imu_step_kernel`` calls)."""
         if self._at[1] == len(self._t):
             self._grow()
-        remember_kernel(self._t, self._h, self._w, self._at, stamp_s, R, v, imu_omega, self.history_s)
+        return self._t, self._h, self._w, self._at
 
     def body_velocity_at(self, stamp_s: float, gyro_bias: np.ndarray, lever: np.ndarray) -> list[float] | None:
         """The base velocity in IMU axes at ``stamp_s``: R̂ᵀ v̂ − (ω − b_g) × lever, both interpolated

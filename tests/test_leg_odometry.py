@@ -588,3 +588,79 @@ def test_kin_on_the_real_go1_lap(go1_log) -> None:
     assert ate(gt, traj).rmse < 0.15
     assert 0.92 < path_length(traj) / path_length(gt) < 1.02
     assert res.summary["init_static"] and res.summary["leg_odometry"].get("frozen_episodes", 0) == 0
+
+
+# ----------------------------------------------------------------------------- the compiled sample step
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal to the bit: arrays by value (NaN equal to NaN), the rest by ==."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return a is not None and b is not None and np.array_equal(a, b, equal_nan=True) and np.shape(a) == np.shape(b)
+    return a == b
+
+
+@pytest.mark.parametrize(
+    ("options", "logged_velocities"),
+    [
+        ({}, False),
+        ({}, True),
+        ({"rolling_feet": False}, False),
+        ({"liftoff_guard_samples": 2, "skip_touchdown_samples": 3}, False),
+        ({"liftoff_guard_samples": 1}, True),
+        ({"differentiator": LeastSquaresDifferentiator(7, 1, 1)}, False),
+    ],
+    ids=["defaults", "logged-velocities", "point-feet", "guard-and-skip", "guard-logged", "window-7-lag-1"],
+)
+def test_the_compiled_sample_step_gives_what_the_python_steps_gave_to_the_bit(
+    go1_robot, rolling_walk: TruthLog, options: dict, logged_velocities: bool, rng
+) -> None:
+    """The Jacobian method's one-call step (``leg_kernels.leg_sample_kernel``) against the Python path it replaces,
+    on a noisy rolling trot with flickering contacts, frozen encoders, joint gaps, a non-finite sample, a repeated
+    stamp and no orientation now and then: every output, anchor set and kinematic sample equal with ``==``."""
+    options = {"rolling_feet": True, **options}  # the config's default (the class's is point feet)
+    compiled, python = LegOdometry(go1_robot, **options), LegOdometry(go1_robot, **options)
+    assert compiled._compiled
+    python._compiled = False
+    joints = []
+    for k, js in enumerate(rolling_walk.joints):
+        positions = js.positions + rng.normal(0.0, 1e-3, js.positions.shape)
+        if 400 <= k < 440:  # frozen encoders
+            positions = joints[-1].positions if k > 400 else positions
+        velocities = (js.velocities if js.velocities is not None else np.gradient(positions)) if logged_velocities else None
+        if logged_velocities and k % 97 == 13:  # a sample whose logged velocities are not finite
+            velocities = np.full_like(positions, np.nan)
+        stamp = js.stamp_s + 0.2 * ((k >= 700) + (k >= 777) + (k >= 851))  # gaps of 0.2 s, at three gait phases
+        if k == 555:
+            positions = positions.copy()
+            positions[3] = np.nan
+        if k == 600:
+            stamp = joints[-1].stamp_s  # a repeated stamp
+        joints.append(JointState(stamp, js.names, positions, velocities))
+    n_outputs = 0
+    for k, js in enumerate(joints):
+        stance = dict(rolling_walk.stance[k])
+        if rng.random() < 0.05:  # a contact flicker
+            foot = rng.choice(list(stance))
+            stance[foot] = not stance[foot]
+        omega = rolling_walk.base_omega[k] + rng.normal(0.0, 0.01, 3)
+        R = None if k % 50 == 7 else rolling_walk.world_R[k]
+        got, want = compiled.update(js, omega, stance, R), python.update(js, omega, stance, R)
+        assert (got is None) == (want is None), k
+        if got is not None:
+            n_outputs += 1
+            for field in ("stamp_s", "base_v", "covariance", "feet", "foot_v", "foot_cov", "method", "delay_s"):
+                assert _same(getattr(got, field), getattr(want, field)), (k, field)
+        assert _same(compiled.base_p_feet, python.base_p_feet), k
+        a, b = compiled.last_sample, python.last_sample
+        assert (a is None) == (b is None), k
+        if a is not None:
+            for field in ("stamp_s", "base_p_feet", "stance", "contiguous", "world_R_base", "q"):
+                assert _same(getattr(a, field), getattr(b, field)), (k, field)
+        assert compiled.joints_still() == python.joints_still()
+    assert compiled.summary() == python.summary()
+    s = compiled.summary()
+    assert n_outputs > 0.6 * len(joints)
+    if logged_velocities and compiled.guard:  # the logged velocity G samples back missing: no output, not a crash
+        assert s["no_logged_velocity"] > 0
+    assert s["frozen_episodes"] == 1 and s["joint_gaps"] == 3 and s["rejected_nonfinite"] == 1 and s["rejected_stamp"] == 1

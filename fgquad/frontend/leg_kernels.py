@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from fgquad.kernels import cross3, fuse_information
+from fgquad.robot.kinematics import chain_kinematics
 
 
 @njit(cache=True)
@@ -173,3 +174,97 @@ def fuse_kernel(per_v, per_enc, levers, gyro_var, floor):  # noqa: ANN001, ANN20
     cov[1, 0], cov[1, 1], cov[1, 2] = q01, p11 + gv * (g10 * g10 + g11 * g11 + g12 * g12), q12
     cov[2, 0], cov[2, 1], cov[2, 2] = q02, q12, p22 + gv * (g20 * g20 + g21 * g21 + g22 * g22)
     return v, cov, per_cov
+
+
+@njit(cache=True)
+def leg_sample_kernel(
+    t, q, omega, up, stance, qd_logged, has_qd, restart, radius, rolling, q_index, joint_R, joint_t, axis_kind, axis,
+    frame_R, frame_t, cols, ring_t, ring_q, ring_contact, ring_jac, ring_up, ring_omega, ring_stance, ring_qd, ring_has_qd,
+    counts, run, rolled, guard, skip, n_diff, lag, qd_var_logged, encoder_var, floor, gyro_var,
+):  # fmt: skip  # noqa: ANN001, ANN202
+    """One joint sample of :class:`fgquad.frontend.leg_velocity.LegOdometry`'s Jacobian method, every step in one call.
+
+    The steps its Python path takes one call each, in the same order and arithmetic: the foot chains' kinematics
+    (:func:`fgquad.robot.kinematics.chain_kinematics`), the rolling travel against the previous sample
+    (:func:`roll_kernel`), the stance runs, the sample into the history's rings (row ``k % H`` holds sample k,
+    ``counts`` = [samples pushed, samples in the history]), then the velocity: q̇ logged with the sample or the
+    differentiator's line over the rings (:func:`slope_derivative_kernel`), and :func:`jacobian_velocity_kernel`
+    over the feet whose stance run is long enough. ``run`` and ``rolled`` are updated in place.
+
+    Returns:
+        (status: 0 a velocity, 1 the history too short, 2 no foot qualifies, 3 the sample the logged velocity
+        would be read at has none; the anchors (F, 3); the stance flags a :class:`KinematicSample` of the sample
+        ``guard`` back carries; the feet used; v, cov, per_v, per_cov; the delay of the velocity [s]).
+    """
+    H = ring_t.shape[0]
+    F = cols.shape[0]
+    pushed, count = counts[0], counts[1]
+    contact, jac = chain_kinematics(q, up, radius, rolling, q_index, joint_R, joint_t, axis_kind, axis, frame_R, frame_t)
+    if restart:
+        count = 0
+        for i in range(F):
+            run[i] = 0
+    anchors = contact
+    prev = (pushed - 1) % H
+    common = False
+    if rolling and count > 0:
+        for i in range(F):
+            if stance[i] and ring_stance[prev, i]:
+                common = True
+    if common:
+        anchors, out = roll_kernel(stance, ring_stance[prev], contact, jac, ring_jac[prev], q, ring_q[prev], cols,
+                                   ring_omega[prev], omega, ring_up[prev], up, rolled, radius, t - ring_t[prev])  # fmt: skip
+        rolled[:] = out
+    else:
+        rolled[:] = 0.0
+    for i in range(F):
+        run[i] = run[i] + 1 if stance[i] else 0
+    row = pushed % H
+    ring_t[row] = t
+    ring_q[row] = q
+    ring_contact[row] = contact
+    ring_jac[row] = jac
+    ring_up[row] = up
+    ring_omega[row] = omega
+    ring_stance[row] = stance
+    ring_has_qd[row] = has_qd
+    if has_qd:
+        ring_qd[row] = qd_logged
+    pushed += 1
+    count = min(count + 1, H)
+    counts[0], counts[1] = pushed, count
+    stance_now = np.zeros(F, np.bool_)
+    for i in range(F):
+        stance_now[i] = run[i] > guard + skip
+    feet = np.empty(0, np.int64)
+    v, cov, per_v, per_cov = np.zeros(3), np.zeros((3, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    if has_qd:
+        if count < 1 + guard:
+            return 1, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
+        at = (pushed - 1 - guard) % H
+        if not ring_has_qd[at]:
+            return 3, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
+        qd = ring_qd[at].copy()
+        qd_var, need = qd_var_logged, 1
+    else:
+        if count < n_diff + guard:
+            return 1, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
+        qd, gain = slope_derivative_kernel(ring_t, ring_q, pushed - 1 - guard, n_diff, lag)
+        qd_var = encoder_var * gain
+        at, need = (pushed - 1 - guard - lag) % H, n_diff
+    min_run = need + guard + skip
+    m = 0
+    for i in range(F):
+        if run[i] >= min_run:
+            m += 1
+    if m == 0:
+        return 2, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
+    feet = np.empty(m, np.int64)
+    m = 0
+    for i in range(F):
+        if run[i] >= min_run:
+            feet[m] = i
+            m += 1
+    v, cov, per_v, per_cov = jacobian_velocity_kernel(feet, ring_jac[at], ring_contact[at], ring_up[at], radius, rolling, cols, qd,
+                                                      ring_omega[at], qd_var, floor, gyro_var)  # fmt: skip
+    return 0, anchors, stance_now, feet, v, cov, per_v, per_cov, t - ring_t[at]

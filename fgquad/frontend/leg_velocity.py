@@ -75,6 +75,7 @@ from fgquad.frontend.differentiator import LeastSquaresDifferentiator
 from fgquad.frontend.leg_kernels import (
     fuse_kernel,
     jacobian_velocity_kernel,
+    leg_sample_kernel,
     roll_kernel,
     slope_derivative_kernel,
 )
@@ -298,6 +299,20 @@ class LegOdometry:
         self.base_p_feet = np.full((n_feet, 3), np.nan)
         self.last_sample: KinematicSample | None = None
         self._counters: Counter[str] = Counter()
+        # the Jacobian method on the compiled chains with the differentiator's line (the defaults) runs every step of a
+        # sample in one compiled call (_update_compiled), its history in rings; any other setting, the Python path
+        self._compiled = self.method == "jacobian" and self._chains is not None and self.diff.order == 1
+        H = self._history.maxlen
+        n_leg = len(self._cols_list[0])
+        self._rings = (
+            self._ring_t, self._ring_q, np.zeros((H, n_feet, 3)), np.zeros((H, n_feet, n_leg, 6)), np.zeros((H, 3)),
+            np.zeros((H, 3)), np.zeros((H, n_feet), dtype=np.bool_), np.zeros((H, robot.nq)), np.zeros(H, dtype=np.bool_),
+        )
+        self._counts = np.zeros(2, dtype=np.int64)  # samples pushed, samples in the history (compiled path)
+        self._run_array = np.zeros(n_feet, dtype=np.int64)
+        self._rolled_array = np.zeros((n_feet, 3))
+        self._recent: deque[tuple[float, np.ndarray, np.ndarray | None, np.ndarray]] = deque(maxlen=self.guard + 1)
+        self._no_qd = np.zeros(robot.nq)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -309,6 +324,11 @@ class LegOdometry:
         roll_kernel(np.array(stance), np.array(stance), b.contact, b.jac, a.jac, q, q, self._cols_array, a.omega, b.omega, a.up, b.up,
                      self._no_roll, self.radius, 0.01)  # fmt: skip
         feet = np.zeros(1, dtype=np.int64)
+        if self._compiled:  # on copies of the state: the warm-up leaves none behind
+            rings = tuple(r.copy() for r in self._rings)
+            for k, stamp in enumerate((0.0, 0.01)):
+                self._sample_kernel(stamp, q, np.zeros(3), _UP.copy(), np.array(stance), None, k == 0, rings,
+                                    self._counts.copy(), self._run_array.copy(), self._rolled_array.copy())  # fmt: skip
         if self.method == "jacobian":
             jacobian_velocity_kernel(feet, b.jac, b.contact, b.up, self.radius, self.rolling, self._cols_array, q, b.omega, 1.0, 1.0, 1.0)
             slope_derivative_kernel(np.arange(2.0), np.zeros((2, self.robot.nq)), 1, 2, 0)
@@ -343,14 +363,14 @@ class LegOdometry:
             rejected (see :meth:`summary`).
         """
         self.last_sample = None
-        sample = self._accept(joints, base_omega, stance, world_R_base, q)
-        if sample is None:
-            return None
-        self._counters["samples"] += 1
-        if self.method == "jacobian":
-            out = self._jacobian_velocity()
+        if self._compiled:
+            out = self._update_compiled(joints, base_omega, stance, world_R_base, q)
         else:
-            out = self._window_velocity()
+            sample = self._accept(joints, base_omega, stance, world_R_base, q)
+            if sample is None:
+                return None
+            self._counters["samples"] += 1
+            out = self._jacobian_velocity() if self.method == "jacobian" else self._window_velocity()
         if out is not None:
             self._counters["outputs"] += 1
             self._counters["foot_velocities"] += len(out.feet)
@@ -416,12 +436,7 @@ class LegOdometry:
         self._ring_t[row] = t
         self._ring_q[row] = q
         self._pushed += 1
-        still = self._still
-        still.append((t, q))
-        # the oldest sample kept is the newest one at least the window old, so that the samples span the window
-        # whatever the stamps' jitter (kept only within the window, jittered stamps rarely spanned all of it)
-        while len(still) > 2 and t - still[1][0] >= self.still_window_s - 1e-9:
-            still.popleft()
+        self._remember_still(t, q)
         self.base_p_feet = sample.anchors
         G = self.guard
         if len(self._history) > G:
@@ -430,6 +445,77 @@ class LegOdometry:
             stance_now = np.array([r > min_run for r in self._run])
             self.last_sample = KinematicSample(at.stamp_s, at.anchors, stance_now, len(self._history) > G + 1, at.world_R_base, at.q)
         return sample
+
+    def _update_compiled(
+        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
+        q: np.ndarray | None,
+    ) -> LegVelocity | None:
+        """:meth:`_accept` and :meth:`_jacobian_velocity` with every per-sample step in one compiled call
+        (``leg_kernels.leg_sample_kernel``), on the same checks and with the same results."""
+        t = float(joints.stamp_s)
+        positions = np.asarray(joints.positions, float)
+        omega = np.asarray(base_omega, float)
+        if not (all_finite(positions) and all_finite(omega) and math.isfinite(t)):
+            self._counters["rejected_nonfinite"] += 1
+            return None
+        if self._last_stamp is not None and t <= self._last_stamp:
+            self._counters["rejected_stamp"] += 1
+            return None
+        if self._is_frozen(t, positions, omega.tolist()):
+            self._counters["frozen_samples"] += 1
+            self._last_stamp = t
+            return None
+        if self._last_stamp is not None and t - self._last_stamp > self.max_gap_s:
+            self._counters["joint_gaps"] += 1
+            self._restart = True
+        self._last_stamp = t
+        if q is None:
+            q = self.robot.q_from_named(joints.names, positions)
+        qd = None
+        if joints.velocities is not None and all_finite(joints.velocities):
+            qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
+        R = None if world_R_base is None else np.asarray(world_R_base, float)
+        up = _UP if R is None else R[2].copy()  # = world_R_baseᵀ e_z
+        restart, self._restart = self._restart, False
+        if restart:
+            self._counters["history_restarts"] += 1
+        status, anchors, stance_now, feet, v, cov, per_v, per_cov, delay = self._sample_kernel(
+            t, q, omega, up, np.array([bool(stance.get(f, False)) for f in self.foot_names]), qd, restart, self._rings,
+            self._counts, self._run_array, self._rolled_array,
+        )
+        self._pushed = int(self._counts[0])
+        self._remember_still(t, q)
+        self.base_p_feet = anchors
+        recent = self._recent
+        recent.append((t, anchors, R, q))
+        G = self.guard
+        n = int(self._counts[1])
+        if n > G:
+            at_t, at_anchors, at_R, at_q = recent[-1 - G]
+            self.last_sample = KinematicSample(at_t, at_anchors, stance_now, n > G + 1, at_R, at_q)
+        self._counters["samples"] += 1
+        if status != 0:
+            self._counters[("", "warming_up", "no_stance", "no_logged_velocity")[status]] += 1
+            return None
+        return self._leg_velocity(t, tuple(feet.tolist()), v, cov, per_v, per_cov, delay, "jacobian")
+
+    def _sample_kernel(self, t: float, q: np.ndarray, omega: np.ndarray, up: np.ndarray, stance: np.ndarray,
+                       qd: np.ndarray | None, restart: bool, rings: tuple[np.ndarray, ...], counts: np.ndarray,
+                       run: np.ndarray, rolled: np.ndarray) -> tuple:
+        return leg_sample_kernel(
+            t, q, omega, up, stance, self._no_qd if qd is None else qd, qd is not None, restart, self.radius, self.rolling,
+            *self._chains, self._cols_array, *rings, counts, run, rolled, self.guard, self.skip_touchdown, self.diff.window,
+            self.diff.lag_samples, self.sigma_qd**2, self.sigma_q**2, self.floor_var, self.sigma_w**2,
+        )
+
+    def _remember_still(self, t: float, q: np.ndarray) -> None:
+        """The joint positions over the last ``still_window_s``, for :meth:`joints_still`."""
+        still = self._still
+        still.append((t, q))
+        # the oldest sample kept is the newest one at least the window old, so that the samples span the window
+        # whatever the stamps' jitter (kept only within the window, jittered stamps rarely spanned all of it)
+        while len(still) > 2 and t - still[1][0] >= self.still_window_s - 1e-9:
+            still.popleft()
 
     def _is_frozen(self, t: float, positions: np.ndarray, omega: list[float]) -> bool:
         """Frozen encoders: positions unchanged for ``frozen_s`` while the gyro shows motion."""
@@ -510,6 +596,9 @@ class LegOdometry:
                 self._counters["warming_up"] += 1
                 return None
             at = hist[-1 - G]
+            if at.qd is None:  # the sample G back had no finite logged velocities
+                self._counters["no_logged_velocity"] += 1
+                return None
             qd, qd_var, need = at.qd, self.sigma_qd**2, 1
         else:
             n = self.diff.window

@@ -608,18 +608,18 @@ class _PythonVelocityHistory:
         return [hx - (wy * rz - wz * ry), hy - (wz * rx - wx * rz), hz - (wx * ry - wy * rx)]
 
 
-@pytest.mark.parametrize("rate_hz", [400.0, 5000.0])
-def test_the_compiled_velocity_history_gives_what_the_deque_gave_to_the_bit(rng, rate_hz: float) -> None:
-    """Jittered IMU stamps with stalls longer than the history (at 5 kHz the ring must grow), lookups before, inside and after the kept span, at a
+@pytest.mark.parametrize(("rate_hz", "jitter"), [(400.0, 0.4), (5000.0, 0.4), (256.0, 0.0)])
+def test_the_compiled_velocity_history_gives_what_the_deque_gave_to_the_bit(rng, rate_hz: float, jitter: float) -> None:
+    """Jittered (or exact) IMU stamps with stalls longer than the history (at 5 kHz the ring must grow), lookups before, inside and after the kept span, at a
     sample's own stamp, after a clear, and on a copy that the original then runs ahead of: every answer equal."""
     from fgquad.estimators.velocity_history import VelocityHistory
 
-    history_s = 0.1
+    history_s = 0.1 if jitter else 25.0 / 256.0  # without jitter, binary fractions: a sample exactly history_s old
     new, old = VelocityHistory(history_s, capacity=8), _PythonVelocityHistory(history_s)
     lever = rng.normal(0.0, 0.1, 3)
     t, stamps, n_found = 0.0, [], 0
     for k in range(2000):
-        t += (1.0 + rng.uniform(-0.4, 0.4)) / rate_hz + (0.3 if k % 500 == 250 else 0.0)  # now and then a stall
+        t += (1.0 + rng.uniform(-jitter, jitter)) / rate_hz + (0.25 if k % 500 == 250 else 0.0)  # now and then a stall
         stamps.append(t)
         R, v, w = so3_exp(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3)
         new.remember(t, R, v, w)

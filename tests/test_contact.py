@@ -241,6 +241,24 @@ def test_kinematic_contact_from_foot_heights() -> None:
     assert det.summary()["fallbacks"]["C"] == {"kinematics": 1}
 
 
+def test_a_kinematic_contact_is_referred_to_the_feet_the_sensors_put_in_contact() -> None:
+    """Two feet without sensors: D, 3 cm below the sensed stance feet A and B, is in contact by kinematics; C,
+    5 mm below A and B, is too. Were D a reference (it is in contact, but by kinematics), C would sit 2.5 cm
+    above it, beyond the 2 cm tolerance; were there no sensed reference, the lowest other foot would be D too."""
+    feet = ("A", "B", "C", "D")
+    det = _detector(feet, sensor_timeout_s=0.1, kin_height_tol_m=0.02, kin_height_off_m=0.02, kin_velocity_window_s=0.02)
+    base_p = np.array([[0.2, 0.1, -0.300], [-0.2, -0.1, -0.300], [0.2, -0.1, -0.305], [-0.2, 0.1, -0.330]])
+    for k in range(40):
+        t = k * 0.01
+        _force(det, t, 300.0, "A")
+        _force(det, t, 300.0, "B")
+        det.on_joints(t, base_p)
+        c = det.contacts(t)  # as the front end asks, once per joint sample
+    assert c["D"].source == c["C"].source == "kinematics"
+    assert c["A"].in_contact and c["B"].in_contact and c["D"].in_contact
+    assert c["C"].in_contact
+
+
 # ----------------------------------------------------------------------------- calibration
 
 
@@ -524,31 +542,40 @@ class _PythonKinematics:
         return True
 
 
-@pytest.mark.parametrize(("n_feet", "rate_hz"), [(4, 400.0), (2, 100.0), (6, 5000.0), (1, 400.0)])
-def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n_feet: int, rate_hz: float) -> None:
+@pytest.mark.parametrize(("n_feet", "rate_hz", "jitter"), [(4, 400.0, 0.3), (2, 100.0, 0.3), (6, 5000.0, 0.3), (1, 400.0, 0.3),
+                                                     (4, 512.0, 0.0)])
+def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n_feet: int, rate_hz: float, jitter: float) -> None:
     """Feet stepping up and down with jittered stamps, random supports and base rates, a non-finite row now and then,
-    and (at 5 kHz) more samples in the velocity window than the ring first holds: every state equal with ``==``."""
+    feet level to the bit now and then, and the rate raised tenfold halfway (more samples in the velocity window
+    than the ring holds, the ring grown with its head mid-buffer); without jitter the stamps are exact binary
+    fractions, so a sample falls exactly on the window's edge: every state equal with ``==``."""
     from fgquad.frontend.contact_kernels import K_CONTACT, K_SIZE, K_VZ, K_X, K_Y, K_Z, grown_ring, kinematic_contacts
 
     rng = np.random.default_rng(n_feet)
     tol = (0.02, 0.03, 0.3, 0.3)
-    window_s = 0.02
+    window_s = 0.02 if jitter else 10.0 / 512.0  # exactly ten samples
     twin = _PythonKinematics(n_feet, window_s, tol)
     kin = np.zeros((n_feet, K_SIZE))
     ring_t, ring_z, ring_at = np.zeros(16), np.zeros((16, n_feet)), np.zeros(2, dtype=np.int64)
     base = np.column_stack([rng.uniform(-0.3, 0.3, n_feet), rng.uniform(-0.2, 0.2, n_feet), np.full(n_feet, -0.3)])
     phase = rng.uniform(0.0, 2.0 * np.pi, n_feet)
     t, n_in_contact, n_rejected = 0.0, 0, 0
+    sizes = set()
     for k in range(3000):
-        t += (1.0 + rng.uniform(-0.3, 0.3)) / rate_hz
+        rate = rate_hz * (10.0 if k >= 1500 else 1.0)
+        t += (1.0 + rng.uniform(-jitter, jitter)) / rate if jitter else 1.0 / rate
         p = base + rng.normal(0.0, 0.002, base.shape)
         p[:, 2] += np.maximum(0.0, 0.06 * np.sin(2.0 * np.pi * 2.0 * t + phase))  # the feet swing half the time
+        if k % 7 == 3 and n_feet > 1:  # two feet level to the bit: the first lowest is the reference
+            p[1, 2] = p[0, 2]
         if k % 397 == 5:
             p[rng.integers(n_feet), rng.integers(3)] = np.nan
         support = rng.random(n_feet) < 0.6
         wx, wy = rng.normal(0.0, 0.5, 2)
         if ring_at[1] == len(ring_t):
+            assert k < 1500 or ring_at[0] != 0 or len(ring_t) > 16  # grown with its head mid-buffer at the rate switch
             ring_t, ring_z = grown_ring(ring_t, ring_z, ring_at)
+        sizes.add(len(ring_t))
         ok = kinematic_contacts(kin, ring_t, ring_z, ring_at, t, p, support, wx, wy, window_s, *tol)
         assert ok == twin.step(t, p, support.tolist(), wx, wy)
         n_rejected += not ok
@@ -559,5 +586,4 @@ def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n
     assert n_rejected >= 7
     if n_feet > 1:  # both hystereses exercised
         assert 0.2 * 3000 * n_feet < n_in_contact < 0.9 * 3000 * n_feet
-    if rate_hz > 1000.0:
-        assert len(ring_t) > 16  # the ring grew
+    assert len(sizes) > 1  # the ring grew

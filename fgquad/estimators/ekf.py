@@ -374,7 +374,7 @@ class LegOdometryEkf:
             f = self.filter
             f.p, f.v, f.R, f.P, finite, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = imu_step_kernel(
                 f.p, f.v, f.R, f.b_a, f.b_g, f.P, f.g, f.process_noise(dt), prev.imu_omega, prev.imu_f, sample.imu_omega,
-                sample.imu_f, dt, self.delay_compensation, *self._history.buffers(), sample.stamp_s, self.history_s,
+                sample.imu_f, dt, self.delay_compensation, *self._history.buffers(), sample.stamp_s, self._history.history_s,
                 self._gyro_sum, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B,
             )
             self._imu, self._dt = sample, dt
@@ -385,11 +385,11 @@ class LegOdometryEkf:
             self._counters["diverged_restarts"] += 1
             self._restart_from_last_output()
             return self._output(sample.stamp_s)
-        finite = self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
+        # the IMU is back after the legs bridged a stall
+        self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
         self._imu, self._dt = sample, dt
-        if self._heading_before_gap is not None:  # the IMU is back after the legs bridged a stall
-            self._end_gap()
-            finite = self.filter.is_finite()
+        self._end_gap()
+        finite = self.filter.is_finite()
         if self.delay_compensation:
             self._remember_velocity(sample.stamp_s, sample.imu_omega)
         self._gyro_sum += sample.imu_omega

@@ -1,8 +1,12 @@
-"""Compiled kernels of the ``ekf`` (numba, cached on disk): the output, the leg update and the leg NIS.
+"""Compiled kernels of the ``ekf`` (numba, cached on disk): the IMU step, the output, the leg update, the leg NIS
+and the velocity history.
 
-Steps 3 and 6-7 of :mod:`fgquad.estimators.ekf` on the filter's IMU state; shared helpers
-(cross product, 3x3 inverse, quaternion from a matrix, information fusion) live in
-:mod:`fgquad.kernels`; ``tests/test_compiled_kernels.py`` holds each kernel to a numpy twin.
+Steps 1-3 (one IMU sample: ``imu_step_kernel``, which runs ``eskf_core``'s prediction) and 6-7 of
+:mod:`fgquad.estimators.ekf` on the filter's IMU state, and the ring buffer of
+:class:`fgquad.estimators.velocity_history.VelocityHistory`; shared helpers (cross product, 3x3 inverse,
+quaternion from a matrix, information fusion) live in :mod:`fgquad.kernels`; ``tests/test_compiled_kernels.py``
+holds each kernel to a numpy twin or to the calls it fuses. numba's disk cache does not follow calls into
+another module: after editing ``eskf_core._predict_kernel``, clear ``__pycache__`` (a fresh clone has none).
 """
 
 from __future__ import annotations
@@ -91,9 +95,9 @@ def imu_step_kernel(p, v, R, b_a, b_g, P, g, q, omega0, f0, omega1, f1, dt, reme
     Returns:
         the predicted p, v, R, P, whether they are finite, and :func:`output_kernel`'s five outputs.
     """
-    p1, v1, R1, P1, finite = _predict_kernel(
-        p, v, R, b_a, b_g, P, g, q, omega0[0], omega0[1], omega0[2], f0[0], f0[1], f0[2],
-        omega1[0], omega1[1], omega1[2], f1[0], f1[1], f1[2], dt,
+    p1, v1, R1, P1, finite = _predict_kernel(  # the samples as float64, as ``ErrorStateKalmanFilter.predict`` passes them
+        p, v, R, b_a, b_g, P, g, q, float(omega0[0]), float(omega0[1]), float(omega0[2]), float(f0[0]), float(f0[1]),
+        float(f0[2]), float(omega1[0]), float(omega1[1]), float(omega1[2]), float(f1[0]), float(f1[1]), float(f1[2]), dt,
     )
     if remember:
         remember_kernel(ring_t, ring_h, ring_w, ring_at, stamp, R1, v1, omega1, history_s)

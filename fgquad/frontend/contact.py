@@ -221,6 +221,8 @@ class ContactDetector:
         self._kin_s = -math.inf  # the latest joint sample's stamp
         self._kin_n = 0  # joint samples taken
         self._support = np.zeros(n_feet, dtype=np.bool_)  # in contact by a source other than kinematics
+        kinematic_contacts(self._kin.copy(), self._ring_t.copy(), self._ring_z.copy(), self._ring_at.copy(), 0.0,
+                           np.zeros((n_feet, 3)), self._support, 0.0, 0.0, 0.02, 0.02, 0.03, 0.3, 0.3)  # compiled now, not on the first sample
         self._index = {name: i for i, name in enumerate(self.feet)}
         self._plan_index: dict[tuple[str, ...], list[int | None]] = {}
         self._standing_check_s = -math.inf
@@ -340,8 +342,8 @@ class ContactDetector:
         """Whether evaluating ``f`` at ``t`` would give what its last evaluation gave.
 
         True only when nothing the evaluation reads has changed since: no input for the
-        foot (every reading and plan ends in an evaluation; joints set ``kin_dirty``, which
-        only a foot with an implausible sensor reads), and none of its time limits (reading
+        foot (every reading and plan ends in an evaluation; a joint sample changes the kinematics,
+        which only a foot with an implausible sensor reads: ``kin_seen`` behind the detector's count), and none of its time limits (reading
         timeout, plan timeout, kinematics timeout) crossed between the two stamps. The
         frozen check, which also reads the other feet, and the start without a reading are
         always re-evaluated.
@@ -509,7 +511,7 @@ class ContactDetector:
 
     # ------------------------------------------------------------------ kinematics
 
-    def _kinematics_fresh(self, f: _Foot, t: float) -> bool:
+    def _kinematics_fresh(self, t: float) -> bool:
         return t - self._kin_s <= self.joints_timeout_s
 
     # ------------------------------------------------------------------ 2./3. decide
@@ -545,7 +547,7 @@ class ContactDetector:
         elif plan_ok:
             fallback = "plan"
             in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"
-        elif self._kinematics_fresh(f, t):
+        elif self._kinematics_fresh(t):
             fallback = "kinematics"
             in_contact, mode, confidence, source = bool(self._kin[f.index, K_CONTACT]), None, CONFIDENCE_KINEMATICS, "kinematics"
         else:

@@ -628,7 +628,7 @@ def test_the_compiled_sample_step_gives_what_the_python_steps_gave_to_the_bit(
         if 400 <= k < 440:  # frozen encoders
             positions = joints[-1].positions if k > 400 else positions
         velocities = (js.velocities if js.velocities is not None else np.gradient(positions)) if logged_velocities else None
-        if logged_velocities and k % 97 == 13:  # a sample whose logged velocities are not finite
+        if logged_velocities and (k % 97 == 13 or 300 <= k < 306):  # samples whose logged velocities are not finite
             velocities = np.full_like(positions, np.nan)
         stamp = js.stamp_s + 0.2 * ((k >= 700) + (k >= 777) + (k >= 851))  # gaps of 0.2 s, at three gait phases
         if k == 555:
@@ -640,6 +640,8 @@ def test_the_compiled_sample_step_gives_what_the_python_steps_gave_to_the_bit(
     n_outputs = 0
     for k, js in enumerate(joints):
         stance = dict(rolling_walk.stance[k])
+        if 300 <= k < 306:  # no foot in stance while the logged velocities are missing: which one counts decides
+            stance = dict.fromkeys(stance, False)
         if rng.random() < 0.05:  # a contact flicker
             foot = rng.choice(list(stance))
             stance[foot] = not stance[foot]
@@ -658,7 +660,7 @@ def test_the_compiled_sample_step_gives_what_the_python_steps_gave_to_the_bit(
             for field in ("stamp_s", "base_p_feet", "stance", "contiguous", "world_R_base", "q"):
                 assert _same(getattr(a, field), getattr(b, field)), (k, field)
         assert compiled.joints_still() == python.joints_still()
-    assert compiled.summary() == python.summary()
+    assert list(compiled.summary().items()) == list(python.summary().items())  # the counters' order too
     s = compiled.summary()
     assert n_outputs > 0.6 * len(joints)
     if logged_velocities and compiled.guard:  # the logged velocity G samples back missing: no output, not a crash

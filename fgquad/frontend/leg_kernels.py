@@ -1,10 +1,12 @@
 """Compiled kernels of the leg velocity (numba, cached on disk).
 
 The per-joint-sample steps of :class:`fgquad.frontend.leg_velocity.LegOdometry`: the
-rolling travel, the per-foot velocities and their fusion. The arithmetic is written in the
-order the float code it replaced had it. Shared helpers (cross product, 3x3 inverse, the
-information-weighted fusion) live in :mod:`fgquad.kernels`; the numpy twins the tests hold
-these kernels to are in ``tests/test_compiled_kernels.py``.
+rolling travel, the differentiator's line, the per-foot velocities and their fusion, and
+(``leg_sample_kernel``) all of them with the chain kinematics in one call. The arithmetic is
+written in the order the float code it replaced had it. Shared helpers (cross product, 3x3
+inverse, the information-weighted fusion) live in :mod:`fgquad.kernels`; the numpy twins the
+tests hold these kernels to are in ``tests/test_compiled_kernels.py``, and
+``tests/test_leg_odometry.py`` holds ``leg_sample_kernel`` to the Python path it replaces.
 """
 
 from __future__ import annotations
@@ -242,9 +244,7 @@ def leg_sample_kernel(
         if count < 1 + guard:
             return 1, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
         at = (pushed - 1 - guard) % H
-        if not ring_has_qd[at]:
-            return 3, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
-        qd = ring_qd[at].copy()
+        qd = ring_qd[at].copy()  # read below only if the sample had one (ring_has_qd)
         qd_var, need = qd_var_logged, 1
     else:
         if count < n_diff + guard:
@@ -259,6 +259,8 @@ def leg_sample_kernel(
             m += 1
     if m == 0:
         return 2, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
+    if has_qd and not ring_has_qd[at]:
+        return 3, anchors, stance_now, feet, v, cov, per_v, per_cov, 0.0
     feet = np.empty(m, np.int64)
     m = 0
     for i in range(F):

@@ -302,9 +302,9 @@ class LegOdometry:
         # the Jacobian method on the compiled chains with the differentiator's line (the defaults) runs every step of a
         # sample in one compiled call (_update_compiled), its history in rings; any other setting, the Python path
         self._compiled = self.method == "jacobian" and self._chains is not None and self.diff.order == 1
-        H = self._history.maxlen
+        H = self._history.maxlen if self._compiled else 1
         n_leg = len(self._cols_list[0])
-        self._rings = (
+        self._rings = (  # stamps, q, contact points, Jacobians, up, ω, stance, logged q̇ and whether there was one
             self._ring_t, self._ring_q, np.zeros((H, n_feet, 3)), np.zeros((H, n_feet, n_leg, 6)), np.zeros((H, 3)),
             np.zeros((H, 3)), np.zeros((H, n_feet), dtype=np.bool_), np.zeros((H, robot.nq)), np.zeros(H, dtype=np.bool_),
         )
@@ -325,10 +325,8 @@ class LegOdometry:
                      self._no_roll, self.radius, 0.01)  # fmt: skip
         feet = np.zeros(1, dtype=np.int64)
         if self._compiled:  # on copies of the state: the warm-up leaves none behind
-            rings = tuple(r.copy() for r in self._rings)
-            for k, stamp in enumerate((0.0, 0.01)):
-                self._sample_kernel(stamp, q, np.zeros(3), _UP.copy(), np.array(stance), None, k == 0, rings,
-                                    self._counts.copy(), self._run_array.copy(), self._rolled_array.copy())  # fmt: skip
+            self._sample_kernel(0.0, q, np.zeros(3), _UP.copy(), np.array(stance), None, True, tuple(r.copy() for r in self._rings),
+                                self._counts.copy(), self._run_array.copy(), self._rolled_array.copy())  # fmt: skip
         if self.method == "jacobian":
             jacobian_velocity_kernel(feet, b.jac, b.contact, b.up, self.radius, self.rolling, self._cols_array, q, b.omega, 1.0, 1.0, 1.0)
             slope_derivative_kernel(np.arange(2.0), np.zeros((2, self.robot.nq)), 1, 2, 0)
@@ -395,31 +393,10 @@ class LegOdometry:
         self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
         q: np.ndarray | None = None,
     ) -> _Sample | None:
-        t = float(joints.stamp_s)
-        positions = np.asarray(joints.positions, float)
-        omega = np.asarray(base_omega, float)
-        if not (all_finite(positions) and all_finite(omega) and math.isfinite(t)):
-            self._counters["rejected_nonfinite"] += 1
+        admitted = self._admit(joints, base_omega, world_R_base, q)
+        if admitted is None:
             return None
-        if self._last_stamp is not None and t <= self._last_stamp:
-            self._counters["rejected_stamp"] += 1
-            return None
-        omega_list = omega.tolist()
-        if self._is_frozen(t, positions, omega_list):
-            self._counters["frozen_samples"] += 1
-            self._last_stamp = t
-            return None
-        if self._last_stamp is not None and t - self._last_stamp > self.max_gap_s:
-            self._counters["joint_gaps"] += 1
-            self._restart = True
-        self._last_stamp = t
-        if q is None:
-            q = self.robot.q_from_named(joints.names, positions)
-        qd = None
-        if joints.velocities is not None and all_finite(joints.velocities):
-            qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
-        R = None if world_R_base is None else np.asarray(world_R_base, float)
-        up = _UP if R is None else R[2].copy()  # = world_R_baseᵀ e_z
+        t, q, omega, qd, R, up = admitted
         stance_mask = [bool(stance.get(f, False)) for f in self.foot_names]
         sample = self._kinematics(t, q, omega.copy(), up, stance_mask, qd)
         sample.world_R_base = R
@@ -446,12 +423,12 @@ class LegOdometry:
             self.last_sample = KinematicSample(at.stamp_s, at.anchors, stance_now, len(self._history) > G + 1, at.world_R_base, at.q)
         return sample
 
-    def _update_compiled(
-        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
-        q: np.ndarray | None,
-    ) -> LegVelocity | None:
-        """:meth:`_accept` and :meth:`_jacobian_velocity` with every per-sample step in one compiled call
-        (``leg_kernels.leg_sample_kernel``), on the same checks and with the same results."""
+    def _admit(
+        self, joints: JointState, base_omega: np.ndarray, world_R_base: np.ndarray | None, q: np.ndarray | None
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray] | None:
+        """The checks a joint sample passes before its kinematics (finite, later than the last, encoders not frozen; a
+        gap restarts the history): (t, q, ω, logged q̇ or None, world_R_base or None, world up in the base frame), or
+        None when rejected (counted)."""
         t = float(joints.stamp_s)
         positions = np.asarray(joints.positions, float)
         omega = np.asarray(base_omega, float)
@@ -476,6 +453,18 @@ class LegOdometry:
             qd = self.robot.q_from_named(joints.names, np.asarray(joints.velocities, float))
         R = None if world_R_base is None else np.asarray(world_R_base, float)
         up = _UP if R is None else R[2].copy()  # = world_R_baseᵀ e_z
+        return t, q, omega, qd, R, up
+
+    def _update_compiled(
+        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
+        q: np.ndarray | None,
+    ) -> LegVelocity | None:
+        """:meth:`_accept` and :meth:`_jacobian_velocity` with every per-sample step in one compiled call
+        (``leg_kernels.leg_sample_kernel``), on the same checks (:meth:`_admit`) and with the same results."""
+        admitted = self._admit(joints, base_omega, world_R_base, q)
+        if admitted is None:
+            return None
+        t, q, omega, qd, R, up = admitted
         restart, self._restart = self._restart, False
         if restart:
             self._counters["history_restarts"] += 1
@@ -596,9 +585,6 @@ class LegOdometry:
                 self._counters["warming_up"] += 1
                 return None
             at = hist[-1 - G]
-            if at.qd is None:  # the sample G back had no finite logged velocities
-                self._counters["no_logged_velocity"] += 1
-                return None
             qd, qd_var, need = at.qd, self.sigma_qd**2, 1
         else:
             n = self.diff.window
@@ -618,6 +604,9 @@ class LegOdometry:
         feet = [i for i, r in enumerate(self._run) if r >= min_run]
         if not feet:
             self._counters["no_stance"] += 1
+            return None
+        if qd is None:  # the sample G back had no finite logged velocities
+            self._counters["no_logged_velocity"] += 1
             return None
         v, cov, per_v, per_cov = jacobian_velocity_kernel(
             np.array(feet, dtype=np.int64), at.jac, at.contact, at.up, self.radius, self.rolling, self._cols_array,

@@ -8,6 +8,7 @@ what it did with the arithmetic written out in place. Scalars go in and out as f
 (tuples, row-major for matrices): no allocation on the per-sample paths.
 :mod:`fgquad.geometry` runs the same functions as plain Python (``.py_func``) for code on
 floats outside the kernels. ``tests/test_compiled_kernels.py`` holds each to a numpy twin.
+The kernels' ring buffers (rows ``(head + k) % C``, ``at`` = [head, count]) grow by :func:`grown_rings`.
 """
 
 from __future__ import annotations
@@ -16,6 +17,19 @@ import math
 
 import numpy as np
 from numba import njit
+
+
+def grown_rings(at: np.ndarray, *rings: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Ring buffers sharing one ``at`` = [head row, count], each copied oldest row first into one twice as long;
+    ``at``'s head set to 0 to match."""
+    head, count = int(at[0]), int(at[1])
+    out = []
+    for ring in rings:
+        grown = np.zeros((2 * len(ring), *ring.shape[1:]), dtype=ring.dtype)
+        grown[:count] = ring[(head + np.arange(count)) % len(ring)]
+        out.append(grown)
+    at[0] = 0
+    return tuple(out)
 
 
 @njit(cache=True, inline="always")

@@ -549,7 +549,8 @@ def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n
     feet level to the bit now and then, and the rate raised tenfold halfway (more samples in the velocity window
     than the ring holds, the ring grown with its head mid-buffer); without jitter the stamps are exact binary
     fractions, so a sample falls exactly on the window's edge: every state equal with ``==``."""
-    from fgquad.frontend.contact_kernels import K_CONTACT, K_SIZE, K_VZ, K_X, K_Y, K_Z, grown_ring, kinematic_contacts
+    from fgquad.frontend.contact_kernels import K_CONTACT, K_SIZE, K_VZ, K_X, K_Y, K_Z, kinematic_contacts
+    from fgquad.kernels import grown_rings
 
     rng = np.random.default_rng(n_feet)
     tol = (0.02, 0.03, 0.3, 0.3)
@@ -574,7 +575,7 @@ def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n
         wx, wy = rng.normal(0.0, 0.5, 2)
         if ring_at[1] == len(ring_t):
             assert k < 1500 or ring_at[0] != 0 or len(ring_t) > 16  # grown with its head mid-buffer at the rate switch
-            ring_t, ring_z = grown_ring(ring_t, ring_z, ring_at)
+            ring_t, ring_z = grown_rings(ring_at, ring_t, ring_z)
         sizes.add(len(ring_t))
         ok = kinematic_contacts(kin, ring_t, ring_z, ring_at, t, p, support, wx, wy, window_s, *tol)
         assert ok == twin.step(t, p, support.tolist(), wx, wy)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgquad.estimators.ekf_kernels import past_velocity_kernel, remember_kernel
+from fgquad.kernels import grown_rings
 
 
 class VelocityHistory:
@@ -40,7 +41,7 @@ class VelocityHistory:
         """The ring (stamps, R̂ᵀ v̂, gyro samples, [head, count]) with room for one more sample, for a kernel
         that appends to it (``remember_kernel``, which ``ekf_kernels.imu_step_kernel`` calls)."""
         if self._at[1] == len(self._t):
-            self._grow()
+            self._t, self._h, self._w = grown_rings(self._at, self._t, self._h, self._w)
         return self._t, self._h, self._w, self._at
 
     def body_velocity_at(self, stamp_s: float, gyro_bias: np.ndarray, lever: np.ndarray) -> list[float] | None:
@@ -63,11 +64,3 @@ class VelocityHistory:
         out.history_s = self.history_s
         out._t, out._h, out._w, out._at = self._t.copy(), self._h.copy(), self._w.copy(), self._at.copy()
         return out
-
-    def _grow(self) -> None:
-        head, count = int(self._at[0]), int(self._at[1])
-        rows = (head + np.arange(count)) % len(self._t)
-        t, h, w = np.zeros(2 * len(self._t)), np.zeros((2 * len(self._t), 3)), np.zeros((2 * len(self._t), 3))
-        t[:count], h[:count], w[:count] = self._t[rows], self._h[rows], self._w[rows]
-        self._t, self._h, self._w = t, h, w
-        self._at[0] = 0

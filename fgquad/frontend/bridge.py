@@ -36,6 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from fgquad.frontend import yaw_kernels as yk
+from fgquad.kernels import grown_rings
 
 RIGID_TOL_M = 0.005  # a stance pair whose length drifts further from its reference is not world-fixed [m]
 HOLD_WINDOW_S = 0.1  # the anchored yaw's rate over this long runs on between stances [s]
@@ -89,7 +90,7 @@ class StanceYaw:
             self._pairs = yk.foot_pairs(n_feet)
             self._refs = np.zeros((len(self._pairs[0]), 7))
         if self._ring_at[1] >= len(self._ring) - 1:
-            self._ring = yk.grown_ring(self._ring, self._ring_at)
+            (self._ring,) = grown_rings(self._ring_at, self._ring)
         return self._s, self._refs, self._pairs[0], self._pairs[1], self._ring, self._ring_at
 
 

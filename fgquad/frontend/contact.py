@@ -66,7 +66,6 @@ from fgquad.frontend.contact_kernels import (
     K_SIZE,
     K_X,
     K_Z,
-    grown_ring,
     kinematic_contacts,
 )
 from fgquad.frontend.contact_modes import (
@@ -81,6 +80,7 @@ from fgquad.frontend.contact_modes import (
     FootContact,
     classify,
 )
+from fgquad.kernels import grown_rings
 from fgquad.measurements import FootForce, GaitPlan
 
 __all__ = ["ContactDetector", "ContactMode", "FootContact", "make_contact_detector"]
@@ -314,7 +314,7 @@ class ContactDetector:
         if not (math.isfinite(wx) and math.isfinite(wy)):
             wx, wy = 0.0, 0.0
         if self._ring_at[1] == len(self._ring_t):
-            self._ring_t, self._ring_z = grown_ring(self._ring_t, self._ring_z, self._ring_at)
+            self._ring_t, self._ring_z = grown_rings(self._ring_at, self._ring_t, self._ring_z)
         if not kinematic_contacts(self._kin, self._ring_t, self._ring_z, self._ring_at, t, p, self._support, wx, wy,
                                   self.kin_velocity_window_s, self.kin_height_tol_m, self.kin_height_off_m,
                                   self.kin_velocity_tol_mps, self.kin_rise_off_mps):

@@ -11,7 +11,7 @@ State (``kin``, float64, (F, :data:`K_SIZE`)): the foot's base-frame position ``
 ``K_CONTACT`` (1.0: in contact by kinematics). The feet's heights over the window are a
 ring buffer shared by all feet (every joint sample gives every foot): ``ring_t`` (C,) the
 stamps, ``ring_z`` (C, F) the heights, ``ring_at`` (head row, count); the caller grows it
-(:func:`grown_ring`) before it fills.
+(:func:`fgquad.kernels.grown_rings`) before it fills.
 """
 
 from __future__ import annotations
@@ -21,16 +21,6 @@ from numba import njit
 
 K_X, K_Y, K_Z, K_VZ, K_CONTACT = 0, 1, 2, 3, 4
 K_SIZE = 5
-
-
-def grown_ring(ring_t: np.ndarray, ring_z: np.ndarray, ring_at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The ring's rows oldest first in one twice as large; ``ring_at`` set to match."""
-    head, count = int(ring_at[0]), int(ring_at[1])
-    rows = (head + np.arange(count)) % len(ring_t)
-    t, z = np.zeros(2 * len(ring_t)), np.zeros((2 * len(ring_t), ring_z.shape[1]))
-    t[:count], z[:count] = ring_t[rows], ring_z[rows]
-    ring_at[0] = 0
-    return t, z
 
 
 @njit(cache=True)

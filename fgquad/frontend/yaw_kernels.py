@@ -17,7 +17,7 @@ The references (``refs``, (P, 7), one row per foot pair i < j in ``pair_i``/``pa
 insertion number, the reference vector (3), its length, the reference yaw minus the offset. The
 pairs' yaws are averaged in the order their references were made, as the dict the Python kept
 them in iterated. The anchored yaws (``ring``, (C, 2): stamp, yaw; ``ring_at``: first row, count)
-are a ring buffer; the caller grows it (:func:`grown_ring`) before it can fill.
+are a ring buffer; the caller grows it (:func:`fgquad.kernels.grown_rings`) before it can fill.
 """
 
 from __future__ import annotations
@@ -46,15 +46,6 @@ def foot_pairs(n_feet: int) -> tuple[np.ndarray, np.ndarray]:
     """(i, j) of every foot pair i < j, in lexicographic order (the order references are made in)."""
     pairs = [(i, j) for i in range(n_feet) for j in range(i + 1, n_feet)]
     return np.array([p[0] for p in pairs], dtype=np.int64), np.array([p[1] for p in pairs], dtype=np.int64)
-
-
-def grown_ring(ring: np.ndarray, ring_at: np.ndarray) -> np.ndarray:
-    """The ring's rows oldest first in one twice as large; ``ring_at`` set to match."""
-    head, count = int(ring_at[0]), int(ring_at[1])
-    out = np.zeros((2 * len(ring), 2))
-    out[:count] = ring[(head + np.arange(count)) % len(ring)]
-    ring_at[0] = 0
-    return out
 
 
 @njit(cache=True)

@@ -370,41 +370,25 @@ class LegOdometryEkf:
             return None
         prev = self._imu
         dt = sample.stamp_s - prev.stamp_s
-        if self._heading_before_gap is None:  # the usual case: 1.-3. in one compiled call
-            f = self.filter
-            f.p, f.v, f.R, f.P, finite, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = imu_step_kernel(
-                f.p, f.v, f.R, f.b_a, f.b_g, f.P, f.g, f.process_noise(dt), prev.imu_omega, prev.imu_f, sample.imu_omega,
-                sample.imu_f, dt, self.delay_compensation, *self._history.buffers(), sample.stamp_s, self._history.history_s,
-                self._gyro_sum, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B,
-            )
-            self._imu, self._dt = sample, dt
-            self._gyro_n += 1
-            self._counters["imu_samples"] += 1
-            if finite:
-                return self._estimate(sample.stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
-            self._counters["diverged_restarts"] += 1
-            self._restart_from_last_output()
-            return self._output(sample.stamp_s)
-        # the IMU is back after the legs bridged a stall
-        self.filter.predict(prev.imu_omega, prev.imu_f, sample.imu_omega, sample.imu_f, dt)
+        f = self.filter  # 1.-3. in one compiled call
+        f.p, f.v, f.R, f.P, finite, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov = imu_step_kernel(
+            f.p, f.v, f.R, f.b_a, f.b_g, f.P, f.g, f.process_noise(dt), prev.imu_omega, prev.imu_f, sample.imu_omega,
+            sample.imu_f, dt, self.delay_compensation, *self._history.buffers(), sample.stamp_s, self._history.history_s,
+            self._gyro_sum, self.base_R_imu, self._B_is_identity, self.base_p_imu, self._lever_skew_B,
+        )  # the history's R̂ᵀ v̂ keeps the gyro sample raw: the bias is taken out at lookup (it moves slowly)
         self._imu, self._dt = sample, dt
-        self._end_gap()
-        finite = self.filter.is_finite()
-        if self.delay_compensation:
-            self._remember_velocity(sample.stamp_s, sample.imu_omega)
-        self._gyro_sum += sample.imu_omega
         self._gyro_n += 1
         self._counters["imu_samples"] += 1
+        bridged = self._heading_before_gap is not None
+        if bridged:  # the IMU is back after the legs bridged a stall: P changes, the output is made again from it
+            self._end_gap()
+            finite = f.is_finite()
         if not finite:
             self._counters["diverged_restarts"] += 1
             self._restart_from_last_output()
-        return self._output(sample.stamp_s)
-
-    def _remember_velocity(self, stamp_s: float, imu_omega: np.ndarray) -> None:
-        """R̂ᵀ v̂ and the gyro sample now: a delayed leg velocity is compared with the base velocity of its own
-        time, the lever arm taken at that time too (:meth:`_past_body_velocity`)."""
-        f = self.filter
-        self._history.remember(stamp_s, f.R, f.v, imu_omega)  # the bias is taken out at lookup (it moves slowly)
+        if bridged or not finite:
+            return self._output(sample.stamp_s)
+        return self._estimate(sample.stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
 
     def _on_bridge(self, sample: LegSample) -> StateEstimate | None:
         """2'. The IMU has stalled: leg odometry carries the state to the sample's stamp.

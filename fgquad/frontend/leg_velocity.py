@@ -472,7 +472,6 @@ class LegOdometry:
             t, q, omega, up, np.array([bool(stance.get(f, False)) for f in self.foot_names]), qd, restart, self._rings,
             self._counts, self._run_array, self._rolled_array,
         )
-        self._pushed = int(self._counts[0])
         self._remember_still(t, q)
         self.base_p_feet = anchors
         recent = self._recent

@@ -649,7 +649,7 @@ def test_the_compiled_velocity_history_gives_what_the_deque_gave_to_the_bit(rng,
 @pytest.mark.parametrize("remember", [True, False])
 def test_the_fused_imu_step_is_the_prediction_the_history_and_the_output_in_turn(rng, B: np.ndarray, remember: bool) -> None:
     """``imu_step_kernel`` gives, to the bit, what the filter's ``predict``, ``VelocityHistory.remember`` and
-    ``output_kernel`` give called one after the other (the ekf's path after an IMU stall still calls them so)."""
+    ``output_kernel`` give called one after the other."""
     from fgquad.estimators.velocity_history import VelocityHistory
 
     base_p_imu = rng.normal(0.0, 0.05, 3)

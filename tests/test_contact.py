@@ -10,6 +10,7 @@ helpers are the benchmark's (benchmarks/contact_accuracy.py).
 from __future__ import annotations
 
 import importlib.util
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -588,3 +589,150 @@ def test_the_compiled_kinematic_fallback_gives_what_the_python_gave_to_the_bit(n
     if n_feet > 1:  # both hystereses exercised
         assert 0.2 * 3000 * n_feet < n_in_contact < 0.9 * 3000 * n_feet
     assert len(sizes) > 1  # the ring grew
+
+
+# ----------------------------------------------------------------------------- the compiled machine against its twin
+
+
+def _twin_stream(rng: np.random.Generator, feet: tuple[str, ...], duration_s: float, plan: str, faults: dict[str, str],
+                 exact: bool = False):
+    """A trot-like stream for ``feet``, standing for its first 1.5 s: force readings at 200 Hz per foot (256 Hz, on exact binary fractions, when
+    ``exact``) (with noise, bounces after touchdown, NaN
+    and unknown-foot readings now and then), a gait plan at 100 Hz (``plan``: "none", "always", or "gappy": absent
+    for 0.5 s every 2 s, past its timeout), joint samples at 100 Hz (the swing feet raised; a non-finite row, a
+    wrong shape and a missing or NaN rate now and then; neither for 0.6 s from 8 s), and queries at the joint
+    samples and between them.
+    With ``exact``, the plan and the joints come at 128 Hz on exact binary fractions too.
+    ``faults``: foot -> "dead" (never reads), "stuck" (loaded throughout from 3 s), "stuck0" (loaded throughout), "frozen" (one
+    exact value from 6.5 s to 9 s), "dropout" (no reading from 7.5 s to 8.5 s) or "offset" (every reading shifted by 40 units)."""
+    n = len(feet)
+    phase = rng.integers(0, 8, n) / 8.0 if exact else rng.uniform(0.0, 1.0, n)
+    period = 0.5 if exact else rng.uniform(0.3, 0.6)  # exact: the plan's phases on multiples of 1/32, its edges too
+    base = np.column_stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.2, 0.2, n), np.full(n, -0.3)])
+    events: list[tuple[float, int, Any]] = []  # (stamp, order, item)
+
+    def stance_and_phase(t: float, i: int) -> tuple[bool, float]:
+        if t < 1.5:  # standing at first
+            return True, 0.5
+        x = (t / period + phase[i]) % 1.0
+        return x < 0.5, (x / 0.5) % 1.0
+
+    rate = 256.0 if exact else 200.0
+    for k in range(int(duration_s * rate)):
+        t = k / rate + (0.0 if exact else rng.uniform(0.0, 1e-4))
+        for i, foot in enumerate(feet):
+            fault = faults.get(foot)
+            if fault == "dead" or (fault == "dropout" and 7.5 <= t < 8.5):
+                continue
+            stance, ph = stance_and_phase(t + rng.normal(0.0, 0.01), i)  # the sensor leads or lags the plan
+            value = (200.0 if stance else 5.0) + rng.normal(0.0, 8.0)
+            if stance and ph < 0.08 and rng.random() < 0.3:
+                value = 30.0  # a bounce after touchdown, inside the hysteresis band
+            if fault == "stuck" and t >= 3.0:
+                value = 210.0 + rng.normal(0.0, 3.0)
+            if fault == "stuck0":
+                value = 210.0 + rng.normal(0.0, 3.0)
+            if fault == "frozen" and 6.5 <= t < 9.0:
+                value = 123.25
+            if fault == "offset":
+                value += 40.0
+            if rng.random() < 0.002:
+                value = math.nan
+            events.append((t, 0, FootForce(t, foot, value)))
+        if rng.random() < 0.001:
+            events.append((t, 0, FootForce(t, "nobody", 100.0)))
+    rate /= 2.0
+    for k in range(int(duration_s * rate)):
+        t = k / rate + (0.0 if exact else 0.003)
+        events.append((t + (0.0 if exact else rng.uniform(0.0, 0.01)), 3, ("query", None, None, None)))
+        if 8.0 <= t < 8.6:
+            continue  # no plan, no joints: the kinematics too old to fall back on
+        if plan == "always" or (plan == "gappy" and t % 2.0 < 1.5):
+            s_p = [stance_and_phase(t, i) for i in range(n)]
+            order = rng.permutation(n)
+            events.append((t, 1, GaitPlan(t, tuple(feet[i] for i in order), np.array([s_p[i][0] for i in order]),
+                                          np.array([s_p[i][1] for i in order]))))  # fmt: skip
+        p = base + rng.normal(0.0, 0.002, base.shape)
+        for i in range(n):
+            stance, ph = stance_and_phase(t, i)
+            if not stance:
+                p[i, 2] += 0.06 * math.sin(math.pi * ph)
+        if rng.random() < 0.01:
+            p[rng.integers(n), rng.integers(3)] = math.nan
+        if rng.random() < 0.005:
+            p = p[:, :2]
+        omega = None if rng.random() < 0.05 else rng.normal(0.0, 0.5, 3)
+        if omega is not None and rng.random() < 0.02:
+            omega[0] = math.nan
+        events.append((t, 2, ("joints", t, p, omega)))
+    events.sort(key=lambda e: (e[0], e[1]))
+    return events
+
+
+def test_the_compiled_machine_gives_what_the_python_gave_to_the_bit() -> None:
+    """Random trot-like streams through the compiled detector and its plain-Python twin (``tests/contact_twin.py``,
+    the machine before it ran compiled): 1-4 feet; no plan, a plan, a plan with gaps past its timeout; configured and
+    learnt thresholds; dead, stuck, frozen, dropping-out and offset sensors; NaN readings, unknown feet, bad joint
+    rows. Every query's contacts and ``changed()``, and at the end every counter, are equal with ``==``; over all the
+    streams every mode, every implausibility reason and every fallback kind occurs."""
+    from contact_twin import PythonContactDetector
+
+    names = ("FL", "FR", "RL", "RR")
+    cases = [
+        (1, "none", {}, False), (1, "always", {}, False), (2, "none", {"FR": "dead"}, False),
+        (2, "gappy", {"FL": "dropout"}, True), (3, "none", {"FR": "stuck"}, False), (3, "always", {"RL": "frozen"}, False),
+        (4, "gappy", {"FL": "frozen", "RR": "dead"}, False), (4, "none", {"FL": "dropout", "FR": "frozen"}, True),
+        (4, "always", {"RL": "stuck", "RR": "offset"}, True), (4, "none", {"FR": "dead", "RL": "stuck"}, False),
+        (4, "gappy", {}, True), (4, "none", {"RR": "offset"}, True), (1, "always", {"FL": "frozen"}, False),
+        (3, "none", {"RL": "stuck"}, False), (4, "none", {"FR": "stuck", "RR": "dropout"}, True),
+        (2, "always", {"FR": "stuck0"}, False), (3, "gappy", {"FL": "stuck0"}, False),
+        (4, "none", {"FL": "frozen", "RL": "dropout"}, False),
+    ]  # fmt: skip
+    modes, reasons, fallbacks, calibrated, standing = set(), set(), set(), 0, 0
+    for seed, (n, plan, faults, auto) in enumerate(cases):
+        rng = np.random.default_rng(seed)
+        feet = names[:n]
+        exact = seed % 2 == 1  # ties on the persistence, debounce, episode and timeout edges
+        kwargs: dict[str, Any] = {
+            "auto_thresholds": auto, "sensor_timeout_s": 39 / 128 if exact else 0.25,
+            "joints_timeout_s": 26 / 128 if exact else 0.2, "plan_timeout_s": 26 / 128 if exact else 0.2, "stuck_min_s": (0.3, 1.0, 2.5)[seed % 3],
+            "frozen_s": (1.0, 0.5)[seed % 4 == 0], "calibration": {"window_s": 2.0, "update_every_s": 0.5},
+            "mid_phase_persistence_s": 10 / 256 if exact else 0.04, "debounce_s": 2 / 256 if exact else 0.005,
+            "min_episode_s": 20 / 256 if exact else 0.08, "edge_fraction": 0.25 if exact else 0.2,
+        }  # fmt: skip
+        new = ContactDetector(list(feet), [50.0] * n, [25.0] * n, **kwargs)
+        twin = PythonContactDetector(list(feet), [50.0] * n, [25.0] * n, **kwargs)
+        n_queries = 0
+        for t, _, item in _twin_stream(rng, feet, 12.0, plan, faults, exact):
+            if isinstance(item, FootForce):
+                new.on_force(item)
+                twin.on_force(item)
+            elif isinstance(item, GaitPlan):
+                new.on_plan(item)
+                twin.on_plan(item)
+            elif item[0] == "joints":
+                new.on_joints(item[1], item[2], item[3])
+                twin.on_joints(item[1], item[2], item[3])
+            else:
+                assert new.contacts(t) == twin.contacts(t), (seed, t)
+                assert new.changed() == twin.changed()
+                n_queries += 1
+        assert n_queries > 1000
+        s = new.summary()
+        assert s["mode_samples"] == dict(twin._mode_samples) and s["mode_entries"] == dict(twin._mode_entries)
+        assert s["implausible"] == {k: dict(c) for k, c in twin._implausible.items()}
+        assert s["fallbacks"] == {k: dict(c) for k, c in twin._fallbacks.items()}
+        assert new._fallback_s == twin._fallback_s
+        assert (s["touchdowns"], s["liftoffs"], s["standing_levels"]) == (twin._touchdowns, twin._liftoffs, twin._standing_levels)
+        assert (s["rejected_nonfinite_force"], s["unknown_feet"]) == (twin.rejected_nonfinite, twin.unknown_feet) != (0, 0)
+        assert new.thresholds() == {f.name: (f.on, f.off) for f in twin._feet}
+        assert s["calibrated_at_s"] == {f.name: f.calibrated_at_s for f in twin._feet}
+        modes |= set(s["mode_samples"])
+        reasons |= {r for c in s["implausible"].values() for r in c}
+        fallbacks |= {k for c in s["fallbacks"].values() for k in c}
+        calibrated += sum(v is not None for v in s["calibrated_at_s"].values())
+        standing += s["standing_levels"]
+    assert modes == {m.value for m in ContactMode}
+    assert reasons == {"missing", "stuck", "frozen"}
+    assert fallbacks == {"plan", "kinematics", "none"}
+    assert calibrated > 0 and standing > 0

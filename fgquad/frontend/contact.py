@@ -62,24 +62,49 @@ from fgquad.config import FgquadConfig
 from fgquad.errors import ConfigError
 from fgquad.frontend.contact_calibration import ThresholdCalibrator
 from fgquad.frontend.contact_kernels import (
-    K_CONTACT,
+    FALLBACK_CHANGED,
+    FALLBACKS,
+    G_FIRST_S,
+    G_SIZE,
     K_SIZE,
     K_X,
     K_Z,
+    N_MODES,
+    OUT_CHANGED,
+    P_SIZE,
+    REASON_CHANGED,
+    REASONS,
+    S_CONFIDENCE,
+    S_DEBOUNCED_SINCE,
+    S_DISAGREE_SINCE,
+    S_EVAL_S,
+    S_FALLBACK,
+    S_FROZEN_SINCE,
+    S_FROZEN_VALUE,
+    S_IN_CONTACT,
+    S_LAST_TRANSITION,
+    S_LOADED_SINCE,
+    S_MODE,
+    S_OFF,
+    S_ON,
+    S_PLAN,
+    S_PLAN_S,
+    S_RAW_SINCE,
+    S_REASON,
+    S_SIZE,
+    S_SOURCE,
+    S_VALUE,
+    S_VALUE_S,
+    SOURCES,
+    evaluate,
+    force_reading,
+    joint_sample,
     kinematic_contacts,
+    plan_sample,
+    sensor_reading,
+    stale_feet,
 )
-from fgquad.frontend.contact_modes import (
-    CONFIDENCE_AGREE,
-    CONFIDENCE_EDGE,
-    CONFIDENCE_KINEMATICS,
-    CONFIDENCE_MID_PHASE,
-    CONFIDENCE_PLAN_ONLY,
-    CONFIDENCE_UNAVAILABLE,
-    EDGE_MODES,
-    ContactMode,
-    FootContact,
-    classify,
-)
+from fgquad.frontend.contact_modes import ContactMode, FootContact
 from fgquad.kernels import grown_rings
 from fgquad.measurements import FootForce, GaitPlan
 
@@ -87,58 +112,33 @@ __all__ = ["ContactDetector", "ContactMode", "FootContact", "make_contact_detect
 
 log = logging.getLogger(__name__)
 
-_EPS_S = 1e-6  # stamps are rounded to nanoseconds: durations compare with a tolerance
+_MODES = tuple(ContactMode)  # by the kernels' mode code
+assert len(_MODES) == N_MODES
 
 
 @dataclass(slots=True)
 class _Foot:
-    """The state of one foot's machine."""
+    """What one foot's machine keeps in Python; its numbers are the detector's state row ``index``
+    (:mod:`fgquad.frontend.contact_kernels`)."""
 
     name: str
-    on: float  # thresholds in use [raw units]: the configured ones until calibrated
-    off: float
+    index: int
     calibrator: ThresholdCalibrator | None
     calibrated_at_s: float | None = None
-    # 1. sensor
-    value: float = math.nan
-    value_s: float = -math.inf  # stamp of the last finite reading
-    raw: bool = False  # hysteresis state
-    raw_since_s: float = -math.inf  # when `raw` last changed
-    debounced: bool = False
-    debounced_since_s: float = -math.inf  # when `debounced` last changed
-    loaded_since_s: float | None = None  # raw-loaded without a break since
-    # 2. plan
-    plan_stance: bool | None = None
-    plan_phase: float = 0.0
-    plan_s: float = -math.inf
-    plan_transitions: int = 0
-    disagree_since_s: float | None = None
-    # 4. plausibility
-    transitions: int = 0  # sensor (raw) transitions
-    last_transition_s: float = -math.inf
-    snap_plan: int = 0  # plan_transitions at the last own transition
-    snap_others: tuple[int, ...] = ()  # every foot's transitions at the last own transition
-    frozen_value: float = math.nan
-    frozen_since_s: float = -math.inf
-    frozen_snap: tuple[int, int] = (0, 0)  # (plan transitions, other feet's transitions) when the value last changed
-    stuck: bool = False
-    transitions_since_stuck: int = 0
-    reason: str | None = None  # why the sensor is implausible now
-    # kinematics: in the detector's arrays (:mod:`fgquad.frontend.contact_kernels`), row ``index``
-    index: int = 0
-    kin_seen: int = 0  # the joint samples the last evaluation had seen (fewer than the detector's: kinematics changed since)
-    # output
-    out: FootContact | None = None
-    fallback: str | None = None
+    reason: str | None = None  # why the sensor is implausible now (the state's reason code, by name)
+    fallback: str | None = None  # what replaces it (the state's fallback code, by name)
     fallback_since_s: float = 0.0
-    eval_s: float = -math.inf  # stamp of the last evaluation
+    out: FootContact | None = None  # the state's output columns, as the estimators read them
 
 
 class ContactDetector:
     """Contact per foot from foot sensors, the gait plan and (as a fallback) kinematics.
 
     Construct it with plain values (use :func:`make_contact_detector` for a config);
-    feed it measurements in time order; read :meth:`contacts`.
+    feed it measurements in time order; read :meth:`contacts`. The machine runs compiled
+    (:mod:`fgquad.frontend.contact_kernels`): every foot's state is a row of arrays, and
+    what changes by name (the output's ``FootContact``, the log, the counters) is made here
+    from the flags a step returns.
 
     Args:
         feet: foot names, as the measurements call them; ``on_joints`` rows follow this order.
@@ -209,32 +209,46 @@ class ContactDetector:
         self.kin_rise_off_mps = float(kin_rise_off_mps)
         self.kin_velocity_window_s = float(kin_velocity_window_s)
         self.joints_timeout_s = float(joints_timeout_s)
+        self._params = np.array([  # contact_kernels.P_*, in order
+            self.edge_fraction, self.mid_phase_persistence_s, self.debounce_s, self.min_episode_s, self.plan_timeout_s,
+            self.frozen_s, self.frozen_tolerance, self.stuck_transitions, self.stuck_min_s, self.recover_transitions,
+            self.sensor_timeout_s, self.joints_timeout_s,
+        ])
+        assert self._params.shape == (P_SIZE,)
         cal = dict(calibration or {})
         self._feet = [
-            _Foot(name, float(on), float(off), ThresholdCalibrator(**cal) if self.auto_thresholds else None, index=i)
-            for i, (name, on, off) in enumerate(zip(self.feet, thresholds_on, thresholds_off))
+            _Foot(name, i, ThresholdCalibrator(**cal) if self.auto_thresholds else None)
+            for i, name in enumerate(self.feet)
         ]
         n_feet = len(self._feet)
+        s = self._s = np.zeros((n_feet, S_SIZE))  # every foot's sensor machine (contact_kernels)
+        s[:, S_ON], s[:, S_OFF] = thresholds_on, thresholds_off
+        s[:, S_VALUE], s[:, S_FROZEN_VALUE] = math.nan, math.nan
+        never = [S_VALUE_S, S_RAW_SINCE, S_DEBOUNCED_SINCE, S_LAST_TRANSITION, S_FROZEN_SINCE, S_PLAN_S, S_EVAL_S]
+        s[:, never] = -math.inf
+        s[:, [S_LOADED_SINCE, S_PLAN, S_DISAGREE_SINCE]] = math.nan
+        s[:, S_MODE], s[:, S_SOURCE] = _MODES.index(ContactMode.SWING), SOURCES.index("sensor")  # unloaded until read
+        self._snap = np.zeros((n_feet, n_feet))  # every foot's transitions at each foot's last own transition
+        self._shared = np.array([math.nan, -math.inf, 0.0])  # contact_kernels.G_*: first stamp, joints' stamp and count
+        assert self._shared.shape == (G_SIZE,)
+        self._flags = np.zeros(n_feet, dtype=np.int64)
         self._kin = np.zeros((n_feet, K_SIZE))  # every foot's kinematic state (contact_kernels)
         self._kin[:, K_X:K_Z + 1] = math.nan
         self._ring_t, self._ring_z, self._ring_at = np.zeros(16), np.zeros((16, n_feet)), np.zeros(2, dtype=np.int64)
-        self._kin_s = -math.inf  # the latest joint sample's stamp
-        self._kin_n = 0  # joint samples taken
         self._support = np.zeros(n_feet, dtype=np.bool_)  # in contact by a source other than kinematics
-        kinematic_contacts(self._kin.copy(), self._ring_t.copy(), self._ring_z.copy(), self._ring_at.copy(), 0.0,
-                           np.zeros((n_feet, 3)), self._support, 0.0, 0.0, 0.02, 0.02, 0.03, 0.3, 0.3)  # compiled now, not on the first sample
+        self._warm_up()
         self._index = {name: i for i, name in enumerate(self.feet)}
-        self._plan_index: dict[tuple[str, ...], list[int | None]] = {}
+        self._plan_index: dict[tuple[str, ...], np.ndarray] = {}
+        self._started = False  # a measurement seen (the first stamp is in the shared state)
         self._standing_check_s = -math.inf
         self._standing_every_s = float(cal.get("update_every_s", 0.5))
-        self._first_s: float | None = None
         self._changed = False
         self._contacts: dict[str, FootContact] = {}
         # counters
         self._fallbacks = {name: Counter() for name in self.feet}
         self._fallback_s = {name: Counter() for name in self.feet}
         self._implausible = {name: Counter() for name in self.feet}
-        self._mode_samples: Counter[str] = Counter()
+        self._mode_samples = np.zeros(N_MODES, dtype=np.int64)  # readings per mode code
         self._mode_entries: Counter[str] = Counter()
         self._touchdowns = 0
         self._liftoffs = 0
@@ -242,8 +256,20 @@ class ContactDetector:
         self.rejected_nonfinite = 0
         self.unknown_feet = 0
         for f in self._feet:
-            f.snap_others = (0,) * len(self._feet)
-            self._publish(f, _agreeing(f.name, False, 0.0, "sensor"), None, 0.0)
+            f.out = self._contacts[f.name] = FootContact(f.name, False, ContactMode.SWING, 0.0, "sensor")
+
+    def _warm_up(self) -> None:
+        """Compile the kernels now, not on the first measurements, on copies of the fresh state."""
+        n = len(self._feet)
+        s, snap, shared, kin, flags = self._s.copy(), self._snap.copy(), self._shared.copy(), self._kin.copy(), self._flags.copy()
+        kinematic_contacts(kin, self._ring_t.copy(), self._ring_z.copy(), self._ring_at.copy(), 0.0, np.zeros((n, 3)),
+                           self._support.copy(), 0.0, 0.0, 0.02, 0.02, 0.03, 0.3, 0.3)  # fmt: skip
+        force_reading(s, snap, shared, kin, 0, 1.0, 0.0, self._params, np.zeros(N_MODES, dtype=np.int64))
+        sensor_reading(s, snap, shared, 0, 1.0, 0.01, self._params)
+        evaluate(s, shared, kin, 0, 0.01, self._params)
+        plan_sample(s, shared, kin, 0.02, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1), self._params, flags)
+        joint_sample(s, shared, kin, 0.03, self._params, flags)
+        stale_feet(s, shared, kin, 0.04, self._params, flags)
 
     # ------------------------------------------------------------------ inputs
 
@@ -258,43 +284,38 @@ class ContactDetector:
             self.rejected_nonfinite += 1
             return
         t = float(m.stamp_s)
-        if self._first_s is None:
-            self._first_s = t
+        self._started = True
         f = self._feet[i]
-        f.value, f.value_s = value, t
-        self._check_frozen(f, t)
-        if f.calibrator is not None and f.reason is None and f.calibrator.add(t, value):
-            f.on, f.off = f.calibrator.thresholds  # type: ignore[misc]
-            if f.calibrated_at_s is None:
-                f.calibrated_at_s = t
-                log.info("foot %s: thresholds calibrated at %.2f s: on %.1f, off %.1f", f.name, t, f.on, f.off)
-        self._update_sensor_state(i, f, t)
-        if f.stuck or not t - max(f.last_transition_s, self._first_s) < self.stuck_min_s:  # else _check_stuck returns at once
-            self._check_stuck(i, f, t)
-        if self.auto_thresholds and t >= self._standing_check_s:
-            self._standing_check_s = t + self._standing_every_s
-            self._check_standing(t)
-        out = self._evaluate(f, t)
-        self._mode_samples[out.mode._value_] += 1
+        if f.calibrator is None:
+            flags = force_reading(self._s, self._snap, self._shared, self._kin, i, value, t, self._params, self._mode_samples)
+        else:  # the thresholds learnt online: the calibrator, the steps, the standing check, the evaluation
+            if f.reason is None and f.calibrator.add(t, value):
+                f_on, f_off = f.calibrator.thresholds  # type: ignore[misc]
+                self._s[i, S_ON], self._s[i, S_OFF] = f_on, f_off
+                if f.calibrated_at_s is None:
+                    f.calibrated_at_s = t
+                    log.info("foot %s: thresholds calibrated at %.2f s: on %.1f, off %.1f", f.name, t, f_on, f_off)
+            sensor_reading(self._s, self._snap, self._shared, i, value, t, self._params)
+            if t >= self._standing_check_s:
+                self._standing_check_s = t + self._standing_every_s
+                self._check_standing(t)
+            flags = evaluate(self._s, self._shared, self._kin, i, t, self._params)
+            self._mode_samples[int(self._s[i, S_MODE])] += 1
+        if flags:
+            self._settle(f, flags, t)
 
     def on_plan(self, m: GaitPlan) -> None:
         """The planned contact (stance flag and phase in [0, 1)) of every foot it names."""
         t = float(m.stamp_s)
-        self._start(t)
+        self._started = True
         names = tuple(m.feet)
         index = self._plan_index.get(names)
         if index is None:
-            index = self._plan_index[names] = [self._index.get(name) for name in names]
-        for k, i in enumerate(index):
-            if i is None:
-                continue
-            f = self._feet[i]
-            stance = bool(m.stance[k])
-            if f.plan_stance is not None and stance != f.plan_stance:
-                f.plan_transitions += 1
-            f.plan_stance, f.plan_phase, f.plan_s = stance, float(m.phase[k]), t
-            self._track_disagreement(f, t)
-            self._evaluate(f, t)
+            index = self._plan_index[names] = np.array([self._index.get(name, -1) for name in names], dtype=np.int64)
+        flags = self._flags
+        plan_sample(self._s, self._shared, self._kin, t, index, np.asarray(m.stance, dtype=np.bool_),
+                    np.asarray(m.phase, dtype=float), self._params, flags)  # fmt: skip
+        self._settle_all(flags, t)
 
     def on_joints(self, stamp_s: float, base_p_feet: np.ndarray, base_omega: np.ndarray | None = None) -> None:
         """Foot positions for the kinematic fallback.
@@ -306,7 +327,9 @@ class ContactDetector:
                 relative motion of the stance feet that the base's rotation causes (omega x p).
         """
         t = float(stamp_s)
-        self._start(t)  # a foot whose sensor never reads becomes "missing" sensor_timeout_s after the joints start
+        if not self._started:  # a foot whose sensor never reads becomes "missing" sensor_timeout_s after the joints start
+            self._started = True
+            self._shared[G_FIRST_S] = t
         p = np.asarray(base_p_feet, dtype=float)
         if p.shape != (len(self._feet), 3):
             return
@@ -319,51 +342,22 @@ class ContactDetector:
                                   self.kin_velocity_window_s, self.kin_height_tol_m, self.kin_height_off_m,
                                   self.kin_velocity_tol_mps, self.kin_rise_off_mps):
             return  # a position not finite
-        self._kin_s = t
-        self._kin_n += 1
-        for f in self._feet:
-            if f.fallback == "kinematics" or f.reason is not None:
-                self._evaluate(f, t)
+        flags = self._flags
+        joint_sample(self._s, self._shared, self._kin, t, self._params, flags)
+        self._settle_all(flags, t)
 
     # ------------------------------------------------------------------ outputs
 
     def contacts(self, stamp_s: float) -> dict[str, FootContact]:
-        """Contact of every foot at ``stamp_s`` (after the measurements fed so far).
+        """Contact of every foot at ``stamp_s`` (after the measurements fed so far): a foot whose evaluation could have
+        changed since it was last evaluated (an input, or a time limit crossed) is evaluated again.
 
         Returns a new dict; its FootContact values are replaced, never mutated, on change.
         """
         t = float(stamp_s)
-        for f in self._feet:
-            if t != f.eval_s and not self._unchanged_since_evaluation(f, t):
-                self._evaluate(f, t)
+        if stale_feet(self._s, self._shared, self._kin, t, self._params, self._flags):
+            self._settle_all(self._flags, t)
         return dict(self._contacts)
-
-    def _unchanged_since_evaluation(self, f: _Foot, t: float) -> bool:
-        """Whether evaluating ``f`` at ``t`` would give what its last evaluation gave.
-
-        True only when nothing the evaluation reads has changed since: no input for the
-        foot (every reading and plan ends in an evaluation; a joint sample changes the kinematics,
-        which only a foot with an implausible sensor reads: ``kin_seen`` behind the detector's count), and none of its time limits (reading
-        timeout, plan timeout, kinematics timeout) crossed between the two stamps. The
-        frozen check, which also reads the other feet, and the start without a reading are
-        always re-evaluated.
-        """
-        e = f.eval_s
-        if (f.kin_seen != self._kin_n and f.reason is not None) or f.value_s == -math.inf:
-            return False
-        if t - f.frozen_since_s >= self.frozen_s or e - f.frozen_since_s >= self.frozen_s:
-            return False
-        timeout = self.sensor_timeout_s
-        if (t - f.value_s > timeout) != (e - f.value_s > timeout):
-            return False
-        timeout = self.plan_timeout_s
-        if f.plan_stance is not None and (t - f.plan_s <= timeout) != (e - f.plan_s <= timeout):
-            return False
-        timeout = self.joints_timeout_s
-        if (t - self._kin_s <= timeout) != (e - self._kin_s <= timeout):
-            return False
-        f.eval_s = t
-        return True
 
     def changed(self) -> bool:
         """Whether any foot's ``in_contact`` flipped since the last call."""
@@ -372,7 +366,7 @@ class ContactDetector:
 
     def thresholds(self) -> dict[str, tuple[float, float]]:
         """The (on, off) thresholds in use per foot [raw units]."""
-        return {f.name: (f.on, f.off) for f in self._feet}
+        return {f.name: (float(self._s[f.index, S_ON]), float(self._s[f.index, S_OFF])) for f in self._feet}
 
     def summary(self) -> dict[str, Any]:
         """Counters for the run summary.
@@ -385,16 +379,20 @@ class ContactDetector:
         seen), ``mode_samples`` (readings per mode), ``mode_entries`` (entries per mode),
         ``touchdowns``, ``liftoffs``, ``rejected_nonfinite_force``, ``unknown_feet``.
         """
-        now = max((f.value_s for f in self._feet), default=0.0)
+        now = float(np.max(self._s[:, S_VALUE_S]))  # the latest reading's stamp (−inf before any)
         fallback_s = {}
         for f in self._feet:
             c = Counter(self._fallback_s[f.name])
             if f.fallback is not None:
                 c[f.fallback] += max(0.0, now - f.fallback_since_s)
             fallback_s[f.name] = {k: round(v, 3) for k, v in c.items()}
+        thresholds = self.thresholds()
         return {
             "threshold_mode": "auto" if self.auto_thresholds else "configured",
-            "thresholds": {f.name: {"on": f.on, "off": f.off, "calibrated": self._calibrated(f)} for f in self._feet},
+            "thresholds": {
+                f.name: {"on": thresholds[f.name][0], "off": thresholds[f.name][1], "calibrated": self._calibrated(f)}
+                for f in self._feet
+            },
             "calibrations": {f.name: (f.calibrator.accepted if f.calibrator else 0) for f in self._feet},
             "calibrated_at_s": {f.name: f.calibrated_at_s for f in self._feet},
             "standing_levels": self._standing_levels,
@@ -402,7 +400,7 @@ class ContactDetector:
             "fallbacks_total": sum(sum(c.values()) for c in self._fallbacks.values()),
             "fallback_s": fallback_s,
             "implausible": {name: dict(c) for name, c in self._implausible.items()},
-            "mode_samples": dict(self._mode_samples),
+            "mode_samples": {mode.value: int(n) for mode, n in zip(_MODES, self._mode_samples) if n},
             "mode_entries": dict(self._mode_entries),
             "touchdowns": self._touchdowns,
             "liftoffs": self._liftoffs,
@@ -410,189 +408,45 @@ class ContactDetector:
             "unknown_feet": self.unknown_feet,
         }
 
-    # ------------------------------------------------------------------ 1. sensor state
+    # ------------------------------------------------------------------ what changed, by name
 
-    def _start(self, t: float) -> None:
-        if self._first_s is None:
-            self._first_s = t
+    def _settle_all(self, flags: np.ndarray, t: float) -> None:
+        for i in np.flatnonzero(flags).tolist():
+            self._settle(self._feet[i], int(flags[i]), t)
 
-    def _calibrated(self, f: _Foot) -> bool:
-        return f.calibrator is not None and f.calibrator.calibration is not None
-
-    def _update_sensor_state(self, i: int, f: _Foot, t: float) -> None:
-        """Hysteresis, debounce, transition bookkeeping and disagreement tracking for a new reading."""
-        first = f.raw_since_s == -math.inf
-        raw = f.value >= f.on if (first or not f.raw) else f.value > f.off
-        if first:
-            f.raw, f.raw_since_s, f.debounced, f.debounced_since_s = raw, t, raw, t
-        elif raw != f.raw:
-            f.raw, f.raw_since_s = raw, t
-            f.transitions += 1
-            f.last_transition_s = t
-            f.snap_plan = f.plan_transitions
-            f.snap_others = tuple(g.transitions for g in self._feet)
-            if f.stuck:
-                f.transitions_since_stuck += 1
-        if f.debounced != f.raw and t - f.raw_since_s >= self.debounce_s - _EPS_S and t - f.debounced_since_s >= self.min_episode_s - _EPS_S:
-            f.debounced, f.debounced_since_s = f.raw, t
-        if f.raw:
-            if f.loaded_since_s is None:
-                f.loaded_since_s = t
-        else:
-            f.loaded_since_s = None
-        self._track_disagreement(f, t)
-
-    def _track_disagreement(self, f: _Foot, t: float) -> None:
-        if f.plan_stance is None or f.raw == f.plan_stance:
-            f.disagree_since_s = None
-        elif f.disagree_since_s is None:
-            f.disagree_since_s = t
-
-    def _check_standing(self, t: float) -> None:
-        """All feet loaded for the standing window: their median readings are the standing levels (auto mode)."""
-        since = t - self.standing_window_s
-        for f in self._feet:
-            if f.reason is not None or f.loaded_since_s is None or f.loaded_since_s > since:
-                return
-        for f in self._feet:
-            level = f.calibrator.recent_median(since) if f.calibrator is not None else None
-            if level is not None:
-                f.calibrator.set_standing_level(level)
-        self._standing_levels += 1
-
-    # ------------------------------------------------------------------ 4. plausibility
-
-    def _others_transitions(self, f: _Foot) -> int:
-        n = 0
-        for g in self._feet:
-            if g is not f and g.reason is None:
-                n += g.transitions
-        return n
-
-    def _check_frozen(self, f: _Foot, t: float) -> None:
-        if not abs(f.value - f.frozen_value) <= self.frozen_tolerance:  # also true for the first (NaN) value
-            f.frozen_value, f.frozen_since_s = f.value, t
-            f.frozen_snap = (f.plan_transitions, self._others_transitions(f))
-
-    def _is_frozen(self, f: _Foot, t: float) -> bool:
-        if t - f.frozen_since_s < self.frozen_s:
-            return False
-        plan0, others0 = f.frozen_snap
-        return f.plan_transitions - plan0 >= 2 or self._others_transitions(f) - others0 >= 2
-
-    def _check_stuck(self, i: int, f: _Foot, t: float) -> None:
-        if f.stuck:
-            if f.transitions_since_stuck >= self.recover_transitions:
-                f.stuck = False
-            return
-        since = t - max(f.last_transition_s, self._first_s if self._first_s is not None else t)
-        if since < self.stuck_min_s:
-            return
-        if f.plan_stance is not None and t - f.plan_s <= self.plan_timeout_s:
-            activity = f.plan_transitions - f.snap_plan
-        else:
-            others = [g.transitions - f.snap_others[j] for j, g in enumerate(self._feet) if j != i and g.reason is None]
-            others.sort()
-            activity = others[len(others) // 2] if others else 0  # the upper median
-        if activity >= self.stuck_transitions:
-            f.stuck, f.transitions_since_stuck = True, 0
-
-    def _implausible_reason(self, f: _Foot, t: float) -> str | None:
-        if f.value_s == -math.inf:
-            start = self._first_s if self._first_s is not None else t
-            return "missing" if t - start > self.sensor_timeout_s else None
-        if t - f.value_s > self.sensor_timeout_s:
-            return "missing"
-        if f.stuck:
-            return "stuck"
-        if self._is_frozen(f, t):
-            return "frozen"
-        return None
-
-    # ------------------------------------------------------------------ kinematics
-
-    def _kinematics_fresh(self, t: float) -> bool:
-        return t - self._kin_s <= self.joints_timeout_s
-
-    # ------------------------------------------------------------------ 2./3. decide
-
-    def _evaluate(self, f: _Foot, t: float) -> FootContact:
-        f.eval_s = t
-        f.kin_seen = self._kin_n
-        # _implausible_reason, with its common outcomes first
-        if f.value_s == -math.inf or f.stuck or not t - f.frozen_since_s < self.frozen_s:
-            reason = self._implausible_reason(f, t)
-        else:
-            reason = "missing" if t - f.value_s > self.sensor_timeout_s else None
-        if reason != f.reason:
+    def _settle(self, f: _Foot, flags: int, t: float) -> None:
+        """An evaluation of ``f`` at ``t`` changed its reason, its fallback or its output (``flags``): log, count,
+        and make the new ``FootContact``."""
+        s = self._s[f.index]
+        if flags & REASON_CHANGED:
+            reason = REASONS[int(s[S_REASON])]
             if reason is not None:
                 self._implausible[f.name][reason] += 1
                 log.info("foot %s: sensor %s at %.2f s", f.name, reason, t)
             elif f.reason is not None:
                 log.info("foot %s: sensor plausible again at %.2f s", f.name, t)
             f.reason = reason
-        plan_ok = f.plan_stance is not None and t - f.plan_s <= self.plan_timeout_s
-        fallback: str | None = None
-        if reason is None and f.value_s > -math.inf:
-            if plan_ok:
-                in_contact, mode, confidence = self._merge(f)
-                source = "sensor+plan"
-            else:
-                in_contact, mode, confidence, source = f.debounced, None, self._sensor_confidence(f), "sensor"
-        elif reason is None:  # no reading yet, and not for long
-            if plan_ok:
-                in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"
-            else:
-                in_contact, mode, confidence, source = False, None, 0.0, "sensor"
-        elif plan_ok:
-            fallback = "plan"
-            in_contact, mode, confidence, source = bool(f.plan_stance), None, CONFIDENCE_PLAN_ONLY, "plan"
-        elif self._kinematics_fresh(t):
-            fallback = "kinematics"
-            in_contact, mode, confidence, source = bool(self._kin[f.index, K_CONTACT]), None, CONFIDENCE_KINEMATICS, "kinematics"
-        else:
-            fallback = "none"
-            in_contact, mode, confidence, source = f.raw, None, CONFIDENCE_UNAVAILABLE, "sensor"
-        if mode is None:  # decided by one source
-            mode = ContactMode.STANCE if in_contact else ContactMode.SWING
-        prev = f.out
-        if fallback != f.fallback:
-            self._switch_fallback(f, fallback, t)
-        if prev is not None and prev.in_contact == in_contact and prev.mode is mode and prev.confidence == confidence and prev.source == source:
-            return prev
-        out = FootContact(f.name, in_contact, mode, confidence, source)
-        self._replace(f, prev, out)
-        return out
+        if flags & FALLBACK_CHANGED:
+            self._switch_fallback(f, FALLBACKS[int(s[S_FALLBACK])], t)
+        if flags & OUT_CHANGED:
+            in_contact, mode, confidence, source = s[[S_IN_CONTACT, S_MODE, S_CONFIDENCE, S_SOURCE]].tolist()
+            self._replace(f, f.out, FootContact(f.name, in_contact != 0.0, _MODES[int(mode)], confidence, SOURCES[int(source)]))
 
-    def _merge(self, f: _Foot) -> tuple[bool, ContactMode, float]:
-        """Sensor and plan: the contact the estimators should use, the Fig. 6 mode and the confidence."""
-        plan_stance = bool(f.plan_stance)
-        mode = classify(f.raw, plan_stance, f.plan_phase, self.edge_fraction)
-        if f.raw == plan_stance:
-            return f.raw, mode, CONFIDENCE_AGREE
-        if mode in EDGE_MODES:
-            return f.raw, mode, CONFIDENCE_EDGE
-        since = f.disagree_since_s
-        persisted = since is not None and f.value_s - since >= self.mid_phase_persistence_s - _EPS_S
-        return (f.raw if persisted else plan_stance), mode, CONFIDENCE_MID_PHASE
+    def _calibrated(self, f: _Foot) -> bool:
+        return f.calibrator is not None and f.calibrator.calibration is not None
 
-    def _sensor_confidence(self, f: _Foot) -> float:
-        """0.5 at the middle of the hysteresis band, 1 half a band width beyond its edge on the reported side."""
-        on, off = f.on, f.off
-        width, floor = on - off, 1e-9 * (abs(on) if abs(on) > 1.0 else 1.0)  # max(on - off, 1e-9 * max(|on|, 1))
-        if floor > width:
-            width = floor
-        d = (f.value - 0.5 * (on + off)) / width
-        c = 0.5 + 0.5 * (d if f.debounced else -d)
-        return 1.0 if c >= 1.0 else (c if c > 0.0 else 0.0)
-
-    def _publish(self, f: _Foot, out: FootContact, fallback: str | None, t: float) -> None:
-        prev = f.out
-        if fallback != f.fallback:
-            self._switch_fallback(f, fallback, t)
-        if prev is not None and prev == out:
-            return
-        self._replace(f, prev, out)
+    def _check_standing(self, t: float) -> None:
+        """All feet loaded for the standing window: their median readings are the standing levels (auto mode)."""
+        since = t - self.standing_window_s
+        for f in self._feet:
+            loaded_since = self._s[f.index, S_LOADED_SINCE]
+            if f.reason is not None or not loaded_since <= since:  # also when not loaded (NaN)
+                return
+        for f in self._feet:
+            level = f.calibrator.recent_median(since) if f.calibrator is not None else None
+            if level is not None:
+                f.calibrator.set_standing_level(level)
+        self._standing_levels += 1
 
     def _switch_fallback(self, f: _Foot, fallback: str | None, t: float) -> None:
         if f.fallback is not None:
@@ -617,11 +471,6 @@ class ContactDetector:
                 self._liftoffs += 1
         if prev.mode != out.mode:
             self._mode_entries[out.mode.value] += 1
-
-
-def _agreeing(foot: str, in_contact: bool, confidence: float, source: str) -> FootContact:
-    """A contact decided by one source: STANCE or SWING."""
-    return FootContact(foot, in_contact, ContactMode.STANCE if in_contact else ContactMode.SWING, confidence, source)
 
 
 def make_contact_detector(config: FgquadConfig, feet: list[str]) -> ContactDetector:

@@ -49,6 +49,7 @@ import numpy as np
 from fgquad.estimators.base import StateEstimate, register
 from fgquad.estimators.ekf_kernels import (
     ALL_SLIPPING,
+    adapt_leg_noise_kernel,
     imu_step_kernel,
     leg_update_kernel,
     output_kernel,
@@ -278,6 +279,8 @@ class LegOdometryEkf:
                         *history.buffers(), 0.01, 1.0, np.zeros(3), self.base_R_imu, self._B_is_identity, self.base_p_imu,
                         self._lever_skew_B)  # fmt: skip
         history.body_velocity_at(0.005, f.b_g, self._imu_lever)
+        if self.adapt_leg_noise:
+            adapt_leg_noise_kernel(3.0, 0.01, 3.0, 1.0, self.ADAPT_WINDOW_S, self.ADAPT_NIS_CAP, self.ADAPT_NIS_HIGH)
 
     # ------------------------------------------------------------------ the stream
 
@@ -617,13 +620,9 @@ class LegOdometryEkf:
         self._adapt_stamp = stamp_s
         if not 0.0 < dt < 1.0:
             return
-        a = dt / self.ADAPT_WINDOW_S
-        self._mean_nis += a * (min(nis, self.ADAPT_NIS_CAP) - self._mean_nis)
-        # S ≈ scale · C when the legs dominate, so ν ∝ 1/scale. Dead band 3-9: a filter whose
-        # noise is about right (turns, gait phases raise ν̄ for a while) is left alone; above it
-        # the scale relaxes towards scale · ν̄/9, below it back towards 1.
-        ratio = self._mean_nis / self.ADAPT_NIS_HIGH if self._mean_nis > self.ADAPT_NIS_HIGH else min(self._mean_nis / 3.0, 1.0)
-        self.adaptive_scale = min(max(self.adaptive_scale * ratio**a, 1.0), 1.0e4)
+        self._mean_nis, self.adaptive_scale = adapt_leg_noise_kernel(
+            nis, dt, self._mean_nis, self.adaptive_scale, self.ADAPT_WINDOW_S, self.ADAPT_NIS_CAP, self.ADAPT_NIS_HIGH,
+        )
 
     def _re_anchor(self, leg: LegVelocity, past: list[float] | None, lever: tuple[float, float, float]) -> None:
         """7'. No leg update got in for ``recover_after_s``: the legs cannot all have slipped for

@@ -292,3 +292,17 @@ def past_velocity_kernel(ring_t, ring_h, ring_w, at, stamp, b_g, lever):
     wx, wy, wz = wx - b_g[0], wy - b_g[1], wz - b_g[2]
     rx, ry, rz = lever[0], lever[1], lever[2]
     return True, hx - (wy * rz - wz * ry), hy - (wz * rx - wx * rz), hz - (wx * ry - wy * rx)
+
+
+@njit(cache=True)
+def adapt_leg_noise_kernel(nis, dt, mean_nis, scale, window_s, nis_cap, nis_high):
+    """``LegOdometryEkf._adapt_leg_noise``'s step for one finite NIS ``nis`` ``dt`` after the previous one (0 < dt < 1):
+    the running mean NIS and the leg-noise factor, both new."""
+    a = dt / window_s
+    mean_nis += a * (min(nis, nis_cap) - mean_nis)
+    # S ≈ scale · C when the legs dominate, so ν ∝ 1/scale. Dead band 3-9: a filter whose noise is about right (turns,
+    # gait phases raise ν̄ for a while) is left alone; above it the scale relaxes towards scale · ν̄/9, below it back
+    # towards 1.
+    ratio = mean_nis / nis_high if mean_nis > nis_high else min(mean_nis / 3.0, 1.0)
+    return mean_nis, min(max(scale * ratio**a, 1.0), 1.0e4)
+

@@ -99,7 +99,6 @@ from fgquad.frontend.contact_kernels import (
     evaluate,
     force_reading,
     joint_sample,
-    kinematic_contacts,
     plan_sample,
     sensor_reading,
     stale_feet,
@@ -236,6 +235,7 @@ class ContactDetector:
         self._kin[:, K_X:K_Z + 1] = math.nan
         self._ring_t, self._ring_z, self._ring_at = np.zeros(16), np.zeros((16, n_feet)), np.zeros(2, dtype=np.int64)
         self._support = np.zeros(n_feet, dtype=np.bool_)  # in contact by a source other than kinematics
+        self._stance = np.zeros(n_feet, dtype=np.bool_)  # the outputs' in_contact, in ``feet`` order
         self._warm_up()
         self._index = {name: i for i, name in enumerate(self.feet)}
         self._plan_index: dict[tuple[str, ...], np.ndarray] = {}
@@ -262,13 +262,12 @@ class ContactDetector:
         """Compile the kernels now, not on the first measurements, on copies of the fresh state."""
         n = len(self._feet)
         s, snap, shared, kin, flags = self._s.copy(), self._snap.copy(), self._shared.copy(), self._kin.copy(), self._flags.copy()
-        kinematic_contacts(kin, self._ring_t.copy(), self._ring_z.copy(), self._ring_at.copy(), 0.0, np.zeros((n, 3)),
-                           self._support.copy(), 0.0, 0.0, 0.02, 0.02, 0.03, 0.3, 0.3)  # fmt: skip
         force_reading(s, snap, shared, kin, 0, 1.0, 0.0, self._params, np.zeros(N_MODES, dtype=np.int64))
         sensor_reading(s, snap, shared, 0, 1.0, 0.01, self._params)
         evaluate(s, shared, kin, 0, 0.01, self._params)
         plan_sample(s, shared, kin, 0.02, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1), self._params, flags)
-        joint_sample(s, shared, kin, 0.03, self._params, flags)
+        joint_sample(kin, self._ring_t.copy(), self._ring_z.copy(), self._ring_at.copy(), 0.03, np.zeros((n, 3)),
+                     self._support.copy(), 0.0, 0.0, 0.02, 0.02, 0.03, 0.3, 0.3, s, shared, self._params, flags)  # fmt: skip
         stale_feet(s, shared, kin, 0.04, self._params, flags)
 
     # ------------------------------------------------------------------ inputs
@@ -338,13 +337,10 @@ class ContactDetector:
             wx, wy = 0.0, 0.0
         if self._ring_at[1] == len(self._ring_t):
             self._ring_t, self._ring_z = grown_rings(self._ring_at, self._ring_t, self._ring_z)
-        if not kinematic_contacts(self._kin, self._ring_t, self._ring_z, self._ring_at, t, p, self._support, wx, wy,
-                                  self.kin_velocity_window_s, self.kin_height_tol_m, self.kin_height_off_m,
-                                  self.kin_velocity_tol_mps, self.kin_rise_off_mps):
-            return  # a position not finite
-        flags = self._flags
-        joint_sample(self._s, self._shared, self._kin, t, self._params, flags)
-        self._settle_all(flags, t)
+        if joint_sample(self._kin, self._ring_t, self._ring_z, self._ring_at, t, p, self._support, wx, wy,
+                        self.kin_velocity_window_s, self.kin_height_tol_m, self.kin_height_off_m, self.kin_velocity_tol_mps,
+                        self.kin_rise_off_mps, self._s, self._shared, self._params, self._flags) > 0:  # fmt: skip
+            self._settle_all(self._flags, t)
 
     # ------------------------------------------------------------------ outputs
 
@@ -358,6 +354,10 @@ class ContactDetector:
         if stale_feet(self._s, self._shared, self._kin, t, self._params, self._flags):
             self._settle_all(self._flags, t)
         return dict(self._contacts)
+
+    def stance(self) -> np.ndarray:
+        """Every foot's ``in_contact`` as :meth:`contacts` last gave them, in ``feet`` order (a copy)."""
+        return self._stance.copy()
 
     def changed(self) -> bool:
         """Whether any foot's ``in_contact`` flipped since the last call."""
@@ -461,6 +461,7 @@ class ContactDetector:
         f.out = out
         self._contacts[f.name] = out
         self._support[f.index] = out.in_contact and out.source != "kinematics"  # the kinematic references
+        self._stance[f.index] = out.in_contact
         if prev is None:
             return
         if prev.in_contact != out.in_contact:

@@ -2,8 +2,8 @@
 
 :class:`fgquad.frontend.contact.ContactDetector` keeps every foot's state in arrays, and
 these kernels step it: a foot-sensor reading (:func:`force_reading`), a plan
-(:func:`plan_sample`), a joint sample's kinematic fallback (:func:`kinematic_contacts`,
-then :func:`joint_sample`) and a query (:func:`stale_feet`). Their arithmetic is in the
+(:func:`plan_sample`), a joint sample (:func:`joint_sample`: the kinematic fallback,
+:func:`kinematic_contacts`, and the feet that read it) and a query (:func:`stale_feet`). Their arithmetic is in the
 order of the plain Python they replaced, so both give the same to the bit
 (``tests/test_contact.py`` holds them to a plain-Python twin). What is not arithmetic stays
 in Python: an evaluation returns flags (:data:`OUT_CHANGED`, :data:`REASON_CHANGED`,
@@ -358,15 +358,26 @@ def plan_sample(state, shared, kin, t, feet, stance, phase, params, flags):
 
 
 @njit(cache=True)
-def joint_sample(state, shared, kin, t, params, flags):
-    """After a joint sample's :func:`kinematic_contacts`: the feet that read the kinematics (an implausible sensor,
-    or the kinematic fallback) evaluated at ``t``, their flags in ``flags``."""
+def joint_sample(kin, ring_t, ring_z, ring_at, t, base_p_feet, support, wx, wy, window_s, height_tol, height_off,
+                 velocity_tol, rise_off, state, shared, params, flags):  # fmt: skip
+    """A joint sample: the kinematic contacts (:func:`kinematic_contacts`, its arguments first), then the feet that
+    read them (an implausible sensor, or the kinematic fallback) evaluated at ``t``, their flags in ``flags``.
+
+    Returns -1 (nothing changed) when a position is not finite, else whether any flag is set.
+    """
+    if not kinematic_contacts(kin, ring_t, ring_z, ring_at, t, base_p_feet, support, wx, wy, window_s, height_tol,
+                              height_off, velocity_tol, rise_off):  # fmt: skip
+        return -1
     shared[G_KIN_S] = t
     shared[G_KIN_N] += 1.0
+    any_flag = 0
     for i in range(state.shape[0]):
         flags[i] = 0
         if state[i, S_FALLBACK] == _KINEMATICS or state[i, S_REASON] != 0.0:
             flags[i] = evaluate(state, shared, kin, i, t, params)
+            if flags[i] != 0:
+                any_flag = 1
+    return any_flag
 
 
 @njit(cache=True)

@@ -110,11 +110,12 @@ class FrontEnd:
         self._bridge_rate: np.ndarray | None = None  # the latest base rate the legs gave while bridging [rad/s]
         self._yaw: StanceYaw | None = None  # the stance feet's yaw while bridging
         self.leg_yaw_bias = leg_yaw_bias  # what the stance feet's yaw reads over the gyro's, learnt while the IMU works
-        self._prev_feet: tuple[np.ndarray, list[bool], float] | None = None  # (foot anchors, stance, stamp) of the previous joint sample
+        self._prev_feet: tuple[np.ndarray, tuple[bool, ...], float] | None = None  # (foot anchors, stance, stamp) of the previous joint sample
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self.imu_R_base = self.base_R_imu.T
         self.n_feet = len(robot.foot_names)
+        self._stance_in_order = tuple(contact.feet) == tuple(robot.foot_names) == tuple(leg_odometry.foot_names)
         warm_up_yaw_kernels(self.n_feet)  # the learnt yaw offset's tracker and the bridge's
         self.feedback: StateFeedback | None = None
         self.started = False
@@ -195,7 +196,12 @@ class FrontEnd:
             self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
             return None
         contacts = self.contact.contacts(js.stamp_s)
-        stance = {foot: c.in_contact for foot, c in contacts.items()}
+        if self._stance_in_order:  # the detector's flags are in the robot's foot order
+            stance: dict[str, bool] | np.ndarray = self.contact.stance()
+            stance_flags = tuple(stance.tolist())
+        else:
+            stance = {foot: c.in_contact for foot, c in contacts.items()}
+            stance_flags = tuple(stance.get(f, False) for f in self.robot.foot_names)
         bridging = self._bridging or js.stamp_s - self._imu.stamp_s > self._gap_limit_s()  # 6.
         world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
         if bridging:  # the legs' latest rate (the last gyro reading at first); this sample's comes from its feet below
@@ -206,7 +212,7 @@ class FrontEnd:
         else:
             omega_base, world_R_base = self.base_R_imu @ (self._imu.imu_omega - gyro_bias), world_R_imu @ self.imu_R_base
         leg = self.leg.update(js, omega_base, stance, world_R_base, self._q)
-        feet_now = (self.leg.base_p_feet, [stance.get(f, False) for f in self.robot.foot_names], js.stamp_s)
+        feet_now = (self.leg.base_p_feet, stance_flags, js.stamp_s)
         feet_before, self._prev_feet = self._prev_feet, feet_now
         if bridging:
             bridge = self._bridge(js.stamp_s, feet_before, feet_now, omega_base, world_R_imu, gyro_bias)
@@ -224,8 +230,8 @@ class FrontEnd:
     def _gap_limit_s(self) -> float:
         return math.inf if self._imu_dt is None else self.max_imu_gap_samples * self._imu_dt
 
-    def _bridge(self, stamp_s: float, before: tuple[np.ndarray, list[bool], float] | None,
-                now: tuple[np.ndarray, list[bool], float], held_omega: np.ndarray, world_R_imu: np.ndarray,
+    def _bridge(self, stamp_s: float, before: tuple[np.ndarray, tuple[bool, ...], float] | None,
+                now: tuple[np.ndarray, tuple[bool, ...], float], held_omega: np.ndarray, world_R_imu: np.ndarray,
                 gyro_bias: np.ndarray) -> ImuSample:
         """6. A virtual IMU sample at ``stamp_s`` from the legs: the base yaw their world-fixed points
         (the rolling feet's anchors) show since the previous joint sample (:class:`StanceYaw`), zero

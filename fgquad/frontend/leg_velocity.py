@@ -339,7 +339,7 @@ class LegOdometry:
         self,
         joints: JointState,
         base_omega: np.ndarray,
-        stance: dict[str, bool],
+        stance: dict[str, bool] | np.ndarray,
         world_R_base: np.ndarray | None = None,
         q: np.ndarray | None = None,
     ) -> LegVelocity | None:
@@ -349,7 +349,8 @@ class LegOdometry:
             joints: encoder reading (positions by name; velocities used when present).
             base_omega: base angular velocity in the base frame [rad/s] (bias-corrected gyro
                 rotated by base_R_imu).
-            stance: foot name -> in stance; feet not named are in swing.
+            stance: foot name -> in stance, feet not named in swing; or the flags as a bool array in
+                ``foot_names`` order (read now, not kept).
             world_R_base: current base orientation, for world up in the base frame (rolling
                 feet); None: up is taken as the base z axis.
             q: ``joints.positions`` in pinocchio order when the caller has it already
@@ -390,14 +391,14 @@ class LegOdometry:
     # ------------------------------------------------------------------ 1. accept, kinematics, anchors
 
     def _accept(
-        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
+        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool] | np.ndarray, world_R_base: np.ndarray | None,
         q: np.ndarray | None = None,
     ) -> _Sample | None:
         admitted = self._admit(joints, base_omega, world_R_base, q)
         if admitted is None:
             return None
         t, q, omega, qd, R, up = admitted
-        stance_mask = [bool(stance.get(f, False)) for f in self.foot_names]
+        stance_mask = stance.tolist() if type(stance) is np.ndarray else [bool(stance.get(f, False)) for f in self.foot_names]
         sample = self._kinematics(t, q, omega.copy(), up, stance_mask, qd)
         sample.world_R_base = R
         sample.stance_array = np.array(stance_mask)
@@ -456,7 +457,7 @@ class LegOdometry:
         return t, q, omega, qd, R, up
 
     def _update_compiled(
-        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool], world_R_base: np.ndarray | None,
+        self, joints: JointState, base_omega: np.ndarray, stance: dict[str, bool] | np.ndarray, world_R_base: np.ndarray | None,
         q: np.ndarray | None,
     ) -> LegVelocity | None:
         """:meth:`_accept` and :meth:`_jacobian_velocity` with every per-sample step in one compiled call
@@ -469,7 +470,8 @@ class LegOdometry:
         if restart:
             self._counters["history_restarts"] += 1
         status, anchors, stance_now, feet, v, cov, per_v, per_cov, delay = self._sample_kernel(
-            t, q, omega, up, np.array([bool(stance.get(f, False)) for f in self.foot_names]), qd, restart, self._rings,
+            t, q, omega, up, stance if type(stance) is np.ndarray else np.array([bool(stance.get(f, False)) for f in self.foot_names]),
+            qd, restart, self._rings,
             self._counts, self._run_array, self._rolled_array,
         )
         self._remember_still(t, q)

@@ -736,3 +736,44 @@ def test_the_compiled_machine_gives_what_the_python_gave_to_the_bit() -> None:
     assert reasons == {"missing", "stuck", "frozen"}
     assert fallbacks == {"plan", "kinematics", "none"}
     assert calibrated > 0 and standing > 0
+
+
+def test_the_compiled_machine_follows_the_twin_on_odd_inputs_and_leaves_out_malformed_plans() -> None:
+    """Inputs the random streams do not make, against the twin: a foot named twice in one plan (each entry counted,
+    as it comes), a NaN stamp first (kept as the start, so a silent foot is never "missing"), an infinite threshold
+    (confidence 0, not NaN). A plan without one stance and one phase per foot is left out and counted (the twin
+    raised IndexError, reading past its arrays in the compiled machine)."""
+    from contact_twin import PythonContactDetector
+
+    def both(feet, on=None, **kwargs):
+        on = on or [50.0] * len(feet)
+        return ContactDetector(list(feet), on, [25.0] * len(feet), **kwargs), PythonContactDetector(list(feet), on, [25.0] * len(feet), **kwargs)
+
+    new, twin = both(("FL", "FR"))
+    for d in (new, twin):
+        d.on_force(FootForce(0.0, "FL", 100.0))
+        d.on_force(FootForce(0.0, "FR", 0.0))
+        d.on_plan(GaitPlan(0.01, ("FL", "FL", "FR"), np.array([False, True, True]), np.array([0.5, 0.5, 0.1])))
+    assert new.contacts(0.01) == twin.contacts(0.01) and new.changed() == twin.changed() is True
+    assert (new._touchdowns, new._liftoffs, new._mode_entries) == (twin._touchdowns, twin._liftoffs, twin._mode_entries)
+    assert (twin._touchdowns, twin._liftoffs) == (2, 1)  # FL loaded at 0 s; planned swing mid-phase, then stance again
+
+    new, twin = both(("FL", "FR"))
+    for d in (new, twin):
+        d.on_joints(math.nan, np.zeros((2, 3)))
+        d.on_force(FootForce(0.0, "FL", 100.0))
+        d.on_force(FootForce(0.6, "FL", 100.0))
+    assert new.contacts(0.6) == twin.contacts(0.6)
+    assert new.summary()["implausible"] == {k: dict(c) for k, c in twin._implausible.items()} == {"FL": {}, "FR": {}}
+
+    new, twin = both(("FL",), on=[math.inf])
+    for d in (new, twin):
+        d.on_force(FootForce(0.0, "FL", 100.0))
+    assert new.contacts(0.0) == twin.contacts(0.0) and new.contacts(0.0)["FL"].confidence == 0.0
+
+    new = ContactDetector(["FL", "FR"], [50.0, 50.0], [25.0, 25.0])
+    new.on_force(FootForce(0.0, "FL", 100.0))
+    before = new.contacts(0.01)
+    new.on_plan(GaitPlan(0.01, ("FL", "FR"), np.array([False, False]), np.array([])))
+    new.on_plan(GaitPlan(0.01, ("FL", "FR"), np.array([False]), np.array([0.5, 0.5])))
+    assert new.contacts(0.01) == before and new.summary()["rejected_plans"] == 2

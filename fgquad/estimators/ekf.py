@@ -614,7 +614,7 @@ class LegOdometryEkf:
         towards the one that brings it there; below 3 it falls back; never below 1 (the
         configured noise is a floor: the legs are never trusted more than the config says).
         """
-        if not math.isfinite(nis):
+        if not (math.isfinite(nis) and nis >= 0.0):  # (a negative one: an indefinite innovation covariance)
             return
         dt = stamp_s - self._adapt_stamp if self._adapt_stamp is not None else 0.0
         self._adapt_stamp = stamp_s

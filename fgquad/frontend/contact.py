@@ -66,6 +66,7 @@ from fgquad.frontend.contact_kernels import (
     FALLBACKS,
     G_FIRST_S,
     G_SIZE,
+    G_STARTED,
     K_SIZE,
     K_X,
     K_Z,
@@ -228,7 +229,7 @@ class ContactDetector:
         s[:, [S_LOADED_SINCE, S_PLAN, S_DISAGREE_SINCE]] = math.nan
         s[:, S_MODE], s[:, S_SOURCE] = _MODES.index(ContactMode.SWING), SOURCES.index("sensor")  # unloaded until read
         self._snap = np.zeros((n_feet, n_feet))  # every foot's transitions at each foot's last own transition
-        self._shared = np.array([math.nan, -math.inf, 0.0])  # contact_kernels.G_*: first stamp, joints' stamp and count
+        self._shared = np.array([0.0, math.nan, -math.inf, 0.0])  # contact_kernels.G_*: started, first stamp, joints' stamp and count
         assert self._shared.shape == (G_SIZE,)
         self._flags = np.zeros(n_feet, dtype=np.int64)
         self._kin = np.zeros((n_feet, K_SIZE))  # every foot's kinematic state (contact_kernels)
@@ -255,6 +256,7 @@ class ContactDetector:
         self._standing_levels = 0
         self.rejected_nonfinite = 0
         self.unknown_feet = 0
+        self.rejected_plans = 0
         for f in self._feet:
             f.out = self._contacts[f.name] = FootContact(f.name, False, ContactMode.SWING, 0.0, "sensor")
 
@@ -304,17 +306,31 @@ class ContactDetector:
             self._settle(f, flags, t)
 
     def on_plan(self, m: GaitPlan) -> None:
-        """The planned contact (stance flag and phase in [0, 1)) of every foot it names."""
+        """The planned contact (stance flag and phase in [0, 1)) of every foot it names. A plan whose stance or phase
+        does not give one value per named foot is left out and counted (``rejected_plans``)."""
         t = float(m.stamp_s)
         self._started = True
         names = tuple(m.feet)
+        stance = np.array(m.stance, dtype=np.bool_)  # copies: the kernel takes writeable, contiguous arrays
+        phase = np.array(m.phase, dtype=float)
+        if stance.shape != (len(names),) or phase.shape != (len(names),):
+            self.rejected_plans += 1
+            if self.rejected_plans == 1:
+                log.warning("gait plan at %.3f s: %d feet but stance %s and phase %s; left out (further ones are counted)",
+                            t, len(names), stance.shape, phase.shape)  # fmt: skip
+            return
         index = self._plan_index.get(names)
         if index is None:
             index = self._plan_index[names] = np.array([self._index.get(name, -1) for name in names], dtype=np.int64)
         flags = self._flags
-        plan_sample(self._s, self._shared, self._kin, t, index, np.asarray(m.stance, dtype=np.bool_),
-                    np.asarray(m.phase, dtype=float), self._params, flags)  # fmt: skip
-        self._settle_all(flags, t)
+        if len(set(names)) == len(names):
+            plan_sample(self._s, self._shared, self._kin, t, index, stance, phase, self._params, flags)
+            self._settle_all(flags, t)
+            return
+        for k in range(len(names)):  # a foot named twice: every entry in turn, each change settled, as they come
+            plan_sample(self._s, self._shared, self._kin, t, index[k : k + 1], stance[k : k + 1], phase[k : k + 1],
+                        self._params, flags)  # fmt: skip
+            self._settle_all(flags, t)
 
     def on_joints(self, stamp_s: float, base_p_feet: np.ndarray, base_omega: np.ndarray | None = None) -> None:
         """Foot positions for the kinematic fallback.
@@ -328,7 +344,7 @@ class ContactDetector:
         t = float(stamp_s)
         if not self._started:  # a foot whose sensor never reads becomes "missing" sensor_timeout_s after the joints start
             self._started = True
-            self._shared[G_FIRST_S] = t
+            self._shared[G_STARTED], self._shared[G_FIRST_S] = 1.0, t
         p = np.asarray(base_p_feet, dtype=float)
         if p.shape != (len(self._feet), 3):
             return
@@ -377,7 +393,8 @@ class ContactDetector:
         (on/off in use per foot and whether calibrated), ``calibrations`` (accepted
         calibrations per foot), ``calibrated_at_s``, ``standing_levels`` (standing phases
         seen), ``mode_samples`` (readings per mode), ``mode_entries`` (entries per mode),
-        ``touchdowns``, ``liftoffs``, ``rejected_nonfinite_force``, ``unknown_feet``.
+        ``touchdowns``, ``liftoffs``, ``rejected_nonfinite_force``, ``unknown_feet``, ``rejected_plans``
+        (plans without one stance and one phase per foot).
         """
         now = float(np.max(self._s[:, S_VALUE_S]))  # the latest reading's stamp (−inf before any)
         fallback_s = {}
@@ -406,6 +423,7 @@ class ContactDetector:
             "liftoffs": self._liftoffs,
             "rejected_nonfinite_force": self.rejected_nonfinite,
             "unknown_feet": self.unknown_feet,
+            "rejected_plans": self.rejected_plans,
         }
 
     # ------------------------------------------------------------------ what changed, by name

@@ -17,7 +17,7 @@ counts are exact integers. ``S_REASON`` is an index into :data:`REASONS`, ``S_FA
 :data:`FALLBACKS`, ``S_SOURCE`` into :data:`SOURCES`, ``S_MODE`` into
 :data:`fgquad.frontend.contact_modes.ContactMode`'s members in their order. ``snap`` (F, F):
 every foot's transitions at each foot's last own transition. ``shared`` (:data:`G_SIZE`,):
-the first stamp seen (NaN before), the latest joint sample's stamp and the joint samples
+whether a stamp was seen, the first one, the latest joint sample's stamp and the joint samples
 taken. ``params`` (:data:`P_SIZE`,): the detector's settings.
 
 Kinematic state (``kin``, float64, (F, :data:`K_SIZE`)): the foot's base-frame position ``K_X``,
@@ -60,8 +60,8 @@ transitions then; the reading the frozen check holds, since when, the plan's and
 stuck, own transitions since; the reason code); the latest evaluation's stamp and the joint samples it had seen; the
 output (fallback code, in contact, mode, confidence, source code)."""
 
-G_FIRST_S, G_KIN_S, G_KIN_N = 0, 1, 2
-G_SIZE = 3
+G_STARTED, G_FIRST_S, G_KIN_S, G_KIN_N = 0, 1, 2, 3
+G_SIZE = 4
 
 (P_EDGE_FRACTION, P_PERSISTENCE_S, P_DEBOUNCE_S, P_MIN_EPISODE_S, P_PLAN_TIMEOUT_S, P_FROZEN_S, P_FROZEN_TOLERANCE,
  P_STUCK_TRANSITIONS, P_STUCK_MIN_S, P_RECOVER_TRANSITIONS, P_SENSOR_TIMEOUT_S, P_JOINTS_TIMEOUT_S) = range(12)  # fmt: skip
@@ -168,12 +168,18 @@ def _track_disagreement(state, i, t):
 
 
 @njit(cache=True)
+def _start(shared, t):
+    """The first stamp seen (kept, as it came, even when it is not finite)."""
+    if shared[G_STARTED] == 0.0:
+        shared[G_STARTED], shared[G_FIRST_S] = 1.0, t
+
+
+@njit(cache=True)
 def sensor_reading(state, snap, shared, i, value, t, params):
     """A finite reading of foot ``i`` before its evaluation: the frozen check's reference, the hysteresis, the
     debounce, the transition bookkeeping, the disagreement with the plan and the stuck check (module docstring of
     :mod:`fgquad.frontend.contact`, steps 1 and 4). The caller has set the thresholds (``S_ON``, ``S_OFF``)."""
-    if math.isnan(shared[G_FIRST_S]):
-        shared[G_FIRST_S] = t
+    _start(shared, t)
     s = state[i]
     s[S_VALUE], s[S_VALUE_S] = value, t
     if not abs(value - s[S_FROZEN_VALUE]) <= params[P_FROZEN_TOLERANCE]:  # also true for the first (NaN) value
@@ -209,7 +215,7 @@ def sensor_reading(state, snap, shared, i, value, t, params):
             s[S_STUCK] = 0.0
         return
     last = s[S_LAST_TRANSITION]
-    if t - max(last, first_s) < params[P_STUCK_MIN_S]:
+    if t - (first_s if first_s > last else last) < params[P_STUCK_MIN_S]:  # noqa: FURB136  (Python max: a NaN start kept)
         return
     plan = s[S_PLAN]
     if not math.isnan(plan) and t - s[S_PLAN_S] <= params[P_PLAN_TIMEOUT_S]:
@@ -230,7 +236,7 @@ def sensor_reading(state, snap, shared, i, value, t, params):
 def _implausible_reason(state, shared, i, t, params):
     s = state[i]
     if s[S_VALUE_S] == -math.inf:
-        start = shared[G_FIRST_S] if not math.isnan(shared[G_FIRST_S]) else t
+        start = shared[G_FIRST_S] if shared[G_STARTED] != 0.0 else t
         return _MISSING if t - start > params[P_SENSOR_TIMEOUT_S] else 0
     if t - s[S_VALUE_S] > params[P_SENSOR_TIMEOUT_S]:
         return _MISSING
@@ -265,7 +271,7 @@ def _sensor_confidence(s):
     width = max(on - off, 1e-9 * max(abs(on), 1.0))
     d = (s[S_VALUE] - 0.5 * (on + off)) / width
     c = 0.5 + 0.5 * (d if s[S_DEBOUNCED] != 0.0 else -d)
-    return min(max(c, 0.0), 1.0)
+    return 1.0 if c >= 1.0 else (c if c > 0.0 else 0.0)  # noqa: FURB136  (NaN, from an infinite threshold: 0)
 
 
 @njit(cache=True)
@@ -341,8 +347,7 @@ def force_reading(state, snap, shared, kin, i, value, t, params, mode_samples):
 def plan_sample(state, shared, kin, t, feet, stance, phase, params, flags):
     """A gait plan: feet[k] (a row, or −1 for a foot the detector does not have) planned in stance (``stance[k]``) at
     ``phase[k]``; each named foot evaluated, its flags in ``flags`` (zero for the others)."""
-    if math.isnan(shared[G_FIRST_S]):
-        shared[G_FIRST_S] = t
+    _start(shared, t)
     flags[:] = 0
     for k in range(feet.shape[0]):
         i = feet[k]

@@ -82,6 +82,33 @@ def test_graph_on_the_simulated_lap(short_run):
     assert metrics["graph_keyframes"]["ate_rmse_m"] < 0.02
 
 
+def _graph_from_ekf(results) -> tuple[np.ndarray, np.ndarray]:
+    """Per output, M = T_graph T_ekf⁻¹ (world frame) as (R, t), and whether it moved since the previous output."""
+    from scipy.spatial.transform import Rotation
+
+    g, e = results["graph"].estimates, results["ekf"].estimates
+    assert [x.stamp_s for x in g] == [x.stamp_s for x in e]
+    R_g = Rotation.from_quat([x.world_q_base_xyzw for x in g]).as_matrix()
+    R_e = Rotation.from_quat([x.world_q_base_xyzw for x in e]).as_matrix()
+    C = R_g @ np.transpose(R_e, (0, 2, 1))
+    t = np.array([x.world_p_base for x in g]) - np.einsum("kij,kj->ki", C, np.array([x.world_p_base for x in e]))
+    moved = (np.abs(np.diff(C, axis=0)).max(axis=(1, 2)) > 1e-9) | (np.abs(np.diff(t, axis=0)).max(axis=1) > 1e-9)
+    return moved, np.array([x.stamp_s for x in g])
+
+
+def test_the_online_graph_carries_its_newest_smoothed_keyframe_by_the_ekfs_motion(short_log, short_run):
+    """``output_motion: ekf`` (the default): between smoother updates the graph's output is the ekf's, moved by one
+    rigid transform (the smoothed keyframe against the ekf's state at the keyframe's stamp), so T_graph T_ekf⁻¹ only
+    changes when an update lands (10 Hz keyframes); carried by the IMU (``imu``) it changes at every sample."""
+    _, results = short_run
+    moved, stamps = _graph_from_ekf(results)
+    duration = stamps[-1] - stamps[0]
+    assert 0.5 * 10.0 * duration < moved.sum() < 1.5 * 10.0 * duration, (moved.sum(), duration)
+    _, imu_results = _run(short_log, ["ekf", "graph"], {"estimators": {"graph": {"output_motion": "imu"}}})
+    moved_imu, _ = _graph_from_ekf(imu_results)
+    assert moved_imu.mean() > 0.8
+
+
 def test_batch_reoptimises_the_graphs_factors_with_the_leg_odometry_cut_finer(short_run):
     """The batch has the graph's keyframes and factors, and (``estimators.batch.leg_odometry_substeps``, 4, as
     the graph's) three light keyframes in each keyframe interval, only the IMU and the leg odometry between

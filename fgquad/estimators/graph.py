@@ -13,8 +13,11 @@ priors and as the fallback output. Per measurement:
                  5. ready keyframes (leg measurements in) → one smoother update each:
                     IncrementalFixedLagSmoother (QR, fixed lag), marginals of the newest keyframe
                  6. output: the newest smoothed keyframe propagated by the IMU through the
-                    keyframes still waiting and the open interval; the output never waits for
-                    an update, an update only moves the base of the next outputs
+                    keyframes still waiting and the open interval to the sample at which the
+                    update landed, then carried by the ekf's motion since that sample
+                    (``output_motion`` "ekf": the ekf uses every leg velocity as it comes;
+                    "imu": by the IMU all the way); the output never waits for an update, an
+                    update only moves the base of the next outputs
     leg sample   5. as above, once the front end has produced the sample's kinematics
     IMU gap      the output is the ekf's (which bridges it on the legs) and the smoother is
                  rebuilt from the ekf when the IMU is back (never integrated across); the
@@ -133,6 +136,7 @@ class FixedLagGraph:
         max_jump_m: float = 0.3,
         eliminate_light: bool = True,
         light_lag_s: float | None = None,
+        output_motion: str = "ekf",
     ) -> None:
         self.robot = robot
         self.shared = shared
@@ -149,6 +153,11 @@ class FixedLagGraph:
         self.max_jump_m = max_jump_m
         self.eliminate_light = eliminate_light
         self.light_lag_s = lag_s if light_lag_s is None else min(light_lag_s, lag_s)
+        self.output_motion = output_motion
+        self._ekf_at_imu: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the ekf's (R, p, v) at the latest IMU sample
+        # (R, p, v) of the graph and of the ekf at the latest IMU sample before the newest update: output_motion "ekf"
+        # carries the first by the ekf's motion since the second (None: the IMU carries the graph's)
+        self._kf_ekf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -293,6 +302,9 @@ class FixedLagGraph:
             return self._fallback_output(ekf_out, "warmup")
         prev, self._prev = self._prev, sample
         dt = t - prev.stamp_s
+        if self.output_motion == "ekf":  # the ekf's state as it was now (the views hold its arrays, never written into)
+            e = self._ekf_now
+            self._ekf_at_imu = (e.R, e.p, e.v)
         self.builder.integrate(sample.stamp_s, 0.5 * (prev.imu_omega + sample.imu_omega), 0.5 * (prev.imu_f + sample.imu_f), dt, sample.imu_omega)  # 3.
         if self._rebuild_pending:
             self._rebuild(sample)
@@ -359,6 +371,16 @@ class FixedLagGraph:
             nav = self._update(kf)
         if nav is not None and self._held and not self._rebuild_pending:  # light keyframes ready after the update
             self._anchor = self._propagate_to_open(nav)
+        if nav is not None and self._healthy and self._ekf_at_imu is not None:
+            self._carry_from_now()
+
+    def _carry_from_now(self) -> None:
+        """After an update: the output the IMU carries to the latest IMU sample, and the ekf's state then, the two
+        ends of the carry by the ekf's motion (everything the smoother has was in the ekf by that sample, so the
+        ekf's motion from there on is only what the smoother has not seen yet)."""
+        R_e, p_e, v_e = self._ekf_at_imu
+        nav = self.builder.pim.predict(self._anchor, self._bias)
+        self._kf_ekf = (nav.attitude().matrix(), np.asarray(nav.position(), float), np.asarray(nav.velocity(), float), R_e, p_e, v_e)
 
     def _update(self, kf: Keyframe) -> NavGuess | None:
         """One smoother update with ``kf`` (and the light keyframes held before it); its estimate, or None
@@ -494,6 +516,7 @@ class FixedLagGraph:
         self._fallbacks[reason] += 1
         self._healthy = False
         self._rebuild_pending = True
+        self._kf_ekf = None  # the IMU carries the rebuilt smoother's start until its first update
 
     def _record_leaving(self, t_new: float) -> None:
         """Keep the last estimate of keyframes the next update marginalises."""
@@ -536,7 +559,13 @@ class FixedLagGraph:
 
     def _output(self, sample: ImuSample) -> StateEstimate:
         pim = self.builder.pim
-        nav = pim.predict(self._anchor, self._bias)
+        if self._kf_ekf is not None:  # carried by the ekf's motion since the latest update (C: graph from ekf)
+            R_k, p_k, v_k, R_0, p_0, v_0 = self._kf_ekf
+            e = self._ekf_now
+            C = R_k @ R_0.T
+            nav = gtsam.NavState(gtsam.Pose3(gtsam.Rot3(C @ e.R), p_k + C @ (e.p - p_0)), v_k + C @ (e.v - v_0))
+        else:
+            nav = pim.predict(self._anchor, self._bias)
         omega_imu = sample.imu_omega - self._bias.gyroscope()
         pose_cov = vel_cov = None
         if self._kf_cov is not None:
@@ -645,5 +674,6 @@ def make_graph(config: FgquadConfig, robot: RobotModel, context: BuildContext) -
         max_jump_m=c.max_jump_m,
         eliminate_light=c.light_keyframes == "eliminated",
         light_lag_s=c.light_keyframes_lag_s,
+        output_motion=c.output_motion,
     )
 

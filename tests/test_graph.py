@@ -97,16 +97,17 @@ def _graph_from_ekf(results) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_the_online_graph_carries_its_newest_smoothed_keyframe_by_the_ekfs_motion(short_log, short_run):
-    """``output_motion: ekf`` (the default): between smoother updates the graph's output is the ekf's, moved by one
-    rigid transform (the smoothed keyframe against the ekf's state at the keyframe's stamp), so T_graph T_ekf⁻¹ only
-    changes when an update lands (10 Hz keyframes); carried by the IMU (``imu``) it changes at every sample."""
-    _, results = short_run
+    """``output_motion: ekf``: between smoother updates the graph's output is the ekf's, moved by one rigid transform
+    (the graph's output against the ekf's state at the sample the update landed on), so T_graph T_ekf⁻¹ only changes
+    when an update lands (10 Hz keyframes); carried by the IMU (``imu``, the default) it changes at every sample."""
+    metrics, results = _run(short_log, ["ekf", "graph"], {"estimators": {"graph": {"output_motion": "ekf"}}})
     moved, stamps = _graph_from_ekf(results)
     duration = stamps[-1] - stamps[0]
     assert 0.5 * 10.0 * duration < moved.sum() < 1.5 * 10.0 * duration, (moved.sum(), duration)
-    _, imu_results = _run(short_log, ["ekf", "graph"], {"estimators": {"graph": {"output_motion": "imu"}}})
+    _, imu_results = short_run
     moved_imu, _ = _graph_from_ekf(imu_results)
     assert moved_imu.mean() > 0.8
+    assert metrics["graph"]["ate_rmse_m"] < 0.02
 
 
 def test_batch_reoptimises_the_graphs_factors_with_the_leg_odometry_cut_finer(short_run):

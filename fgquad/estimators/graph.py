@@ -13,11 +13,11 @@ priors and as the fallback output. Per measurement:
                  5. ready keyframes (leg measurements in) → one smoother update each:
                     IncrementalFixedLagSmoother (QR, fixed lag), marginals of the newest keyframe
                  6. output: the newest smoothed keyframe propagated by the IMU through the
-                    keyframes still waiting and the open interval to the sample at which the
-                    update landed, then carried by the ekf's motion since that sample
-                    (``output_motion`` "ekf": the ekf uses every leg velocity as it comes;
-                    "imu": by the IMU all the way); the output never waits for an update, an
-                    update only moves the base of the next outputs
+                    keyframes still waiting and the open interval (``output_motion`` "imu",
+                    the default), or by the IMU to the sample at which the update landed and
+                    by the ekf's motion since that sample ("ekf": the ekf uses every leg
+                    velocity as it comes); the output never waits for an update, an update
+                    only moves the base of the next outputs
     leg sample   5. as above, once the front end has produced the sample's kinematics
     IMU gap      the output is the ekf's (which bridges it on the legs) and the smoother is
                  rebuilt from the ekf when the IMU is back (never integrated across); the
@@ -136,7 +136,7 @@ class FixedLagGraph:
         max_jump_m: float = 0.3,
         eliminate_light: bool = True,
         light_lag_s: float | None = None,
-        output_motion: str = "ekf",
+        output_motion: str = "imu",
     ) -> None:
         self.robot = robot
         self.shared = shared

@@ -157,7 +157,7 @@ class FixedLagGraph:
         self._ekf_at_imu: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the ekf's (R, p, v) at the latest IMU sample
         # (R, p, v) of the graph and of the ekf at the latest IMU sample before the newest update: output_motion "ekf"
         # carries the first by the ekf's motion since the second (None: the IMU carries the graph's)
-        self._kf_ekf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._carry: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.base_R_imu = np.asarray(robot.base_R_imu, float)
         self.imu_R_base = self.base_R_imu.T
         self.base_p_imu = np.asarray(robot.base_p_imu, float)
@@ -380,7 +380,7 @@ class FixedLagGraph:
         ekf's motion from there on is only what the smoother has not seen yet)."""
         R_e, p_e, v_e = self._ekf_at_imu
         nav = self.builder.pim.predict(self._anchor, self._bias)
-        self._kf_ekf = (nav.attitude().matrix(), np.asarray(nav.position(), float), np.asarray(nav.velocity(), float), R_e, p_e, v_e)
+        self._carry = (nav.attitude().matrix(), np.asarray(nav.position(), float), np.asarray(nav.velocity(), float), R_e, p_e, v_e)
 
     def _update(self, kf: Keyframe) -> NavGuess | None:
         """One smoother update with ``kf`` (and the light keyframes held before it); its estimate, or None
@@ -516,7 +516,7 @@ class FixedLagGraph:
         self._fallbacks[reason] += 1
         self._healthy = False
         self._rebuild_pending = True
-        self._kf_ekf = None  # the IMU carries the rebuilt smoother's start until its first update
+        self._carry = None  # the IMU carries the rebuilt smoother's start until its first update
 
     def _record_leaving(self, t_new: float) -> None:
         """Keep the last estimate of keyframes the next update marginalises."""
@@ -559,11 +559,11 @@ class FixedLagGraph:
 
     def _output(self, sample: ImuSample) -> StateEstimate:
         pim = self.builder.pim
-        if self._kf_ekf is not None:  # carried by the ekf's motion since the latest update (C: graph from ekf)
-            R_k, p_k, v_k, R_0, p_0, v_0 = self._kf_ekf
+        if self._carry is not None:  # carried by the ekf's motion since the latest update (C: graph from ekf)
+            R_g, p_g, v_g, R_0, p_0, v_0 = self._carry
             e = self._ekf_now
-            C = R_k @ R_0.T
-            nav = gtsam.NavState(gtsam.Pose3(gtsam.Rot3(C @ e.R), p_k + C @ (e.p - p_0)), v_k + C @ (e.v - v_0))
+            C = R_g @ R_0.T
+            nav = gtsam.NavState(gtsam.Pose3(gtsam.Rot3(C @ e.R), p_g + C @ (e.p - p_0)), v_g + C @ (e.v - v_0))
         else:
             nav = pim.predict(self._anchor, self._bias)
         omega_imu = sample.imu_omega - self._bias.gyroscope()

@@ -240,7 +240,6 @@ class ContactDetector:
         self._warm_up()
         self._index = {name: i for i, name in enumerate(self.feet)}
         self._plan_index: dict[tuple[str, ...], np.ndarray] = {}
-        self._started = False  # a measurement seen (the first stamp is in the shared state)
         self._standing_check_s = -math.inf
         self._standing_every_s = float(cal.get("update_every_s", 0.5))
         self._changed = False
@@ -285,7 +284,6 @@ class ContactDetector:
             self.rejected_nonfinite += 1
             return
         t = float(m.stamp_s)
-        self._started = True
         f = self._feet[i]
         if f.calibrator is None:
             flags = force_reading(self._s, self._snap, self._shared, self._kin, i, value, t, self._params, self._mode_samples)
@@ -309,7 +307,6 @@ class ContactDetector:
         """The planned contact (stance flag and phase in [0, 1)) of every foot it names. A plan whose stance or phase
         does not give one value per named foot is left out and counted (``rejected_plans``)."""
         t = float(m.stamp_s)
-        self._started = True
         names = tuple(m.feet)
         stance = np.array(m.stance, dtype=np.bool_)  # copies: the kernel takes writeable, contiguous arrays
         phase = np.array(m.phase, dtype=float)
@@ -342,8 +339,7 @@ class ContactDetector:
                 relative motion of the stance feet that the base's rotation causes (omega x p).
         """
         t = float(stamp_s)
-        if not self._started:  # a foot whose sensor never reads becomes "missing" sensor_timeout_s after the joints start
-            self._started = True
+        if self._shared[G_STARTED] == 0.0:  # a foot whose sensor never reads becomes "missing" sensor_timeout_s after the joints start
             self._shared[G_STARTED], self._shared[G_FIRST_S] = 1.0, t
         p = np.asarray(base_p_feet, dtype=float)
         if p.shape != (len(self._feet), 3):

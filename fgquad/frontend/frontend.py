@@ -115,7 +115,8 @@ class FrontEnd:
         self._B_is_identity = bool(np.array_equal(self.base_R_imu, np.eye(3)))
         self.imu_R_base = self.base_R_imu.T
         self.n_feet = len(robot.foot_names)
-        self._stance_in_order = tuple(contact.feet) == tuple(robot.foot_names) == tuple(leg_odometry.foot_names)
+        if not tuple(contact.feet) == tuple(robot.foot_names) == tuple(leg_odometry.foot_names):
+            raise ValueError("the contact detector's and the leg velocity's feet must be the robot's, in its order")
         warm_up_yaw_kernels(self.n_feet)  # the learnt yaw offset's tracker and the bridge's
         self.feedback: StateFeedback | None = None
         self.started = False
@@ -196,12 +197,8 @@ class FrontEnd:
             self.initializer.add_feet(js.stamp_s, self.robot.base_p_feet(self._q))
             return None
         contacts = self.contact.contacts(js.stamp_s)
-        if self._stance_in_order:  # the detector's flags are in the robot's foot order
-            stance: dict[str, bool] | np.ndarray = self.contact.stance()
-            stance_flags = tuple(stance.tolist())
-        else:
-            stance = {foot: c.in_contact for foot, c in contacts.items()}
-            stance_flags = tuple(stance.get(f, False) for f in self.robot.foot_names)
+        stance = self.contact.stance()  # in the robot's foot order
+        stance_flags = tuple(stance.tolist())
         bridging = self._bridging or js.stamp_s - self._imu.stamp_s > self._gap_limit_s()  # 6.
         world_R_imu, gyro_bias = self.feedback.imu_attitude_and_gyro_bias()
         if bridging:  # the legs' latest rate (the last gyro reading at first); this sample's comes from its feet below

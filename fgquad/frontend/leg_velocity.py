@@ -398,7 +398,7 @@ class LegOdometry:
         if admitted is None:
             return None
         t, q, omega, qd, R, up = admitted
-        stance_mask = stance.tolist() if type(stance) is np.ndarray else [bool(stance.get(f, False)) for f in self.foot_names]
+        stance_mask = self._stance_flags(stance).tolist()
         sample = self._kinematics(t, q, omega.copy(), up, stance_mask, qd)
         sample.world_R_base = R
         sample.stance_array = np.array(stance_mask)
@@ -470,9 +470,8 @@ class LegOdometry:
         if restart:
             self._counters["history_restarts"] += 1
         status, anchors, stance_now, feet, v, cov, per_v, per_cov, delay = self._sample_kernel(
-            t, q, omega, up, stance if type(stance) is np.ndarray else np.array([bool(stance.get(f, False)) for f in self.foot_names]),
-            qd, restart, self._rings,
-            self._counts, self._run_array, self._rolled_array,
+            t, q, omega, up, self._stance_flags(stance), qd, restart, self._rings, self._counts, self._run_array,
+            self._rolled_array,
         )
         self._remember_still(t, q)
         self.base_p_feet = anchors
@@ -488,6 +487,12 @@ class LegOdometry:
             self._counters[("", "warming_up", "no_stance", "no_logged_velocity")[status]] += 1
             return None
         return self._leg_velocity(t, tuple(feet.tolist()), v, cov, per_v, per_cov, delay, "jacobian")
+
+    def _stance_flags(self, stance: dict[str, bool] | np.ndarray) -> np.ndarray:
+        """:meth:`update`'s ``stance`` as a bool array in ``foot_names`` order (an array is taken as it is)."""
+        if type(stance) is np.ndarray:
+            return stance
+        return np.array([bool(stance.get(f, False)) for f in self.foot_names], dtype=np.bool_)
 
     def _sample_kernel(self, t: float, q: np.ndarray, omega: np.ndarray, up: np.ndarray, stance: np.ndarray,
                        qd: np.ndarray | None, restart: bool, rings: tuple[np.ndarray, ...], counts: np.ndarray,

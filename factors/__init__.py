@@ -9,6 +9,7 @@ GTSAM factor wherever one fits (a Python ``CustomFactor`` is ~10x slower to line
     contact       the foothold episode: robust kinematic factor, slip link, flat-ground height (built-in)
     leg_velocity  body-frame velocity from the legs on (X, V) (custom)
     leg_odometry  the legs' velocities preintegrated between keyframes (built-in between)
+    leg_velocity_track  every leg velocity of an interval on the state at its start, carried by the IMU (custom)
     pose          pose prior / between for LiDAR and AprilTag (built-ins)
     noise         covariances to GTSAM noise models, robust kernels
 
@@ -26,6 +27,7 @@ from factors.imu import make_imu_factor, make_preintegration_params, make_zero_r
 from factors.leg_odometry import make_leg_odometry_factor
 from factors.leg_kinematic import foot_point_covariance, leg_kinematic_residual, make_leg_kinematic_factor
 from factors.leg_velocity import leg_velocity_residual, make_leg_velocity_factor
+from factors.leg_velocity_track import make_leg_velocity_track_factor
 from factors.noise import gaussian, robust
 from factors.pose import make_pose_between_factor, make_pose_prior_factor, pose_covariance_to_gtsam
 
@@ -40,6 +42,7 @@ __all__ = [
     "make_leg_kinematic_factor",
     "make_leg_odometry_factor",
     "make_leg_velocity_factor",
+    "make_leg_velocity_track_factor",
     "make_pose_between_factor",
     "make_pose_prior_factor",
     "make_preintegration_params",

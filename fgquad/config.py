@@ -499,6 +499,15 @@ class GraphConfig(_Model):
     # that file keeps the fixed 10. docs/sweep.md.
     leg_odometry_noise_scale: float = Field(2.0, gt=0.0)
     leg_odometry_adaptive: bool = True  # the leg odometry's covariance also times the ekf's online leg-noise factor
+    # how the leg odometry's velocities enter the graph: "odometry", one displacement between two states (and the
+    # leg-velocity factor at each keyframe); "track", every velocity a measurement of the velocity the IMU carries from
+    # its interval's first state, the ekf's measurement model (factors/leg_velocity_track.py). "track", measured
+    # (graph mean ATE, odometry -> track): good-gyro grid seed 0 0.2034 -> 0.1805 cm (better in 32 of 36), standard
+    # sweep 0.7637 -> 0.7748 cm (26 of 72; batch <= ekf 69 -> 72), held-out robots 0.8454 -> 0.8646 cm (10 of 36),
+    # real lap 0.0638 -> 0.069 m (go1_square.yaml), 0.0705 -> 0.078 m (library defaults). So not the default
+    # (docs/sweep.md, "Every leg velocity as the ekf takes it")
+    leg_factor: Literal["odometry", "track"] = "odometry"
+    leg_track_noise_scale: float = Field(1.0, gt=0.0)  # factor on the track's leg covariances (times the ekf's online factor)
     standstill_factor: bool = True  # zero motion between keyframes while the robot stands still (observes the gyro bias)
     # rotation [rad], translation [m] per keyframe interval. The rotation's 1e-5 rad is the ekf's zero-rate
     # floor (1e-4 rad/s) over a 0.1 s interval; it was 1e-4 rad, which with a good gyro (1e-4 rad/s/sqrt(Hz):

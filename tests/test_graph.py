@@ -129,6 +129,23 @@ def test_batch_reoptimises_the_graphs_factors_with_the_leg_odometry_cut_finer(sh
 
 
 @pytest.mark.slow
+def test_the_batch_over_the_ekfs_own_leg_measurements_is_at_least_the_ekf(short_log):
+    """``leg_factor: track``: every leg velocity a measurement of the velocity the IMU carries from its
+    interval's first state, as the ekf takes it, instead of one displacement per interval. The full smoother
+    over the ekf's measurements is then at least as accurate as the filter (measured on this lap: ekf 0.182,
+    batch 0.163 cm; with the leg odometry the batch is 0.177). No leg-velocity factor: the keyframe's own
+    sample is one of the track's."""
+    metrics, results = _run(short_log, ["ekf", "graph", "batch"], {"estimators": {"graph": {"leg_factor": "track"}}})
+    g = results["graph"].summary
+    assert g["leg_velocity_factors"] == 0
+    assert g["leg_odometry_factors"] >= 0.9 * g["keyframes"]  # one per interval that has a leg velocity
+    assert g["leg_track_samples"] >= 2 * g["leg_odometry_factors"]  # 100 Hz joints, 40 Hz states
+    assert g["fallbacks"] == 0
+    assert metrics["batch"]["ate_rmse_m"] <= metrics["ekf"]["ate_rmse_m"], (metrics["batch"]["ate_rmse_m"], metrics["ekf"]["ate_rmse_m"])
+    assert metrics["graph"]["ate_rmse_m"] < 0.02
+
+
+@pytest.mark.slow
 def test_light_keyframes_eliminated_give_what_their_states_would(short_log):
     """Light keyframes (``leg_odometry_substeps`` 2) eliminated before the smoother or kept as its states (the
     default, marginalised ``light_keyframes_lag_s`` after their time): the same accuracy to first order on this
@@ -563,6 +580,51 @@ def test_light_keyframes_carry_only_the_imu_and_the_leg_odometry_between_keyfram
         halves = built[2 * k - 1].displacement.delta_p + built[2 * k].displacement.delta_p
         np.testing.assert_allclose(halves, full[k].displacement.delta_p, atol=1e-12)
     np.testing.assert_allclose(full[2].displacement.delta_p, full_builder.imu_R_base @ (0.1 * np.array([0.4, 0, 0])), atol=1e-9)
+
+
+def test_the_leg_track_takes_each_late_leg_velocity_into_the_interval_of_its_own_time(go1_robot):
+    """``leg_factor: track``: a leg velocity that comes ``delay_s`` late, after the keyframe at its time
+    closed, joins the interval its own time falls in, and the interval's factor on the state at its start
+    is zero at the true state. The base accelerates at 2 m/s² (the IMU reads it), so a velocity in the
+    wrong interval or at the wrong time would be off by up to 5 cm/s."""
+    from fgquad.frontend.leg_velocity import LegVelocity
+    from fgquad.frontend.samples import LegSample
+
+    config = load_config(overrides={"estimators": {"graph": {"leg_factor": "track"}}})
+    builder, guess, _ = _restarted_builder(go1_robot, config, t0=0.0)
+    a, delay, cov = 2.0, 0.03, 1e-4 * np.eye(3)
+
+    def v(t: float) -> np.ndarray:
+        return np.array([0.3 + a * t, 0.0, 0.0])
+
+    feet = np.zeros((len(go1_robot.foot_names), 3))
+    for i in range(1, 161):
+        t = i * 0.0025
+        builder.integrate(t, np.zeros(3), np.array([a, 0.0, 9.81]), 0.0025, np.zeros(3))
+        if builder.keyframe_due(t):
+            builder.close_keyframe(t, guess, np.zeros(3))
+        if i % 3 == 0 and t > delay:  # 133 Hz, off the IMU's stamps after the delay
+            leg = LegVelocity(t, v(t - delay), cov, ("FL",), v(t - delay)[None], cov[None], "jacobian", delay_s=delay)
+            builder.on_leg(LegSample(t, {}, leg, None, feet, np.zeros(3), standstill=False), frozenset())
+    built = builder.ready(10.0)
+    assert builder.counters["leg_velocity_factors"] == 0  # the keyframe's own sample is one of the track's
+    checked = 0
+    for kf in built[1:]:
+        tr = kf.track
+        times = [t for t, _, _ in tr.legs]
+        assert all(kf.prev_stamp_s < t <= kf.stamp_s + 1e-12 for t in times), (kf.prev_stamp_s, kf.stamp_s, times)
+        if not times:
+            continue
+        (track,) = [f for f in _factors(kf) if isinstance(f, gtsam.CustomFactor) and len(f.keys()) == 3]
+        values = gtsam.Values()
+        t0 = kf.prev_stamp_s
+        values.insert(gtsam.symbol("x", kf.index - 1), gtsam.Pose3(gtsam.Rot3(), np.array([0.3 * t0 + a * t0**2 / 2, 0.0, 0.0])))
+        values.insert(gtsam.symbol("v", kf.index - 1), v(t0))
+        values.insert(gtsam.symbol("b", kf.index - 1), gtsam.imuBias.ConstantBias())
+        np.testing.assert_allclose(track.unwhitenedError(values), 0.0, atol=1e-9)
+        checked += 1
+    assert checked >= 10
+    assert builder.counters["leg_track_samples"] == sum(len(kf.track.legs) for kf in built[1:])
 
 
 @pytest.mark.parametrize("jitter", [0.0, 0.2])

@@ -651,6 +651,8 @@ def make_keyframe_builder(config: FgquadConfig, robot: RobotModel, leg_odometry_
         leg_odometry=c.leg_odometry,
         leg_odometry_noise_scale=c.leg_odometry_noise_scale,
         leg_odometry_adaptive=c.leg_odometry_adaptive,
+        leg_factor=c.leg_factor,
+        leg_track_noise_scale=c.leg_track_noise_scale,
         terrain_sigma_m=c.terrain_sigma_m if c.terrain == "flat" else None,
         tag_kernel=config.camera.kernel,
         tag_kernel_k=config.camera.kernel_k,

@@ -12,6 +12,8 @@ Per keyframe k (stamp t_k, a multiple of the keyframe period in IMU time):
                slip: L(e) → L(e') when the front end flagged the foot slipping
                terrain (optional, flat ground): z of L(e) at the first footholds' height
                leg velocity on (X(k), V(k))
+               (``leg_factor: track`` instead: every leg velocity of the interval into k on
+               (X, V, B)(k−1), the IMU carrying the state to its time, and no leg velocity at k)
                standstill: X(k−1) → X(k) no motion, when the robot stood still in between
                  (the interval's last joint sample and ``STANDSTILL_FRACTION`` of them at a standstill);
                  else zero rate: the mean gyro over the interval's joint samples at a standstill is
@@ -56,6 +58,12 @@ import numpy as np
 from gtsam.symbol_shorthand import B, L, V, X
 
 import factors
+from factors.leg_velocity_track import (
+    LegVelocityTrack,
+    make_leg_velocity_track_factor,
+    preintegrate_to,
+    track_covariance,
+)
 from fgquad.estimators.base import StateEstimate
 from fgquad.frontend.leg_velocity import KinematicSample, LegVelocity
 from fgquad.frontend.samples import LidarPose, TagPose, TagSighting
@@ -148,6 +156,19 @@ class Keyframe:
     zero_rate: tuple[np.ndarray, float] | None = None  # (mean gyro [rad/s], seconds) over the interval's standstill joint samples
     episode_flags: tuple[list[bool], list[bool]] | None = None  # (broken, slipped) per foot since the previous keyframe
     light: bool = False  # a leg-odometry sub-keyframe: IMU, leg odometry and standstill factors only (no kinematics or leg velocity)
+    track: LegTrack | None = None  # the interval's IMU and leg velocities (``leg_factor: track``)
+
+
+class LegTrack:
+    """One keyframe interval's mean-value IMU samples and leg velocities (IMU point, IMU frame), for
+    :mod:`factors.leg_velocity_track`: the bias the interval's preintegration starts from, per IMU sample
+    (end stamp, length, ω, f), per leg velocity (time, velocity, covariance)."""
+
+    def __init__(self, start_s: float, bias: np.ndarray) -> None:
+        self.start_s = start_s
+        self.bias = bias
+        self.imu: list[tuple[float, float, np.ndarray, np.ndarray]] = []
+        self.legs: list[tuple[float, np.ndarray, np.ndarray]] = []
 
 
 class LegDisplacement:
@@ -203,6 +224,13 @@ class KeyframeBuilder:
             correlated over the differentiator window, so their independent sum is optimistic).
         leg_odometry_adaptive: also times the ekf's online leg-noise factor (``on_leg``'s
             ``leg_noise_factor``: what the innovations say the legs are worth on this robot and log).
+        leg_factor: how the leg odometry's velocities enter: ``"odometry"``, one displacement between
+            two states (``factors.leg_odometry``), with the leg-velocity factor at each keyframe; ``"track"``,
+            each velocity a measurement of the velocity the IMU carries from the interval's first state
+            (``factors.leg_velocity_track``: the ekf's measurement model), no leg-velocity factor (its sample
+            is one of them). Both need ``leg_odometry``.
+        leg_track_noise_scale: factor on the track's leg covariances (times the ekf's online factor with
+            ``leg_odometry_adaptive``).
         leg_odometry_min_coverage: the fraction of the interval the leg velocities must cover (the
             displacement of an uncovered part is missing from the factor, not in its covariance: a
             gap in the leg velocities longer than ``MAX_GAP_S`` over 15 ms of an interval at 0.6 m/s
@@ -242,6 +270,8 @@ class KeyframeBuilder:
         leg_odometry_noise_scale: float = 2.0,
         leg_odometry_adaptive: bool = True,
         leg_odometry_min_coverage: float = 0.99,
+        leg_factor: str = "odometry",
+        leg_track_noise_scale: float = 1.0,
         terrain_sigma_m: float | None = None,
         lidar_kernel: str | None = "huber",
         lidar_kernel_k: float = 1.345,
@@ -276,6 +306,11 @@ class KeyframeBuilder:
         self.leg_odometry_adaptive = leg_odometry_adaptive
         self._leg_noise_factor = 1.0  # the ekf's, at the latest leg sample
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
+        if leg_factor not in ("odometry", "track"):
+            raise ValueError(f"leg_factor must be 'odometry' or 'track', got {leg_factor!r}")
+        self.leg_track = leg_factor == "track"
+        self.leg_track_scale = leg_track_noise_scale
+        self._open_track: LegTrack | None = None
         self.terrain_sigma = terrain_sigma_m
         self.ground_z: float | None = None  # the first footholds' height (flat ground)
         # (t, gyro-integrated R, ω, the mean specific force of the interval ending at t) per IMU sample, GYRO_HISTORY_S
@@ -379,6 +414,8 @@ class KeyframeBuilder:
         """One IMU interval of mean-value samples (IMU frame) ending at ``stamp_s`` into the open interval;
         ``omega`` is the gyro sample at ``stamp_s``."""
         self.pim.integrateMeasurement(f_mean, omega_mean, dt)
+        if self._open_track is not None:
+            self._open_track.imu.append((stamp_s, dt, omega_mean, f_mean))
         rate = self._rate
         rate[0] = rate[0] + omega_mean * dt
         rate[1] += dt
@@ -514,6 +551,8 @@ class KeyframeBuilder:
         kf.prev_stamp_s, kf.gyro_R = self.last_stamp_s if pim is not None else None, self._gyro_R
         kf.start_gyro_R, self._last_closed_gyro_R = self._last_closed_gyro_R, self._gyro_R
         kf.displacement, self._open_displacement = self._open_displacement, LegDisplacement()
+        if self.leg_track:
+            kf.track, self._open_track = self._open_track, LegTrack(stamp_s, np.asarray(guess.bias.vector(), float))
         self._bias_gyro = np.asarray(guess.bias.gyroscope(), float)
         self.next_index += 1
         flagged, total, latest = self._still
@@ -586,7 +625,7 @@ class KeyframeBuilder:
             fused = None if velocity_rejected else _fuse_without(leg, slipping_feet if self.slip_handling else frozenset())
             before, self._seen_fused = self._seen_fused, (t, fused)
             if self.use_leg_odometry:
-                self._integrate_leg(t, self._seen_fused[1])
+                (self._track_leg if self.leg_track else self._integrate_leg)(t, self._seen_fused[1])
             for kf in self.pending:
                 if not kf.light and kf.leg is None and _near_after(t, kf.stamp_s, self.full_period_s):
                     if before is not None and self._leg_dt is not None and t - before[0] > GAP_SPACINGS * self._leg_dt:
@@ -642,6 +681,25 @@ class KeyframeBuilder:
                     acc.add_displacement((u0 + w * (u1 - u0)) * (hi - lo), R0, R1, cov, hi - lo)
             else:  # the gap's displacement from the bridged velocities; the covariance as one trapezoid's
                 acc.add_displacement(start_R.T @ _integrate_piecewise_linear(*bridge, lo, hi), R0, R1, cov, hi - lo)
+
+    def _track_leg(self, t: float, fused: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """``leg_factor: track``: the leg velocity of time ``t`` into the interval it falls in, moved to the IMU
+        point and frame (its lever arm with the gyro at ``t``) and its covariance scaled."""
+        if fused is None:
+            return  # every stance foot slipping, or the ekf's gate left it out: the IMU carries the velocity
+        at = self._gyro_at(t)
+        if at is None:
+            return
+        base_v, cov = fused
+        imu_v = self.imu_R_base @ (base_v + self._lever_velocity(at[1]))
+        scale = self.leg_track_scale * (self._leg_noise_factor if self.leg_odometry_adaptive else 1.0)
+        imu_cov = scale * (self.imu_R_base @ cov @ self.imu_R_base.T)
+        self._last_leg = (t, at[0], imu_v, imu_cov)
+        track = self._open_track if self.last_stamp_s is not None and t > self.last_stamp_s else None
+        if track is None:
+            track = next((kf.track for kf in self.pending if kf.track is not None and kf.track.start_s < t <= kf.stamp_s), None)
+        if track is not None:
+            track.legs.append((t, imu_v, imu_cov))
 
     def _lever_velocity(self, imu_omega: np.ndarray) -> np.ndarray:
         """base ω × base_p_imu (base frame), with ω the IMU-frame rate: the IMU point's velocity relative to the base's."""
@@ -775,7 +833,25 @@ class KeyframeBuilder:
             kf.timestamps[key] = t
             self.counters["contact_factors"] += 1
 
+    def _add_leg_track(self, kf: Keyframe) -> None:
+        tr = kf.track
+        if tr is None or not tr.legs or not tr.imu or kf.prev_stamp_s is None:
+            self.counters["keyframes_without_leg_odometry"] += 1
+            return
+        ends, dts, omegas, forces = (np.array(c, float) for c in zip(*tr.imu, strict=True))
+        ts, vs, covs = (np.array(c, float) for c in zip(*tr.legs, strict=True))
+        deltas = preintegrate_to(ends, dts, omegas, forces, tr.bias[:3], tr.bias[3:], tr.start_s, ts)
+        track = LegVelocityTrack(ts - tr.start_s, *deltas, vs, tr.bias, self.pim_params.n_gravity)
+        accel_density = math.sqrt(float(self.pim_params.getAccelerometerCovariance()[0, 0]))
+        k = kf.index - 1
+        kf.factors.add(make_leg_velocity_track_factor((X(k), V(k), B(k)), track, track_covariance(covs, ts - tr.start_s, accel_density)))
+        self.counters["leg_odometry_factors"] += 1
+        self.counters["leg_track_samples"] = self.counters.get("leg_track_samples", 0) + len(ts)
+
     def _add_leg_odometry(self, kf: Keyframe) -> None:
+        if self.leg_track:
+            self._add_leg_track(kf)
+            return
         d = kf.displacement
         if not self.use_leg_odometry or kf.prev_stamp_s is None or d is None:
             return
@@ -792,7 +868,7 @@ class KeyframeBuilder:
         return self.leg_odometry_scale * (self._leg_noise_factor if self.leg_odometry_adaptive else 1.0)
 
     def _add_leg_velocity(self, kf: Keyframe) -> None:
-        if not self.use_leg_velocity:
+        if not self.use_leg_velocity or (self.leg_track and self.use_leg_odometry):
             return
         if kf.leg is None or kf.leg is _ACROSS_GAP:
             self.counters["keyframes_without_leg_velocity"] += 1

@@ -849,7 +849,7 @@ class KeyframeBuilder:
         self.counters["leg_track_samples"] = self.counters.get("leg_track_samples", 0) + len(ts)
 
     def _add_leg_odometry(self, kf: Keyframe) -> None:
-        if self.leg_track:
+        if self.leg_track and self.use_leg_odometry:
             self._add_leg_track(kf)
             return
         d = kf.displacement

@@ -24,9 +24,9 @@ def _imu(rng: np.random.Generator, n: int = 25, rate: float = 1000.0) -> tuple[n
     return ends, dts, omegas, forces
 
 
-def test_the_preintegration_at_the_intervals_end_is_gtsams() -> None:
-    rng = np.random.default_rng(1)
-    ends, dts, omegas, forces = _imu(rng)
+def _gtsam_preintegration(rng: np.random.Generator, dts: np.ndarray, omegas: np.ndarray, forces: np.ndarray
+                          ) -> tuple[gtsam.imuBias.ConstantBias, gtsam.PreintegratedImuMeasurements]:
+    """A random bias, and GTSAM's preintegration of the samples at it."""
     bias = gtsam.imuBias.ConstantBias(rng.normal(0, 0.1, 3), rng.normal(0, 0.01, 3))
     params = gtsam.PreintegrationParams.MakeSharedU(9.81)
     params.setAccelerometerCovariance(np.eye(3) * 1e-4)
@@ -35,6 +35,13 @@ def test_the_preintegration_at_the_intervals_end_is_gtsams() -> None:
     pim = gtsam.PreintegratedImuMeasurements(params, bias)
     for dt, w, f in zip(dts, omegas, forces, strict=True):
         pim.integrateMeasurement(f, w, dt)
+    return bias, pim
+
+
+def test_the_preintegration_at_the_intervals_end_is_gtsams() -> None:
+    rng = np.random.default_rng(1)
+    ends, dts, omegas, forces = _imu(rng)
+    bias, pim = _gtsam_preintegration(rng, dts, omegas, forces)
     dR, dv, *_ = preintegrate_to(ends, dts, omegas, forces, bias.accelerometer(), bias.gyroscope(), 0.3, ends[-1:])
     # GTSAM integrates on the tangent space (its own discretisation): the two agree to second order in ω dt
     np.testing.assert_allclose(dR[0], pim.deltaRij().matrix(), atol=1e-7)
@@ -89,14 +96,7 @@ def _track(rng: np.random.Generator) -> tuple[LegVelocityTrack, gtsam.Values]:
 def test_the_residual_is_the_velocity_the_imu_carries_to_each_sample() -> None:
     rng = np.random.default_rng(4)
     ends, dts, omegas, forces = _imu(rng)
-    b = gtsam.imuBias.ConstantBias(rng.normal(0, 0.1, 3), rng.normal(0, 0.01, 3))
-    params = gtsam.PreintegrationParams.MakeSharedU(9.81)
-    params.setAccelerometerCovariance(np.eye(3) * 1e-4)
-    params.setGyroscopeCovariance(np.eye(3) * 1e-6)
-    params.setIntegrationCovariance(np.eye(3) * 1e-8)
-    pim = gtsam.PreintegratedImuMeasurements(params, b)
-    for dt, w, f in zip(dts, omegas, forces, strict=True):
-        pim.integrateMeasurement(f, w, dt)
+    b, pim = _gtsam_preintegration(rng, dts, omegas, forces)
     state = gtsam.NavState(gtsam.Rot3.Expmap(rng.normal(0, 1, 3)), rng.normal(0, 1, 3), rng.normal(0, 0.5, 3))
     at_end = pim.predict(state, b)  # the same bias: no first-order correction
     deltas = preintegrate_to(ends, dts, omegas, forces, b.accelerometer(), b.gyroscope(), 0.3, ends[-1:])

@@ -308,7 +308,7 @@ class KeyframeBuilder:
         self.leg_odometry_min_coverage = leg_odometry_min_coverage
         if leg_factor not in ("odometry", "track"):
             raise ValueError(f"leg_factor must be 'odometry' or 'track', got {leg_factor!r}")
-        self.leg_track = leg_factor == "track"
+        self.leg_track = leg_factor == "track" and leg_odometry  # (the track is a way of taking the leg odometry)
         self.leg_track_scale = leg_track_noise_scale
         self._open_track: LegTrack | None = None
         self.terrain_sigma = terrain_sigma_m
@@ -650,9 +650,7 @@ class KeyframeBuilder:
             return
         prev = self._last_leg
         R_t, omega = at
-        base_v, cov = fused
-        imu_v = self.imu_R_base @ (base_v + self._lever_velocity(omega))
-        imu_cov = self.imu_R_base @ cov @ self.imu_R_base.T
+        imu_v, imu_cov = self._to_imu(fused, omega)
         self._last_leg = (t, R_t, imu_v, imu_cov)
         if prev is None or not t > prev[0] or t - prev[0] > self.MAX_GAP_S:
             return
@@ -690,16 +688,20 @@ class KeyframeBuilder:
         at = self._gyro_at(t)
         if at is None:
             return
-        base_v, cov = fused
-        imu_v = self.imu_R_base @ (base_v + self._lever_velocity(at[1]))
-        scale = self.leg_track_scale * (self._leg_noise_factor if self.leg_odometry_adaptive else 1.0)
-        imu_cov = scale * (self.imu_R_base @ cov @ self.imu_R_base.T)
+        imu_v, imu_cov = self._to_imu(fused, at[1])
+        imu_cov = self.leg_track_scale * (self._leg_noise_factor if self.leg_odometry_adaptive else 1.0) * imu_cov
         self._last_leg = (t, at[0], imu_v, imu_cov)
         track = self._open_track if self.last_stamp_s is not None and t > self.last_stamp_s else None
         if track is None:
             track = next((kf.track for kf in self.pending if kf.track is not None and kf.track.start_s < t <= kf.stamp_s), None)
         if track is not None:
             track.legs.append((t, imu_v, imu_cov))
+
+    def _to_imu(self, fused: tuple[np.ndarray, np.ndarray], imu_omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A base velocity and its covariance (base frame) as the IMU point's velocity in the IMU frame, the lever
+        arm with the IMU-frame rate ``imu_omega``: imu_R_base (v + ω × base_p_imu), imu_R_base Σ base_R_imu."""
+        base_v, cov = fused
+        return self.imu_R_base @ (base_v + self._lever_velocity(imu_omega)), self.imu_R_base @ cov @ self.imu_R_base.T
 
     def _lever_velocity(self, imu_omega: np.ndarray) -> np.ndarray:
         """base ω × base_p_imu (base frame), with ω the IMU-frame rate: the IMU point's velocity relative to the base's."""
@@ -841,15 +843,16 @@ class KeyframeBuilder:
         ends, dts, omegas, forces = (np.array(c, float) for c in zip(*tr.imu, strict=True))
         ts, vs, covs = (np.array(c, float) for c in zip(*tr.legs, strict=True))
         deltas = preintegrate_to(ends, dts, omegas, forces, tr.bias[:3], tr.bias[3:], tr.start_s, ts)
-        track = LegVelocityTrack(ts - tr.start_s, *deltas, vs, tr.bias, self.pim_params.n_gravity)
+        since = ts - tr.start_s
+        track = LegVelocityTrack(since, *deltas, vs, tr.bias, self.pim_params.n_gravity)
         accel_density = math.sqrt(float(self.pim_params.getAccelerometerCovariance()[0, 0]))
         k = kf.index - 1
-        kf.factors.add(make_leg_velocity_track_factor((X(k), V(k), B(k)), track, track_covariance(covs, ts - tr.start_s, accel_density)))
+        kf.factors.add(make_leg_velocity_track_factor((X(k), V(k), B(k)), track, track_covariance(covs, since, accel_density)))
         self.counters["leg_odometry_factors"] += 1
         self.counters["leg_track_samples"] = self.counters.get("leg_track_samples", 0) + len(ts)
 
     def _add_leg_odometry(self, kf: Keyframe) -> None:
-        if self.leg_track and self.use_leg_odometry:
+        if self.leg_track:
             self._add_leg_track(kf)
             return
         d = kf.displacement
@@ -868,14 +871,13 @@ class KeyframeBuilder:
         return self.leg_odometry_scale * (self._leg_noise_factor if self.leg_odometry_adaptive else 1.0)
 
     def _add_leg_velocity(self, kf: Keyframe) -> None:
-        if not self.use_leg_velocity or (self.leg_track and self.use_leg_odometry):
+        if not self.use_leg_velocity or self.leg_track:
             return
         if kf.leg is None or kf.leg is _ACROSS_GAP:
             self.counters["keyframes_without_leg_velocity"] += 1
             return
-        base_v, cov = kf.leg
-        imu_v = self.imu_R_base @ (base_v + self._lever_velocity(kf.imu_omega))
-        cov_imu = self.leg_velocity_scale * (self.imu_R_base @ cov @ self.imu_R_base.T)
+        imu_v, cov_imu = self._to_imu(kf.leg, kf.imu_omega)
+        cov_imu = self.leg_velocity_scale * cov_imu
         kf.factors.add(factors.make_leg_velocity_factor((X(kf.index), V(kf.index)), imu_v, cov_imu))
         self.counters["leg_velocity_factors"] += 1
 

@@ -160,6 +160,22 @@ class ImuNoiseConfig(_Model):
         return self.model_copy(update=update)
 
 
+class CalibrationUncertaintyConfig(_Model):
+    """What the robot's calibration is known to, carried beside the ``ekf``'s and ``graph``'s covariances
+    (:mod:`fgquad.estimators.calibration_consider`): nothing the legs or the IMU measure reduces either.
+
+    ``imu_tilt_sigma_deg``: the IMU's roll and pitch against the base frame the legs measure in (each axis).
+    A degree is an assumption for a robot nobody calibrated, not a value measured here: the real Go1 lap's
+    legs, IMU and motion capture disagree by about that much (docs/covariance.md), but that is the log the
+    covariance is scored on, and no second recording checks it. ``gyro_scale_sigma``: the gyro's relative
+    scale error about gravity (0.5 %: an assumption too). 0 for both: the model is exact (the simulated
+    scenarios in configs/scenarios, whose robot is its URDF).
+    """
+
+    imu_tilt_sigma_deg: float = Field(1.0, ge=0.0)
+    gyro_scale_sigma: float = Field(0.005, ge=0.0)
+
+
 class InitConfig(_Model):
     """Initialisation at rest: the static window used for gravity alignment and gyro bias.
 
@@ -661,6 +677,10 @@ class SimImuConfig(_Model):
     accel_bias_rw: float = Field(1.0e-4, ge=0.0)
     gyro_bias0: list[float] = Field(default_factory=lambda: [0.002, -0.001, 0.0015])
     accel_bias0: list[float] = Field(default_factory=lambda: [0.02, -0.015, 0.01])
+    # A real robot's calibration errors (the estimators keep the robot YAML's model): the IMU's true mount is
+    # the model's turned by these roll, pitch, yaw about the base axes [°], and its gyro reads (1 + scale) ω.
+    mount_error_rpy_deg: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3)
+    gyro_scale_error: float = Field(0.0, gt=-0.5, lt=0.5)
 
 
 class SimEncoderConfig(_Model):
@@ -986,6 +1006,7 @@ class FgquadConfig(_Model):
     robot: RobotConfig = Field(default_factory=RobotConfig)
     topics: TopicsConfig = Field(default_factory=TopicsConfig)
     imu_noise: ImuNoiseConfig = Field(default_factory=ImuNoiseConfig)
+    calibration_uncertainty: CalibrationUncertaintyConfig = Field(default_factory=CalibrationUncertaintyConfig)
     init: InitConfig = Field(default_factory=InitConfig)
     contact: ContactConfig = Field(default_factory=ContactConfig)
     leg_odometry: LegOdometryConfig = Field(default_factory=LegOdometryConfig)

@@ -43,3 +43,6 @@ sim:
     touchdown_jitter_s: 0.02   # std of the true touchdown vs the plan (early < 0 < late)
     liftoff_jitter_s: 0.02
   slips: []
+# The simulator's robot is its URDF and its IMU is mounted and scaled exactly as the robot YAML says:
+# no calibration error to carry (sim.imu.mount_error_rpy_deg and gyro_scale_error give it one).
+calibration_uncertainty: {imu_tilt_sigma_deg: 0.0, gyro_scale_sigma: 0.0}

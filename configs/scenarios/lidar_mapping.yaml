@@ -25,3 +25,6 @@ sim:
       - {kind: turn, angle_rad: 1.5707963267948966, corner_radius_m: 0.8}
       - {kind: straight, size_m: 3.4793, laps: 1.0}
   lidar: {}                    # VLP-16 defaults
+# The simulator's robot is its URDF and its IMU is mounted and scaled exactly as the robot YAML says:
+# no calibration error to carry (sim.imu.mount_error_rpy_deg and gyro_scale_error give it one).
+calibration_uncertainty: {imu_tilt_sigma_deg: 0.0, gyro_scale_sigma: 0.0}

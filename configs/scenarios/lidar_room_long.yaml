@@ -37,3 +37,6 @@ lidar:
 variants:
   ekf_proprio: {base: ekf, lidar: false}
   graph_proprio: {base: graph, lidar: false}
+# The simulator's robot is its URDF and its IMU is mounted and scaled exactly as the robot YAML says:
+# no calibration error to carry (sim.imu.mount_error_rpy_deg and gyro_scale_error give it one).
+calibration_uncertainty: {imu_tilt_sigma_deg: 0.0, gyro_scale_sigma: 0.0}

@@ -17,3 +17,6 @@ sim:
     - {start_s: 29.2, foot: RL, distance_m: 0.04, duration_s: 0.1, direction_xy: [1.0, 1.0]}
     - {start_s: 36.0, foot: FL, distance_m: 0.06, duration_s: 0.12, direction_xy: [0.0, -1.0]}
     - {start_s: 43.3, foot: RR, distance_m: 0.05, duration_s: 0.1, direction_xy: [-1.0, 1.0]}
+# The simulator's robot is its URDF and its IMU is mounted and scaled exactly as the robot YAML says:
+# no calibration error to carry (sim.imu.mount_error_rpy_deg and gyro_scale_error give it one).
+calibration_uncertainty: {imu_tilt_sigma_deg: 0.0, gyro_scale_sigma: 0.0}

@@ -8,3 +8,6 @@ sim:
     size_m: 10.0            # length of the straight
     speed_mps: 0.5
     laps: 1.0
+# The simulator's robot is its URDF and its IMU is mounted and scaled exactly as the robot YAML says:
+# no calibration error to carry (sim.imu.mount_error_rpy_deg and gyro_scale_error give it one).
+calibration_uncertainty: {imu_tilt_sigma_deg: 0.0, gyro_scale_sigma: 0.0}

@@ -59,6 +59,7 @@ from fgquad.estimators.eskf_core import (
     ErrorStateKalmanFilter,
     ImuNoise,
 )
+from fgquad.estimators.calibration_consider import CalibrationConsider
 from fgquad.estimators.heading_consider import HeadingConsider, heading_variance
 from fgquad.estimators.velocity_history import VelocityHistory
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
@@ -119,6 +120,7 @@ class EkfView:
     P: np.ndarray
     leg_noise_factor: float  # the online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)
     heading: HeadingConsider  # the heading IMU gaps lost, out of the covariance
+    calibration: CalibrationConsider | None  # what the calibration leaves unknown (None: nothing)
 
     def nav_state(self) -> ImuNavState:
         """A copy of the IMU state and its covariance."""
@@ -203,6 +205,7 @@ class LegOdometryEkf:
         adapt_leg_noise: bool = True,
         replay_history_s: float = 0.0,
         leg_heading_update: bool = False,
+        calibration_sigmas: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.robot = robot
         self.foot_names = list(robot.foot_names)
@@ -257,6 +260,8 @@ class LegOdometryEkf:
         self._heading_observed = False  # a LiDAR or a camera gives poses: the heading is observable
         self._heading = HeadingConsider()  # the heading IMU gaps lost, out of P (see _end_gap)
         self._heading_before_gap: float | None = None  # the heading variance when the IMU stalled [rad²]
+        self.calibration_sigmas = calibration_sigmas  # (IMU tilt [rad], gyro scale): carried beside P from the start
+        self._calibration: CalibrationConsider | None = None
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -352,7 +357,7 @@ class LegOdometryEkf:
         f = self.filter
         if f is None:
             return None
-        return EkfView(f.p, f.v, f.R, f.b_a, f.b_g, f.P, self.adaptive_scale, self._heading)
+        return EkfView(f.p, f.v, f.R, f.b_a, f.b_g, f.P, self.adaptive_scale, self._heading, self._calibration)
 
     def gyro_bias_prior_sigma(self) -> float:
         """The configured standard deviation of the gyro bias before any static window [rad/s]."""
@@ -501,6 +506,8 @@ class LegOdometryEkf:
             gravity=self.gravity, gate_probability=self.gate_probability,
         )
         self._imu = sample
+        if self.calibration_sigmas[0] > 0.0 or self.calibration_sigmas[1] > 0.0:
+            self._calibration = CalibrationConsider.start(sample.stamp_s, world_R_base, *self.calibration_sigmas)
         self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "init_window_s": [float(t) for t in init.window_s],
                       "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
         if init.imu_feet_rate is not None:
@@ -536,7 +543,11 @@ class LegOdometryEkf:
         """The output of ``output_kernel``'s results, with the heading IMU gaps lost (if any) in its covariance."""
         f = self.filter
         if self._heading.variance > 0.0:  # the heading IMU gaps lost
-            pose_cov, vel_cov = self._heading.apply(pose_cov, vel_cov, world_p_base, f.R @ self.base_R_imu.T, world_v_base)
+            pose_cov, vel_cov = self._heading.apply(pose_cov, vel_cov, world_p_base, f.R @ self.imu_R_base, world_v_base)
+        if self._calibration is not None:  # what the calibration leaves unknown
+            world_R_base = f.R @ self.imu_R_base
+            self._calibration = c = self._calibration.advanced(stamp_s, world_R_base, world_v_base)
+            pose_cov, vel_cov = c.apply(pose_cov, vel_cov, world_R_base, world_v_base)
         out = StateEstimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
         self._last_output = out
         return out
@@ -749,6 +760,8 @@ class LegOdometryEkf:
         r = np.r_[r_rot, world_p_imu - f.p]
         result = f.update(r, H, C, gated=self.gate_probability is not None)
         self._counters["lidar_updates" if result.accepted else "lidar_updates_rejected"] += 1
+        if result.accepted and self._calibration is not None:  # the position and heading observed: their drift restarts
+            self._calibration = self._calibration.restarted(self._calibration.stamp_s, f.R @ self.imu_R_base)
         return result.accepted
 
     def _remember(self, sample: FrontendSample) -> None:
@@ -758,6 +771,7 @@ class LegOdometryEkf:
             f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy(), self._imu, self._dt,
             self._last_leg_accept_s, self._history.copy(), self._gyro_sum.copy(), self._gyro_n,
             self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, frozenset(self._on_ground),
+            self._calibration,
         )
         hist = self._replay
         stamp = sample.stamp_s
@@ -768,7 +782,7 @@ class LegOdometryEkf:
     def _restore(self, snapshot: tuple) -> None:
         f = self.filter
         (f.p, f.v, f.R, f.b_a, f.b_g, f.P, self._imu, self._dt, self._last_leg_accept_s, history, gyro_sum, self._gyro_n,
-         self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, on_ground) = snapshot
+         self.adaptive_scale, self._mean_nis, self._adapt_stamp, self.ground_z, on_ground, self._calibration) = snapshot
         f.p, f.v, f.R, f.b_a, f.b_g, f.P = f.p.copy(), f.v.copy(), f.R.copy(), f.b_a.copy(), f.b_g.copy(), f.P.copy()
         self._history = history.copy()
         self._gyro_sum = gyro_sum.copy()
@@ -789,6 +803,7 @@ def make_ekf_filter(config: FgquadConfig, robot: RobotModel, replay_history_s: f
     ``replay_history_s`` > 0 when a LiDAR stage delivers late poses to it."""
     c = config.estimators.ekf
     n = config.imu_noise
+    cu = config.calibration_uncertainty
     own = n.overridden(c.gyro_noise, c.accel_noise)
     noise = ImuNoise(
         gyro=own.gyro_noise,
@@ -813,6 +828,7 @@ def make_ekf_filter(config: FgquadConfig, robot: RobotModel, replay_history_s: f
         recover_after_s=c.recover_after_s,
         replay_history_s=replay_history_s,
         leg_heading_update=c.leg_heading_update,
+        calibration_sigmas=(np.radians(cu.imu_tilt_sigma_deg), cu.gyro_scale_sigma),
     )
 
 

@@ -591,6 +591,8 @@ class FixedLagGraph:
             p = np.asarray(nav.position(), float) + R @ self.imu_p_base
             v = np.asarray(nav.velocity(), float)  # the lever arm's velocity is left out
             pose, vel = heading.apply(pose, vel, p, world_R_base, v)
+        if (calibration := self._ekf_now.calibration) is not None:  # what the calibration leaves unknown (the ekf's path)
+            pose, vel = calibration.apply(pose, vel, R @ self.imu_R_base, np.asarray(nav.velocity(), float))
         return pose, vel
 
     def _keyframe_estimate(self, row: np.ndarray) -> StateEstimate:

@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from fgquad.config import FgquadConfig
 from fgquad.errors import ConfigError, RobotError
-from fgquad.geometry import so3_log
+from fgquad.geometry import rpy_matrix, so3_log
 from fgquad.io.writer import LogWriter
 from fgquad.measurements import (
     FootForce,
@@ -208,8 +208,10 @@ class Simulator:
     def _imu(self, sc: Scenario) -> _Stream:
         rate = self.cfg.rates.imu_hz
         t = _stamps(rate, self.cfg.duration_s)
-        omega, f = sensors.imu_exact(sc.base.evaluate(t), self.robot.base_p_imu, self.robot.base_R_imu)
-        omega, f, _, _ = sensors.imu_noisy(omega, f, rate, self.cfg.imu, self._rng("imu"))
+        imu = self.cfg.imu
+        base_R_imu = rpy_matrix(np.radians(np.asarray(imu.mount_error_rpy_deg, float))) @ self.robot.base_R_imu  # the true mount
+        omega, f = sensors.imu_exact(sc.base.evaluate(t), self.robot.base_p_imu, base_R_imu)
+        omega, f, _, _ = sensors.imu_noisy((1.0 + imu.gyro_scale_error) * omega, f, rate, imu, self._rng("imu"))
         topic = self.config.topics.imu
 
         def write(w: LogWriter, k: int) -> None:

@@ -32,7 +32,7 @@ attitude stays). The simulator's robot is its URDF exactly, so the simulated sce
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -90,9 +90,51 @@ def calibration_apply_kernel(pose_cov, vel_cov, A, b, psi, world_R_base, world_v
     return pose, vel
 
 
-@dataclass(frozen=True)
-class CalibrationConsider:
-    """The sensitivities at one output; replaced, not changed, at every step (views of the ekf hold the one they saw).
+@njit(cache=True)
+def calibration_output_kernel(state, stamp, world_R_imu, imu_R_base, world_v_base, pose_cov, vel_cov, tilt_var, scale_var):
+    """The ekf's step at an output, on the packed state (A by columns, b, ψ, yaw, stamp: 12 floats): advance to
+    ``stamp`` (no time when it is not after the state's) along world_R_base = world_R_imu imu_R_base, then add
+    to the output's covariances.
+
+    Returns:
+        the new packed state, the pose covariance, the velocity covariance.
+    """
+    R = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = world_R_imu[i, 0] * imu_R_base[0, j] + world_R_imu[i, 1] * imu_R_base[1, j] + world_R_imu[i, 2] * imu_R_base[2, j]
+    A = np.empty((3, 2))
+    for k in range(2):
+        for i in range(3):
+            A[i, k] = state[3 * k + i]
+    dt = stamp - state[11]
+    if not dt > 0.0:
+        dt = 0.0
+        stamp = state[11]
+    A_new, b_new, psi_new, yaw = calibration_advance_kernel(A, state[6:9], state[9], state[10], dt, R, world_v_base)
+    pose, vel = calibration_apply_kernel(pose_cov, vel_cov, A_new, b_new, psi_new, R, world_v_base, tilt_var, scale_var)
+    out = np.empty(12)
+    for k in range(2):
+        for i in range(3):
+            out[3 * k + i] = A_new[i, k]
+    out[6:9] = b_new
+    out[9], out[10], out[11] = psi_new, yaw, stamp
+    return out, pose, vel
+
+
+@njit(cache=True)
+def calibration_apply_packed_kernel(state, pose_cov, vel_cov, world_R_base, world_v_base, tilt_var, scale_var):
+    """:func:`calibration_apply_kernel` on the packed state (the graph's outputs, at the ekf's latest sensitivities)."""
+    A = np.empty((3, 2))
+    for k in range(2):
+        for i in range(3):
+            A[i, k] = state[3 * k + i]
+    return calibration_apply_kernel(pose_cov, vel_cov, A, state[6:9], state[9], world_R_base, world_v_base, tilt_var, scale_var)
+
+
+class CalibrationConsider(NamedTuple):
+    """The sensitivities at one output; replaced, not changed, at every step (views of the ekf hold the one they saw;
+    a named tuple, which is several times cheaper to make than a frozen dataclass at the IMU's rate).
 
     Attributes:
         A: (3, 2) position per radian of tilt about base x and y [m/rad].
@@ -111,15 +153,20 @@ class CalibrationConsider:
     tilt_var: float
     scale_var: float
 
-    @staticmethod
-    def start(stamp_s: float, world_R_base: np.ndarray, tilt_sigma_rad: float, scale_sigma: float) -> CalibrationConsider:
+    @classmethod
+    def start(cls, stamp_s: float, world_R_base: np.ndarray, tilt_sigma_rad: float, scale_sigma: float) -> CalibrationConsider:
         """Zero sensitivities at ``stamp_s``: the start (or a pose) defines the origin and the heading."""
         yaw = math.atan2(world_R_base[1, 0], world_R_base[0, 0])
-        return CalibrationConsider(np.zeros((3, 2)), np.zeros(3), 0.0, yaw, stamp_s, tilt_sigma_rad**2, scale_sigma**2)
+        return cls(np.zeros((3, 2)), np.zeros(3), 0.0, yaw, stamp_s, tilt_sigma_rad**2, scale_sigma**2)
 
-    @property
-    def active(self) -> bool:
-        return self.tilt_var > 0.0 or self.scale_var > 0.0
+    def packed(self) -> np.ndarray:
+        """The 12 floats of :func:`calibration_output_kernel`'s state."""
+        return np.r_[self.A[:, 0], self.A[:, 1], self.b, self.psi, self.yaw, self.stamp_s]
+
+    @classmethod
+    def unpacked(cls, state: np.ndarray, tilt_var: float, scale_var: float) -> CalibrationConsider:
+        return cls(np.stack([state[0:3], state[3:6]], axis=1), state[6:9].copy(), float(state[9]), float(state[10]),
+                   float(state[11]), tilt_var, scale_var)
 
     def advanced(self, stamp_s: float, world_R_base: np.ndarray, world_v_base: np.ndarray) -> CalibrationConsider:
         """The sensitivities at the next output (``stamp_s`` not after the last: only the yaw is taken)."""

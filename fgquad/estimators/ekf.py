@@ -59,7 +59,7 @@ from fgquad.estimators.eskf_core import (
     ErrorStateKalmanFilter,
     ImuNoise,
 )
-from fgquad.estimators.calibration_consider import CalibrationConsider
+from fgquad.estimators.calibration_consider import CalibrationConsider, calibration_output_kernel
 from fgquad.estimators.heading_consider import HeadingConsider, heading_variance
 from fgquad.estimators.velocity_history import VelocityHistory
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit
@@ -120,7 +120,8 @@ class EkfView:
     P: np.ndarray
     leg_noise_factor: float  # the online factor (>= 1) on the configured leg-velocity covariance (7''; 1 when not adapting)
     heading: HeadingConsider  # the heading IMU gaps lost, out of the covariance
-    calibration: CalibrationConsider | None  # what the calibration leaves unknown (None: nothing)
+    calibration: np.ndarray | None  # what the calibration leaves unknown, packed (CalibrationConsider; None: nothing)
+    calibration_vars: tuple[float, float]  # its (tilt, gyro scale) variances
 
     def nav_state(self) -> ImuNavState:
         """A copy of the IMU state and its covariance."""
@@ -261,7 +262,9 @@ class LegOdometryEkf:
         self._heading = HeadingConsider()  # the heading IMU gaps lost, out of P (see _end_gap)
         self._heading_before_gap: float | None = None  # the heading variance when the IMU stalled [rad²]
         self.calibration_sigmas = calibration_sigmas  # (IMU tilt [rad], gyro scale): carried beside P from the start
-        self._calibration: CalibrationConsider | None = None
+        self._calibration: np.ndarray | None = None  # CalibrationConsider.packed(), replaced at every output
+        self._calibration_vars = (calibration_sigmas[0] ** 2, calibration_sigmas[1] ** 2)
+        self._imu_R_base_c = np.ascontiguousarray(self.imu_R_base)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -357,7 +360,8 @@ class LegOdometryEkf:
         f = self.filter
         if f is None:
             return None
-        return EkfView(f.p, f.v, f.R, f.b_a, f.b_g, f.P, self.adaptive_scale, self._heading, self._calibration)
+        return EkfView(f.p, f.v, f.R, f.b_a, f.b_g, f.P, self.adaptive_scale, self._heading, self._calibration,
+                       self._calibration_vars)
 
     def gyro_bias_prior_sigma(self) -> float:
         """The configured standard deviation of the gyro bias before any static window [rad/s]."""
@@ -507,7 +511,7 @@ class LegOdometryEkf:
         )
         self._imu = sample
         if self.calibration_sigmas[0] > 0.0 or self.calibration_sigmas[1] > 0.0:
-            self._calibration = CalibrationConsider.start(sample.stamp_s, world_R_base, *self.calibration_sigmas)
+            self._calibration = CalibrationConsider.start(sample.stamp_s, world_R_base, *self.calibration_sigmas).packed()
         self._info = {"init_stamp_s": init.stamp_s, "init_static": init.static, "init_window_s": [float(t) for t in init.window_s],
                       "init_gyro_bias_radps": init.imu_gyro_bias.tolist()}
         if init.imu_feet_rate is not None:
@@ -544,10 +548,9 @@ class LegOdometryEkf:
         f = self.filter
         if self._heading.variance > 0.0:  # the heading IMU gaps lost
             pose_cov, vel_cov = self._heading.apply(pose_cov, vel_cov, world_p_base, f.R @ self.imu_R_base, world_v_base)
-        if self._calibration is not None:  # what the calibration leaves unknown
-            world_R_base = f.R @ self.imu_R_base
-            self._calibration = c = self._calibration.advanced(stamp_s, world_R_base, world_v_base)
-            pose_cov, vel_cov = c.apply(pose_cov, vel_cov, world_R_base, world_v_base)
+        if self._calibration is not None:  # what the calibration leaves unknown (packed: the IMU's rate)
+            self._calibration, pose_cov, vel_cov = calibration_output_kernel(
+                self._calibration, stamp_s, f.R, self._imu_R_base_c, world_v_base, pose_cov, vel_cov, *self._calibration_vars)
         out = StateEstimate(stamp_s, world_p_base, world_q_base, world_v_base, pose_cov, vel_cov)
         self._last_output = out
         return out
@@ -761,7 +764,8 @@ class LegOdometryEkf:
         result = f.update(r, H, C, gated=self.gate_probability is not None)
         self._counters["lidar_updates" if result.accepted else "lidar_updates_rejected"] += 1
         if result.accepted and self._calibration is not None:  # the position and heading observed: their drift restarts
-            self._calibration = self._calibration.restarted(self._calibration.stamp_s, f.R @ self.imu_R_base)
+            c = CalibrationConsider.unpacked(self._calibration, *self._calibration_vars)
+            self._calibration = c.restarted(c.stamp_s, f.R @ self.imu_R_base).packed()
         return result.accepted
 
     def _remember(self, sample: FrontendSample) -> None:

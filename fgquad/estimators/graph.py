@@ -61,6 +61,7 @@ from fgquad.estimators.graph_builder import (
     is_finite_nav,
     prior_from_ekf,
 )
+from fgquad.estimators.calibration_consider import calibration_apply_packed_kernel
 from fgquad.estimators.heading_consider import heading_variance, shrink_along
 from fgquad.frontend.samples import (
     ImageArrived,
@@ -592,7 +593,8 @@ class FixedLagGraph:
             v = np.asarray(nav.velocity(), float)  # the lever arm's velocity is left out
             pose, vel = heading.apply(pose, vel, p, world_R_base, v)
         if (calibration := self._ekf_now.calibration) is not None:  # what the calibration leaves unknown (the ekf's path)
-            pose, vel = calibration.apply(pose, vel, R @ self.imu_R_base, np.asarray(nav.velocity(), float))
+            pose, vel = calibration_apply_packed_kernel(calibration, pose, vel, R @ self.imu_R_base, np.asarray(nav.velocity(), float),
+                                                        *self._ekf_now.calibration_vars)
         return pose, vel
 
     def _keyframe_estimate(self, row: np.ndarray) -> StateEstimate:

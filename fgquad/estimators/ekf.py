@@ -47,6 +47,10 @@ import gtsam
 import numpy as np
 
 from fgquad.estimators.base import StateEstimate, register
+from fgquad.estimators.calibration_consider import (
+    CalibrationConsider,
+    calibration_output_kernel,
+)
 from fgquad.estimators.ekf_kernels import (
     ALL_SLIPPING,
     adapt_leg_noise_kernel,
@@ -59,7 +63,6 @@ from fgquad.estimators.eskf_core import (
     ErrorStateKalmanFilter,
     ImuNoise,
 )
-from fgquad.estimators.calibration_consider import CalibrationConsider, calibration_output_kernel
 from fgquad.estimators.heading_consider import HeadingConsider, heading_variance
 from fgquad.estimators.velocity_history import VelocityHistory
 from fgquad.frontend.samples import ImuGap, LegSample, StaticInit

@@ -51,6 +51,7 @@ from gtsam.symbol_shorthand import B, V, X
 
 import factors
 from fgquad.estimators.base import StateEstimate, register
+from fgquad.estimators.calibration_consider import calibration_apply_packed_kernel
 from fgquad.estimators.graph_builder import (
     Keyframe,
     KeyframeBuilder,
@@ -61,7 +62,6 @@ from fgquad.estimators.graph_builder import (
     is_finite_nav,
     prior_from_ekf,
 )
-from fgquad.estimators.calibration_consider import calibration_apply_packed_kernel
 from fgquad.estimators.heading_consider import heading_variance, shrink_along
 from fgquad.frontend.samples import (
     ImageArrived,

@@ -104,7 +104,7 @@ def _run(tmp_path, name, mount_rpy_deg, gyro_scale, tilt_sigma_deg, scale_sigma)
 
 
 # measured at the commit that added them (ekf; the graph agrees within 10 %):
-#   pitch +1°:  end z −181 mm against −200 predicted; mean pitch error −0.99°; position NEES 2.34 (σ 1°)
+#   pitch +1°:  end z −181 mm against −200 predicted; mean pitch error −0.99°; position NEES 2.34 (σ 1°), 271 without
 #   scale 1 %:  end x +107 mm against +92 predicted;  position NEES 2.59 (σ 1 %), 22.3 without the term
 @pytest.mark.slow
 def test_an_imu_mounted_a_degree_off_drifts_the_height_as_predicted_and_the_covariance_carries_it(tmp_path):

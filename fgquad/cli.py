@@ -364,14 +364,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from fgquad import pipeline
-    from fgquad.config import CalibrationUncertaintyConfig
+    from fgquad.config import simulated_robot
     from fgquad.sim import simulate
 
     t0 = time.perf_counter()
     out = _writable_dir(args.out)
     config = _load_config(args.config)
-    if "calibration_uncertainty" not in config.model_fields_set:  # the simulator's robot is its URDF: nothing to carry
-        config = config.model_copy(update={"calibration_uncertainty": CalibrationUncertaintyConfig(imu_tilt_sigma_deg=0.0, gyro_scale_sigma=0.0)})
+    config = simulated_robot(config)  # the simulator's robot is its URDF: no calibration error to carry
     log_path = out / "demo.mcap"
     _console().print(f"simulating the default scenario into {log_path} ...")
     simulate(config, log_path)

@@ -1128,6 +1128,15 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         raise ConfigError(_format_validation_error(exc, source)) from None
 
 
+def simulated_robot(config: FgquadConfig) -> FgquadConfig:
+    """``config`` for a log of fgquad's own simulator (``fgquad demo``): its robot is the URDF, so no calibration
+    error to carry, unless the config sets ``calibration_uncertainty`` itself (configs/scenarios restate this)."""
+    if "calibration_uncertainty" in config.model_fields_set:
+        return config
+    exact = CalibrationUncertaintyConfig(imu_tilt_sigma_deg=0.0, gyro_scale_sigma=0.0)
+    return config.model_copy(update={"calibration_uncertainty": exact})
+
+
 def write_resolved(config: FgquadConfig, out_dir: str | Path) -> Path:
     """Write the resolved config as ``config.yaml`` into ``out_dir``."""
     out = Path(out_dir)

@@ -7,7 +7,7 @@ import re
 import pytest
 import yaml
 
-from fgquad.config import load_config, write_resolved
+from fgquad.config import load_config, simulated_robot, write_resolved
 from fgquad.errors import ConfigError
 
 from conftest import CONFIGS
@@ -68,7 +68,7 @@ def test_resolved_config_round_trips(tmp_path):
 
 def test_default_scenario_yaml_matches_code_defaults():
     """configs/scenarios/default.yaml restates the built-in scenario that `fgquad demo` runs."""
-    assert load_config(CONFIGS / "scenarios" / "default.yaml") == load_config()
+    assert load_config(CONFIGS / "scenarios" / "default.yaml") == simulated_robot(load_config())
 
 
 def _numeric_fields(model: type, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], str]]:

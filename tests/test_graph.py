@@ -135,7 +135,9 @@ def test_the_batch_over_the_ekfs_own_leg_measurements_is_at_least_the_ekf(short_
     over the ekf's measurements is then at least as accurate as the filter (measured on this lap: ekf 0.182,
     batch 0.163 cm; with the leg odometry the batch is 0.177). No leg-velocity factor: the keyframe's own
     sample is one of the track's."""
-    metrics, results = _run(short_log, ["ekf", "graph", "batch"], {"estimators": {"graph": {"leg_factor": "track"}}})
+    # max_update_s: this checks accuracy and factors, not wall time; a fresh clone compiles the track's numba kernels
+    # inside the first timed update (9.75 s in one CI run on a loaded machine: a "behind" fallback)
+    metrics, results = _run(short_log, ["ekf", "graph", "batch"], {"estimators": {"graph": {"leg_factor": "track", "max_update_s": 60.0}}})
     g = results["graph"].summary
     assert g["leg_velocity_factors"] == 0
     assert g["leg_odometry_factors"] >= 0.9 * g["keyframes"]  # one per interval that has a leg velocity

@@ -37,6 +37,27 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from fgquad.kernels import cross3, matmul
+
+
+@njit(cache=True, inline="always")
+def _v_cross_columns(v, R):
+    """(v × R e_x, v × R e_y) as columns (3, 2): the world velocity's change per radian of tilt about base x and y."""
+    out = np.empty((3, 2))
+    for k in range(2):
+        out[0, k], out[1, k], out[2, k] = cross3(v[0], v[1], v[2], R[0, k], R[1, k], R[2, k])
+    return out
+
+
+@njit(cache=True, inline="always")
+def _unpack_A(state):
+    """A (3, 2) from the packed state's first six floats (by columns)."""
+    A = np.empty((3, 2))
+    for k in range(2):
+        for i in range(3):
+            A[i, k] = state[3 * k + i]
+    return A
+
 
 @njit(cache=True)
 def calibration_advance_kernel(A, b, psi, yaw_prev, dt, world_R_base, world_v_base):
@@ -49,11 +70,7 @@ def calibration_advance_kernel(A, b, psi, yaw_prev, dt, world_R_base, world_v_ba
     elif d < -math.pi:
         d += 2.0 * math.pi
     psi_new = psi + d
-    A_new = A.copy()
-    for k in range(2):  # v × (R e_k)
-        A_new[0, k] += dt * (v[1] * R[2, k] - v[2] * R[1, k])
-        A_new[1, k] += dt * (v[2] * R[0, k] - v[0] * R[2, k])
-        A_new[2, k] += dt * (v[0] * R[1, k] - v[1] * R[0, k])
+    A_new = A + dt * _v_cross_columns(v, R)
     mid = 0.5 * (psi + psi_new)
     b_new = b.copy()
     b_new[0] -= dt * mid * v[1]  # ψ e_z × v
@@ -77,11 +94,7 @@ def calibration_apply_kernel(pose_cov, vel_cov, A, b, psi, world_R_base, world_v
     for i in range(6):
         for j in range(6):
             pose[i, j] += tilt_var * (T[i, 0] * T[j, 0] + T[i, 1] * T[j, 1]) + scale_var * g[i] * g[j]
-    Vt = np.zeros((3, 2))  # v × (R e_k)
-    for k in range(2):
-        Vt[0, k] = v[1] * R[2, k] - v[2] * R[1, k]
-        Vt[1, k] = v[2] * R[0, k] - v[0] * R[2, k]
-        Vt[2, k] = v[0] * R[1, k] - v[1] * R[0, k]
+    Vt = _v_cross_columns(v, R)
     gv = np.array((-psi * v[1], psi * v[0], 0.0))
     vel = vel_cov.copy()
     for i in range(3):
@@ -99,14 +112,8 @@ def calibration_output_kernel(state, stamp, world_R_imu, imu_R_base, world_v_bas
     Returns:
         the new packed state, the pose covariance, the velocity covariance.
     """
-    R = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            R[i, j] = world_R_imu[i, 0] * imu_R_base[0, j] + world_R_imu[i, 1] * imu_R_base[1, j] + world_R_imu[i, 2] * imu_R_base[2, j]
-    A = np.empty((3, 2))
-    for k in range(2):
-        for i in range(3):
-            A[i, k] = state[3 * k + i]
+    R = matmul(world_R_imu, imu_R_base)
+    A = _unpack_A(state)
     dt = stamp - state[11]
     if not dt > 0.0:
         dt = 0.0
@@ -125,16 +132,12 @@ def calibration_output_kernel(state, stamp, world_R_imu, imu_R_base, world_v_bas
 @njit(cache=True)
 def calibration_apply_packed_kernel(state, pose_cov, vel_cov, world_R_base, world_v_base, tilt_var, scale_var):
     """:func:`calibration_apply_kernel` on the packed state (the graph's outputs, at the ekf's latest sensitivities)."""
-    A = np.empty((3, 2))
-    for k in range(2):
-        for i in range(3):
-            A[i, k] = state[3 * k + i]
-    return calibration_apply_kernel(pose_cov, vel_cov, A, state[6:9], state[9], world_R_base, world_v_base, tilt_var, scale_var)
+    return calibration_apply_kernel(pose_cov, vel_cov, _unpack_A(state), state[6:9], state[9], world_R_base, world_v_base, tilt_var, scale_var)
 
 
 class CalibrationConsider(NamedTuple):
-    """The sensitivities at one output; replaced, not changed, at every step (views of the ekf hold the one they saw;
-    a named tuple, which is several times cheaper to make than a frozen dataclass at the IMU's rate).
+    """The sensitivities at one output, unpacked (the ekf keeps them packed: :meth:`packed`, replaced at every
+    output, so views of the ekf hold the one they saw).
 
     Attributes:
         A: (3, 2) position per radian of tilt about base x and y [m/rad].
